@@ -1,0 +1,225 @@
+"""Pinhole camera and pose in the PASCAL3D+ / NeMo convention (shared/DESIGN.md).
+
+Object frame: z up, the front faces -y. A pose is (azimuth a, elevation e, in-plane theta,
+distance d), radians and object units. The camera centre is
+``C = (d cos e sin a, -d cos e cos a, d sin e)`` and the rotation
+``R = Rz(theta) @ Rx(-(pi/2 - e)) @ Rz(-a)`` maps object directions to camera space, in which the
+camera looks down -z with +x to the right and +y up (PASCAL3D+ ``project_points_3d_to_2d``:
+``[x, y, w] = diag(f, f, -1) @ P``). A camera-space point ``P = R (X - C)`` lands on the
+continuous image coordinates ``col = px + f * P_x / (-P_z)``, ``row = py - f * P_y / (-P_z)``;
+pixel ``(row i, col j)`` covers ``[i, i+1) x [j, j+1)``, so its centre is ``(i + 0.5, j + 0.5)``.
+
+``focal`` is ``viewport * f`` in pixels (3000 at full resolution); feature maps use the camera
+scaled by the backbone's stride (:meth:`Camera.scaled`). Everything here is differentiable torch,
+so gradients of a rendering reach the angles and the distance.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+from torch import Tensor
+
+FOCAL = 3000.0  # viewport (3000) * focal (1) of PASCAL3D+, in pixels
+DISTANCE = 5.0  # NeMo crops normalise every object to this distance
+
+
+def _as_tensor(x, like: Tensor | None = None) -> Tensor:
+    if isinstance(x, Tensor):
+        return x
+    dtype = like.dtype if like is not None else torch.float32
+    device = like.device if like is not None else None
+    return torch.as_tensor(x, dtype=dtype, device=device)
+
+
+def rot_x(a: Tensor) -> Tensor:
+    """Right-handed rotation about x by ``a`` radians. ``a``: [...] -> [..., 3, 3]."""
+    c, s = torch.cos(a), torch.sin(a)
+    o, z = torch.ones_like(a), torch.zeros_like(a)
+    return torch.stack([o, z, z, z, c, -s, z, s, c], -1).reshape(*a.shape, 3, 3)
+
+
+def rot_z(a: Tensor) -> Tensor:
+    """Right-handed rotation about z by ``a`` radians. ``a``: [...] -> [..., 3, 3]."""
+    c, s = torch.cos(a), torch.sin(a)
+    o, z = torch.ones_like(a), torch.zeros_like(a)
+    return torch.stack([c, -s, z, s, c, z, z, z, o], -1).reshape(*a.shape, 3, 3)
+
+
+def view_rotation(azimuth, elevation) -> Tensor:
+    """``R_rot = Rx(-(pi/2 - e)) @ Rz(-a)`` (no in-plane rotation). [...] -> [..., 3, 3]."""
+    a = _as_tensor(azimuth)
+    e = _as_tensor(elevation, a)
+    return rot_x(e - math.pi / 2) @ rot_z(-a)
+
+
+def pose_rotation(azimuth, elevation, theta) -> Tensor:
+    """Full rotation ``R = Rz(theta) @ R_rot``, the one pose errors are measured on. [..., 3, 3]."""
+    a = _as_tensor(azimuth)
+    return rot_z(_as_tensor(theta, a)) @ view_rotation(a, elevation)
+
+
+def camera_center(azimuth, elevation, distance) -> Tensor:
+    """Camera centre in the object frame. [...] -> [..., 3]."""
+    a = _as_tensor(azimuth)
+    e = _as_tensor(elevation, a)
+    d = _as_tensor(distance, a)
+    return torch.stack(
+        [d * torch.cos(e) * torch.sin(a), -d * torch.cos(e) * torch.cos(a), d * torch.sin(e)], -1
+    )
+
+
+def angles_from_rotation(R: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Invert :func:`pose_rotation`: ``R [..., 3, 3]`` -> (azimuth, elevation, theta).
+
+    Azimuth in (-pi, pi], elevation in [-pi/2, pi/2], theta in (-pi, pi]. At elevation +-pi/2
+    azimuth and theta are not separable (the camera looks straight down/up).
+    """
+    elevation = torch.asin(R[..., 2, 2].clamp(-1.0, 1.0))
+    azimuth = torch.atan2(R[..., 2, 0], -R[..., 2, 1])
+    theta = torch.atan2(-R[..., 0, 2], R[..., 1, 2])
+    return azimuth, elevation, theta
+
+
+def rotation_error(R_pred, R_gt) -> Tensor:
+    """Geodesic distance ``||logm(R_pred^T R_gt)||_F / sqrt(2)`` in radians, in [0, pi].
+
+    Equals the angle of the relative rotation, ``acos((tr(R_pred^T R_gt) - 1) / 2)``. Shapes
+    [..., 3, 3]; NaN inputs give NaN (callers count a NaN prediction as error pi).
+    """
+    R_pred = _as_tensor(R_pred).double()
+    R_gt = _as_tensor(R_gt, R_pred)
+    trace = torch.einsum("...ij,...ij->...", R_pred, R_gt)  # tr(R_pred^T R_gt)
+    return torch.acos(((trace - 1.0) / 2.0).clamp(-1.0, 1.0))
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A PASCAL3D+ pinhole camera for an image of ``height x width`` pixels.
+
+    Fields are tensors of shape [] (one camera) or [B] (a batch of B pose hypotheses);
+    ``principal`` is [2] or [B, 2] as (px = column, py = row) in pixels.
+    """
+
+    azimuth: Tensor
+    elevation: Tensor
+    theta: Tensor
+    distance: Tensor
+    principal: Tensor
+    height: int
+    width: int
+    focal: float = FOCAL
+
+    @staticmethod
+    def from_pose(
+        azimuth,
+        elevation,
+        theta,
+        distance,
+        height: int,
+        width: int,
+        focal: float = FOCAL,
+        principal=None,
+    ) -> Camera:
+        """Build a camera from floats or tensors; ``principal`` defaults to the image centre."""
+        a = _as_tensor(azimuth)
+        if principal is None:
+            principal = [width / 2.0, height / 2.0]
+        return Camera(
+            azimuth=a,
+            elevation=_as_tensor(elevation, a),
+            theta=_as_tensor(theta, a),
+            distance=_as_tensor(distance, a),
+            principal=_as_tensor(principal, a),
+            height=int(height),
+            width=int(width),
+            focal=float(focal),
+        )
+
+    @property
+    def batch_shape(self) -> torch.Size:
+        return torch.broadcast_shapes(
+            self.azimuth.shape, self.elevation.shape, self.theta.shape, self.distance.shape,
+            self.principal.shape[:-1],
+        )
+
+    def rotation(self) -> Tensor:
+        """Object-to-camera rotation ``R`` [..., 3, 3]."""
+        return pose_rotation(self.azimuth, self.elevation, self.theta)
+
+    def center(self) -> Tensor:
+        """Camera centre ``C`` in the object frame [..., 3]."""
+        return camera_center(self.azimuth, self.elevation, self.distance)
+
+    def to_view(self, points: Tensor) -> Tensor:
+        """Object points [..., N, 3] -> camera space ``R (X - C)`` [..., N, 3] (looks down -z)."""
+        R = self.rotation()
+        C = self.center()
+        return (points - C.unsqueeze(-2)) @ R.transpose(-1, -2)
+
+    def project(self, points: Tensor) -> tuple[Tensor, Tensor]:
+        """Object points [..., N, 3] -> (pixels [..., N, 2] as (col, row), depth [..., N]).
+
+        Depth is the distance along the viewing axis (``-P_z``), positive in front of the camera.
+        """
+        P = self.to_view(points)
+        depth = -P[..., 2]
+        px, py = self.principal[..., 0:1], self.principal[..., 1:2]
+        col = px + self.focal * P[..., 0] / depth
+        row = py - self.focal * P[..., 1] / depth
+        return torch.stack([col, row], -1), depth
+
+    def ray_directions(self) -> Tensor:
+        """Unit ray directions through every pixel centre, object frame [..., H, W, 3]."""
+        dev, dt = self.azimuth.device, self.azimuth.dtype
+        rows = torch.arange(self.height, device=dev, dtype=dt) + 0.5
+        cols = torch.arange(self.width, device=dev, dtype=dt) + 0.5
+        r, c = torch.meshgrid(rows, cols, indexing="ij")
+        px = self.principal[..., 0, None, None]
+        py = self.principal[..., 1, None, None]
+        d_cam = torch.stack(
+            torch.broadcast_tensors((c - px) / self.focal, -(r - py) / self.focal, -torch.ones_like(r + px)),
+            -1,
+        )
+        d_cam = d_cam / d_cam.norm(dim=-1, keepdim=True)
+        R = self.rotation()  # camera = R object, so object = R^T camera
+        return torch.einsum("...ij,...hwi->...hwj", R, d_cam)
+
+    def scaled(self, factor: float) -> Camera:
+        """The same camera for an image resized by ``factor`` (e.g. 1/8 for a stride-8 feature map)."""
+        return replace(
+            self,
+            principal=self.principal * factor,
+            focal=self.focal * factor,
+            height=int(round(self.height * factor)),
+            width=int(round(self.width * factor)),
+        )
+
+    def index(self, i: int) -> Camera:
+        """Camera ``i`` of a batch."""
+        shape = self.batch_shape
+        return replace(
+            self,
+            azimuth=self.azimuth.expand(shape)[i],
+            elevation=self.elevation.expand(shape)[i],
+            theta=self.theta.expand(shape)[i],
+            distance=self.distance.expand(shape)[i],
+            principal=self.principal.expand(*shape, 2)[i],
+        )
+
+    def detach(self) -> Camera:
+        return replace(
+            self,
+            azimuth=self.azimuth.detach(),
+            elevation=self.elevation.detach(),
+            theta=self.theta.detach(),
+            distance=self.distance.detach(),
+            principal=self.principal.detach(),
+        )
+
+
+def rotation_error_np(R_pred: np.ndarray, R_gt: np.ndarray) -> np.ndarray:
+    """NumPy twin of :func:`rotation_error` for evaluation code working on arrays."""
+    return rotation_error(torch.as_tensor(R_pred), torch.as_tensor(R_gt)).numpy()

@@ -1,0 +1,180 @@
+"""The renderer interface shared by the Mitsuba and the rasterization backends.
+
+``make_renderer(backend, height, width, **settings)`` returns an object with three verbs, all
+torch-in / torch-out and differentiable in the vertex positions (and so in anything upstream:
+pose, shape latent, scale):
+
+- ``render(verts, faces, uv, texture, camera, background=None) -> RenderOutput``: the feature
+  image ``F'`` of the textured mesh, its coverage (amodal mask) and a G-buffer;
+- ``similarity(verts, faces, uv, texture, camera, feature_map, background, mode="max")
+  -> SimilarityOutput``: the per-pixel render-and-compare score of the paper's reconstruction
+  loss, ``max(f.F', f.beta)`` on the object (``mode="plain"``: ``f.F'``) and ``f.beta`` off it;
+- ``gbuffer(verts, faces, uv, camera) -> GBuffer``: uv, normal, depth, face and hit mask
+  (no gradients), for training.
+
+Inputs (object frame, see ntdm.camera for the convention):
+    verts    [V, 3] or [B, V, 3] float32 vertex positions
+    faces    [F, 3] int64, counter-clockwise seen from outside
+    uv       [V, 2] per-vertex texture coordinates in [0, 1], interpolated linearly; or
+             [V, 3] template positions whose polar (u, v) is computed per sample (seam-free,
+             see ntdm.template)
+    texture  [b, q, q, C] neural texture, b view bins (ntdm.textures)
+    camera   ntdm.camera.Camera, batch shape [] or [B]
+    feature_map [C, H, W] unit image features; background [C] the background vector beta
+Outputs gain a leading batch dimension B when verts or camera are batched.
+"""
+from __future__ import annotations
+
+import importlib
+from typing import NamedTuple, Protocol
+
+import torch
+from torch import Tensor
+
+from ntdm.camera import Camera
+
+MAX_CHANNELS = 256
+
+
+class GBuffer(NamedTuple):
+    """Per-pixel surface attributes of the first hit; off-object pixels hold the fill values."""
+
+    uv: Tensor  # [..., H, W, 2] texture coordinates (0 off-object)
+    normal: Tensor  # [..., H, W, 3] unit shading normal, object frame (0 off-object)
+    depth: Tensor  # [..., H, W] distance along the viewing axis (0 off-object)
+    face: Tensor  # [..., H, W] int64 face index (-1 off-object)
+    hit: Tensor  # [..., H, W] bool, the pixel centre's ray hits the mesh
+
+
+class RenderOutput(NamedTuple):
+    features: Tensor  # [..., C, H, W] pixel-averaged F' (background vector off-object)
+    mask: Tensor  # [..., H, W] float coverage in [0, 1] (amodal mask), differentiable
+    uv: Tensor  # [..., H, W, 2]
+    normal: Tensor  # [..., H, W, 3]
+    depth: Tensor  # [..., H, W]
+    face: Tensor  # [..., H, W] int64, -1 off-object
+
+
+class SimilarityOutput(NamedTuple):
+    score: Tensor  # [..., H, W] pixel-averaged similarity, differentiable
+    foreground: Tensor  # [..., H, W] bool: object pixel whose texture beats the background
+    mask: Tensor  # [..., H, W] float coverage (amodal mask)
+    loss: Tensor  # [...] reconstruction loss 1 - mean(score)
+
+
+class Renderer(Protocol):
+    backend: str
+    height: int
+    width: int
+
+    def render(self, verts: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
+               background: Tensor | None = None) -> RenderOutput: ...
+
+    def similarity(self, verts: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
+                   feature_map: Tensor, background: Tensor, mode: str = "max") -> SimilarityOutput: ...
+
+    def gbuffer(self, verts: Tensor, faces: Tensor, uv: Tensor, camera: Camera) -> GBuffer: ...
+
+
+_BACKENDS = {
+    "mitsuba": "ntdm.mi_integrator.renderer:MitsubaRenderer",
+    "raster": "ntdm.raster.renderer:RasterRenderer",
+}
+
+
+def backends() -> tuple[str, ...]:
+    return tuple(_BACKENDS)
+
+
+def make_renderer(backend: str, height: int, width: int, **settings) -> Renderer:
+    """Build a renderer of ``height x width`` pixels; ``settings`` go to the backend's settings."""
+    if backend not in _BACKENDS:
+        raise ValueError(f"unknown renderer backend {backend!r}; expected one of {sorted(_BACKENDS)}")
+    if int(height) < 1 or int(width) < 1:
+        raise ValueError(f"image size must be positive, got height={height}, width={width}")
+    module, cls = _BACKENDS[backend].split(":")
+    return getattr(importlib.import_module(module), cls)(int(height), int(width), **settings)
+
+
+# ---- Input validation, shared by both backends ----
+
+def _fail(name: str, expected: str, got) -> None:
+    raise ValueError(f"{name}: expected {expected}, got {got}")
+
+
+def check_mesh(verts: Tensor, faces: Tensor, uv: Tensor) -> None:
+    """Raise ValueError naming the argument when the mesh inputs are malformed."""
+    for name, t in (("verts", verts), ("faces", faces), ("uv", uv)):
+        if not isinstance(t, Tensor):
+            _fail(name, "a torch.Tensor", type(t).__name__)
+    if verts.dim() not in (2, 3) or verts.shape[-1] != 3:
+        _fail("verts", "shape [V, 3] or [B, V, 3]", tuple(verts.shape))
+    if not verts.is_floating_point():
+        _fail("verts", "a floating-point tensor", verts.dtype)
+    if not bool(torch.isfinite(verts).all()):
+        _fail("verts", "finite values", "NaN or inf")
+    if faces.dim() != 2 or faces.shape[-1] != 3:
+        _fail("faces", "shape [F, 3]", tuple(faces.shape))
+    if faces.dtype not in (torch.int32, torch.int64):
+        _fail("faces", "an integer tensor (int32 or int64)", faces.dtype)
+    if faces.shape[0] == 0:
+        _fail("faces", "at least one face", "0 faces")
+    V = verts.shape[-2]
+    if int(faces.min()) < 0 or int(faces.max()) >= V:
+        _fail("faces", f"indices in [0, {V})", f"range [{int(faces.min())}, {int(faces.max())}]")
+    if uv.dim() != 2 or uv.shape[0] != V or uv.shape[1] not in (2, 3):
+        _fail("uv", f"shape [{V}, 2] (uv) or [{V}, 3] (template positions)", tuple(uv.shape))
+    if not bool(torch.isfinite(uv).all()):
+        _fail("uv", "finite values", "NaN or inf")
+    if uv.shape[1] == 2 and (float(uv.min()) < 0.0 or float(uv.max()) > 1.0):
+        _fail("uv", "values in [0, 1]", f"range [{float(uv.min()):.4g}, {float(uv.max()):.4g}]")
+    if uv.shape[1] == 3 and bool((uv.norm(dim=-1) < 1e-8).any()):
+        _fail("uv", "non-zero template positions (their direction gives the polar uv)", "a zero row")
+
+
+def check_texture(texture: Tensor, n_channels: int | None = None) -> None:
+    if not isinstance(texture, Tensor):
+        _fail("texture", "a torch.Tensor", type(texture).__name__)
+    if texture.dim() != 4 or texture.shape[1] != texture.shape[2]:
+        _fail("texture", "shape [b, q, q, C]", tuple(texture.shape))
+    C = texture.shape[-1]
+    if not 1 <= C <= MAX_CHANNELS:
+        _fail("texture", f"1..{MAX_CHANNELS} channels", C)
+    if n_channels is not None and C != n_channels:
+        _fail("texture", f"{n_channels} channels to match the feature map", C)
+    if not texture.is_floating_point() or not bool(torch.isfinite(texture).all()):
+        _fail("texture", "finite floating-point values", texture.dtype)
+
+
+def check_feature_map(feature_map: Tensor, background: Tensor, height: int, width: int) -> None:
+    if not isinstance(feature_map, Tensor) or feature_map.dim() != 3:
+        _fail("feature_map", "a tensor of shape [C, H, W]", getattr(feature_map, "shape", type(feature_map)))
+    if tuple(feature_map.shape[1:]) != (height, width):
+        _fail("feature_map", f"spatial size {(height, width)} of the renderer", tuple(feature_map.shape[1:]))
+    if not isinstance(background, Tensor) or tuple(background.shape) != (feature_map.shape[0],):
+        _fail("background", f"shape [{feature_map.shape[0]}]", getattr(background, "shape", type(background)))
+
+
+def check_camera(camera: Camera, height: int, width: int, batch: int | None) -> None:
+    if not isinstance(camera, Camera):
+        _fail("camera", "an ntdm.camera.Camera", type(camera).__name__)
+    if (camera.height, camera.width) != (height, width):
+        _fail("camera", f"image size {(height, width)} of the renderer", (camera.height, camera.width))
+    shape = camera.batch_shape
+    if len(shape) > 1 or (batch is not None and len(shape) == 1 and shape[0] not in (1, batch)):
+        _fail("camera", f"batch shape [] or [{batch}]", tuple(shape))
+    if not bool(torch.isfinite(camera.distance).all()) or bool((camera.distance <= 0).any()):
+        _fail("camera.distance", "positive finite values", camera.distance)
+
+
+def batch_size(verts: Tensor, camera: Camera) -> int | None:
+    """B when verts or camera are batched, None for a single render."""
+    sizes = set()
+    if verts.dim() == 3:
+        sizes.add(verts.shape[0])
+    if len(camera.batch_shape) == 1:
+        sizes.add(camera.batch_shape[0])
+    sizes.discard(1) if len(sizes) > 1 else None
+    if len(sizes) > 1:
+        raise ValueError(f"verts batch {verts.shape[0]} and camera batch {tuple(camera.batch_shape)} differ")
+    return sizes.pop() if sizes else None

@@ -1,0 +1,44 @@
+"""The sphere template of the deformable mesh and its polar texture coordinates.
+
+The template is a geodesic icosphere (level 4: 2562 vertices, 5120 faces) of radius 1. Texture
+coordinates are polar: ``u = atan2(y, x) / (2 pi) + 1/2`` (azimuth about the z axis, wraps at
+u = 0 = 1 on the -x half-plane) and ``v = acos(z) / pi`` (0 at the north pole, 1 at the south).
+
+Seam handling: the renderers take the per-vertex *template positions* ([V, 3]) as the surface
+parameterisation and compute (u, v) per shading sample from the interpolated position, so no
+vertex is split at the seam (split vertices would form open boundary edges that the silhouette
+sampler treats as silhouettes) and lookups wrap in u. A per-vertex uv [V, 2] is accepted too, for
+meshes that have their own atlas; then uv is interpolated linearly as usual.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+import trimesh
+from torch import Tensor
+
+DEFAULT_LEVEL = 4  # 2562 vertices, 5120 faces (the paper's mesh)
+
+
+def icosphere(level: int = DEFAULT_LEVEL, dtype=torch.float32) -> tuple[Tensor, Tensor]:
+    """Unit geodesic sphere: (vertices [V, 3], faces [F, 3] int64), outward (CCW) winding.
+
+    ``V = 10 * 4**level + 2``; level 4 gives 2562 vertices and 5120 faces.
+    """
+    if level < 0 or level > 7:
+        raise ValueError(f"icosphere level must be in 0..7, got {level}")
+    mesh = trimesh.creation.icosphere(subdivisions=level, radius=1.0)
+    verts = torch.as_tensor(np.asarray(mesh.vertices), dtype=dtype)
+    faces = torch.as_tensor(np.asarray(mesh.faces), dtype=torch.int64)
+    return verts, faces
+
+
+def polar_uv(points: Tensor, eps: float = 1e-12) -> Tensor:
+    """Polar texture coordinates of points [..., 3] (any radius) -> [..., 2] in [0, 1]^2."""
+    x, y, z = points.unbind(-1)
+    r = torch.sqrt(x * x + y * y + z * z).clamp_min(eps)
+    u = torch.atan2(y, x) / (2.0 * math.pi) + 0.5
+    v = torch.acos((z / r).clamp(-1.0, 1.0)) / math.pi
+    return torch.stack([u, v], -1)

@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# Set up ntdm on a fresh machine: libLLVM >= 16 for Dr.Jit, a .venv with the CPU build of torch
+# and the package in editable mode. Idempotent; `make setup` (and so `make test`/`make demo`) runs it.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-python3}
+
+# ---- libLLVM >= 16 (Dr.Jit's CPU backend; libLLVM 15 crashes inside the JIT) ----
+if ! "$PY" ntdm/_llvm.py >/dev/null 2>&1; then
+    SUDO=""
+    if [ "$(id -u)" != 0 ] && command -v sudo >/dev/null 2>&1 && sudo -n true 2>/dev/null; then SUDO=sudo; fi
+    if command -v apt-get >/dev/null 2>&1 && { [ "$(id -u)" = 0 ] || [ -n "$SUDO" ]; }; then
+        echo "[setup] no libLLVM >= 16 found; installing Debian's libllvm19 with apt-get"
+        $SUDO apt-get update -qq
+        pkg=""
+        for v in 19 20 18 17 16; do
+            if apt-cache show "libllvm$v" >/dev/null 2>&1; then pkg="libllvm$v"; break; fi
+        done
+        if [ -z "$pkg" ]; then
+            echo "[setup] apt has no libllvm16..20 package." >&2
+        else
+            DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "$pkg" >/dev/null
+        fi
+    fi
+    if ! "$PY" ntdm/_llvm.py >/dev/null; then
+        echo "[setup] ERROR: install libLLVM >= 16 (Debian/Ubuntu: apt-get install -y libllvm19)," >&2
+        echo "[setup]        or set DRJIT_LIBLLVM_PATH to a libLLVM.so of version >= 16, then rerun." >&2
+        exit 1
+    fi
+fi
+echo "[setup] libLLVM: $("$PY" ntdm/_llvm.py)"
+
+# ---- Python environment ----
+if [ ! -x .venv/bin/python ]; then
+    "$PY" -m venv .venv
+fi
+# torch first and pinned: an unpinned torch in a fresh venv pulls a several-GB CUDA build.
+.venv/bin/python -m pip install -q --disable-pip-version-check torch==2.13.0
+.venv/bin/python -m pip install -q --disable-pip-version-check -e '.[test]'
+echo "[setup] ready: $(.venv/bin/python -c 'import torch, mitsuba, drjit; print("torch", torch.__version__, "| mitsuba", mitsuba.__version__, "| drjit", drjit.__version__)')"
