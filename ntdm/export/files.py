@@ -1,0 +1,92 @@
+"""Atomic writes: every output goes to a temporary file in the target folder, then os.replace.
+
+A crash or a kill mid-write leaves either the old file or none, never a truncated one, so a
+resumed batch run can trust every file it finds.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+
+def atomic_write(path: str | os.PathLike, write: Callable[[str], None], suffix: str = "") -> Path:
+    """Call ``write(tmp_path)`` then move the temporary file onto ``path``; returns ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def write_text(path: str | os.PathLike, text: str) -> Path:
+    def _write(tmp: str) -> None:
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write(text)
+
+    return atomic_write(path, _write)
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, (np.floating,)):
+        return float(x)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, float) and not np.isfinite(x):
+        return None  # JSON has no NaN/inf; None reads back as "no value"
+    if hasattr(x, "tolist"):  # torch tensors
+        return _jsonable(x.tolist())
+    if isinstance(x, os.PathLike):
+        return os.fspath(x)
+    return x
+
+
+def write_json(path: str | os.PathLike, obj) -> Path:
+    """JSON with numpy/torch values converted, NaN written as null, keys in insertion order."""
+    return write_text(path, json.dumps(_jsonable(obj), indent=2) + "\n")
+
+
+def write_png(path: str | os.PathLike, image: np.ndarray) -> Path:
+    """Write an RGB uint8 [H, W, 3] or a gray/bool [H, W] image as PNG."""
+    import cv2
+
+    img = np.asarray(image)
+    if img.dtype == bool:
+        img = img.astype(np.uint8) * 255
+    if img.dtype != np.uint8:
+        raise ValueError(f"write_png({path}): expected uint8 or bool pixels, got {img.dtype}")
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
+
+    def _write(tmp: str) -> None:
+        if not cv2.imwrite(tmp, img):
+            raise OSError(f"could not write PNG {path}")
+
+    return atomic_write(path, _write, suffix=".png")
+
+
+def read_mask_png(path: str | os.PathLike) -> np.ndarray:
+    """A mask PNG written by :func:`write_png` -> bool [H, W]."""
+    import cv2
+
+    img = cv2.imread(os.fspath(path), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise ValueError(f"{path}: not a readable PNG mask")
+    return img > 127
