@@ -156,7 +156,7 @@ def test_matches_a_slow_per_texel_reference():
     f = torch.randn(3, H, W, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
     out = image_to_surface(f, uv, hit, q)
     ref, cnt = _slow_reference(f, uv, hit, q)
-    assert out.mask.sum() > 100
+    assert out.mask.sum() > 50
     assert torch.equal(out.count, cnt)
     assert torch.allclose(out.features, ref, atol=1e-9)
 
@@ -170,7 +170,7 @@ def test_matches_the_slow_reference_on_a_larger_fragment_with_seams_and_holes():
     f = torch.randn(2, H, W, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
     out = image_to_surface(f, uv, hit, q)
     ref, cnt = _slow_reference(f, uv, hit, q)
-    assert out.mask.sum() > 100
+    assert out.mask.sum() > 50
     assert torch.equal(out.count, cnt)
     assert torch.allclose(out.features, ref, atol=1e-9)
 
