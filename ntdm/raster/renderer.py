@@ -1,0 +1,312 @@
+"""``RasterRenderer``: the pure-PyTorch rasterization backend behind ``make_renderer("raster", H, W)``.
+
+=================  =========  ==================================================================
+Setting            Default    Meaning
+=================  =========  ==================================================================
+soft               True       soft silhouette (visibility gradients); False: hard z-buffer only
+sigma              0.2        soft edge width, squared pixels of the output image
+                              (``P_f = sigmoid(+-d^2 / sigma)``, blur radius ``3.03 sqrt(sigma)``)
+gamma              1e-4       depth-softmax temperature of the colour blend (PyTorch3D's default)
+faces_per_pixel    16         top-K faces per pixel (nearest in depth) in the soft silhouette;
+                              None keeps every face within the blur radius
+supersample        1          s x s samples per pixel, box-filtered (s = 8 is the hard-forward
+                              reference of the finite-difference comparisons)
+temperature        5.0        view-bin softmax temperature T (ntdm.textures)
+chunk              2**21      face-pixel pairs processed at once (bounds the working memory)
+=================  =========  ==================================================================
+
+What comes out and how the soft mask enters it (per pixel; ``beta`` the background vector):
+
+- ``mask`` = ``alpha``: the soft coverage (ntdm.raster.soft), or with ``soft=False`` the hard
+  coverage of the pixel's s x s sample points (no gradient: a step function of the vertices);
+- ``features`` = ``alpha * F_obj + (1 - alpha) * beta``: the object colour composited with the
+  coverage over the background, i.e. the box average of ``F'`` on the object and ``beta`` off it
+  when ``alpha`` is the exact coverage. ``F_obj`` is the depth-softmax blend of the faces near the
+  pixel (soft) or the first hit's ``F'`` (hard);
+- ``score`` (similarity) = ``alpha * max(f.F_obj, f.beta) + (1 - alpha) * f.beta`` (``mode="max"``;
+  ``"plain"`` uses ``f.F_obj``), the same composite of the per-sample integrand, and ``loss = 1 -
+  mean(score)`` over all H*W pixels; ``foreground = hit & (f.F_obj > f.beta)``;
+- ``uv``, ``normal``, ``depth``, ``face`` (and ``hit``) come from a hard pass at the pixel centres.
+
+Gradients: through ``alpha`` (soft only) for the visibility term and through the perspective-
+correct barycentrics of ``F'`` (positions, smooth normals, view direction, uv) for the interior.
+``F'`` is ``ntdm.textures.shade`` of the interpolated uv (or the polar uv of the interpolated
+template position), the interpolated smooth vertex normal (angle-weighted, as Mitsuba's
+``recompute_vertex_normals``) and the direction from the surface point towards the camera centre.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+import weakref
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from ntdm.camera import Camera
+from ntdm.raster import soft as soft_ops
+from ntdm.raster.rasterize import DEFAULT_CHUNK, barycentrics, interpolate, pixel_centres, rasterize
+from ntdm.renderer import (GBuffer, RenderOutput, SimilarityOutput, batch_size, check_camera,
+                           check_feature_map, check_mesh, check_texture)
+from ntdm.raster.texels import shade
+from ntdm.template import polar_uv
+from ntdm.textures import TEMPERATURE
+
+
+@dataclass(frozen=True)
+class RasterSettings:
+    """Settings of :class:`RasterRenderer` (see the module docstring for their meaning)."""
+
+    soft: bool = True
+    sigma: float = 0.2
+    gamma: float = 1e-4
+    faces_per_pixel: int | None = 16
+    supersample: int = 1
+    temperature: float = TEMPERATURE
+    chunk: int = DEFAULT_CHUNK
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.soft, bool):
+            raise ValueError(f"raster setting soft: expected a bool, got {self.soft!r}")
+        for name in ("sigma", "gamma", "temperature"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not value > 0:
+                raise ValueError(f"raster setting {name}: expected a positive number, got {value!r}")
+        k = self.faces_per_pixel
+        if k is not None and (not isinstance(k, int) or k < 1):
+            raise ValueError(f"raster setting faces_per_pixel: expected a positive int or None, got {k!r}")
+        for name in ("supersample", "chunk"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"raster setting {name}: expected a positive int, got {value!r}")
+
+    @classmethod
+    def from_kwargs(cls, **settings) -> RasterSettings:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(settings) - known)
+        if unknown:
+            raise ValueError(f"unknown raster settings {unknown}; expected some of {sorted(known)}")
+        return cls(**settings)
+
+
+def vertex_normals(verts: Tensor, faces: Tensor) -> Tensor:
+    """Smooth unit vertex normals [B, V, 3] of verts [B, V, 3]: face normals weighted by the corner angle."""
+    tri = verts[:, faces]  # [B, F, 3, 3]
+    fn = F.normalize(torch.cross(tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0], dim=-1), dim=-1)
+    normals = torch.zeros_like(verts)
+    for k in range(3):
+        e1 = tri[:, :, (k + 1) % 3] - tri[:, :, k]
+        e2 = tri[:, :, (k + 2) % 3] - tri[:, :, k]
+        angle = torch.atan2(torch.cross(e1, e2, dim=-1).norm(dim=-1), (e1 * e2).sum(-1))
+        normals = normals.index_add(1, faces[:, k], fn * angle.unsqueeze(-1))
+    return F.normalize(normals, dim=-1)
+
+
+class _TextureCheck:
+    """``ntdm.renderer.check_texture``, remembering the last texture found valid.
+
+    ``torch.isfinite(texture).all()`` takes ~0.7 s on one core for the paper's 7x256x256x128
+    texture, more than a whole render, and inference renders the same texture hundreds of times.
+    A texture is re-checked when it is another tensor or was modified in place (its ``_version``).
+    """
+
+    def __init__(self) -> None:
+        self._last: tuple[weakref.ref, int] | None = None
+
+    def __call__(self, texture: Tensor, n_channels: int | None = None) -> None:
+        if isinstance(texture, Tensor) and self._last is not None:
+            ref, version = self._last
+            if ref() is texture and texture._version == version:
+                if n_channels is not None and texture.shape[-1] != n_channels:
+                    check_texture(texture, n_channels)  # raises the shared message
+                return
+        check_texture(texture, n_channels)
+        self._last = (weakref.ref(texture), texture._version)
+
+
+@dataclass
+class _Scene:
+    """One call's geometry on a sample grid (the image, or its s x s supersampled version)."""
+
+    verts: Tensor  # [B, V, 3] object frame
+    faces: Tensor  # [F, 3] int64
+    attr: Tensor  # [1, V, 2 or 3] uv or template positions
+    normals: Tensor  # [B, V, 3]
+    centre: Tensor  # [B, 3] camera centres
+    pix: Tensor  # [B, V, 2] on the sample grid
+    depth: Tensor  # [B, V]
+    height: int  # of the sample grid
+    width: int
+    scale: int  # samples per pixel along each axis
+
+    @property
+    def batch(self) -> int:
+        return self.verts.shape[0]
+
+    @property
+    def n_samples(self) -> int:
+        return self.batch * self.height * self.width
+
+
+class RasterRenderer:
+    """Pure-PyTorch rasterizer with the interface of ntdm.renderer (see the module docstring)."""
+
+    backend = "raster"
+
+    def __init__(self, height: int, width: int, **settings) -> None:
+        self.height, self.width = int(height), int(width)
+        self.settings = RasterSettings.from_kwargs(**settings)
+        self._check_texture = _TextureCheck()
+
+    def __repr__(self) -> str:
+        return f"RasterRenderer({self.height}, {self.width}, {asdict(self.settings)})"
+
+    # ---- Public verbs ----
+
+    def render(self, verts: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
+               background: Tensor | None = None) -> RenderOutput:
+        """Feature image [(B,) C, H, W], coverage [(B,) H, W] and the G-buffer of the textured mesh."""
+        B = self._check(verts, faces, uv, camera)
+        self._check_texture(texture)
+        C = texture.shape[-1]
+        if background is None:
+            background = torch.zeros(C, dtype=texture.dtype, device=texture.device)
+        elif not isinstance(background, Tensor) or tuple(background.shape) != (C,):
+            raise ValueError(f"background: expected shape [{C}] to match the texture, "
+                             f"got {getattr(background, 'shape', type(background))}")
+        scene = self._scene(verts, faces, uv, camera)
+        alpha, pidx, f_obj = self._coverage_and_colour(scene, texture)
+        obj = torch.zeros(scene.n_samples, C, dtype=f_obj.dtype, device=f_obj.device).index_put((pidx,), f_obj)
+        a = alpha.unsqueeze(-1)
+        feat = a * obj + (1.0 - a) * background.to(obj)  # [N, C]
+        feat = feat.view(scene.batch, scene.height, scene.width, C).permute(0, 3, 1, 2)
+        features = self._box(feat)
+        mask = self._box(alpha.view(scene.batch, 1, scene.height, scene.width))[:, 0]
+        g = self._gbuffer(verts, faces, uv, camera)
+        return self._unbatch(B, RenderOutput(features, mask, g.uv, g.normal, g.depth, g.face))
+
+    def similarity(self, verts: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
+                   feature_map: Tensor, background: Tensor, mode: str = "max") -> SimilarityOutput:
+        """Per-pixel score ``alpha * max(f.F_obj, f.beta) + (1 - alpha) * f.beta`` and the loss."""
+        if mode not in ("max", "plain"):
+            raise ValueError(f"mode: expected 'max' or 'plain', got {mode!r}")
+        B = self._check(verts, faces, uv, camera)
+        self._check_texture(texture, feature_map.shape[0] if isinstance(feature_map, Tensor) else None)
+        check_feature_map(feature_map, background, self.height, self.width)
+        scene = self._scene(verts, faces, uv, camera)
+        alpha, pidx, f_obj = self._coverage_and_colour(scene, texture)
+        s = scene.scale
+        fmap = feature_map.to(f_obj)
+        # The image feature of each sample is that of its pixel (nearest upsampling).
+        pix = pixel_centres(pidx, scene.height, scene.width)
+        rows = (pix[:, 1] - 0.5).long() // s
+        cols = (pix[:, 0] - 0.5).long() // s
+        f = fmap[:, rows, cols].T  # [P, C]
+        dot_obj_sparse = (f * f_obj).sum(-1)
+        dot_obj = torch.zeros(scene.n_samples, dtype=f_obj.dtype, device=f_obj.device).index_put((pidx,), dot_obj_sparse)
+        dot_bg = torch.einsum("chw,c->hw", fmap, background.to(fmap))  # [H, W]
+        dot_bg_s = dot_bg.repeat_interleave(s, 0).repeat_interleave(s, 1).reshape(-1).repeat(scene.batch)
+        obj_term = torch.maximum(dot_obj, dot_bg_s) if mode == "max" else dot_obj
+        score_s = alpha * obj_term + (1.0 - alpha) * dot_bg_s
+        grid = (scene.batch, 1, scene.height, scene.width)
+        score = self._box(score_s.view(grid))[:, 0]
+        mask = self._box(alpha.view(grid))[:, 0]
+        with torch.no_grad():
+            covered = self._box((alpha * dot_obj).view(grid))[:, 0]
+            f_dot_obj = covered / mask.clamp_min(1e-12)
+            hit = self._gbuffer(verts, faces, uv, camera).hit
+            foreground = hit & (f_dot_obj > dot_bg)
+        loss = 1.0 - score.mean(dim=(-2, -1))
+        return self._unbatch(B, SimilarityOutput(score, foreground, mask, loss))
+
+    def gbuffer(self, verts: Tensor, faces: Tensor, uv: Tensor, camera: Camera) -> GBuffer:
+        """uv, normal, depth, face and hit at the pixel centres (first hit; no gradients)."""
+        B = self._check(verts, faces, uv, camera)
+        return self._unbatch(B, self._gbuffer(verts, faces, uv, camera))
+
+    # ---- Internals ----
+
+    def _check(self, verts: Tensor, faces: Tensor, uv: Tensor, camera: Camera) -> int | None:
+        check_mesh(verts, faces, uv)
+        B = batch_size(verts, camera)
+        check_camera(camera, self.height, self.width, B)
+        return B
+
+    def _scene(self, verts: Tensor, faces: Tensor, uv: Tensor, camera: Camera, scale: int | None = None) -> _Scene:
+        s = self.settings.supersample if scale is None else scale
+        B = batch_size(verts, camera) or 1
+        v = verts.float()
+        v = v.expand(B, *v.shape[-2:]) if v.dim() == 2 else v.expand(B, -1, -1)
+        cam = camera if s == 1 else camera.scaled(float(s))
+        pix, depth = cam.project(v)
+        pix, depth = pix.expand(B, -1, -1), depth.expand(B, -1)
+        centre = camera.center().float().expand(B, 3)
+        faces = faces.long()
+        return _Scene(verts=v, faces=faces, attr=uv.float().unsqueeze(0), normals=vertex_normals(v, faces),
+                      centre=centre, pix=pix, depth=depth, height=self.height * s, width=self.width * s,
+                      scale=s)
+
+    def _surface(self, sc: _Scene, batch: Tensor, face: Tensor, bary: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Surface point [N, 3], unit normal [N, 3] and uv [N, 2] of fragments."""
+        X = interpolate(sc.verts, sc.faces, batch, face, bary)
+        n = F.normalize(interpolate(sc.normals, sc.faces, batch, face, bary), dim=-1)
+        t = interpolate(sc.attr, sc.faces, batch, face, bary)
+        return X, n, polar_uv(t) if t.shape[-1] == 3 else t
+
+    def _shade(self, sc: _Scene, texture: Tensor, batch: Tensor, face: Tensor, bary: Tensor) -> Tensor:
+        """``F'`` [N, C] of fragments: texture at their uv, bins weighted by normal and view direction."""
+        X, n, uv = self._surface(sc, batch, face, bary)
+        d = F.normalize(sc.centre[batch] - X, dim=-1)
+        return shade(texture, uv, n, d, self.settings.temperature)
+
+    def _coverage_and_colour(self, sc: _Scene, texture: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """(alpha [N_samples], pidx [P] samples with an object colour, F_obj [P, C])."""
+        st = self.settings
+        H, W = sc.height, sc.width
+        if not st.soft:
+            frag = rasterize(sc.pix, sc.depth, sc.faces, H, W, st.chunk)
+            pidx = torch.nonzero(frag.hit.reshape(-1)).squeeze(1)
+            b, f = pidx // (H * W), frag.face.reshape(-1)[pidx]
+            bary = barycentrics(sc.pix, sc.depth, sc.faces, b, f, pixel_centres(pidx, H, W))
+            return frag.hit.reshape(-1).to(texture.dtype), pidx, self._shade(sc, texture, b, f, bary)
+        sigma = st.sigma * sc.scale ** 2  # settings are in output pixels, the grid in samples
+        sp = soft_ops.soft_pairs(sc.pix, sc.depth, sc.faces, H, W, soft_ops.blur_radius(sigma),
+                                 st.faces_per_pixel, st.chunk)
+        x = soft_ops.coverage_logits(sc.pix, sc.faces, sp, H, W, sigma)
+        alpha = soft_ops.coverage(x, sp.pixel, sc.n_samples)
+        with torch.no_grad():
+            z_near = sc.depth.amin(1).detach()
+            z_far = sc.depth.amax(1).detach()
+        idx, w = soft_ops.colour_weights(x, sp, sc.n_samples, z_near, z_far, st.gamma)
+        b, f, p = sp.batch[idx], sp.face[idx], sp.pixel[idx]
+        bary = barycentrics(sc.pix, sc.depth, sc.faces, b, f, pixel_centres(p, H, W), clip=True)
+        colour = self._shade(sc, texture, b, f, bary) * w.unsqueeze(-1).to(texture.dtype)
+        pidx, inverse = torch.unique(p, return_inverse=True)
+        f_obj = torch.zeros(pidx.numel(), colour.shape[-1], dtype=colour.dtype, device=colour.device)
+        return alpha.to(texture.dtype), pidx, f_obj.index_add(0, inverse, colour)
+
+    def _gbuffer(self, verts: Tensor, faces: Tensor, uv: Tensor, camera: Camera) -> GBuffer:
+        with torch.no_grad():
+            sc = self._scene(verts, faces, uv, camera, scale=1)
+            H, W, B = sc.height, sc.width, sc.batch
+            frag = rasterize(sc.pix, sc.depth, sc.faces, H, W, self.settings.chunk)
+            pidx = torch.nonzero(frag.hit.reshape(-1)).squeeze(1)
+            b, f = pidx // (H * W), frag.face.reshape(-1)[pidx]
+            bary = barycentrics(sc.pix, sc.depth, sc.faces, b, f, pixel_centres(pidx, H, W))
+            _, n, t = self._surface(sc, b, f, bary)
+            z = (bary * sc.depth[b.unsqueeze(1), sc.faces[f]]).sum(-1)  # depth is affine in X
+            N = B * H * W
+            uv_map = torch.zeros(N, 2).index_put((pidx,), t).view(B, H, W, 2)
+            normal = torch.zeros(N, 3).index_put((pidx,), n).view(B, H, W, 3)
+            depth = torch.zeros(N).index_put((pidx,), z).view(B, H, W)
+            return GBuffer(uv_map, normal, depth, frag.face, frag.hit)
+
+    def _box(self, x: Tensor) -> Tensor:
+        """Box filter of the sample grid [B, C, H*s, W*s] down to pixels [B, C, H, W]."""
+        s = self.settings.supersample
+        return x if s == 1 else F.avg_pool2d(x, s)
+
+    @staticmethod
+    def _unbatch(B: int | None, out):
+        return out if B is not None else type(out)(*(t[0] for t in out))

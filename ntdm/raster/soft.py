@@ -1,0 +1,140 @@
+"""Soft silhouette in the manner of SoftRas / PyTorch3D soft blending, in pure PyTorch.
+
+Every face f near a pixel centre p contributes a probability of covering it,
+``P_f(p) = sigmoid(s_f(p) * d_f(p)^2 / sigma)`` with ``d_f`` the screen distance from p to the
+triangle (pixels) and ``s_f = +1`` inside, ``-1`` outside (SoftRas Eq. 1). Faces farther than the
+blur radius ``r = sqrt(sigma * ln(1/eps - 1))`` (P_f < eps) are dropped, and of the rest only the
+``faces_per_pixel`` nearest in depth are kept (PyTorch3D's top-K). The pixel's coverage is the
+probabilistic union ``alpha = 1 - prod_f (1 - P_f)`` (PyTorch3D's SoftSilhouetteShader), and its
+object colour is the depth-softmax blend of the kept faces' features (softmax_rgb_blend without
+the background term: the background enters through ``alpha`` instead),
+``F_obj = sum_f w_f F'_f / sum_f w_f``, ``w_f = P_f exp((zi_f - max_f zi_f) / gamma)``,
+``zi = (z_far - z) / (z_far - z_near)`` with the near/far depths of the mesh in that image.
+Each ``F'_f`` is shaded at the point of face f nearest to p (clamped barycentrics).
+
+Gradients: ``alpha`` carries the visibility (silhouette) gradient through ``d_f``; ``F'_f`` the
+interior one through the barycentrics; the depth order (z in ``w_f``) is treated as a constant,
+as the hard z-buffer's choice of face is.
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from ntdm.raster.rasterize import (DEFAULT_CHUNK, Pairs, clip_barycentrics, face_pixel_pairs, pixel_centres,
+                                   screen_barycentrics)
+
+EPS = 1e-4  # probability below which a face is outside the blur radius (PyTorch3D's convention)
+WEIGHT_PRUNE = 1e-4  # colour weights below this fraction of a pixel's total are not shaded
+
+
+class SoftPairs(NamedTuple):
+    """The (face, pixel) pairs within the blur radius, top-K in depth per pixel; all [N]."""
+
+    batch: Tensor  # int64 image index
+    face: Tensor  # int64 face index
+    pixel: Tensor  # int64 flat pixel index (b * H + i) * W + j
+    depth: Tensor  # view depth of the face's point nearest the pixel centre (no gradient)
+
+
+def blur_radius(sigma: float, eps: float = EPS) -> float:
+    """Distance (pixels) beyond which ``sigmoid(-d^2 / sigma) < eps``."""
+    return math.sqrt(sigma * math.log(1.0 / eps - 1.0))
+
+
+def signed_sq_distance(tri: Tensor, p: Tensor) -> Tensor:
+    """``s * d^2``: squared distance from points p [N, 2] to triangles tri [N, 3, 2], + inside.
+
+    Squared so that the gradient exists on the edges (d itself has none at 0).
+    """
+    best = None
+    for k in range(3):
+        a, b = tri[:, k], tri[:, (k + 1) % 3]
+        ab = b - a
+        t = ((p - a) * ab).sum(-1) / (ab * ab).sum(-1).clamp_min(1e-20)
+        q = a + t.clamp(0.0, 1.0).unsqueeze(-1) * ab
+        d2 = ((p - q) ** 2).sum(-1)
+        best = d2 if best is None else torch.minimum(best, d2)
+    inside = (screen_barycentrics(tri, p) >= 0).all(-1)
+    return torch.where(inside, best, -best)
+
+
+def soft_pairs(pix: Tensor, depth: Tensor, faces: Tensor, height: int, width: int, radius: float,
+               faces_per_pixel: int | None, chunk: int = DEFAULT_CHUNK) -> SoftPairs:
+    """All (face, pixel) pairs with the pixel centre within ``radius`` pixels of the face.
+
+    pix [B, V, 2], depth [B, V] (Camera.project). ``faces_per_pixel`` keeps the K nearest in depth
+    per pixel (None: all). No gradients: this only decides which pairs enter :func:`coverage`.
+    """
+    keep: list[SoftPairs] = []
+    with torch.no_grad():
+        pix32, depth32 = pix.detach().float(), depth.detach().float()
+        for pr in face_pixel_pairs(pix32, depth32, faces, height, width, radius, chunk):
+            tri = pix32[pr.batch.unsqueeze(1), faces[pr.face]]
+            p = pixel_centres(pr.pixel, height, width)
+            sd2 = signed_sq_distance(tri, p)
+            near = sd2 > -radius * radius
+            if not bool(near.any()):
+                continue
+            pr = Pairs(*(t[near] for t in pr))
+            l = clip_barycentrics(screen_barycentrics(tri[near], p[near]))
+            z = 1.0 / (l / depth32[pr.batch.unsqueeze(1), faces[pr.face]]).sum(-1)
+            keep.append(SoftPairs(pr.batch, pr.face, pr.pixel, z))
+    if not keep:
+        e = torch.zeros(0, dtype=torch.int64, device=pix.device)
+        return SoftPairs(e, e, e, torch.zeros(0, device=pix.device))
+    sp = SoftPairs(*(torch.cat(t) for t in zip(*keep)))
+    if faces_per_pixel is None:
+        return sp
+    # Sort by depth, then stably by pixel: each pixel's pairs become a run ordered by depth.
+    order = torch.argsort(sp.depth)
+    order = order[torch.argsort(sp.pixel[order], stable=True)]
+    pixel = sp.pixel[order]
+    pos = torch.arange(pixel.numel(), device=pixel.device)
+    is_start = torch.ones_like(pixel, dtype=torch.bool)
+    is_start[1:] = pixel[1:] != pixel[:-1]
+    run_start = torch.cummax(torch.where(is_start, pos, torch.zeros_like(pos)), 0).values
+    sel = order[(pos - run_start) < faces_per_pixel]
+    return SoftPairs(*(t[sel] for t in sp))
+
+
+def coverage_logits(pix: Tensor, faces: Tensor, sp: SoftPairs, height: int, width: int, sigma: float) -> Tensor:
+    """Differentiable ``x_f = s_f d_f^2 / sigma`` of every pair [N]; ``P_f = sigmoid(x_f)``."""
+    tri = pix[sp.batch.unsqueeze(1), faces[sp.face]]
+    return signed_sq_distance(tri, pixel_centres(sp.pixel, height, width)) / sigma
+
+
+def coverage(x: Tensor, pixel: Tensor, n_pixels: int) -> Tensor:
+    """Probabilistic union ``1 - prod_f (1 - sigmoid(x_f))`` per pixel -> [n_pixels].
+
+    Computed as ``1 - exp(sum_f log sigmoid(-x_f))`` (``-softplus(x_f)``), stable for faces that
+    cover the pixel deeply (``P_f`` = 1 to float precision).
+    """
+    log_miss = torch.zeros(n_pixels, dtype=x.dtype, device=x.device)
+    log_miss = log_miss.index_add(0, pixel, -F.softplus(x))
+    return 1.0 - torch.exp(log_miss)
+
+
+def colour_weights(x: Tensor, sp: SoftPairs, n_pixels: int, z_near: Tensor, z_far: Tensor,
+                   gamma: float) -> tuple[Tensor, Tensor]:
+    """Normalised depth-softmax weights of the pairs worth shading.
+
+    x [N] coverage logits, z_near/z_far [B] the mesh's depth range per image. Returns (idx [M]
+    into the pairs, w [M] summing to 1 per pixel that has any pair). Pairs whose weight is below
+    WEIGHT_PRUNE of their pixel's total are dropped before shading (they are behind, with the
+    paper-default gamma = 1e-4 by factors like exp(-100)).
+    """
+    zi = (z_far[sp.batch] - sp.depth) / (z_far - z_near).clamp_min(1e-8)[sp.batch]
+    zmax = torch.full((n_pixels,), -float("inf"), device=x.device).scatter_reduce(0, sp.pixel, zi, reduce="amax")
+    logw = F.logsigmoid(x) + ((zi - zmax[sp.pixel]) / gamma)
+    with torch.no_grad():
+        lmax = torch.full((n_pixels,), -float("inf"), device=x.device).scatter_reduce(
+            0, sp.pixel, logw.detach(), reduce="amax")
+        idx = torch.nonzero(logw.detach() - lmax[sp.pixel] > math.log(WEIGHT_PRUNE)).squeeze(1)
+    w = torch.exp(logw[idx] - lmax[sp.pixel[idx]].detach())
+    total = torch.zeros(n_pixels, dtype=w.dtype, device=w.device).index_add(0, sp.pixel[idx], w)
+    return idx, w / total[sp.pixel[idx]]
