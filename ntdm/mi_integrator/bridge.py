@@ -1,0 +1,119 @@
+"""The torch <-> Dr.Jit bridge: differentiable renders of camera-frame vertices.
+
+Two entry points, both differentiable in ``verts_cam`` [V, 3] and ``rotations`` [b, 3, 3] (the
+camera-frame bin rotations, which carry the pose's effect on the view-bin coefficients):
+
+- :func:`weighted_image`: the fused scalar integrand and the coverage [H, W, 2] through
+  ``dr.wrap`` (one attached Dr.Jit pass; torch's backward traverses its AD graph);
+- :func:`feature_image`: the feature image and the coverage [H, W, C + 1]. The forward pass is
+  detached (C channels, no AD graph); the backward pass is one :func:`weighted_image` whose pixel
+  weights are the incoming gradient, which gives the exact vertex gradient of the rendered
+  estimate (interior and silhouette terms, every channel) from one scalar channel.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from ntdm.mi_integrator.integrator import NTDMFeatureIntegrator, PixelWeights, Shading
+from ntdm.mi_integrator.scene import MeshScene, dr, mi, to_float
+
+
+@dataclass
+class RenderJob:
+    """Everything of one render except the differentiable tensors."""
+
+    integrator: NTDMFeatureIntegrator
+    scene: MeshScene
+    shading: Shading  # rotations/normals are filled in per pass
+    background: Tensor  # [C]
+    seed: int
+    spp: int
+    sppp: int
+
+
+def _torch(x, shape) -> Tensor:
+    """A Dr.Jit array or tensor -> torch tensor of ``shape`` (a copy)."""
+    return torch.as_tensor(np.array(x)).reshape(shape)
+
+
+def pixel_weights(weights: Tensor, offset: Tensor, gain: Tensor, use_max: bool) -> PixelWeights:
+    """Torch [H, W, C], [H, W], [H, W] -> the integrator's flat per-pixel inputs."""
+    return PixelWeights(to_float(weights), to_float(offset), to_float(gain), bool(use_max))
+
+
+def weighted_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor, pw: PixelWeights,
+                   sppp: int | None = None) -> Tensor:
+    """Fused integrand (channel 0) and coverage (channel 1), [H, W, 2], differentiable.
+
+    ``sppp`` overrides the job's silhouette samples (0 drops the silhouette term).
+    """
+
+    @dr.wrap(source="torch", target="drjit")
+    def attached(v, r):
+        job.scene.set_vertices(v.array)
+        job.integrator.shading = replace(job.shading, rotations=r.array, normals=job.scene.vertex_normals)
+        return job.integrator.render_weighted(job.scene.scene, job.scene.sensor, pw, job.seed, job.spp,
+                                              job.sppp if sppp is None else sppp)
+
+    return attached(verts_cam.float().reshape(-1), rotations.float().reshape(-1))
+
+
+def _detached_setup(job: RenderJob, verts_cam: Tensor, rotations: Tensor) -> None:
+    job.scene.set_vertices(to_float(verts_cam))
+    job.integrator.shading = replace(job.shading, rotations=to_float(rotations), normals=job.scene.vertex_normals)
+
+
+class _FeatureImage(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, verts_cam: Tensor, rotations: Tensor, job: RenderJob) -> Tensor:
+        _detached_setup(job, verts_cam, rotations)
+        img = job.integrator.render_features(job.scene.scene, job.scene.sensor, job.seed, job.spp)
+        ctx.save_for_backward(verts_cam, rotations)
+        ctx.job = job
+        return _torch(img, tuple(img.shape))
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):
+        verts_cam, rotations = ctx.saved_tensors
+        job: RenderJob = ctx.job
+        C = grad.shape[-1] - 1
+        g_feat, g_mask = grad[..., :C].float(), grad[..., C].float()
+        # Off the object the feature is the background vector: its weighted value is g . beta.
+        pw = pixel_weights(g_feat, g_feat @ job.background.float(), torch.ones_like(g_mask), use_max=False)
+        with torch.enable_grad():
+            v = verts_cam.detach().requires_grad_(True)
+            r = rotations.detach().requires_grad_(True)
+            out = weighted_image(job, v, r, pw)
+            total = out[..., 0].sum() + (out[..., 1] * g_mask).sum()
+            gv, gr = torch.autograd.grad(total, [v, r], allow_unused=True)
+        gv = torch.zeros_like(verts_cam) if gv is None else gv.to(verts_cam.dtype)
+        gr = torch.zeros_like(rotations) if gr is None else gr.to(rotations.dtype)
+        return gv, gr, None
+
+
+def feature_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor) -> Tensor:
+    """Pixel-averaged features and coverage [H, W, C + 1], differentiable in both tensors."""
+    return _FeatureImage.apply(verts_cam, rotations, job)
+
+
+def gbuffer_arrays(job: RenderJob, verts_cam: Tensor, rotations: Tensor, pw: PixelWeights | None = None) -> dict:
+    """Pixel-centre G-buffer as torch tensors (camera-frame normals), no gradients."""
+    _detached_setup(job, verts_cam.detach(), rotations.detach())
+    out = job.integrator.render_gbuffer(job.scene.scene, job.scene.sensor, pw)
+    H, W = job.scene.height, job.scene.width
+    # Vector arrays convert as [components, H*W] (structure of arrays).
+    res = {
+        "hit": _torch(out["hit"], (H, W)).bool(),
+        "uv": _torch(out["uv"], (2, H, W)).permute(1, 2, 0).float(),
+        "normal": _torch(out["normal"], (3, H, W)).permute(1, 2, 0).float(),
+        "depth": _torch(out["depth"], (H, W)).float(),
+        "face": _torch(out["face"], (H, W)).long(),
+    }
+    if "foreground" in out:
+        res["foreground"] = _torch(out["foreground"], (H, W)).bool()
+    return res
+

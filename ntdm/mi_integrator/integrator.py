@@ -1,0 +1,400 @@
+"""The ``ntdm_features`` integrator: neural feature textures with projective silhouette gradients.
+
+.. list-table:: plugin parameters
+   :header-rows: 1
+
+   * - name
+     - type
+     - default
+     - meaning
+   * - ``spp``
+     - int
+     - 4
+     - interior (continuous) samples per pixel
+   * - ``sppp``
+     - int
+     - 2
+     - primarily-visible silhouette samples per pixel (0 drops the silhouette term)
+   * - ``temperature``
+     - float
+     - 5.0
+     - view-bin softmax temperature ``T``
+
+What it renders, for a triangle mesh in the camera frame and the per-call inputs held in a
+:class:`Shading` (texture ``Theta[b, q, q, C]``, background vector ``beta``, per-vertex surface
+parameterisation, the bin rotations expressed in the camera frame):
+
+- ``render_features``: the pixel-averaged (box filter) feature image ``F'`` (``beta`` off the
+  object) and the coverage, ``[H, W, C + 1]``, no derivatives. ``F' = sum_b alpha_b Theta_b(uv)``,
+  ``alpha_b = softmax_b(T dot(d, R_b n))`` with smooth shading normals (ntdm.textures).
+- ``render_weighted``: the "fused" scalar integrand of render-and-compare. For per-pixel weight
+  vectors ``w_p`` [C], off-object values ``c_p`` and gains ``g_p`` the integrand is
+  ``g_p max(w_p . F'(x), c_p)`` (mode ``max``) or ``g_p w_p . F'(x)`` (``plain``) on the object and
+  ``g_p c_p`` off it; with the coverage it gives ``[H, W, 2]``, AD-attached: the interior term
+  comes from differentiating the ray intersection, the silhouette term from Mitsuba's projective
+  sampling of primarily visible silhouette edges (``mi.ad.ProjectiveDetail``). With
+  ``w = f`` (image features) and ``c = f . beta`` it is the NTDM similarity; with ``w`` the
+  gradient of a loss w.r.t. the feature image and ``c = w . beta`` its adjoint gives exactly the
+  vertex gradient of that loss through the feature image (linearity of the box filter), so every
+  channel gets interior and silhouette gradients from one scalar channel.
+- ``render_gbuffer``: uv, normal (camera frame), depth, face, hit at pixel centres, no derivatives.
+
+Not handled: indirect (shadowing / reflected) silhouettes (there is no light transport), texture
+derivatives (the texture and the image features are constants here), sensor derivatives (the
+sensor is fixed; pose derivatives reach the vertices in torch), objects crossing the near plane.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from ntdm.variant import mitsuba
+
+mi = mitsuba()
+import drjit as dr  # noqa: E402
+
+INTEGRATOR_NAME = "ntdm_features"
+# Position (depth) and barycentrics (si.uv without texcoords) are all a pass needs from a hit.
+RAY_FLAGS = mi.RayFlags.Minimal | mi.RayFlags.UV
+
+
+@dataclass
+class Shading:
+    """Per-call shading inputs (Dr.Jit arrays, flat, C order).
+
+    texels      [b*q*q*C] the texture ``Theta[b, row=v, col=u, C]`` (detached)
+    n_bins, size, channels  b, q, C
+    rotations   [b*9] row-major camera-frame bin rotations ``M_b = R R_b R^T`` (may be attached)
+    temperature T of the view-bin softmax
+    background  [C] feature off the object
+    surface     [V*k]: k = 3 template positions (polar uv per sample) or k = 2 per-vertex uv
+    surface_dim k
+    faces       [3F] vertex indices
+    normals     [3V] smooth vertex normals (attached to the positions when those are)
+    """
+
+    texels: mi.Float
+    n_bins: int
+    size: int
+    channels: int
+    rotations: mi.Float
+    temperature: float
+    background: mi.Float
+    surface: mi.Float
+    surface_dim: int
+    faces: mi.UInt32
+    normals: mi.Float
+
+
+@dataclass
+class PixelWeights:
+    """Per-pixel inputs of the fused integrand, flat in pixel order ``row * W + col``.
+
+    weights [H*W*C] the vectors ``w_p``; offset [H*W] the off-object values ``c_p``;
+    gain [H*W] the factors ``g_p``; use_max: ``max(w.F', c)`` on the object instead of ``w.F'``.
+    """
+
+    weights: mi.Float
+    offset: mi.Float
+    gain: mi.Float
+    use_max: bool
+
+
+# ---- Surface attributes and texture addressing ----
+
+def _interp(values: mi.Float, dim: int, faces: mi.UInt32, prim: mi.UInt32, b1: mi.Float, b2: mi.Float,
+            active: mi.Bool) -> list:
+    """Barycentric interpolation of a per-vertex attribute of ``dim`` components."""
+    b0 = 1.0 - b1 - b2
+    out = [mi.Float(0.0)] * dim
+    for corner, w in enumerate((b0, b1, b2)):
+        vi = dr.gather(mi.UInt32, faces, prim * 3 + corner, active)
+        for k in range(dim):
+            out[k] = dr.fma(w, dr.gather(mi.Float, values, vi * dim + k, active), out[k])
+    return out
+
+
+def surface_uv(sh: Shading, prim: mi.UInt32, b1: mi.Float, b2: mi.Float, active: mi.Bool) -> mi.Point2f:
+    """Texture coordinates of a surface point: polar uv of the interpolated template position
+    (ntdm.template.polar_uv) or the interpolated per-vertex uv."""
+    a = _interp(sh.surface, sh.surface_dim, sh.faces, prim, b1, b2, active)
+    if sh.surface_dim == 2:
+        return mi.Point2f(a[0], a[1])
+    x, y, z = a
+    r = dr.maximum(dr.sqrt(x * x + y * y + z * z), 1e-12)
+    u = dr.atan2(y, x) * (0.5 / math.pi) + 0.5
+    v = dr.acos(dr.clip(z / r, -1.0, 1.0)) * (1.0 / math.pi)
+    return mi.Point2f(u, v)
+
+
+def surface_normal(sh: Shading, prim: mi.UInt32, b1: mi.Float, b2: mi.Float, active: mi.Bool) -> mi.Vector3f:
+    """Unit smooth shading normal (interpolated vertex normals), camera frame."""
+    return dr.normalize(mi.Vector3f(*_interp(sh.normals, 3, sh.faces, prim, b1, b2, active)))
+
+
+def view_alpha(sh: Shading, n: mi.Vector3f, d: mi.Vector3f) -> list:
+    """``alpha_b = softmax_b(T dot(d, M_b n))`` for the b bins (ntdm.textures.view_coefficients)."""
+    logits = []
+    for b in range(sh.n_bins):
+        row = [mi.Vector3f(*(dr.gather(mi.Float, sh.rotations, mi.UInt32(9 * b + 3 * i + j)) for j in range(3)))
+               for i in range(3)]
+        Mn = mi.Vector3f(dr.dot(row[0], n), dr.dot(row[1], n), dr.dot(row[2], n))
+        logits.append(sh.temperature * dr.dot(d, Mn))
+    top = logits[0]
+    for lg in logits[1:]:
+        top = dr.maximum(top, lg)
+    top = dr.detach(top)  # a shift, for stability; the softmax does not depend on it
+    ex = [dr.exp(lg - top) for lg in logits]
+    total = ex[0]
+    for e in ex[1:]:
+        total += e
+    inv = dr.rcp(total)
+    return [e * inv for e in ex]
+
+
+def bilinear_taps(sh: Shading, uv: mi.Point2f) -> tuple[list, list]:
+    """The 4 bilinear taps of ``uv`` in one bin: (texel indices row*q+col, weights).
+
+    Addressing of ntdm.textures.sample_texture: texel centres at (i + 0.5)/q, u wraps, v clamps.
+    """
+    q = sh.size
+    x = uv.x * q - 0.5
+    y = dr.clip(uv.y * q - 0.5, 0.0, q - 1.0)
+    x0f, y0f = dr.floor(x), dr.floor(dr.detach(y))
+    fx, fy = x - x0f, y - y0f
+    x0 = mi.Int32(x0f)
+    c0 = mi.UInt32(((x0 % q) + q) % q)
+    c1 = mi.UInt32((((x0 + 1) % q) + q) % q)
+    r0 = mi.UInt32(dr.clip(mi.Int32(y0f), 0, q - 1))
+    r1 = mi.UInt32(dr.minimum(mi.Int32(r0) + 1, q - 1))
+    idx = [r0 * q + c0, r0 * q + c1, r1 * q + c0, r1 * q + c1]
+    w = [(1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy]
+    return idx, w
+
+
+def texel_terms(sh: Shading, uv: mi.Point2f, n: mi.Vector3f, d: mi.Vector3f) -> tuple[list, list]:
+    """``F' = sum_j a_j Theta[t_j]``: (texel indices t_j into [b*q*q], coefficients a_j), 4b terms."""
+    alpha = view_alpha(sh, n, d)
+    idx, w = bilinear_taps(sh, uv)
+    qq = sh.size * sh.size
+    texels, coeffs = [], []
+    for b in range(sh.n_bins):
+        for k in range(4):
+            texels.append(idx[k] + b * qq)
+            coeffs.append(alpha[b] * w[k])
+    return texels, coeffs
+
+
+def gather_texel(sh: Shading, texel: mi.UInt32, active: mi.Bool) -> mi.ArrayXf:
+    """All C channels of a texel, as one packet gather."""
+    return dr.gather(mi.ArrayXf, sh.texels, texel, active, shape=(sh.channels, dr.width(texel)))
+
+
+# ---- The integrator ----
+
+class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
+    """Neural-texture feature integrator; see the module docstring for the parameter table."""
+
+    def __init__(self, props=mi.Properties()):
+        super().__init__(props)
+        self.spp = int(props.get("spp", 4))
+        self.sppp = int(props.get("sppp", 2))
+        self.temperature = float(props.get("temperature", 5.0))
+        self.proj_detail = mi.ad.ProjectiveDetail(self)
+        self.shading: Shading | None = None  # set per call by the bridge
+
+    def to_string(self) -> str:
+        return f"NTDMFeatureIntegrator[spp={self.spp}, sppp={self.sppp}, temperature={self.temperature}]"
+
+    # ---- Ray generation shared by the passes ----
+
+    @staticmethod
+    def _primary_rays(sensor: mi.Sensor, spp: int, seed: int, jitter: bool):
+        """``spp`` rays per pixel (pixel-major order), jittered uniformly in the pixel or through its
+        centre. Returns (ray, pixel index row*W + col)."""
+        W, H = (int(s) for s in sensor.film().crop_size())
+        n = W * H * spp
+        idx = dr.arange(mi.UInt32, n)
+        pix = idx // spp
+        col, row = pix % W, pix // W
+        if jitter:
+            rng = mi.PCG32(size=n, initstate=mi.UInt64(seed), initseq=mi.UInt64(idx))
+            off = mi.Point2f(rng.next_float32(), rng.next_float32())
+        else:
+            off = mi.Point2f(0.5, 0.5)
+        film_pos = mi.Point2f((mi.Float(col) + off.x) / W, (mi.Float(row) + off.y) / H)
+        ray, _ = sensor.sample_ray(0.0, 0.0, film_pos, mi.Point2f(0.5))
+        return ray, pix
+
+    @staticmethod
+    def _splat(buffer_size: int, pix: mi.UInt32, values: list, scale: float, active=True) -> mi.Float:
+        """Sum ``values`` (K channels) per pixel into a flat [H*W*K] buffer, times ``scale``."""
+        K = len(values)
+        buf = dr.zeros(mi.Float, buffer_size * K)
+        for k, v in enumerate(values):
+            dr.scatter_reduce(dr.ReduceOp.Add, buf, v * scale, pix * K + k, active)
+        return buf
+
+    # ---- The fused integrand, shared by the interior and the silhouette passes ----
+
+    def _weighted(self, sh: Shading, pw: PixelWeights, pix: mi.UInt32, hit: mi.Bool, prim: mi.UInt32,
+                  b1: mi.Float, b2: mi.Float, d: mi.Vector3f) -> mi.Float:
+        """``g_p h(w_p . F'(x))`` on the object, ``g_p c_p`` off it; attached through the coefficients."""
+        uv = surface_uv(sh, prim, b1, b2, hit)
+        n = surface_normal(sh, prim, b1, b2, hit)
+        texels, coeffs = texel_terms(sh, uv, n, d)
+        with dr.suspend_grad():
+            # The texel dot products carry no vertex derivative: evaluate them in their own kernel.
+            w = dr.gather(mi.ArrayXf, pw.weights, pix, hit, shape=(sh.channels, dr.width(pix)))
+            dots = [dr.sum(w * gather_texel(sh, t, hit)) for t in texels]
+            dr.schedule(dots)
+        D = mi.Float(0.0)
+        for a, s in zip(coeffs, dots):
+            D = dr.fma(a, s, D)
+        c = dr.gather(mi.Float, pw.offset, pix)
+        g = dr.gather(mi.Float, pw.gain, pix)
+        on = dr.maximum(D, c) if pw.use_max else D
+        return g * dr.select(hit, on, c)
+
+    # ---- Passes ----
+
+    def render_features(self, scene: mi.Scene, sensor: mi.Sensor, seed: int, spp: int | None = None) -> mi.TensorXf:
+        """Detached feature image and coverage ``[H, W, C + 1]`` (pixel averages)."""
+        sh = self.shading
+        spp = spp or self.spp
+        W, H = (int(s) for s in sensor.film().crop_size())
+        with dr.suspend_grad():
+            ray, pix = self._primary_rays(sensor, spp, seed, jitter=True)
+            si = scene.ray_intersect(ray, RAY_FLAGS, True)
+            hit = si.is_valid()
+            uv = surface_uv(sh, si.prim_index, si.uv.x, si.uv.y, hit)
+            n = surface_normal(sh, si.prim_index, si.uv.x, si.uv.y, hit)
+            texels, coeffs = texel_terms(sh, uv, n, -ray.d)
+            F = None
+            for t, a in zip(texels, coeffs):
+                term = gather_texel(sh, t, hit) * a
+                F = term if F is None else F + term
+            values = [dr.select(hit, F[c], dr.gather(mi.Float, sh.background, mi.UInt32(c)))
+                      for c in range(sh.channels)]
+            values.append(dr.select(hit, 1.0, 0.0))
+            buf = self._splat(W * H, pix, values, 1.0 / spp)
+            return mi.TensorXf(buf, shape=(H, W, sh.channels + 1))
+
+    def render_weighted(self, scene: mi.Scene, sensor: mi.Sensor, pw: PixelWeights, seed: int,
+                        spp: int | None = None, sppp: int | None = None) -> mi.TensorXf:
+        """The fused integrand and the coverage ``[H, W, 2]``, attached to the vertex positions
+        (interior + primarily visible silhouette terms) and to ``Shading.rotations``."""
+        sh = self.shading
+        spp = spp or self.spp
+        sppp = self.sppp if sppp is None else sppp
+        W, H = (int(s) for s in sensor.film().crop_size())
+
+        # ---- Interior (continuous) term: differentiate the intersection of fixed rays ----
+        with dr.suspend_grad():
+            ray, pix = self._primary_rays(sensor, spp, seed, jitter=True)
+        si = scene.ray_intersect(ray, RAY_FLAGS, True)
+        hit = si.is_valid()
+        value = self._weighted(sh, pw, pix, hit, si.prim_index, si.uv.x, si.uv.y, -ray.d)
+        image = self._splat(W * H, pix, [value, dr.select(hit, 1.0, 0.0)], 1.0 / spp)
+
+        # ---- Primarily visible silhouette (discontinuous) term ----
+        if sppp > 0 and len(scene.silhouette_shapes()) > 0:
+            image += self._silhouette(scene, sensor, pw, seed, sppp)
+        return mi.TensorXf(image, shape=(H, W, 2))
+
+    def _silhouette(self, scene: mi.Scene, sensor: mi.Sensor, pw: PixelWeights, seed: int, sppp: int) -> mi.Float:
+        """Projective estimate of the boundary derivative of every pixel average; zero primal value.
+
+        For a silhouette point with value jump ``dL = L_inside - L_outside`` (both channels) the
+        pixel derivative is ``dL * (dx/dtheta . n) * J / pdf`` averaged over ``H*W*sppp`` samples
+        per unit film area; the film has ``H*W`` pixels, hence the ``1 / sppp``.
+        """
+        sh = self.shading
+        W, H = (int(s) for s in sensor.film().crop_size())
+        n_samples = W * H * sppp
+        with dr.suspend_grad():
+            self.proj_detail.init_primarily_visible_silhouette(scene, sensor)
+            # A stream of its own: the same seed must not reuse the interior pass's numbers.
+            rng = mi.PCG32(size=n_samples, initstate=mi.UInt64(seed ^ 0x5BD1E995),
+                           initseq=mi.UInt64(dr.arange(mi.UInt32, n_samples)) + (1 << 32))
+            sample2 = mi.Point2f(rng.next_float32(), rng.next_float32())
+            ss = self.proj_detail.sample_primarily_visible_silhouette(scene, mi.Point3f(0.0), sample2, True)
+            active = ss.is_valid() & (ss.pdf > 0)
+            J = self.proj_detail.sensor_jacobian(sensor, ss)
+
+            # Visible from the sensor and inside the frustum, as in Mitsuba's stock estimator.
+            ss_invert = mi.SilhouetteSample3f(ss)
+            ss_invert.d = -ss_invert.d
+            ray_test = ss_invert.spawn_ray()
+            ray_test.maxt = dr.norm(ray_test.o) * (1.0 - mi.math.ShadowEpsilon)
+            active &= ~scene.ray_test(ray_test, active)
+            it = dr.zeros(mi.Interaction3f)
+            it.p = ss.p
+            ds, _ = sensor.sample_direction(it, mi.Point2f(0.0), active)
+            col, row = mi.Int32(dr.floor(ds.uv.x)), mi.Int32(dr.floor(ds.uv.y))
+            active &= (ds.pdf != 0) & (col >= 0) & (col < W) & (row >= 0) & (row < H)
+            pix = mi.UInt32(dr.select(active, row * W + col, 0))
+
+            # Inside: the silhouette point itself; outside: what the ray grazing past it sees.
+            d_view = -ss.d
+            inside = self._weighted(sh, pw, pix, active, ss.prim_index, ss.uv.x, ss.uv.y, d_view)
+            ray_bg = ss.spawn_ray()
+            si_bg = scene.ray_intersect(ray_bg, RAY_FLAGS, False, active)
+            hit_bg = si_bg.is_valid() & active
+            outside = self._weighted(sh, pw, pix, hit_bg, si_bg.prim_index, si_bg.uv.x, si_bg.uv.y, d_view)
+            delta = [inside - outside, dr.select(hit_bg, 0.0, 1.0)]
+            weight = J * dr.rcp(ss.pdf)
+
+        # Normal motion of the silhouette point, attached to the vertex positions.
+        si = dr.zeros(mi.SurfaceInteraction3f)
+        si.p = ss.p
+        si.prim_index = ss.prim_index
+        si.uv = ss.uv
+        motion = dr.dot(ss.shape.differential_motion(dr.detach(si), active), ss.n)
+        motion = motion - dr.detach(motion)
+        values = [dL * weight * motion for dL in delta]
+        return self._splat(W * H, pix, values, 1.0 / sppp, active)
+
+    def render_gbuffer(self, scene: mi.Scene, sensor: mi.Sensor, pw: PixelWeights | None = None) -> dict:
+        """Pixel-centre G-buffer (camera frame), detached: hit, uv, normal, depth, face and, given
+        ``pw``, the foreground decision ``hit & (w.F' > c)``. Flat arrays in pixel order."""
+        sh = self.shading
+        with dr.suspend_grad():
+            ray, pix = self._primary_rays(sensor, 1, 0, jitter=False)
+            si = scene.ray_intersect(ray, RAY_FLAGS, True)
+            hit = si.is_valid()
+            uv = surface_uv(sh, si.prim_index, si.uv.x, si.uv.y, hit)
+            n = surface_normal(sh, si.prim_index, si.uv.x, si.uv.y, hit)
+            out = {
+                "hit": hit,
+                "uv": mi.Point2f(dr.select(hit, uv.x, 0.0), dr.select(hit, uv.y, 0.0)),
+                "normal": dr.select(hit, n, mi.Vector3f(0.0)),
+                "depth": dr.select(hit, -si.p.z, 0.0),
+                "face": dr.select(hit, mi.Int32(si.prim_index), -1),
+            }
+            if pw is not None:
+                plain = PixelWeights(pw.weights, pw.offset, dr.full(mi.Float, 1.0, dr.width(pw.gain)), False)
+                score = self._weighted(sh, plain, pix, hit, si.prim_index, si.uv.x, si.uv.y, -ray.d)
+                out["foreground"] = hit & (score > dr.gather(mi.Float, pw.offset, pix))
+            dr.eval(out)
+            return out
+
+    # ---- Mitsuba's integrator interface (primal only) ----
+
+    def render(self, scene: mi.Scene, sensor=0, seed: int = 0, spp: int = 0, develop: bool = True,
+               evaluate: bool = True) -> mi.TensorXf:
+        """``mi.render(scene, integrator=...)``: the feature image and coverage [H, W, C + 1].
+        Derivatives go through ntdm.mi_integrator.bridge, which calls the passes above."""
+        if self.shading is None:
+            raise RuntimeError(f"{INTEGRATOR_NAME}: set .shading (texture, surface, rotations) before rendering")
+        if isinstance(sensor, int):
+            sensor = scene.sensors()[sensor]
+        return self.render_features(scene, sensor, int(seed), spp or None)
+
+    def render_forward(self, *args, **kwargs):
+        raise NotImplementedError(f"{INTEGRATOR_NAME}: use ntdm.mi_integrator.bridge for derivatives")
+
+    render_backward = render_forward
+
+
+mi.register_integrator(INTEGRATOR_NAME, lambda props: NTDMFeatureIntegrator(props))

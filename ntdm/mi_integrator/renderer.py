@@ -1,0 +1,194 @@
+"""``MitsubaRenderer``: the ntdm.renderer interface on the ``ntdm_features`` integrator.
+
+Frames: vertices come in the object frame; each render moves them into the camera frame with
+``Camera.to_view`` in torch (so pose gradients flow through torch autograd) and renders them with
+a sensor fixed at the origin. The view-bin rotations ``R_b`` are object-frame quantities; in the
+camera frame they become ``R R_b R^T`` (also built in torch, so the bins' dependence on the pose
+is differentiated too). Outputs follow ntdm.renderer: ``normal`` in the object frame, ``depth``
+along the viewing axis, ``uv`` the polar (or given) texture coordinates.
+
+Derivatives reach ``verts`` and the camera's angles and distance; the texture, the feature map and
+the background are constants for this backend (train textures from the G-buffer).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import Tensor
+
+from ntdm.camera import Camera
+from ntdm.mi_integrator import bridge
+from ntdm.mi_integrator.integrator import NTDMFeatureIntegrator, Shading
+from ntdm.mi_integrator.scene import MeshScene, canonical_camera_scene, mi, to_float
+from ntdm.renderer import (GBuffer, RenderOutput, SimilarityOutput, batch_size, check_camera, check_feature_map,
+                           check_mesh, check_texture)
+from ntdm.textures import TEMPERATURE, bin_rotations
+
+MODES = ("max", "plain")
+
+
+@dataclass(frozen=True)
+class MitsubaSettings:
+    """Settings of the Mitsuba backend.
+
+    spp: interior samples per pixel (the pixel average and its continuous derivative);
+    sppp: primarily visible silhouette samples per pixel (0 drops the silhouette term, which makes
+    the gradients wrong: for tests and ablations only); temperature: the view-bin softmax T;
+    seed: the first seed; vary_seed: a new seed per call (independent noise for optimisation),
+    else every call reuses ``seed`` (common random numbers, e.g. for finite differences).
+    """
+
+    spp: int = 4
+    sppp: int = 2
+    temperature: float = TEMPERATURE
+    seed: int = 0
+    vary_seed: bool = True
+
+    def __post_init__(self):
+        if int(self.spp) < 1:
+            raise ValueError(f"MitsubaSettings.spp: expected >= 1, got {self.spp}")
+        if int(self.sppp) < 0:
+            raise ValueError(f"MitsubaSettings.sppp: expected >= 0, got {self.sppp}")
+        if not float(self.temperature) > 0:
+            raise ValueError(f"MitsubaSettings.temperature: expected > 0, got {self.temperature}")
+
+
+class MitsubaRenderer:
+    """Renderer protocol of ntdm.renderer on Mitsuba 3 (``make_renderer("mitsuba", H, W, **settings)``)."""
+
+    backend = "mitsuba"
+
+    def __init__(self, height: int, width: int, **settings):
+        known = set(MitsubaSettings.__dataclass_fields__)
+        unknown = set(settings) - known
+        if unknown:
+            raise ValueError(f"MitsubaRenderer: unknown settings {sorted(unknown)}; expected some of {sorted(known)}")
+        self.height, self.width = int(height), int(width)
+        self.settings = MitsubaSettings(**settings)
+        self.integrator = NTDMFeatureIntegrator(mi.Properties())
+        self.integrator.temperature = float(self.settings.temperature)
+        self._scene: MeshScene | None = None
+        self._texture_key = None
+        self._texels: mi.Float | None = None
+        self._calls = 0
+
+    def __repr__(self) -> str:
+        return f"MitsubaRenderer({self.height}x{self.width}, {asdict(self.settings)})"
+
+    # ---- Per-call preparation ----
+
+    def _next_seed(self) -> int:
+        seed = self.settings.seed + (self._calls if self.settings.vary_seed else 0)
+        self._calls += 1
+        return int(seed) & 0x7FFFFFFF
+
+    def _scene_for(self, verts_cam: Tensor, faces: Tensor, camera: Camera) -> MeshScene:
+        principal = tuple(float(x) for x in camera.principal.detach().cpu().reshape(2))
+        if self._scene is None or not self._scene.same_topology(verts_cam.shape[0], faces):
+            self._scene = canonical_camera_scene(verts_cam, faces, self.height, self.width, camera.focal, principal)
+        else:
+            self._scene.set_intrinsics(camera.focal, principal)
+        return self._scene
+
+    def _texels_for(self, texture: Tensor) -> mi.Float:
+        # Converting a paper-size texture (7*256*256*128 floats) costs ~0.1 s: do it once per version.
+        key = (texture.data_ptr(), tuple(texture.shape), texture._version, texture.dtype)
+        if key != self._texture_key:
+            self._texels = to_float(texture)
+            self._texture_key = key
+        return self._texels
+
+    def _job(self, verts_cam: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
+             background: Tensor) -> bridge.RenderJob:
+        scene = self._scene_for(verts_cam, faces, camera)
+        b, q, _, C = texture.shape
+        shading = Shading(
+            texels=self._texels_for(texture), n_bins=int(b), size=int(q), channels=int(C),
+            rotations=mi.Float(0.0), temperature=float(self.settings.temperature),
+            background=to_float(background), surface=to_float(uv), surface_dim=int(uv.shape[1]),
+            faces=scene.faces, normals=mi.Float(0.0),
+        )
+        return bridge.RenderJob(self.integrator, scene, shading, background.detach().float(), self._next_seed(),
+                                int(self.settings.spp), int(self.settings.sppp))
+
+    @staticmethod
+    def _camera_frame(verts: Tensor, camera: Camera, n_bins: int) -> tuple[Tensor, Tensor, Tensor]:
+        """(camera-frame verts [V, 3], camera-frame bin rotations [b, 3, 3], R [3, 3])."""
+        R = camera.rotation().to(verts.dtype)
+        Rb = bin_rotations(n_bins).to(verts)
+        return camera.to_view(verts), R @ Rb @ R.transpose(-1, -2), R
+
+    def _items(self, verts: Tensor, camera: Camera):
+        B = batch_size(verts, camera)
+        check_camera(camera, self.height, self.width, B)
+        for i in range(B or 1):
+            v = verts[i if verts.shape[0] > 1 else 0] if verts.dim() == 3 else verts
+            cam = camera.index(i) if len(camera.batch_shape) == 1 else camera
+            yield v, cam
+        self._batched = B is not None
+
+    def _stack(self, items: list, batched: bool):
+        if batched:
+            return [torch.stack(x) for x in zip(*items)]
+        return list(items[0])
+
+    @staticmethod
+    def _gbuffer_object_frame(g: dict, R: Tensor):
+        normal = g["normal"] @ R.detach().float()  # n_obj = R^T n_cam, row vectors
+        return g["uv"], normal, g["depth"], g["face"], g["hit"]
+
+    # ---- The three verbs ----
+
+    def render(self, verts: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
+               background: Tensor | None = None) -> RenderOutput:
+        """Feature image [C, H, W] (``background`` off the object, default 0), coverage and G-buffer."""
+        check_mesh(verts, faces, uv)
+        check_texture(texture)
+        C = texture.shape[-1]
+        if background is None:
+            background = torch.zeros(C)
+        if not isinstance(background, Tensor) or tuple(background.shape) != (C,):
+            raise ValueError(f"background: expected shape [{C}] to match the texture, got "
+                             f"{getattr(background, 'shape', type(background))}")
+        items = []
+        for v, cam in self._items(verts, camera):
+            v_cam, rot, R = self._camera_frame(v, cam, texture.shape[0])
+            job = self._job(v_cam, faces, uv, texture, cam, background)
+            img = bridge.feature_image(job, v_cam, rot)
+            g_uv, g_n, g_d, g_f, _ = self._gbuffer_object_frame(bridge.gbuffer_arrays(job, v_cam, rot), R)
+            items.append((img[..., :C].permute(2, 0, 1), img[..., C], g_uv, g_n, g_d, g_f))
+        return RenderOutput(*self._stack(items, self._batched))
+
+    def similarity(self, verts: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
+                   feature_map: Tensor, background: Tensor, mode: str = "max") -> SimilarityOutput:
+        """Per-pixel ``max(f.F', f.beta)`` (or ``f.F'``) on the object, ``f.beta`` off it, pixel-averaged."""
+        if mode not in MODES:
+            raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
+        check_mesh(verts, faces, uv)
+        check_feature_map(feature_map, background, self.height, self.width)
+        check_texture(texture, feature_map.shape[0])
+        f = feature_map.detach().float().permute(1, 2, 0)  # [H, W, C]
+        offset = f @ background.detach().float()
+        pw = bridge.pixel_weights(f, offset, torch.ones_like(offset), use_max=(mode == "max"))
+        items = []
+        for v, cam in self._items(verts, camera):
+            v_cam, rot, _ = self._camera_frame(v, cam, texture.shape[0])
+            job = self._job(v_cam, faces, uv, texture, cam, background)
+            out = bridge.weighted_image(job, v_cam, rot, pw)
+            fg = bridge.gbuffer_arrays(job, v_cam, rot, pw)["foreground"]
+            score = out[..., 0]
+            items.append((score, fg, out[..., 1], 1.0 - score.mean()))
+        return SimilarityOutput(*self._stack(items, self._batched))
+
+    def gbuffer(self, verts: Tensor, faces: Tensor, uv: Tensor, camera: Camera) -> GBuffer:
+        """Pixel-centre uv, object-frame normal, depth, face and hit (no gradients)."""
+        check_mesh(verts, faces, uv)
+        dummy = torch.zeros(1, 1, 1, 1)
+        items = []
+        with torch.no_grad():
+            for v, cam in self._items(verts, camera):
+                v_cam, rot, R = self._camera_frame(v, cam, 1)
+                job = self._job(v_cam, faces, uv, dummy, cam, torch.zeros(1))
+                items.append(self._gbuffer_object_frame(bridge.gbuffer_arrays(job, v_cam, rot), R))
+        return GBuffer(*self._stack(items, self._batched))
