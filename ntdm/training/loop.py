@@ -1,0 +1,519 @@
+"""Joint training of the feature extractor and the neural textures (paper Sec. 3.3, CoKe's EM scheme).
+
+One step, for a batch of images of known category, CAD index and pose:
+
+1. ``F = backbone(images)``: unit features at stride 8;
+2. the cached :class:`~ntdm.training.views.View` of each image (uv fragment, hit mask and view
+   coefficients from the renderer's G-buffer of the ground-truth mesh and camera);
+3. surface features by ntdm.image_to_surface (the view coefficients ride along as extra channels,
+   so each texel also gets its alpha);
+4. the loss (ntdm.training.loss) on ``n_positive`` random visible texels, against ``n_negative``
+   random texels farther than tau, ``n_class_negative`` texels of the other categories and the
+   background bank; Adam step on the backbone;
+5. momentum update of the textures with the batch's surface features; off-object pixels enter the
+   background FIFO.
+
+Distributed data parallel (``torchrun``; gloo on CPU, nccl on GPU): every process takes a
+contiguous share of each global batch, DDP averages the gradients, the texture sums are
+all-reduced and the background features all-gathered in rank order, so every process holds the
+same state and the result equals single-process training up to floating-point summation order.
+Each image's random choices come from a generator seeded by (seed, step, image index), which
+makes runs reproducible, resumable mid-epoch, and independent of the number of processes.
+
+Batch-norm layers are kept in eval mode (``freeze_bn``): per-process batches are small on a CPU,
+and frozen statistics make DDP exactly equivalent to one process (SyncBatchNorm needs CUDA).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from ntdm.export.files import atomic_write, write_json, write_text
+from ntdm.features.backbone import DEFAULT_BACKBONE, STRIDE, make_backbone
+from ntdm.image_to_surface import MAX_EXTENT, image_to_surface
+from ntdm.textures import N_BINS, TEMPERATURE
+from ntdm.training.background import BackgroundBank
+from ntdm.training.correspondence import correspondence_hits
+from ntdm.training.loss import contrastive_loss
+from ntdm.training.sampling import random_subset, step_generator, texel_uv, uv_to_sphere
+from ntdm.training.textures import NeuralTextures
+from ntdm.training.views import View, surface_view
+
+CHECKPOINT_FILE = "checkpoint.pt"
+LOG_FILE = "log.jsonl"
+METRICS_FILE = "metrics.json"
+
+
+@dataclass
+class TrainConfig:
+    """Training settings; the defaults are the paper's where it gives them."""
+
+    backbone: str = DEFAULT_BACKBONE
+    pretrained: bool = True
+    feature_dim: int = 128
+    n_bins: int = N_BINS
+    texture_size: int = 256
+    view_temperature: float = TEMPERATURE
+    epochs: int = 800
+    batch_size: int = 8
+    lr: float = 1e-4
+    lr_decay: float = 0.998  # exponential decay factor per epoch
+    momentum: float = 0.9  # texture momentum
+    temperature: float = 0.07  # contrastive softmax temperature (NeMo)
+    tau: float = 0.2  # negatives / accuracy radius, chord length on the unit template sphere
+    n_positive: int = 1000
+    n_negative: int = 2000
+    n_class_negative: int = 500  # texels of the other categories (split evenly)
+    background_size: int = 2048
+    background_per_image: int = 32
+    max_extent: float = MAX_EXTENT
+    renderer: str = "raster"
+    freeze_bn: bool = True
+    checkpoint_every: int = 50  # steps; a checkpoint is also written after every epoch
+    seed: int = 0
+
+    def replace(self, **changes) -> "TrainConfig":
+        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        if unknown:
+            raise ValueError(f"TrainConfig: unknown setting(s) {sorted(unknown)}")
+        return dataclasses.replace(self, **changes)
+
+
+# The CPU demo setting: ~2-3 minutes for ~3 categories x 20-40 images on 2 cores.
+FAST = dict(texture_size=64, epochs=6, batch_size=4, lr=1e-3, lr_decay=0.8, n_positive=300,
+            n_negative=600, n_class_negative=150, background_size=512, background_per_image=16)
+
+
+class _Distributed:
+    """rank / world size of the process group (a single process when torchrun is not used)."""
+
+    def __init__(self):
+        import torch.distributed as dist
+
+        self.dist = dist
+        self.active = dist.is_available() and dist.is_initialized()
+        self.rank = dist.get_rank() if self.active else 0
+        self.world = dist.get_world_size() if self.active else 1
+
+    def all_reduce(self, t: Tensor) -> Tensor:
+        if self.active:
+            self.dist.all_reduce(t)
+        return t
+
+    def all_gather(self, obj) -> list:
+        if not self.active:
+            return [obj]
+        out = [None] * self.world
+        self.dist.all_gather_object(out, obj)
+        return out
+
+    def barrier(self) -> None:
+        if self.active:
+            self.dist.barrier()
+
+
+def _freeze_batchnorm(module: nn.Module) -> None:
+    for m in module.modules():
+        if isinstance(m, nn.modules.batchnorm._BatchNorm):
+            m.eval()
+
+
+def batches(n_items: int, batch_size: int, world: int, epoch: int, seed: int) -> list[Tensor]:
+    """The epoch's batches of item indices: a seeded permutation cut into ``batch_size`` chunks; a
+    last chunk smaller than the number of processes joins the one before (every process needs an
+    image)."""
+    perm = torch.randperm(n_items, generator=torch.Generator().manual_seed(seed * 7919 + epoch))
+    chunks = list(torch.split(perm, batch_size))
+    if len(chunks) > 1 and chunks[-1].numel() < world:
+        chunks[-2:] = [torch.cat(chunks[-2:])]
+    return chunks
+
+
+class Trainer:
+    """Backbone, textures, background bank, optimiser and schedule; :meth:`step` runs one batch."""
+
+    def __init__(self, config: TrainConfig, categories: list[str], device: torch.device | str = "cpu"):
+        self.config = config
+        self.device = torch.device(device)
+        self.ddp = _Distributed()
+        torch.manual_seed(config.seed)  # the backbone's random initialisation (heads, or all of it)
+        self.backbone = make_backbone(config.backbone, config.feature_dim, config.pretrained).to(self.device)
+        g = torch.Generator().manual_seed(config.seed + 1)
+        self.textures = NeuralTextures(categories, config.n_bins, config.texture_size, config.feature_dim, g).to(self.device)
+        self.background = BackgroundBank(config.background_size, config.feature_dim, g).to(self.device)
+        self.optimizer = torch.optim.Adam(self.backbone.parameters(), lr=config.lr)
+        self.scheduler = torch.optim.lr_scheduler.ExponentialLR(self.optimizer, gamma=config.lr_decay)
+        self.model: nn.Module = self.backbone
+        if self.ddp.world > 1:
+            from torch.nn.parallel import DistributedDataParallel
+
+            ids = [self.device.index] if self.device.type == "cuda" else None
+            self.model = DistributedDataParallel(self.backbone, device_ids=ids)
+        q = config.texture_size
+        self.texel_xyz = uv_to_sphere(texel_uv(q)).to(self.device)  # [q*q, 3], rows major
+        self.epoch = 0
+        self.step_in_epoch = 0
+        self.global_step = 0
+        self.log: list[dict] = []
+        self.train_seconds = 0.0
+        self.images_seen = 0
+        self.textures_estimated = False
+
+    # ---- one batch ----
+
+    def _features(self, images: list[Tensor], views: list[View]) -> list[Tensor]:
+        """Unit features of each image cropped to its view's size: list of [d, h, w].
+
+        Images of different sizes are padded at the bottom/right (which keeps pixel (i, j) where it
+        is), so the batch is one forward pass, as DDP requires.
+        """
+        H = max(im.shape[-2] for im in images)
+        W = max(im.shape[-1] for im in images)
+        batch = torch.stack([F.pad(im, (0, W - im.shape[-1], 0, H - im.shape[-2]), mode="replicate")
+                             for im in images]).to(self.device)
+        return [f[:, : v.hit.shape[0], : v.hit.shape[1]] for f, v in zip(self.model(batch), views)]
+
+    def _surface(self, f: Tensor, v: View):
+        """Surface features of one image [d, h, w]; its view coefficients ride along as channels."""
+        alpha = v.alpha.permute(2, 0, 1).to(f)  # [b, h, w]
+        return image_to_surface(torch.cat([f, alpha]), v.uv.to(f), v.hit.to(self.device),
+                                self.config.texture_size, self.config.max_extent)
+
+    def _background_sample(self, f: Tensor, v: View, g: torch.Generator) -> Tensor:
+        """Up to ``background_per_image`` off-object features of one image -> [n, d] (detached, CPU)."""
+        off = (~v.hit).reshape(-1).nonzero()[:, 0].cpu()
+        pick = random_subset(off, self.config.background_per_image, g).to(self.device)
+        return f.detach().reshape(f.shape[0], -1)[:, pick].T.cpu()
+
+    def _image_loss(self, k: int, surf_f: Tensor, surf_a: Tensor, mask: Tensor, g: torch.Generator) -> Tensor | None:
+        cfg, theta = self.config, self.textures.theta
+        q = cfg.texture_size
+        visible = mask.reshape(-1).nonzero()[:, 0].cpu()
+        if visible.numel() == 0:
+            return None
+        pos = random_subset(visible, cfg.n_positive, g).to(self.device)
+        f = F.normalize(surf_f.reshape(q * q, -1)[pos], dim=-1)
+        a = surf_a.reshape(q * q, -1)[pos]
+        tex = theta[k].reshape(cfg.n_bins, q * q, -1)  # [b, q*q, d]
+        neg = torch.randint(0, q * q, (cfg.n_negative,), generator=g).to(self.device)
+        far = torch.cdist(self.texel_xyz[pos], self.texel_xyz[neg]) > cfg.tau
+        others = [j for j in range(theta.shape[0]) if j != k]
+        cls = None
+        if others and cfg.n_class_negative > 0:
+            per = max(1, cfg.n_class_negative // len(others))
+            cls = torch.cat([theta[j].reshape(cfg.n_bins, q * q, -1)[:, torch.randint(0, q * q, (per,), generator=g)
+                                                                     .to(self.device)] for j in others], 1)
+        return contrastive_loss(f, a, tex[:, pos].transpose(0, 1), tex[:, neg], far, cls,
+                                self.background.bank, cfg.temperature)
+
+    def step(self, images: list[Tensor], views: list[View], cats: list[int], items: list[int], batch_total: int) -> float:
+        """One optimisation step on this process's share of a global batch of ``batch_total`` images.
+
+        images [3, H, W] each; views their cached views; cats category indices; items the images'
+        dataset indices (seed their random choices). Returns the global batch's mean loss.
+        """
+        cfg = self.config
+        self.model.train()
+        if cfg.freeze_bn:
+            _freeze_batchnorm(self.model)
+        feats = self._features(images, views)
+        update = self.textures.new_update()
+        losses, bg = [], []
+        for f, v, k, item in zip(feats, views, cats, items):
+            g = step_generator(cfg.seed, self.global_step, item)
+            surf = self._surface(f, v)
+            surf_f, surf_a = surf.features[..., : cfg.feature_dim], surf.features[..., cfg.feature_dim:]
+            loss = self._image_loss(k, surf_f, surf_a, surf.mask, g)
+            if loss is not None:
+                losses.append(loss)
+            update.add(k, F.normalize(surf_f.detach(), dim=-1), surf_a.detach(), surf.mask)
+            bg.append(self._background_sample(f, v, g))
+        # DDP averages gradients over processes: scale so the result is the mean over the global batch.
+        # A process whose images show no visible texel still joins DDP's gradient all-reduce.
+        total = torch.stack(losses).sum() if losses else feats[0].sum() * 0.0
+        self.optimizer.zero_grad(set_to_none=True)
+        (total * (self.ddp.world / batch_total)).backward()
+        self.optimizer.step()
+        if self.ddp.world > 1:
+            update.all_reduce()
+        update.apply(self.textures.theta, cfg.momentum)
+        for part in self.ddp.all_gather(torch.cat(bg)):
+            self.background.push(part.to(self.device))
+        loss_sum = self.ddp.all_reduce(total.detach().reshape(1).clone())
+        self.global_step += 1
+        return float(loss_sum) / batch_total
+
+    @torch.no_grad()
+    def estimate_textures(self, images: list[Tensor], views: list[View], cats: list[int], items: list[int],
+                          update) -> list[Tensor]:
+        """E-step of the initial backbone on this process's share of the data: adds the images'
+        surface features to ``update`` and returns their sampled background features."""
+        cfg = self.config
+        self.model.eval()
+        feats = self._features(images, views)
+        bg = []
+        for f, v, k, item in zip(feats, views, cats, items):
+            surf = self._surface(f, v)
+            update.add(k, F.normalize(surf.features[..., : cfg.feature_dim], dim=-1),
+                       surf.features[..., cfg.feature_dim:], surf.mask)
+            bg.append(self._background_sample(f, v, step_generator(cfg.seed, -1, item)))
+        return bg
+
+    def finish_estimate(self, update, bg: list[Tensor]) -> None:
+        """Set the textures to the E-step estimate (all-reduced) and fill the background bank."""
+        if self.ddp.world > 1:
+            update.all_reduce()
+        update.assign(self.textures.theta)
+        local = torch.cat(bg) if bg else torch.zeros(0, self.config.feature_dim)
+        for part in self.ddp.all_gather(local):
+            if part.numel():
+                self.background.push(part.to(self.device))
+        self.textures_estimated = True
+
+    # ---- state ----
+
+    def state_dict(self) -> dict:
+        return {
+            "config": dataclasses.asdict(self.config),
+            "backbone": self.backbone.state_dict(),
+            "textures": self.textures.state_dict(),
+            "background": self.background.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "epoch": self.epoch,
+            "step_in_epoch": self.step_in_epoch,
+            "global_step": self.global_step,
+            "log": self.log,
+            "train_seconds": self.train_seconds,
+            "images_seen": self.images_seen,
+            "textures_estimated": self.textures_estimated,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.backbone.load_state_dict(state["backbone"])
+        self.textures.load_state_dict(state["textures"])
+        self.background.load_state_dict(state["background"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        for key in ("epoch", "step_in_epoch", "global_step", "log", "train_seconds", "images_seen",
+                    "textures_estimated"):
+            setattr(self, key, state[key])
+
+
+# ---- the whole run ----
+
+def _categories(train_set, shapes: dict, requested: list[str] | None) -> list[str]:
+    cats = sorted({train_set[i]["category"] for i in range(len(train_set))}) if requested is None else list(requested)
+    missing = [c for c in cats if c not in shapes]
+    if missing:
+        raise ValueError(f"shapes: no deformable mesh for categories {missing}; the shape models cover {sorted(shapes)}")
+    return cats
+
+
+def prepare_views(dataset, shapes: dict, backend: str, config: TrainConfig, progress: bool = False) -> list[View]:
+    """The cached :class:`View` of every item of ``dataset`` at stride 8 (ground-truth mesh and pose)."""
+    from tqdm import tqdm
+
+    from ntdm.renderer import make_renderer
+
+    renderers: dict[tuple[int, int], object] = {}
+    views = []
+    for i in tqdm(range(len(dataset)), desc="G-buffers", disable=not progress, leave=False):
+        item = dataset[i]
+        cam = item["camera"].scaled(1.0 / STRIDE)
+        key = (cam.height, cam.width)
+        if key not in renderers:
+            renderers[key] = make_renderer(backend, cam.height, cam.width)
+        views.append(surface_view(renderers[key], shapes[item["category"]], item["cad_index"], cam,
+                                  config.n_bins, config.view_temperature))
+    return views
+
+
+@torch.no_grad()
+def evaluate_correspondence(backbone: nn.Module, textures: NeuralTextures, dataset, views: list[View], tau: float,
+                            device: torch.device | str = "cpu") -> dict:
+    """Correspondence accuracy and chance over the on-object pixels of ``dataset`` (see
+    ntdm.training.correspondence), overall and per category."""
+    backbone.eval()
+    per_cat: dict[str, list[Tensor]] = {}
+    for i, v in enumerate(views):
+        item = dataset[i]
+        if item["category"] not in textures.categories:
+            continue
+        f = backbone(item["image"][None].to(device))[0][:, : v.hit.shape[0], : v.hit.shape[1]]
+        ok, chance = correspondence_hits(f, v.uv.to(f), v.hit.to(device), v.alpha.to(f),
+                                         textures.texture(item["category"]), tau)
+        acc = per_cat.setdefault(item["category"], [[], []])
+        acc[0].append(ok.float())
+        acc[1].append(chance)
+    out = {"per_category": {}}
+    all_ok, all_chance = [], []
+    for c, (ok, chance) in sorted(per_cat.items()):
+        ok, chance = torch.cat(ok), torch.cat(chance)
+        all_ok.append(ok)
+        all_chance.append(chance)
+        out["per_category"][c] = {"correspondence_acc": float(ok.mean()) if ok.numel() else math.nan,
+                                  "chance_acc": float(chance.mean()) if chance.numel() else math.nan,
+                                  "pixels": int(ok.numel())}
+    ok = torch.cat(all_ok) if all_ok else torch.zeros(0)
+    chance = torch.cat(all_chance) if all_chance else torch.zeros(0)
+    out.update(correspondence_acc=float(ok.mean()) if ok.numel() else math.nan,
+               chance_acc=float(chance.mean()) if chance.numel() else math.nan, pixels=int(ok.numel()))
+    return out
+
+
+def _save_checkpoint(out: Path, trainer: Trainer) -> None:
+    atomic_write(out / CHECKPOINT_FILE, lambda tmp: torch.save(trainer.state_dict(), tmp))
+    write_text(out / LOG_FILE, "".join(json.dumps(e) + "\n" for e in trainer.log))
+
+
+def _resume(out: Path, trainer: Trainer) -> bool:
+    path = out / CHECKPOINT_FILE
+    if not path.is_file():
+        return False
+    state = torch.load(path, map_location=trainer.device, weights_only=False)
+    saved = dict(state.get("config", {}))
+    now = dataclasses.asdict(trainer.config)
+    # Settings that change the model or the data order must match; epochs and checkpointing may grow.
+    differ = {k: (saved.get(k), now[k]) for k in now if k not in ("epochs", "checkpoint_every") and saved.get(k) != now[k]}
+    if differ:
+        raise ValueError(f"{path}: checkpoint was written with other settings {differ} (saved, requested); "
+                         "use another --out or the same settings")
+    trainer.load_state_dict(state)
+    return True
+
+
+def train(data: str | os.PathLike, shapes: str | os.PathLike, out: str | os.PathLike, config: TrainConfig,
+          categories: list[str] | None = None, progress: bool = True, device: str | None = None,
+          train_set=None, val_set=None, shape_models: dict | None = None) -> dict:
+    """Train on ``data`` (NeMo layout, split "train"; "val" is held out for the metrics) with the
+    shape models under ``shapes``; write ``out/model.pt``, ``out/metrics.json``, ``out/log.jsonl``
+    and periodic ``out/checkpoint.pt`` (resumed when present). Returns the metrics.
+
+    ``train_set``/``val_set``/``shape_models`` may be passed instead of being read from ``data`` /
+    ``shapes`` (sequences of items in the ntdm.data format and a {category: DeformableMesh}).
+    Under ``torchrun`` the process group is initialised here (gloo on CPU, nccl on CUDA).
+    """
+    from tqdm import tqdm
+
+    from ntdm.training.artifacts import save_trained
+
+    dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1 and not torch.distributed.is_initialized():
+        if dev.type == "cuda":
+            dev = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+            torch.cuda.set_device(dev)
+        torch.distributed.init_process_group("nccl" if dev.type == "cuda" else "gloo")
+    if train_set is None or val_set is None:
+        from ntdm.data import Pascal3DDataset
+
+        train_set = train_set if train_set is not None else Pascal3DDataset(data, split="train", categories=categories)
+        val_set = val_set if val_set is not None else Pascal3DDataset(data, split="val", categories=categories)
+    if shape_models is None:
+        from ntdm.geometry import load_shape_models
+
+        shape_models = load_shape_models(shapes)
+    if len(train_set) == 0:
+        raise ValueError(f"{data}: the train split has no images")
+    out = Path(out)
+    cats = _categories(train_set, shape_models, categories)
+    trainer = Trainer(config, cats, dev)
+    ddp = trainer.ddp
+    if config.batch_size < ddp.world:
+        raise ValueError(f"batch_size {config.batch_size} is smaller than the {ddp.world} processes")
+    main = ddp.rank == 0
+    if main:
+        out.mkdir(parents=True, exist_ok=True)
+    resumed = _resume(out, trainer)
+    ddp.barrier()
+
+    t0 = time.perf_counter()
+    views = prepare_views(train_set, shape_models, config.renderer, config, progress and main)
+    prepare_seconds = time.perf_counter() - t0
+    cat_index = {c: k for k, c in enumerate(cats)}
+    item_cat = [cat_index.get(train_set[i]["category"], -1) for i in range(len(train_set))]
+    usable = [i for i, k in enumerate(item_cat) if k >= 0]
+
+    if not trainer.textures_estimated:
+        # E-step before the first M-step: textures start as the mean surface features of the
+        # initial backbone, so the first positives are meaningful (random ones collapse the features).
+        update, bg = trainer.textures.new_update(), []
+        for chunk in tqdm(batches(len(usable), config.batch_size, ddp.world, -1, config.seed), desc="initial textures",
+                          leave=False, disable=not (progress and main)):
+            idx = [usable[int(j)] for j in chunk]
+            mine = [idx[int(j)] for j in torch.tensor_split(torch.arange(len(idx)), ddp.world)[ddp.rank]]
+            bg += trainer.estimate_textures([train_set[i]["image"] for i in mine], [views[i] for i in mine],
+                                            [item_cat[i] for i in mine], mine, update)
+        trainer.finish_estimate(update, bg)
+
+    bar = tqdm(total=config.epochs, initial=trainer.epoch, desc="epochs", disable=not (progress and main))
+    while trainer.epoch < config.epochs:
+        chunks = batches(len(usable), config.batch_size, ddp.world, trainer.epoch, config.seed)
+        step_bar = tqdm(total=len(chunks), initial=trainer.step_in_epoch, desc=f"epoch {trainer.epoch}",
+                        leave=False, disable=not (progress and main))
+        for s in range(trainer.step_in_epoch, len(chunks)):
+            idx = [usable[int(j)] for j in chunks[s]]
+            mine = [idx[int(j)] for j in torch.tensor_split(torch.arange(len(idx)), ddp.world)[ddp.rank]]
+            items = [train_set[i] for i in mine]
+            t = time.perf_counter()
+            loss = trainer.step([it["image"] for it in items], [views[i] for i in mine], [item_cat[i] for i in mine],
+                                mine, len(idx))
+            trainer.train_seconds += time.perf_counter() - t
+            trainer.images_seen += len(idx)
+            trainer.step_in_epoch = s + 1
+            trainer.log.append({"step": trainer.global_step, "epoch": trainer.epoch, "loss": loss,
+                                "lr": trainer.optimizer.param_groups[0]["lr"]})
+            step_bar.update(1)
+            step_bar.set_postfix(loss=f"{loss:.3f}")
+            if main and config.checkpoint_every > 0 and trainer.global_step % config.checkpoint_every == 0:
+                _save_checkpoint(out, trainer)
+        step_bar.close()
+        trainer.scheduler.step()
+        trainer.epoch += 1
+        trainer.step_in_epoch = 0
+        if main:
+            _save_checkpoint(out, trainer)
+        bar.update(1)
+    bar.close()
+
+    metrics: dict = {}
+    if main:
+        save_trained(out, trainer.backbone, trainer.textures.as_dict(), trainer.background.bank,
+                     config.view_temperature, STRIDE, dataclasses.asdict(config))
+        val_views = prepare_views(val_set, shape_models, config.renderer, config, progress)
+        corr = evaluate_correspondence(trainer.backbone, trainer.textures, val_set, val_views, config.tau, dev)
+        epoch_loss: dict[int, list[float]] = {}
+        for e in trainer.log:
+            epoch_loss.setdefault(e["epoch"], []).append(e["loss"])
+        metrics = {
+            "correspondence_acc": corr["correspondence_acc"],
+            "chance_acc": corr["chance_acc"],
+            "images_per_s": trainer.images_seen / trainer.train_seconds if trainer.train_seconds > 0 else math.nan,
+            "heldout_pixels": corr["pixels"],
+            "per_category": corr["per_category"],
+            "tau": config.tau,
+            "backbone": config.backbone,
+            "renderer": config.renderer,
+            "train_images": len(usable),
+            "val_images": len(val_set),
+            "epochs": trainer.epoch,
+            "steps": trainer.global_step,
+            "processes": ddp.world,
+            "train_seconds": trainer.train_seconds,
+            "gbuffer_seconds": prepare_seconds,
+            "final_loss": trainer.log[-1]["loss"] if trainer.log else math.nan,
+            "epoch_loss": {str(k): sum(v) / len(v) for k, v in sorted(epoch_loss.items())},
+            "resumed": resumed,
+        }
+        write_json(out / METRICS_FILE, metrics)
+    ddp.barrier()
+    return metrics

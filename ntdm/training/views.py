@@ -1,0 +1,37 @@
+"""What the ground truth says about an image at feature resolution: its uv fragment and view bins.
+
+For a training image the mesh is the category's deformable mesh at the ground-truth latent
+(``one_hot(cad_index)``), the camera the ground-truth pose scaled by the backbone's stride. The
+renderer's G-buffer gives the uv fragment (polar uv of the template, ``uv=model.template``), the
+hit mask and the smooth shading normal; the view coefficients ``alpha_b`` (ntdm.textures) use the
+direction from the surface point to the camera, i.e. minus the pixel's ray direction. Pose and
+shape are fixed during training, so every image's view is computed once and cached.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+from ntdm.camera import Camera
+from ntdm.textures import bin_rotations, view_coefficients
+
+
+class View(NamedTuple):
+    uv: Tensor  # [h, w, 2] polar uv of the first hit (0 off-object)
+    hit: Tensor  # [h, w] bool
+    alpha: Tensor  # [h, w, b] view-bin coefficients (0 off-object)
+
+
+@torch.no_grad()
+def surface_view(renderer, model, cad_index: int, camera: Camera, n_bins: int, view_temperature: float,
+                 instance_scale: Tensor | None = None) -> View:
+    """G-buffer of ``model`` at the latent of ``cad_index`` seen by ``camera`` (already at feature
+    resolution, ``renderer`` of the same size) -> :class:`View`."""
+    verts = model(model.one_hot(cad_index), instance_scale)
+    gb = renderer.gbuffer(verts, model.faces, model.template, camera)
+    to_camera = -camera.ray_directions().to(gb.normal)  # [h, w, 3], surface -> camera
+    alpha = view_coefficients(gb.normal, to_camera, bin_rotations(n_bins), view_temperature)
+    alpha = alpha * gb.hit[..., None].to(alpha.dtype)
+    return View(gb.uv.float(), gb.hit.bool(), alpha.float())
