@@ -1,0 +1,99 @@
+"""Per-image result files of ``ntdm infer``.
+
+For an image ``NAME`` of subset ``SUBSET`` the run folder gets ``SUBSET/NAME.json`` (written
+last, so its presence marks the image done for resumed runs) and beside it
+``NAME_amodal.png``, ``NAME_visible.png``, ``NAME_occlusion.png`` (0/255 masks at image
+resolution), ``NAME_overlay.png`` and ``NAME_mesh.obj`` (+ ``.mtl``, ``_texture.png``).
+The JSON fields are listed in :data:`JSON_FIELDS` and in the README.
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+
+from ntdm.export.files import write_json, write_png
+from ntdm.export.mesh_obj import surface_labels, write_textured_obj
+from ntdm.export.overlay import overlay_image
+
+FORMAT_VERSION = 1
+JSON_FIELDS = {
+    "format_version": "int, this file's layout version",
+    "name": "image name in the data set", "subset": "L0..L3 or a nuisance name",
+    "category": "predicted class (lowest reconstruction loss)",
+    "azimuth": "rad", "elevation": "rad", "theta": "rad (in-plane)", "distance": "object units",
+    "principal": "[px, py] in image pixels", "focal": "pixels",
+    "R": "3x3 object-to-camera rotation Rz(theta) Rx(e - pi/2) Rz(-a)", "T": "[3] object origin in camera space",
+    "latent": "fitted shape latent z", "instance_scale": "fitted s' [3]",
+    "loss": "final reconstruction loss of the predicted category", "init_loss": "its best initial-search loss",
+    "losses": "{category: final loss}", "init_losses": "{category: best initial loss}",
+    "pruned": "categories dropped after the initial search", "steps": "Adam steps",
+    "time_s": "wall time of the image (features, search, fits, masks)", "feature_time_s": "backbone time",
+    "amodal_mask": "PNG path, relative to the JSON", "visible_mask": "PNG path", "occlusion_mask": "PNG path",
+    "overlay": "PNG path", "mesh": "OBJ path (or null)", "backend": "renderer backend", "seed": "int",
+}
+
+
+def safe_name(name: str) -> str:
+    """A file-name-safe version of an image name (path separators and odd characters -> '_')."""
+    return re.sub(r"[^A-Za-z0-9._-]", "_", str(name)) or "_"
+
+
+def result_path(out_dir: str | os.PathLike, subset: str, name: str) -> Path:
+    return Path(out_dir) / safe_name(subset) / f"{safe_name(name)}.json"
+
+
+def write_result(out_dir: str | os.PathLike, name: str, subset: str, image: np.ndarray, result, model,
+                 backend: str, seed: int, steps: int, export_mesh: bool = True, texture_size: int = 128) -> Path:
+    """Write every file of one image's result; returns the JSON path. ``image``: RGB [H, W, 3]."""
+    json_path = result_path(out_dir, subset, name)
+    stem = json_path.with_suffix("")
+    masks = {"amodal_mask": result.amodal_mask, "visible_mask": result.visible_mask,
+             "occlusion_mask": result.occlusion_mask}
+    files = {}
+    for key, mask in masks.items():
+        p = Path(f"{stem}_{key.split('_')[0]}.png")
+        write_png(p, mask.cpu().numpy().astype(bool))
+        files[key] = p.name
+    over = overlay_image(image, result.visible_mask.numpy(), result.occlusion_mask.numpy(),
+                         result.amodal_mask.numpy(), result.camera)
+    files["overlay"] = write_png(Path(f"{stem}_overlay.png"), over).name
+    files["mesh"] = None
+    if export_mesh:
+        gb = result.gbuffer
+        tex = surface_labels(gb.uv, gb.hit, result.visible_mask, result.occlusion_mask, texture_size)
+        files["mesh"] = write_textured_obj(Path(f"{stem}_mesh.obj"), result.fit.verts, model.faces,
+                                           model.template, tex).name
+    h = result.fit.result
+    record = {
+        "format_version": FORMAT_VERSION, "name": name, "subset": subset, "category": result.category,
+        "azimuth": float(h.azimuth), "elevation": float(h.elevation), "theta": float(h.theta),
+        "distance": float(h.distance), "principal": result.camera.principal.tolist(),
+        "focal": float(result.camera.focal), "R": result.R.tolist(), "T": result.T.tolist(),
+        "latent": h.z.tolist(), "instance_scale": h.scale.tolist(), "loss": result.fit.loss,
+        "init_loss": result.fit.init_loss, "losses": result.losses, "init_losses": result.init_losses,
+        "pruned": result.pruned, "steps": steps, "time_s": result.time_s, "feature_time_s": result.feature_time_s,
+        **files, "backend": backend, "seed": seed,
+    }
+    return write_json(json_path, record)
+
+
+def read_result(path: str | os.PathLike) -> dict:
+    """Load a result JSON, checking its format version; mask paths become absolute."""
+    path = Path(path)
+    try:
+        rec = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise ValueError(f"{path}: not a readable result JSON ({err})") from err
+    if rec.get("format_version") != FORMAT_VERSION:
+        raise ValueError(f"{path}: format_version {rec.get('format_version')!r}, expected {FORMAT_VERSION}")
+    missing = [k for k in ("name", "subset", "category", "R", "amodal_mask") if k not in rec]
+    if missing:
+        raise ValueError(f"{path}: missing fields {missing}")
+    for key in ("amodal_mask", "visible_mask", "occlusion_mask", "overlay", "mesh"):
+        if rec.get(key):
+            rec[key] = str(path.parent / rec[key])
+    return rec

@@ -1,0 +1,77 @@
+"""Settings of render-and-compare inference, with the paper's values as defaults.
+
+``InferenceConfig()`` is the paper/NeMo recipe (144 initial poses, Adam lr 0.05, 300 steps,
+NeMo's betas (0.4, 0.6) and x0.2 learning-rate decay at every third of the steps);
+:func:`cpu_config` is the smaller CPU default of the demo (fewer steps, the same grid).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, replace
+
+LATENT_INITS = ("onehot", "average", "random")
+LOSS_MODES = ("max", "plain")  # "plain": the paper's w/o-BG ablation (every object pixel is FG)
+CLUTTER_MODES = ("max", "mean")
+
+
+@dataclass(frozen=True)
+class InferenceConfig:
+    # ---- initial search (paper Sec. 4 "Inference", following NeMo) ----
+    n_azimuth: int = 12  # azimuths evenly over [0, 2 pi)
+    n_elevation: int = 4  # elevations evenly over [elevation_range]
+    elevation_range: tuple[float, float] = (-math.pi / 6, math.pi / 3)
+    n_theta: int = 3  # in-plane rotations evenly over [theta_range]
+    theta_range: tuple[float, float] = (-math.pi / 6, math.pi / 6)
+    distance: float = 5.0  # NeMo's crops normalise objects to distance 5
+    latent_init: str = "onehot"  # one z per CAD subtype; "average" (k=1) or "random" (k subtypes)
+    init_batch: int = 48  # hypotheses per batched render of the initial search
+    # ---- optimisation ----
+    steps: int = 300
+    lr: float = 0.05
+    betas: tuple[float, float] = (0.4, 0.6)  # NeMo's inference Adam
+    lr_decay: float = 0.2  # multiply the learning rate by this at every third of the steps
+    optimize_principal: bool = False  # principal-point offset (feature-map pixels)
+    fix_shape: bool = False  # the paper's "fix shape" ablation: z = average latent, not optimised
+    optimize_scale: bool = True  # instance scale s' (per axis, optimised in log space)
+    # ---- loss ----
+    loss_mode: str = "max"  # "max": FG/BG per pixel (paper Eq. 6); "plain": w/o BG
+    clutter: str = "max"  # beta per pixel: best-matching background-bank entry, or the bank mean
+    # ---- classification ----
+    prune_top: int | None = None  # fit only the categories with the best initial losses
+    # ---- renderer ----
+    renderer_settings: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.latent_init not in LATENT_INITS:
+            raise ValueError(f"latent_init: expected one of {LATENT_INITS}, got {self.latent_init!r}")
+        if self.loss_mode not in LOSS_MODES:
+            raise ValueError(f"loss_mode: expected one of {LOSS_MODES}, got {self.loss_mode!r}")
+        if self.clutter not in CLUTTER_MODES:
+            raise ValueError(f"clutter: expected one of {CLUTTER_MODES}, got {self.clutter!r}")
+        for name in ("n_azimuth", "n_elevation", "n_theta", "init_batch"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
+        if self.steps < 0:
+            raise ValueError(f"steps: expected >= 0, got {self.steps}")
+        if self.prune_top is not None and self.prune_top < 1:
+            raise ValueError(f"prune_top: expected None or >= 1, got {self.prune_top}")
+
+    @property
+    def n_poses(self) -> int:
+        return self.n_azimuth * self.n_elevation * self.n_theta
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @staticmethod
+    def from_dict(d: dict) -> "InferenceConfig":
+        d = dict(d)
+        for key in ("elevation_range", "theta_range", "betas"):
+            if key in d:
+                d[key] = tuple(d[key])
+        return InferenceConfig(**d)
+
+
+def cpu_config(**overrides) -> InferenceConfig:
+    """The CPU default: the paper's 144-pose grid, 60 Adam steps instead of 300."""
+    return replace(InferenceConfig(steps=60, init_batch=36), **overrides)

@@ -1,0 +1,51 @@
+"""The initial hypotheses of the search: 144 poses (paper/NeMo) times k shape latents."""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from ntdm.inference.config import InferenceConfig
+
+
+def _even(lo: float, hi: float, n: int) -> Tensor:
+    """n values evenly over the closed range [lo, hi] (its midpoint when n = 1)."""
+    if n == 1:
+        return torch.tensor([(lo + hi) / 2.0])
+    return torch.linspace(lo, hi, n)
+
+
+def pose_grid(cfg: InferenceConfig) -> tuple[Tensor, Tensor, Tensor]:
+    """(azimuth, elevation, theta), each [n_azimuth * n_elevation * n_theta], radians.
+
+    Azimuths ``2 pi i / n`` over the full circle; elevations and thetas evenly over their ranges
+    including both ends (12 x 4 x 3 = 144 with the defaults: elevations -30, 0, 30, 60 degrees,
+    thetas -30, 0, 30 degrees).
+    """
+    az = torch.arange(cfg.n_azimuth, dtype=torch.float32) * (2.0 * math.pi / cfg.n_azimuth)
+    el = _even(*cfg.elevation_range, cfg.n_elevation)
+    th = _even(*cfg.theta_range, cfg.n_theta)
+    A, E, T = torch.meshgrid(az, el, th, indexing="ij")
+    return A.reshape(-1), E.reshape(-1), T.reshape(-1)
+
+
+def initial_latents(model, mode: str, generator: torch.Generator | None = None) -> Tensor:
+    """Shape latents [k, K] to start from.
+
+    ``onehot``: ``model.one_hot(i)`` for every CAD subtype i = 1..n (the paper's default);
+    ``average``: ``model.average_latent()`` (k = 1); ``random``: k = n random convex combinations
+    of the subtype latents (Dirichlet(1) weights), i.e. random points of the span the shape model
+    was fitted on, drawn from ``generator``.
+    """
+    n_cad = len(model.cad_names)
+    if mode == "average":
+        return model.average_latent().detach().reshape(1, -1).float()
+    onehots = torch.stack([model.one_hot(i).detach().reshape(-1).float() for i in range(1, n_cad + 1)])
+    if mode == "onehot":
+        return onehots
+    if mode == "random":
+        # Dirichlet(1) = normalised Exp(1) draws, taken from the generator for reproducibility.
+        e = -torch.log(torch.rand(n_cad, n_cad, generator=generator).clamp_min(1e-12))
+        return (e / e.sum(-1, keepdim=True)) @ onehots
+    raise ValueError(f"latent_init: expected one of onehot, average, random, got {mode!r}")

@@ -1,0 +1,149 @@
+"""One image in, everything out: features -> per-category fits -> class, pose, shape, masks.
+
+:func:`infer_image` runs the initial search of every candidate category, optionally prunes to
+the ``cfg.prune_top`` categories with the best initial loss (the fast first pass), fits the rest,
+and takes the category with the lowest final reconstruction loss (paper Sec. 3.4). Masks come
+from the winning fit: the amodal mask is the projected mesh at full image resolution (pixel
+centre coverage), the visible mask its foreground pixels (FG at feature resolution, upsampled
+bilinearly), the occlusion mask ``amodal & ~visible``.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from ntdm.camera import Camera, pose_rotation
+from ntdm.inference.config import InferenceConfig
+from ntdm.inference.fit import CategoryFit, fit_category, initial_search
+from ntdm.inference.objective import Target, augment_texture
+from ntdm.renderer import GBuffer, Renderer, make_renderer
+
+MIN_FEATURE_SIZE = 4  # feature-map pixels per side below which render-and-compare is meaningless
+
+
+class Renderers:
+    """Renderers of one backend, built once per image size (``make_renderer`` is not free)."""
+
+    def __init__(self, backend: str, **settings):
+        self.backend = backend
+        self.settings = settings
+        self._cache: dict[tuple[int, int], Renderer] = {}
+
+    def get(self, height: int, width: int) -> Renderer:
+        key = (int(height), int(width))
+        if key not in self._cache:
+            self._cache[key] = make_renderer(self.backend, *key, **self.settings)
+        return self._cache[key]
+
+
+@dataclass
+class ImageResult:
+    """Everything inference says about one image; masks [H, W] bool at image resolution."""
+
+    category: str
+    fit: CategoryFit  # the winning category's fit
+    camera: Camera  # the fitted camera at image resolution
+    R: Tensor  # [3, 3] object-to-camera rotation Rz(theta) Rx(-(pi/2 - e)) Rz(-a)
+    T: Tensor  # [3] the object origin in camera space, -R C
+    amodal_mask: Tensor
+    visible_mask: Tensor
+    occlusion_mask: Tensor
+    gbuffer: GBuffer  # of the fitted mesh at image resolution (uv fragment for the exports)
+    losses: dict[str, float]  # final loss per fitted category
+    init_losses: dict[str, float]  # best initial-search loss per candidate category
+    pruned: list[str] = field(default_factory=list)  # categories dropped after the first pass
+    time_s: float = 0.0
+    feature_time_s: float = 0.0
+
+
+def check_image(image, stride: int, name: str = "image") -> None:
+    """Raise ValueError unless ``image`` is a float [3, H, W] tensor big enough for the stride."""
+    if not isinstance(image, Tensor) or image.dim() != 3 or image.shape[0] != 3:
+        raise ValueError(f"{name}: expected a float tensor [3, H, W], got {getattr(image, 'shape', type(image))}")
+    if not image.is_floating_point():
+        raise ValueError(f"{name}: expected floating-point pixels in [0, 1], got {image.dtype}")
+    H, W = image.shape[1:]
+    need = MIN_FEATURE_SIZE * stride
+    if H < need or W < need:
+        raise ValueError(f"{name}: {H}x{W} pixels is too small for the feature stride {stride}: "
+                         f"need at least {need}x{need} ({MIN_FEATURE_SIZE} feature pixels per side)")
+
+
+def extract_features(backbone: torch.nn.Module, image: Tensor, stride: int) -> Tensor:
+    """Unit image features [d, ceil(H/stride), ceil(W/stride)] of an image [3, H, W] in [0, 1]."""
+    check_image(image, stride)
+    with torch.no_grad():
+        return backbone(image[None])[0].detach()
+
+
+def feature_camera(camera: Camera, feature_map: Tensor, stride: int) -> Camera:
+    """The image camera scaled by 1/stride, sized like the feature map (which rounds up)."""
+    from dataclasses import replace
+
+    return replace(camera.scaled(1.0 / stride), height=feature_map.shape[1], width=feature_map.shape[2])
+
+
+def image_masks(renderer: Renderer, fit: CategoryFit, model, camera: Camera,
+                stride: int) -> tuple[Tensor, Tensor, Tensor, GBuffer]:
+    """(amodal, visible, occlusion) [H, W] bool at the resolution of ``camera``, and the G-buffer."""
+    with torch.no_grad():
+        gb = renderer.gbuffer(fit.verts, model.faces, model.template, camera)
+    amodal = gb.hit.bool()
+    fg = fit.foreground.float()[None, None]
+    up = F.interpolate(fg, scale_factor=stride, mode="bilinear", align_corners=False)[0, 0]
+    up = up[: camera.height, : camera.width]
+    visible = amodal & (up > 0.5)
+    return amodal, visible, amodal & ~visible, gb
+
+
+def infer_image(image: Tensor, camera: Camera, trained, shapes: dict, renderers: Renderers,
+                cfg: InferenceConfig, categories: list[str] | None = None,
+                generator: torch.Generator | None = None) -> ImageResult:
+    """Render-and-compare inference on one image [3, H, W] with its (intrinsic) ``camera``.
+
+    ``trained``: an ntdm.training TrainedModel (backbone, textures, background, stride);
+    ``shapes``: {category: DeformableMesh}; ``categories``: the candidates (default: every
+    category that has both a texture and a shape model). The camera's angles are ignored; its
+    principal point, focal and size define the projection.
+    """
+    t0 = time.perf_counter()
+    stride = int(trained.stride)
+    fmap = extract_features(trained.backbone, image, stride)
+    t_feat = time.perf_counter() - t0
+    cats = categories or [c for c in trained.categories if c in shapes and c in trained.textures]
+    missing = [c for c in cats if c not in shapes or c not in trained.textures]
+    if missing or not cats:
+        raise ValueError(f"categories {missing or cats}: need both a shape model and a trained texture; "
+                         f"shapes have {sorted(shapes)}, textures {sorted(trained.textures)}")
+    target = Target(fmap, trained.background, cfg.clutter)
+    cam_f = feature_camera(camera, fmap, stride)
+    renderer = renderers.get(cam_f.height, cam_f.width)
+
+    searches = {}
+    for c in cats:
+        tex = augment_texture(trained.textures[c].float())
+        searches[c] = initial_search(renderer, shapes[c], tex, target, cam_f, cfg, generator)
+    init_losses = {c: float(s[0].min()) for c, s in searches.items()}
+    ranked = sorted(cats, key=init_losses.get)
+    kept = ranked[: cfg.prune_top] if cfg.prune_top else ranked
+    fits = {c: fit_category(renderer, shapes[c], trained.textures[c].float(), target, cam_f, cfg, generator,
+                            search=searches[c]) for c in kept}
+    best = min(fits, key=lambda c: fits[c].loss)
+    fit = fits[best]
+
+    h = fit.result
+    cam_img = Camera(h.azimuth, h.elevation, h.theta, h.distance, h.principal * stride, camera.height,
+                     camera.width, cam_f.focal * stride)
+    amodal, visible, occlusion, gb = image_masks(renderers.get(camera.height, camera.width), fit, shapes[best],
+                                             cam_img, stride)
+    R = pose_rotation(h.azimuth, h.elevation, h.theta)
+    return ImageResult(
+        category=best, fit=fit, camera=cam_img, R=R, T=-(R @ cam_img.center()), amodal_mask=amodal,
+        visible_mask=visible, occlusion_mask=occlusion, gbuffer=gb, losses={c: f.loss for c, f in fits.items()},
+        init_losses=init_losses, pruned=[c for c in ranked if c not in kept],
+        time_s=time.perf_counter() - t0, feature_time_s=t_feat,
+    )
