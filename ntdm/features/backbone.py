@@ -231,7 +231,11 @@ class ResNetExt(nn.Module):
         if isinstance(sd, (str, os.PathLike)):
             sd = torch.load(sd, map_location="cpu", weights_only=True)
         sd = {k: v for k, v in sd.items() if not k.startswith("fc.")}
-        missing, unexpected = self.trunk.load_state_dict(sd, strict=False)
+        try:
+            missing, unexpected = self.trunk.load_state_dict(sd, strict=False)
+        except RuntimeError as err:  # shape mismatches
+            raise ValueError(f"load_torchvision: checkpoint does not fit {self.name}: "
+                             f"{str(err).splitlines()[1].strip() if len(str(err).splitlines()) > 1 else err}") from None
         if missing or unexpected:
             raise ValueError(f"load_torchvision: checkpoint does not fit {self.name}: missing "
                              f"{missing[:5]}{'...' if len(missing) > 5 else ''}, unexpected "

@@ -89,7 +89,7 @@ class TrainConfig:
 
 
 # The CPU demo setting: ~2-3 minutes for ~3 categories x 20-40 images on 2 cores.
-FAST = dict(texture_size=64, epochs=6, batch_size=4, lr=1e-3, lr_decay=0.8, n_positive=300,
+FAST = dict(texture_size=64, epochs=6, batch_size=4, lr=3e-4, lr_decay=0.9, n_positive=300,
             n_negative=600, n_class_negative=150, background_size=512, background_per_image=16)
 
 

@@ -1,0 +1,77 @@
+"""``ntdm train --data DIR --shapes MODEL --out RUN``: train the feature extractor and neural textures.
+
+Writes RUN/model.pt (ntdm.training.artifacts), RUN/metrics.json (correspondence_acc, chance_acc,
+images_per_s, ...), RUN/log.jsonl (one loss per step) and RUN/checkpoint.pt (periodic; an
+interrupted run started again with the same --out resumes). Several processes:
+``torchrun --nproc_per_node 2 -m ntdm.cli train ...`` (gloo on CPU, nccl on GPU).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+
+import torch
+
+from ntdm.features.backbone import BACKBONES
+from ntdm.renderer import backends
+from ntdm.training.loop import FAST, TrainConfig, train
+
+
+def _list(text: str) -> list[str]:
+    return [x.strip() for x in text.split(",") if x.strip()]
+
+
+def register(subparsers) -> None:
+    d = TrainConfig()
+    p = subparsers.add_parser("train", help="train the feature extractor and the neural textures",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", required=True, help="data root in NeMo layout (train/ and val/, e.g. from `ntdm make-data`)")
+    p.add_argument("--shapes", required=True, help="shape models root ({category}/model.pt, from the shapes step)")
+    p.add_argument("--out", required=True, help="run folder (model.pt, metrics.json, log.jsonl, checkpoint.pt)")
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--fast", action="store_true",
+                   help=f"CPU demo setting, a few minutes for ~3 categories x 20-40 images: {FAST}")
+    p.add_argument("--categories", type=_list, default=None, help="comma-separated categories (default: all in --data)")
+    p.add_argument("--backbone", choices=BACKBONES, default=d.backbone)
+    p.add_argument("--weights", default=None,
+                   help="torchvision ResNet checkpoint for resnet18/resnet50 (effnet_lite0 loads its shipped weights)")
+    p.add_argument("--no-pretrained", action="store_true", help="random initialisation of the backbone")
+    p.add_argument("--renderer", choices=backends(), default=d.renderer, help="G-buffer backend")
+    for name, typ in (("epochs", int), ("batch_size", int), ("lr", float), ("lr_decay", float),
+                      ("texture_size", int), ("n_bins", int), ("feature_dim", int), ("tau", float),
+                      ("n_positive", int), ("n_negative", int), ("n_class_negative", int),
+                      ("background_size", int), ("checkpoint_every", int), ("temperature", float),
+                      ("momentum", float)):
+        p.add_argument("--" + name.replace("_", "-"), type=typ, default=None,
+                       help=f"default {getattr(d, name)} ({FAST[name]} with --fast)" if name in FAST
+                       else f"default {getattr(d, name)}")
+    p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=main)
+
+
+def config_from_args(args: argparse.Namespace) -> TrainConfig:
+    cfg = TrainConfig(seed=args.seed)
+    if args.fast:
+        cfg = cfg.replace(**FAST)
+    changes = {k: v for k, v in vars(args).items() if k in TrainConfig.__dataclass_fields__ and v is not None
+               and k != "seed"}
+    if args.no_pretrained and args.weights:
+        raise ValueError("--weights and --no-pretrained exclude each other")
+    changes["pretrained"] = args.weights or not args.no_pretrained
+    if changes["pretrained"] is True and args.backbone != "effnet_lite0":
+        raise ValueError(f"--backbone {args.backbone}: no ImageNet weights ship for it; pass --weights PATH "
+                         "(a torchvision checkpoint) or --no-pretrained")
+    return cfg.replace(**changes)
+
+
+def main(args: argparse.Namespace) -> int:
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    metrics = train(args.data, args.shapes, args.out, config_from_args(args), categories=args.categories,
+                    progress=not args.quiet, device=args.device)
+    if metrics:
+        print(json.dumps({k: metrics[k] for k in ("correspondence_acc", "chance_acc", "images_per_s",
+                                                  "heldout_pixels", "epochs", "final_loss")}))
+    return 0
