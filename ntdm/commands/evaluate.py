@@ -1,0 +1,32 @@
+"""``ntdm evaluate``: metrics, paper-layout tables and plots of inference result folders."""
+from __future__ import annotations
+
+import argparse
+
+
+def _run(text: str) -> tuple[str, str]:
+    if "=" in text:
+        method, path = text.split("=", 1)
+        return method, path
+    return "NTDM", text
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("evaluate", help="score inference results: metrics.json, tables.md, plots",
+                              description=__doc__)
+    p.add_argument("runs", nargs="+", type=_run, help="METHOD=INFER_DIR (or just INFER_DIR for NTDM)")
+    p.add_argument("--data", required=True, help="data root with the ground truth")
+    p.add_argument("--out", required=True, help="results folder")
+    p.add_argument("--split", default="val", choices=("train", "val"))
+    p.add_argument("--seed", type=int, default=0, help="recorded in settings.json (evaluation is deterministic)")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    from ntdm.evaluation.run import evaluate_runs
+    from ntdm.evaluation.tables import occlusion_table
+
+    metrics = evaluate_runs(dict(args.runs), args.data, args.out, args.split, {"seed": args.seed})
+    print(occlusion_table(metrics))
+    print(f"written: {args.out}/metrics.json, tables.md, plots")
+    return 0

@@ -1,0 +1,77 @@
+"""``ntdm infer``: render-and-compare inference over a data folder (see ntdm.inference.batch)."""
+from __future__ import annotations
+
+import argparse
+import json
+
+import torch
+
+from ntdm.inference.config import CLUTTER_MODES, LATENT_INITS, LOSS_MODES, InferenceConfig, cpu_config
+from ntdm.renderer import backends
+
+
+def _list(text: str) -> list[str]:
+    return [t for t in text.split(",") if t]
+
+
+def add_inference_args(p: argparse.ArgumentParser) -> None:
+    """The inference settings, shared by ``ntdm infer`` and ``ntdm demo``."""
+    p.add_argument("--backend", choices=backends(), default="raster", help="renderer backend")
+    p.add_argument("--paper", action="store_true", help="the paper's settings (300 steps) instead of the CPU default")
+    p.add_argument("--steps", type=int, default=None, help="Adam steps (CPU default 60, paper 300)")
+    p.add_argument("--lr", type=float, default=None)
+    p.add_argument("--init-batch", type=int, default=None, help="hypotheses per batched render of the search")
+    p.add_argument("--latent-init", choices=LATENT_INITS, default=None)
+    p.add_argument("--loss-mode", choices=LOSS_MODES, default=None, help="'plain' = the w/o-BG ablation")
+    p.add_argument("--clutter", choices=CLUTTER_MODES, default=None)
+    p.add_argument("--fix-shape", action="store_true", help="the fix-shape ablation (average latent)")
+    p.add_argument("--optimize-principal", action="store_true")
+    p.add_argument("--prune-top", type=int, default=None, help="fit only the N categories with the best initial loss")
+
+
+def config_from_args(args: argparse.Namespace) -> InferenceConfig:
+    base = InferenceConfig() if args.paper else cpu_config()
+    changes = {k: getattr(args, k) for k in ("steps", "lr", "init_batch", "latent_init", "loss_mode", "clutter",
+                                             "prune_top") if getattr(args, k) is not None}
+    if args.fix_shape:
+        changes["fix_shape"] = True
+    if args.optimize_principal:
+        changes["optimize_principal"] = True
+    return InferenceConfig.from_dict({**base.to_dict(), **changes})
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("infer", help="pose, shape, masks and class of every image of a data folder",
+                              description=__doc__)
+    p.add_argument("--data", required=True, help="data root in NeMo layout (from `ntdm make-data`)")
+    p.add_argument("--model", required=True, help="training run folder holding model.pt")
+    p.add_argument("--shapes", required=True, help="shape models root ({category}/model.pt)")
+    p.add_argument("--out", required=True, help="result folder (SUBSET/NAME.json + PNGs + .obj); resumed")
+    p.add_argument("--split", default="val", choices=("train", "val"))
+    p.add_argument("--subsets", type=_list, default=["L0"], help="comma-separated: L0,L1,L2,L3 or nuisance names")
+    p.add_argument("--categories", type=_list, default=None)
+    p.add_argument("--limit", type=int, default=None, help="at most N images per subset")
+    p.add_argument("--shard", default=None, help="i/n: process every n-th image starting at i")
+    p.add_argument("--no-mesh", action="store_true", help="skip the coloured .obj export")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--quiet", action="store_true")
+    add_inference_args(p)
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    from ntdm.inference.batch import infer_dataset, load_models, parse_shard
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    trained, shapes = load_models(args.model, args.shapes)
+    summary = infer_dataset(args.data, args.out, trained, shapes, config_from_args(args), backend=args.backend,
+                            subsets=tuple(args.subsets), split=args.split, categories=args.categories,
+                            shard=parse_shard(args.shard), limit=args.limit, seed=args.seed,
+                            export_mesh=not args.no_mesh, progress=not args.quiet)
+    print(json.dumps({k: summary[k] for k in ("images_done", "images_skipped_existing", "mean_time_s", "wall_s")}))
+    if summary["failed"]:
+        print(f"{len(summary['failed'])} image(s) failed; see {args.out}/summary*.json")
+    return 0

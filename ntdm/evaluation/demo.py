@@ -1,0 +1,87 @@
+"""The end-to-end demo: data -> shapes -> training -> inference (clean and occluded) -> metrics.
+
+Every stage is the public function of its part, with CPU-sized defaults chosen so the whole run
+takes about 15 minutes on a 2-core CPU; each stage resumes (a second run reuses finished stages).
+The same stages at full size are the README's recipe.
+"""
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+
+@dataclass(frozen=True)
+class DemoSettings:
+    categories: tuple[str, ...] = ("car", "aeroplane")
+    per_category: int = 16  # training images per category
+    levels: tuple[str, ...] = ("L0", "L2")  # clean and occluded validation images
+    val_per_level: int = 4  # per category
+    height: int = 128
+    width: int = 160
+    focal: float = 560.0  # keeps the object at the same relative size as the generator's default
+    spp: int = 4
+    cad_per_category: int = 4
+    shape_steps: int = 150
+    shape_level: int = 3  # icosphere level of the template (the paper: 4)
+    train_epochs: int = 4
+    infer_steps: int = 30
+    init_batch: int = 48
+    backend: str = "raster"
+
+
+def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | None = None,
+             progress: bool = True) -> dict:
+    """Run every stage into ``out`` (data/, shapes/, train/, infer/, metrics.json, tables.md);
+    returns {"metrics": ..., "paths": ..., "times_s": ...}."""
+    from ntdm.data.generate import Settings, generate
+    from ntdm.evaluation.run import evaluate_runs
+    from ntdm.geometry import FitConfig, fit_shapes
+    from ntdm.inference.batch import infer_dataset, load_models
+    from ntdm.inference.config import cpu_config
+    from ntdm.training.loop import FAST, TrainConfig, train
+
+    s = settings or DemoSettings()
+    out = Path(out)
+    torch.manual_seed(seed)
+    times = {}
+
+    t = time.perf_counter()
+    data = out / "data"
+    generate(data, Settings(categories=s.categories, per_category=s.per_category, levels=s.levels,
+                            val_per_level=s.val_per_level, nuisances=(), val_per_nuisance=0,
+                            cad_per_category=s.cad_per_category, heldout_cad=0, height=s.height, width=s.width,
+                            focal=s.focal, spp=s.spp, seed=seed), workers=2, progress=progress)
+    times["data"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    shapes_dir = out / "shapes"
+    fit_shapes(data / "CAD", shapes_dir, FitConfig.fast(steps=s.shape_steps, level=s.shape_level), seed=seed,
+               progress=progress)
+    times["shapes"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    train_dir = out / "train"
+    if not (train_dir / "model.pt").exists():
+        cfg = TrainConfig(seed=seed).replace(**{**FAST, "epochs": s.train_epochs, "renderer": s.backend})
+        train(data, shapes_dir, train_dir, cfg, categories=list(s.categories), progress=progress)
+    times["train"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    trained, shapes = load_models(train_dir, shapes_dir)
+    infer_dir = out / "infer"
+    icfg = cpu_config(steps=s.infer_steps, init_batch=s.init_batch)
+    infer_dataset(data, infer_dir, trained, shapes, icfg, backend=s.backend, subsets=s.levels, seed=seed,
+                  progress=progress)
+    times["infer"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    metrics = evaluate_runs({f"NTDM ({s.backend})": infer_dir}, data, out, settings={"seed": seed, "demo": vars(s)})
+    times["evaluate"] = time.perf_counter() - t
+    paths = {"data": data, "shapes": shapes_dir, "train": train_dir, "infer": infer_dir,
+             "metrics": out / "metrics.json", "tables": out / "tables.md",
+             "plot": out / "accuracy_vs_occlusion.png"}
+    return {"metrics": metrics, "paths": paths, "times_s": times}

@@ -1,0 +1,100 @@
+"""Batch inference over a data folder: progress bar, resume (skips images whose JSON exists),
+``shard=(i, n)`` (image k goes to shard ``k mod n``), a summary at the end."""
+from __future__ import annotations
+
+import os
+import time
+import zlib
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ntdm.export.files import write_json
+from ntdm.export.results import result_path, write_result
+from ntdm.inference.config import InferenceConfig
+from ntdm.inference.pipeline import Renderers, infer_image
+
+
+def parse_shard(text: str | None) -> tuple[int, int]:
+    """``"i/n"`` -> (i, n) with 0 <= i < n; None -> (0, 1)."""
+    if text is None:
+        return 0, 1
+    try:
+        i, n = (int(x) for x in str(text).split("/"))
+    except ValueError:
+        raise ValueError(f"--shard: expected i/n with integers (e.g. 0/4), got {text!r}") from None
+    if n < 1 or not 0 <= i < n:
+        raise ValueError(f"--shard: expected 0 <= i < n, got {text!r}")
+    return i, n
+
+
+def load_models(model_dir: str | os.PathLike, shapes_dir: str | os.PathLike):
+    """(TrainedModel, {category: DeformableMesh}) from a training run and a shapes root."""
+    from ntdm.geometry import load_shape_models
+    from ntdm.training.artifacts import load_trained
+
+    trained = load_trained(model_dir)
+    shapes = load_shape_models(shapes_dir)
+    for m in shapes.values():
+        m.eval()
+        for p in m.parameters():
+            p.requires_grad_(False)  # inference optimises z and s', never the shape network
+    return trained, shapes
+
+
+def infer_dataset(data_root: str | os.PathLike, out_dir: str | os.PathLike, trained, shapes: dict,
+                  cfg: InferenceConfig, backend: str = "raster", subsets: tuple[str, ...] = ("L0",),
+                  split: str = "val", categories: list[str] | None = None, shard: tuple[int, int] = (0, 1),
+                  limit: int | None = None, seed: int = 0, export_mesh: bool = True,
+                  progress: bool = True) -> dict:
+    """Run :func:`infer_image` on every image of ``split`` in each subset; write results under
+    ``out_dir`` (see ntdm.export.results) and ``out_dir/summary[_i-of-n].json``; return the summary.
+
+    ``categories`` restricts the images (by ground truth) and the candidates considered; the
+    candidates are every category the model knows unless ``categories`` is given. ``limit``
+    caps the images per subset (the first ones, before sharding).
+    """
+    from tqdm import tqdm
+
+    from ntdm.data import Pascal3DDataset
+
+    settings = dict(cfg.renderer_settings)
+    settings.setdefault("temperature", float(trained.temperature))
+    renderers = Renderers(backend, **settings)
+    out = Path(out_dir)
+    done, skipped, failed, times = 0, 0, [], []
+    i_shard, n_shard = shard
+    t0 = time.perf_counter()
+    for subset in subsets:
+        ds = Pascal3DDataset(data_root, split=split, categories=categories, subset=subset)
+        n = len(ds) if limit is None else min(limit, len(ds))
+        todo = [k for k in range(n) if k % n_shard == i_shard]
+        for k in tqdm(todo, desc=f"infer {subset}", disable=not progress):
+            item = ds[k]
+            if result_path(out, subset, item["name"]).exists():
+                skipped += 1
+                continue
+            # One generator per image, seeded by (seed, subset, index): resumed and sharded runs
+            # give the same result for an image as a single uninterrupted run.
+            g = torch.Generator().manual_seed(zlib.crc32(f"{seed}/{subset}/{k}".encode()))
+            try:
+                res = infer_image(item["image"], item["camera"], trained, shapes, renderers, cfg,
+                                  categories=categories, generator=g)
+            except ValueError as err:
+                failed.append({"name": item["name"], "subset": subset, "error": str(err)})
+                continue
+            img = (item["image"].permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
+            write_result(out, item["name"], subset, img, res, shapes[res.category], backend, seed, cfg.steps,
+                         export_mesh=export_mesh)
+            done += 1
+            times.append(res.time_s)
+    summary = {
+        "images_done": done, "images_skipped_existing": skipped, "failed": failed,
+        "mean_time_s": float(np.mean(times)) if times else None, "wall_s": time.perf_counter() - t0,
+        "backend": backend, "subsets": list(subsets), "shard": f"{i_shard}/{n_shard}", "seed": seed,
+        "config": cfg.to_dict(),
+    }
+    name = "summary.json" if n_shard == 1 else f"summary_{i_shard}-of-{n_shard}.json"
+    write_json(out / name, summary)
+    return summary
