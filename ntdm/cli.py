@@ -12,6 +12,7 @@ import sys
 
 _COMMANDS = (
     "ntdm.commands.render_check",
+    "ntdm.commands.infer", "ntdm.commands.evaluate", "ntdm.commands.demo",
 )
 
 
