@@ -13,6 +13,15 @@ from ntdm.template import icosphere, polar_uv
 from ntdm.textures import sample_texture, shade
 
 H, W = 40, 50
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """The test machine is shared: one intra-op thread avoids OpenMP contention (it was 50x slower)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
 FOCAL = 3000.0 / 16
 
 

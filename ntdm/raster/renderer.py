@@ -252,7 +252,13 @@ class RasterRenderer:
         X = interpolate(sc.verts, sc.faces, batch, face, bary)
         n = F.normalize(interpolate(sc.normals, sc.faces, batch, face, bary), dim=-1)
         t = interpolate(sc.attr, sc.faces, batch, face, bary)
-        return X, n, polar_uv(t) if t.shape[-1] == 3 else t
+        if t.shape[-1] == 2:
+            return X, n, t
+        # On the polar axis atan2 and acos have no derivative (NaN); there u is undefined and v
+        # sits in the clamped border rows, so those samples get no uv gradient.
+        axis = (t[:, 0] ** 2 + t[:, 1] ** 2 <= 1e-10 * (t * t).sum(-1)).unsqueeze(-1)
+        off_axis = torch.where(axis, t.detach() + torch.tensor([1.0, 0.0, 0.0]).to(t), t)
+        return X, n, torch.where(axis, polar_uv(t.detach()), polar_uv(off_axis))
 
     def _shade(self, sc: _Scene, texture: Tensor, batch: Tensor, face: Tensor, bary: Tensor) -> Tensor:
         """``F'`` [N, C] of fragments: texture at their uv, bins weighted by normal and view direction."""
