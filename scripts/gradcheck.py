@@ -7,7 +7,8 @@ a central difference ``(L(+h) - L(-h)) / 2h``. Both sides are Monte-Carlo estima
 is averaged over ``--grad-seeds`` independent renders (standard error reported), the difference
 is taken with common random numbers at high ``--fd-spp`` over ``--fd-seeds`` seeds (``fd_se``).
 
-Losses: ``features`` = sum(w * features) + sum(w_m * mask) with fixed random w; ``similarity`` =
+Losses: ``features`` = sum(w * features) + sum(w_m * mask) with fixed random w in [0.5, 1.5]
+(texture values around 1); ``similarity`` =
 the NTDM reconstruction loss 1 - mean(max(f.F', f.beta)) against a fixed random feature map.
 
     python scripts/gradcheck.py --backend mitsuba --json out.json
@@ -32,7 +33,7 @@ from ntdm.camera import Camera, rot_x, rot_z
 from ntdm.renderer import make_renderer
 from ntdm.template import icosphere
 
-PARAMS = ("translate_x", "translate_z", "scale", "rot_x", "rot_y", "rot_z", "distance", "azimuth", "vertex_bump")
+PARAMS = ("translate_x", "translate_y", "scale", "rot_x", "rot_y", "rot_z", "distance", "azimuth", "vertex_bump")
 
 
 def rot_y(a: torch.Tensor) -> torch.Tensor:
@@ -62,15 +63,17 @@ class Problem:
         if self.textured:
             # Smooth texture: bilinear-upsampled noise, so FD steps see a differentiable field.
             coarse = torch.randn(self.bins, self.channels, 4, 4, generator=g)
-            tex = F.interpolate(coarse, size=(self.texture_size, self.texture_size), mode="bilinear",
-                                align_corners=False).permute(0, 2, 3, 1).contiguous()
+            tex = 1.0 + 0.5 * F.interpolate(coarse, size=(self.texture_size, self.texture_size), mode="bilinear",
+                                            align_corners=False).permute(0, 2, 3, 1).contiguous()
         else:
-            tex = torch.randn(1, 1, 1, self.channels, generator=g).expand(self.bins, self.texture_size,
+            tex = 1.0 + 0.5 * torch.randn(1, 1, 1, self.channels, generator=g).expand(self.bins, self.texture_size,
                                                                           self.texture_size, -1).contiguous()
         focal = 0.9 * self.width / (2 * 0.6 / 5.0)  # the object spans ~90 % of the width at distance 5
         cam = dict(azimuth=0.4, elevation=0.25, theta=0.1, distance=5.0)
-        w = torch.randn(self.channels, self.height, self.width, generator=g)
-        w_mask = torch.randn(self.height, self.width, generator=g)
+        # Positive weights and texture values: the silhouette terms of all pixels add up coherently,
+        # so that the derivative stands out of the Monte-Carlo noise of a few hundred samples.
+        w = torch.rand(self.channels, self.height, self.width, generator=g) + 0.5
+        w_mask = torch.rand(self.height, self.width, generator=g) + 0.5
         fmap = F.normalize(torch.randn(self.channels, self.height, self.width, generator=g), dim=0)
         beta = F.normalize(torch.randn(self.channels, generator=g), dim=0)
         # The bumped vertex: the one facing the camera most obliquely at ~60 degrees, so that it
@@ -89,8 +92,8 @@ def displaced(p: dict, name: str, eps: torch.Tensor, H: int, W: int) -> tuple[to
     zero = eps * 0
     if name == "translate_x":
         v = v + torch.stack([eps, zero, zero])
-    elif name == "translate_z":
-        v = v + torch.stack([zero, zero, eps])
+    elif name == "translate_y":
+        v = v + torch.stack([zero, eps, zero])
     elif name == "scale":
         v = v * (1 + eps)
     elif name in ("rot_x", "rot_y", "rot_z"):
@@ -150,7 +153,7 @@ def check_param(backend: str, problem: Problem, p: dict, name: str, *, spp: int,
 
 
 def run(backend: str, problem: Problem, params=PARAMS, *, spp=16, sppp=8, grad_seeds=8, fd_spp=256, fd_seeds=2,
-        step=2e-3, settings=None, progress=True) -> dict:
+        step=2e-2, settings=None, progress=True) -> dict:
     p = problem.build()
     out = {"backend": backend, "params": {}, "config": asdict(problem) | dict(
         spp=spp, sppp=sppp, grad_seeds=grad_seeds, fd_spp=fd_spp, fd_seeds=fd_seeds, step=step,
@@ -193,7 +196,7 @@ def main(argv=None) -> int:
     ap.add_argument("--grad-seeds", type=int, default=8)
     ap.add_argument("--fd-spp", type=int, default=256)
     ap.add_argument("--fd-seeds", type=int, default=2)
-    ap.add_argument("--step", type=float, default=2e-3)
+    ap.add_argument("--step", type=float, default=2e-2)
     ap.add_argument("--no-silhouette", action="store_true", help="mitsuba: drop the silhouette term (sppp=0)")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)

@@ -210,8 +210,12 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
 
     @staticmethod
     def _primary_rays(sensor: mi.Sensor, spp: int, seed: int, jitter: bool):
-        """``spp`` rays per pixel (pixel-major order), jittered uniformly in the pixel or through its
-        centre. Returns (ray, pixel index row*W + col)."""
+        """``spp`` rays per pixel (pixel-major order), jittered in the pixel or through its centre.
+
+        A square ``spp = k*k`` is stratified (one jittered sample per cell of a k x k grid): the
+        coverage of an edge pixel then varies far less between seeds, which matters most for
+        finite differences. Returns (ray, pixel index row*W + col).
+        """
         W, H = (int(s) for s in sensor.film().crop_size())
         n = W * H * spp
         idx = dr.arange(mi.UInt32, n)
@@ -220,6 +224,10 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
         if jitter:
             rng = mi.PCG32(size=n, initstate=mi.UInt64(seed), initseq=mi.UInt64(idx))
             off = mi.Point2f(rng.next_float32(), rng.next_float32())
+            k = int(round(math.sqrt(spp)))
+            if k * k == spp and k > 1:
+                cell = idx % spp
+                off = mi.Point2f((mi.Float(cell % k) + off.x) / k, (mi.Float(cell // k) + off.y) / k)
         else:
             off = mi.Point2f(0.5, 0.5)
         film_pos = mi.Point2f((mi.Float(col) + off.x) / W, (mi.Float(row) + off.y) / H)

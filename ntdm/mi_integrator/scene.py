@@ -8,7 +8,7 @@ image size) live in the sensor; they are plain numbers, never differentiated.
 
 Principal point: Mitsuba's ``principal_point_offset_x/y`` are fractions of the film size measured
 from the film centre, with the opposite sign to pixel coordinates in x (a positive x offset moves
-the principal point left) and the same sign in y (it moves down); ``_offsets`` converts.
+the principal point left) and in y (a positive y offset moves it up); ``_offsets`` converts.
 """
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ def x_fov_degrees(focal: float, width: int) -> float:
 
 
 def _offsets(px: float, py: float, height: int, width: int) -> tuple[float, float]:
-    return (0.5 * width - px) / width, (py - 0.5 * height) / height
+    return (0.5 * width - px) / width, (0.5 * height - py) / height
 
 
 def sensor_dict(height: int, width: int, focal: float, principal: tuple[float, float]) -> dict:
