@@ -1,0 +1,57 @@
+"""``ntdm make-data OUT``: generate the offline PASCAL3D+-style benchmark (ntdm.data.generate)."""
+from __future__ import annotations
+
+import argparse
+import json
+
+from ntdm.data.generate import NUISANCES, Settings, generate
+
+
+def _list(text: str) -> tuple[str, ...]:
+    return tuple(x.strip() for x in text.split(",") if x.strip())
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--size: expected HxW such as 192x256, got {text!r}") from None
+    return h, w
+
+
+def register(subparsers) -> None:
+    d = Settings()
+    p = subparsers.add_parser("make-data", help="generate the offline PASCAL3D+-style benchmark",
+                              description=__doc__)
+    p.add_argument("out", help="output folder (CAD/, train/, val/, manifest.json); an existing one is resumed")
+    p.add_argument("--categories", type=_list, default=d.categories, help="comma-separated PASCAL3D+ categories")
+    p.add_argument("--per-category", type=int, default=d.per_category, help="training images per category")
+    p.add_argument("--levels", type=_list, default=d.levels, help="validation occlusion levels, e.g. L0,L1,L2,L3")
+    p.add_argument("--val-per-level", type=int, default=d.val_per_level,
+                   help="validation images per category (each is written in every level)")
+    p.add_argument("--nuisances", type=_list, default=d.nuisances,
+                   help=f"OOD subsets among {','.join(NUISANCES)} ('' for none)")
+    p.add_argument("--val-per-nuisance", type=int, default=d.val_per_nuisance)
+    p.add_argument("--cad-per-category", type=int, default=d.cad_per_category)
+    p.add_argument("--heldout-cad", type=int, default=d.heldout_cad, help="CAD instances kept for the 'shape' subset")
+    p.add_argument("--size", type=_size, default=(d.height, d.width), help="crop size HxW")
+    p.add_argument("--focal", type=float, default=d.focal, help="crop focal length in pixels (viewport * focal)")
+    p.add_argument("--principal-jitter", type=float, default=d.principal_jitter)
+    p.add_argument("--spp", type=int, default=d.spp, help="path-tracer samples per pixel")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    settings = Settings(
+        categories=args.categories, per_category=args.per_category, levels=args.levels,
+        val_per_level=args.val_per_level, nuisances=args.nuisances, val_per_nuisance=args.val_per_nuisance,
+        cad_per_category=args.cad_per_category, heldout_cad=args.heldout_cad, height=args.size[0],
+        width=args.size[1], focal=args.focal, principal_jitter=args.principal_jitter, spp=args.spp, seed=args.seed,
+    )
+    manifest = generate(args.out, settings, workers=args.workers, progress=not args.quiet)
+    print(json.dumps({k: manifest[k] for k in ("renders", "skipped", "images_written", "seconds",
+                                               "images_per_second", "occlusion_ratio_range")}))
+    return 0

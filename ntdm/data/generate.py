@@ -1,0 +1,376 @@
+"""The offline PASCAL3D+-style benchmark: planning, parallel resumable generation, manifest.
+
+``generate(out, Settings(...))`` writes::
+
+    out/CAD/{category}/{cad_index:02d}.off               procedural CAD models (ntdm.data.cad)
+    out/train/{images,annotations,lists}/{category}/     training images (L0, training CADs)
+    out/val/{images,annotations,lists}/{category}/       L0 validation images, and the OOD
+                                                         subsets (lists/{category}_{nuisance}.txt)
+    out/val/{...}/{category}FGL{k}_BGL{k}/               occlusion levels L1-L3
+    out/manifest.json                                    settings, counts, timing
+
+As in Occluded PASCAL3D+, levels L1-L3 are the L0 validation images with occluders pasted on,
+so each validation render gives one image per level. OOD subsets (as OOD-CV): ``shape`` uses
+the held-out CAD instances (the last ``heldout_cad`` indices, never in train or L0-L3),
+``pose`` elevations of 50-80 degrees or in-plane rotations of 20-45 degrees (training:
+elevation -15..45, |theta| <= 10), ``texture`` materials never used in training, ``context``
+held-out background photos and textures, ``weather`` fog / rain / snow / low light.
+
+Every image's randomness comes from its own generator seeded by (seed, split, category, subset,
+index), so the output does not depend on the number of workers or on resuming. A job whose
+annotation files all exist is skipped (files are written atomically, annotations last), so an
+interrupted run resumes where it stopped.
+"""
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing as mp
+import os
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ntdm.data.cad import CATEGORIES, build_cad_model, write_off
+from ntdm.data.dataset import LEVELS, subset_folder
+from ntdm.data.occluders import BANDS
+from ntdm.data.ood import WEATHER
+
+NUISANCES = ("shape", "pose", "texture", "context", "weather")
+FORMAT_VERSION = 1
+TRAIN_ELEVATION = (-15.0, 45.0)  # degrees; the OOD "pose" subset lies outside
+TRAIN_THETA = 10.0  # degrees, |theta| bound in training
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Generator settings (all written to the manifest)."""
+
+    categories: tuple[str, ...] = ("car", "bus", "aeroplane")
+    per_category: int = 30  # training images per category
+    levels: tuple[str, ...] = LEVELS  # validation occlusion levels
+    val_per_level: int = 8  # validation images per category (each appears in every level)
+    nuisances: tuple[str, ...] = NUISANCES
+    val_per_nuisance: int = 4
+    cad_per_category: int = 5
+    heldout_cad: int = 1  # the last indices, used only by the OOD "shape" subset
+    height: int = 192
+    width: int = 256
+    focal: float = 850.0  # focal * viewport of the crop, pixels (NeMo: 3000 for ~270x700 crops)
+    principal_jitter: float = 0.0  # principal point offset from the centre, fraction of the size
+    spp: int = 16
+    jpeg_quality: int = 95
+    seed: int = 0
+
+    def validate(self) -> None:
+        bad = [c for c in self.categories if c not in CATEGORIES]
+        if bad or not self.categories:
+            raise ValueError(f"categories: expected names from {list(CATEGORIES)}, got {list(self.categories)}")
+        bad = [x for x in self.levels if x not in LEVELS]
+        if bad:
+            raise ValueError(f"levels: expected a subset of {list(LEVELS)}, got {list(self.levels)}")
+        bad = [x for x in self.nuisances if x not in NUISANCES]
+        if bad:
+            raise ValueError(f"nuisances: expected a subset of {list(NUISANCES)}, got {list(self.nuisances)}")
+        for name in ("per_category", "val_per_level", "val_per_nuisance", "heldout_cad"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name}: expected >= 0, got {getattr(self, name)}")
+        if self.cad_per_category - self.heldout_cad < 1:
+            raise ValueError(f"cad_per_category ({self.cad_per_category}) must exceed heldout_cad ({self.heldout_cad})")
+        if "shape" in self.nuisances and self.heldout_cad < 1:
+            raise ValueError("heldout_cad: the 'shape' nuisance needs at least one held-out CAD model")
+        if self.height < 16 or self.width < 16 or self.focal <= 0 or self.spp < 1:
+            raise ValueError(f"height/width (>= 16), focal (> 0), spp (>= 1): got {self.height}, {self.width}, "
+                             f"{self.focal}, {self.spp}")
+
+    @property
+    def train_cads(self) -> list[int]:
+        return list(range(1, self.cad_per_category - self.heldout_cad + 1))
+
+    @property
+    def heldout_cads(self) -> list[int]:
+        return list(range(self.cad_per_category - self.heldout_cad + 1, self.cad_per_category + 1))
+
+
+@dataclass(frozen=True)
+class Job:
+    """One render: a training image, a validation image (written in every level), or an OOD image."""
+
+    split: str  # "train" or "val"
+    category: str
+    kind: str  # "train", "val" (levels) or a nuisance name
+    index: int
+
+    @property
+    def name(self) -> str:
+        stem = f"{self.category}_{self.index:05d}"
+        return stem if self.kind in ("train", "val") else f"{self.category}_{self.kind}_{self.index:05d}"
+
+    def outputs(self, settings: Settings) -> list[tuple[str, str]]:
+        """(folder, subset) pairs this job writes, e.g. [("car", "L0"), ("carFGL1_BGL1", "L1")]."""
+        if self.kind == "train":
+            return [(self.category, "L0")]
+        if self.kind == "val":
+            return [(subset_folder(self.category, lv), lv) for lv in settings.levels]
+        return [(self.category, self.kind)]
+
+
+@dataclass
+class Plan:
+    """Everything random about a job that is decided before rendering."""
+
+    cad_index: int
+    azimuth: float
+    elevation: float
+    theta: float
+    principal: tuple[float, float]
+    seed: int  # for the appearance and the path tracer
+    extra: dict = field(default_factory=dict)
+
+
+def jobs(settings: Settings) -> list[Job]:
+    out = []
+    for cat in settings.categories:
+        out += [Job("train", cat, "train", i) for i in range(settings.per_category)]
+        if settings.levels:
+            out += [Job("val", cat, "val", i) for i in range(settings.val_per_level)]
+        for n in settings.nuisances:
+            out += [Job("val", cat, n, i) for i in range(settings.val_per_nuisance)]
+    return out
+
+
+def _rng(settings: Settings, job: Job) -> np.random.Generator:
+    kinds = ("train", "val") + NUISANCES
+    return np.random.default_rng([settings.seed, ("train", "val").index(job.split),
+                                  CATEGORIES.index(job.category), kinds.index(job.kind), job.index])
+
+
+def plan(settings: Settings, job: Job) -> Plan:
+    """The job's pose, CAD instance and seeds (PASCAL3D+-like: azimuth uniform, elevation mostly
+    -10..40 degrees, small theta; the "pose" nuisance goes outside that range)."""
+    rng = _rng(settings, job)
+    cads = settings.heldout_cads if job.kind == "shape" else settings.train_cads
+    cad = int(cads[int(rng.integers(len(cads)))])
+    az = float(rng.uniform(0.0, 2.0 * math.pi))
+    el = float(np.clip(rng.normal(12.0, 12.0), *TRAIN_ELEVATION))
+    th = float(np.clip(rng.normal(0.0, 4.0), -TRAIN_THETA, TRAIN_THETA))
+    if job.kind == "pose":
+        if rng.random() < 0.5:
+            el = float(rng.uniform(50.0, 80.0))
+        else:
+            th = float(rng.choice([-1.0, 1.0]) * rng.uniform(20.0, 45.0))
+    j = settings.principal_jitter
+    px = settings.width / 2.0 + float(rng.uniform(-j, j)) * settings.width
+    py = settings.height / 2.0 + float(rng.uniform(-j, j)) * settings.height
+    extra = {"weather": str(rng.choice(WEATHER))} if job.kind == "weather" else {}
+    return Plan(cad, az, math.radians(el), math.radians(th), (px, py), int(rng.integers(2 ** 31 - 1)), extra)
+
+
+def _paths(out: Path, job: Job, folder: str) -> tuple[Path, Path]:
+    base = out / job.split
+    return base / "images" / folder / f"{job.name}.JPEG", base / "annotations" / folder / f"{job.name}.npz"
+
+
+def is_done(out: Path, settings: Settings, job: Job) -> bool:
+    return all(all(p.is_file() for p in _paths(out, job, folder)) for folder, _ in job.outputs(settings))
+
+
+def _write_jpeg(path: Path, image: np.ndarray, quality: int) -> None:
+    import cv2
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ok, buf = cv2.imencode(".jpg", image[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise RuntimeError(f"{path}: JPEG encoding failed")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".jpg.tmp")
+    with os.fdopen(fd, "wb") as fh:
+        fh.write(buf.tobytes())
+    os.replace(tmp, path)
+
+
+# ---- Worker side ----
+
+_CAD_CACHE: dict = {}
+
+
+def _worker_init(threads: int) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    from ntdm.variant import mitsuba
+
+    mitsuba()
+    import drjit as dr
+
+    dr.set_thread_count(threads)
+
+
+def run_job(args: tuple[str, Settings, Job]) -> dict:
+    """Render one job and write its images and annotations; returns its record for the manifest."""
+    from ntdm.camera import Camera
+    from ntdm.data.annotations import write_annotation
+    from ntdm.data.occluders import occlude
+    from ntdm.data.ood import apply_weather
+    from ntdm.data.photos import background
+    from ntdm.data.synth import draw_look, synthesize
+
+    out, settings, job = Path(args[0]), args[1], args[2]
+    p = plan(settings, job)
+    record = {"name": job.name, "split": job.split, "category": job.category, "kind": job.kind,
+              "cad_index": p.cad_index, "outputs": [f for f, _ in job.outputs(settings)]}
+    if is_done(out, settings, job):
+        record["skipped"] = True
+        return record
+    key = (job.category, p.cad_index, settings.seed)
+    if key not in _CAD_CACHE:
+        _CAD_CACHE[key] = build_cad_model(job.category, p.cad_index, settings.seed)
+    model = _CAD_CACHE[key]
+    rng = np.random.default_rng(p.seed)
+    H, W = settings.height, settings.width
+    camera = Camera.from_pose(p.azimuth, p.elevation, p.theta, 5.0, H, W, focal=settings.focal, principal=p.principal)
+    look = draw_look(rng, novel_materials=job.kind == "texture")
+    bg = background(H, W, rng, heldout=job.kind == "context")
+    image, amodal = synthesize(model, camera, bg, look, rng, settings.spp, p.seed)
+    common = dict(name=job.name, category=job.category, cad_index=p.cad_index, azimuth=p.azimuth,
+                  elevation=p.elevation, theta=p.theta, focal_px=settings.focal, principal=p.principal,
+                  image_size=(H, W), amodal_mask=amodal)
+    record["occlusion"] = {}
+    for folder, subset in job.outputs(settings):
+        img_path, ann_path = _paths(out, job, folder)
+        img, occ = image, None
+        if subset in BANDS:
+            img, occ, ratio = occlude(image, amodal, BANDS[subset], np.random.default_rng([p.seed, LEVELS.index(subset)]))
+            record["occlusion"][subset] = ratio
+        if job.kind == "weather":
+            img = apply_weather(img, p.extra["weather"], rng)
+        nuisance = "iid" if job.kind in ("train", "val") else job.kind
+        extra = {"weather": p.extra["weather"]} if job.kind == "weather" else None
+        _write_jpeg(img_path, img, settings.jpeg_quality)
+        write_annotation(ann_path, occluder_mask=occ, nuisance=nuisance, extra=extra, **common)
+    return record
+
+
+# ---- Main side ----
+
+def _atomic_json(path: Path, obj) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".json.tmp")
+    with os.fdopen(fd, "w") as fh:
+        json.dump(obj, fh, indent=2, sort_keys=True)
+    os.replace(tmp, path)
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".txt.tmp")
+    with os.fdopen(fd, "w") as fh:
+        fh.write(text)
+    os.replace(tmp, path)
+
+
+def _settings_json(settings: Settings) -> dict:
+    return json.loads(json.dumps(asdict(settings)))
+
+
+def _check_resume(out: Path, settings: Settings) -> None:
+    path = out / "manifest.json"
+    if not path.is_file():
+        return
+    try:
+        old = json.loads(path.read_text())["settings"]
+    except (ValueError, KeyError) as err:
+        raise ValueError(f"{path}: unreadable manifest ({err}); remove it or choose another OUT") from None
+    new = _settings_json(settings)
+    # sizes may grow on resume (more images per category); everything else must match
+    growable = {"per_category", "val_per_level", "val_per_nuisance", "categories", "levels", "nuisances"}
+    diff = [k for k in new if k not in growable and old.get(k) != new[k]]
+    if diff:
+        raise ValueError(f"{path}: OUT was generated with other settings ({', '.join(f'{k}: {old.get(k)!r} -> {new[k]!r}' for k in diff)}); "
+                         f"use the same settings to resume, or another OUT")
+
+
+def write_lists(out: Path, settings: Settings, records: list[dict]) -> dict:
+    """NeMo lists (``lists/{folder}/mesh{NN}.txt`` per CAD index, ``lists/{cat}_{nuisance}.txt``); returns counts."""
+    by_list: dict[Path, list[str]] = {}
+    counts: dict[str, dict[str, int]] = {"train": {}, "val": {}}
+    for cat in settings.categories:
+        for split, folders in (("train", [cat]), ("val", [subset_folder(cat, lv) for lv in settings.levels])):
+            for folder in folders:
+                for i in range(1, settings.cad_per_category + 1):
+                    by_list.setdefault(out / split / "lists" / folder / f"mesh{i:02d}.txt", [])
+        for n in settings.nuisances:
+            by_list.setdefault(out / "val" / "lists" / f"{cat}_{n}.txt", [])
+    for r in sorted(records, key=lambda r: r["name"]):
+        for folder in r["outputs"]:
+            if r["kind"] in ("train", "val"):
+                path = out / r["split"] / "lists" / folder / f"mesh{r['cad_index']:02d}.txt"
+                key = folder
+            else:
+                path = out / "val" / "lists" / f"{r['category']}_{r['kind']}.txt"
+                key = f"{r['category']}_{r['kind']}"
+            by_list[path].append(r["name"])
+            counts[r["split"]][key] = counts[r["split"]].get(key, 0) + 1
+    for path, names in by_list.items():
+        _atomic_text(path, "".join(n + "\n" for n in names))
+    return counts
+
+
+def generate(out: str | os.PathLike, settings: Settings, workers: int = 2, progress: bool = True) -> dict:
+    """Generate (or resume) the benchmark in ``out``; returns the manifest dict."""
+    from tqdm import tqdm
+
+    settings.validate()
+    if workers < 1:
+        raise ValueError(f"workers: expected >= 1, got {workers}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    _check_resume(out, settings)
+    _atomic_json(out / "manifest.json", {"format_version": FORMAT_VERSION, "status": "in progress",
+                                         "settings": _settings_json(settings)})
+    for cat in settings.categories:
+        for i in range(1, settings.cad_per_category + 1):
+            write_off(build_cad_model(cat, i, settings.seed).mesh, out / "CAD" / cat / f"{i:02d}.off")
+    todo = jobs(settings)
+    args = [(str(out), settings, j) for j in todo]
+    t0 = time.time()
+    records = []
+    bar = tqdm(total=len(args), desc="make-data", unit="img", disable=not progress)
+    if workers == 1:
+        _worker_init(max(1, os.cpu_count() or 1))
+        for a in args:
+            records.append(run_job(a))
+            bar.update()
+    else:
+        ctx = mp.get_context("spawn")  # Dr.Jit's thread pool does not survive fork
+        with ctx.Pool(workers, initializer=_worker_init, initargs=(1,)) as pool:
+            for r in pool.imap_unordered(run_job, args, chunksize=1):
+                records.append(r)
+                bar.update()
+    bar.close()
+    elapsed = time.time() - t0
+    rendered = [r for r in records if not r.get("skipped")]
+    n_images = sum(len(r["outputs"]) for r in rendered)
+    counts = write_lists(out, settings, records)
+    occ = {lv: [r["occlusion"][lv] for r in rendered if lv in r.get("occlusion", {})] for lv in BANDS}
+    manifest = {
+        "format_version": FORMAT_VERSION,
+        "status": "complete",
+        "settings": _settings_json(settings),
+        "counts": counts,
+        "renders": len(rendered),
+        "skipped": len(records) - len(rendered),
+        "images_written": n_images,
+        "seconds": round(elapsed, 2),
+        "images_per_second": round(n_images / elapsed, 3) if rendered and elapsed > 0 else None,
+        "workers": workers,
+        "occlusion_ratio_range": {lv: [round(min(v), 4), round(max(v), 4)] for lv, v in occ.items() if v},
+        "train_cad_indices": settings.train_cads,
+        "heldout_cad_indices": settings.heldout_cads,
+        "camera": {"focal_px": settings.focal, "height": settings.height, "width": settings.width,
+                   "distance": 5.0, "note": "annotation focal = 1, viewport = focal_px"},
+    }
+    _atomic_json(out / "manifest.json", manifest)
+    return manifest
