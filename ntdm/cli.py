@@ -12,6 +12,8 @@ import sys
 
 _COMMANDS = (
     "ntdm.commands.render_check",
+    "ntdm.commands.train",
+    "ntdm.commands.make_data",
     "ntdm.commands.infer", "ntdm.commands.evaluate", "ntdm.commands.demo",
 )
 
