@@ -7,6 +7,7 @@ soft               True       soft silhouette (visibility gradients); False: har
 sigma              0.2        soft edge width, squared pixels of the output image
                               (``P_f = sigmoid(+-d^2 / sigma)``, blur radius ``3.03 sqrt(sigma)``)
 gamma              1e-4       depth-softmax temperature of the colour blend (PyTorch3D's default)
+z_near, z_far      1, 100     depth normalisation of that blend (PyTorch3D's BlendParams defaults)
 faces_per_pixel    16         top-K faces per pixel (nearest in depth) in the soft silhouette;
                               None keeps every face within the blur radius
 supersample        1          s x s samples per pixel, box-filtered (s = 8 is the hard-forward
@@ -62,6 +63,8 @@ class RasterSettings:
     sigma: float = 0.2
     gamma: float = 1e-4
     faces_per_pixel: int | None = 16
+    z_near: float = 1.0
+    z_far: float = 100.0
     supersample: int = 1
     temperature: float = TEMPERATURE
     chunk: int = DEFAULT_CHUNK
@@ -69,6 +72,8 @@ class RasterSettings:
     def __post_init__(self) -> None:
         if not isinstance(self.soft, bool):
             raise ValueError(f"raster setting soft: expected a bool, got {self.soft!r}")
+        if not 0 < self.z_near < self.z_far:
+            raise ValueError(f"raster settings z_near, z_far: expected 0 < z_near < z_far, got {self.z_near}, {self.z_far}")
         for name in ("sigma", "gamma", "temperature"):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not value > 0:
@@ -281,10 +286,7 @@ class RasterRenderer:
                                  st.faces_per_pixel, st.chunk)
         x = soft_ops.coverage_logits(sc.pix, sc.faces, sp, H, W, sigma)
         alpha = soft_ops.coverage(x, sp.pixel, sc.n_samples)
-        with torch.no_grad():
-            z_near = sc.depth.amin(1).detach()
-            z_far = sc.depth.amax(1).detach()
-        idx, w = soft_ops.colour_weights(x, sp, sc.n_samples, z_near, z_far, st.gamma)
+        idx, w = soft_ops.colour_weights(x, sp, sc.n_samples, st.z_near, st.z_far, st.gamma)
         b, f, p = sp.batch[idx], sp.face[idx], sp.pixel[idx]
         bary = barycentrics(sc.pix, sc.depth, sc.faces, b, f, pixel_centres(p, H, W), clip=True)
         colour = self._shade(sc, texture, b, f, bary) * w.unsqueeze(-1).to(texture.dtype)

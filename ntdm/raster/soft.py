@@ -9,7 +9,10 @@ probabilistic union ``alpha = 1 - prod_f (1 - P_f)`` (PyTorch3D's SoftSilhouette
 object colour is the depth-softmax blend of the kept faces' features (softmax_rgb_blend without
 the background term: the background enters through ``alpha`` instead),
 ``F_obj = sum_f w_f F'_f / sum_f w_f``, ``w_f = P_f exp((zi_f - max_f zi_f) / gamma)``,
-``zi = (z_far - z) / (z_far - z_near)`` with the near/far depths of the mesh in that image.
+``zi = (z_far - z) / (z_far - z_near)`` with PyTorch3D's fixed z_near = 1, z_far = 100 (object
+units): gamma = 1e-4 then separates layers more than ~0.01 apart in depth (the back of the mesh)
+but not neighbouring faces of one smooth layer, which blend by their ``P_f`` (a depth range taken
+from the mesh itself would let a neighbour that is 0.001 nearer win a pixel it barely touches).
 Each ``F'_f`` is shaded at the point of face f nearest to p (clamped barycentrics).
 
 Gradients: ``alpha`` carries the visibility (silhouette) gradient through ``d_f``; ``F'_f`` the
@@ -119,16 +122,16 @@ def coverage(x: Tensor, pixel: Tensor, n_pixels: int) -> Tensor:
     return 1.0 - torch.exp(log_miss)
 
 
-def colour_weights(x: Tensor, sp: SoftPairs, n_pixels: int, z_near: Tensor, z_far: Tensor,
+def colour_weights(x: Tensor, sp: SoftPairs, n_pixels: int, z_near: float, z_far: float,
                    gamma: float) -> tuple[Tensor, Tensor]:
     """Normalised depth-softmax weights of the pairs worth shading.
 
-    x [N] coverage logits, z_near/z_far [B] the mesh's depth range per image. Returns (idx [M]
+    x [N] coverage logits; z_near, z_far the depth normalisation (view depth). Returns (idx [M]
     into the pairs, w [M] summing to 1 per pixel that has any pair). Pairs whose weight is below
     WEIGHT_PRUNE of their pixel's total are dropped before shading (they are behind, with the
     paper-default gamma = 1e-4 by factors like exp(-100)).
     """
-    zi = (z_far[sp.batch] - sp.depth) / (z_far - z_near).clamp_min(1e-8)[sp.batch]
+    zi = (z_far - sp.depth) / (z_far - z_near)
     zmax = torch.full((n_pixels,), -float("inf"), device=x.device).scatter_reduce(0, sp.pixel, zi, reduce="amax")
     logw = F.logsigmoid(x) + ((zi - zmax[sp.pixel]) / gamma)
     with torch.no_grad():
