@@ -1,0 +1,295 @@
+"""Fitting a category's deformable mesh to its CAD models (the paper's Sec. 3.1).
+
+For CAD models ``Lambda_1..n`` with one-hot latents ``z_k``, minimise over ``Psi`` and ``s``
+
+    sum_k  d(Gamma(z_k), Lambda_k) / diag_k  +  w_n * NC(Gamma(z_k))  +  w_l * Lap(Gamma(z_k)) / diag_k
+
+with ``d(A, B) = mean_{v in A} min_{f in B} d(v, f) + mean_{p in B} min_{f in A} d(p, f)``, exact
+point-to-triangle distances (ntdm.geometry.distance) in both directions. The CAD side's points
+are ``n_points`` area-uniform surface samples plus (up to ``n_points / 4`` of) its own vertices:
+the samples stand in where the vertices are sparse (a box has 8), the vertices keep corners.
+Distances are divided by the CAD mesh's bounding-box diagonal ``diag_k`` so that every CAD model
+and every category weighs the same. ``NC`` is the normal consistency and ``Lap`` the uniform
+Laplacian smoothing of the deformed template (ntdm.geometry.regularizers).
+
+The minimum over faces is searched exactly (KD tree + bound, ntdm.geometry.distance) every
+``refresh_every`` steps; in between, each point keeps its nearest face and its distance to that
+face stays exact and differentiable (an upper bound of the minimum that the next search
+tightens). ``refresh_every = 1`` is the exact objective at every step.
+
+Flipped and collapsed faces (ntdm.geometry.quality) are counted for every fitted mesh and
+reported; the Chamfer distance of the report is measured on fresh surface samples of both meshes,
+relative to the CAD mesh's bounding-box diagonal.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+import trimesh
+from tqdm import tqdm
+
+from ntdm.geometry.deformable import DeformableMesh
+from ntdm.geometry.distance import TriangleIndex, point_triangle_sqdist
+from ntdm.geometry.meshio import atomic_write, find_cad_categories, load_mesh, save_mesh
+from ntdm.geometry.quality import (centroid_facing_faces, chamfer_distance, collapsed_faces, flipped_faces,
+                                   sample_surface)
+from ntdm.geometry.regularizers import laplacian_smoothing, normal_consistency
+from ntdm.geometry.topology import MeshTopology
+
+CHECKPOINT_FILE = "checkpoint.pt"
+REPORT_FILE = "report.json"
+SEARCH_EDGE_DIVISOR = 40  # CAD triangles longer than diag / 40 are split for the nearest-face search
+
+
+@dataclass
+class FitConfig:
+    """Settings of the CAD fit. ``FitConfig.fast()`` is the demo setting."""
+
+    steps: int = 1000  # Adam steps over all CAD models of the category jointly
+    lr: float = 5e-3  # Adam learning rate; cosine-decayed to lr_final_frac * lr
+    lr_final_frac: float = 0.05
+    n_points: int = 4096  # CAD surface samples per model (the CAD -> template direction)
+    w_normal: float = 0.1  # normal consistency weight (0.01 left fold-overs at a car's wheels)
+    w_laplacian: float = 0.5  # Laplacian smoothing weight (relative to diag_k, like the distances)
+    level: int = 4  # icosphere level of the template (4: 2562 vertices, 5120 faces)
+    n_freqs: int = 4  # positional encoding frequencies of Psi
+    hidden: int = 128  # width of Psi
+    layers: int = 3  # hidden layers of Psi
+    eval_samples: int = 20000  # surface samples per mesh for the reported Chamfer distance
+    checkpoint_every: int = 100  # steps between resumable checkpoints
+    refresh_every: int = 2  # steps between exact nearest-face searches (module doc)
+
+    @classmethod
+    def fast(cls, **overrides) -> "FitConfig":
+        """The demo setting: fewer steps, a narrower Psi, fewer samples."""
+        return cls(**{"steps": 200, "lr": 1e-2, "n_points": 2048, "hidden": 64,
+                      "eval_samples": 10000, "refresh_every": 8, **overrides})
+
+    def __post_init__(self):
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name in ("lr", "lr_final_frac") and not value > 0:
+                raise ValueError(f"FitConfig.{f.name}: expected > 0, got {value}")
+            if f.name in ("w_normal", "w_laplacian") and value < 0:
+                raise ValueError(f"FitConfig.{f.name}: expected >= 0, got {value}")
+            if f.name in ("steps", "n_points", "hidden", "layers", "eval_samples", "checkpoint_every",
+                          "refresh_every") and value < 1:
+                raise ValueError(f"FitConfig.{f.name}: expected >= 1, got {value}")
+
+
+@dataclass
+class CadTarget:
+    """One CAD mesh prepared for fitting: its triangles and its point samples (float32 tensors)."""
+
+    name: str
+    verts: torch.Tensor  # [Vc, 3]
+    faces: torch.Tensor  # [Fc, 3] int64
+    points: torch.Tensor  # [P, 3] surface samples + vertices
+    diag: float  # bounding-box diagonal
+    index: TriangleIndex  # nearest-face search over the same surface, its large faces split
+
+    @classmethod
+    def from_mesh(cls, name: str, mesh: trimesh.Trimesh, n_points: int, generator: torch.Generator) -> "CadTarget":
+        verts = torch.as_tensor(np.asarray(mesh.vertices), dtype=torch.float32)
+        faces = torch.as_tensor(np.asarray(mesh.faces), dtype=torch.int64)
+        diag = float((verts.max(0).values - verts.min(0).values).norm())
+        if not diag > 0:
+            raise ValueError(f"CAD mesh '{name}': degenerate (zero bounding-box diagonal)")
+        samples = sample_surface(verts, faces, n_points, generator)
+        n_v = min(verts.shape[0], n_points // 4)
+        corners = verts[torch.randperm(verts.shape[0], generator=generator)[:n_v]]
+        # Splitting long triangles leaves the surface (and so every distance) unchanged but keeps
+        # the KD-tree bound of the nearest-face search tight.
+        sv, sf = trimesh.remesh.subdivide_to_size(np.asarray(mesh.vertices), np.asarray(mesh.faces),
+                                                 max_edge=diag / SEARCH_EDGE_DIVISOR, max_iter=12)
+        index = TriangleIndex(torch.as_tensor(sv, dtype=torch.float32), torch.as_tensor(sf, dtype=torch.int64))
+        return cls(name, verts, faces, torch.cat([samples, corners]), diag, index)
+
+
+def fit_category(meshes: list[trimesh.Trimesh], names: list[str], category: str, config: FitConfig,
+                 seed: int = 0, checkpoint: str | Path | None = None,
+                 progress: bool = True) -> tuple[DeformableMesh, dict]:
+    """Fit one deformable mesh to a category's CAD meshes (one-hot latent k <-> meshes[k]).
+
+    Returns the model and its report ``{"category", "meshes": [{"name", "chamfer_rel", ...}],
+    "time_s", "steps"}``. With ``checkpoint``, state is saved there every
+    ``config.checkpoint_every`` steps and a matching checkpoint is resumed from.
+    """
+    if len(meshes) != len(names) or not meshes:
+        raise ValueError(f"fit_category: expected one name per mesh and >= 1 mesh, got {len(meshes)} meshes, "
+                         f"{len(names)} names")
+    t0, cpu0 = time.perf_counter(), time.process_time()
+    generator = torch.Generator().manual_seed(seed)
+    torch.manual_seed(seed)
+    targets = [CadTarget.from_mesh(n, m, config.n_points, generator) for n, m in zip(names, meshes)]
+    init_scale = _mean_half_extent(targets)
+    model = DeformableMesh(len(targets), category, names, config.level, config.n_freqs, config.hidden,
+                           config.layers, init_scale)
+    topology = MeshTopology.from_faces(model.faces, model.template.shape[0])
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
+    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, config.steps,
+                                                          eta_min=config.lr * config.lr_final_frac)
+    identity = {"config": asdict(config), "seed": seed, "names": names, "category": category}
+    start, elapsed = _resume(checkpoint, identity, model, optimizer, schedule)
+
+    bar = tqdm(range(start, config.steps), desc=f"fit {category}", disable=not progress,
+               initial=start, total=config.steps)
+    nearest = NearestFaceCache()
+    for step in bar:
+        optimizer.zero_grad(set_to_none=True)
+        nearest.stale = (step - start) % config.refresh_every == 0
+        loss, parts = fitting_loss(model, targets, topology, config, nearest)
+        loss.backward()
+        optimizer.step()
+        schedule.step()
+        bar.set_postfix(dist=f"{parts['distance']:.4f}", lap=f"{parts['laplacian']:.4f}")
+        done = step + 1
+        if checkpoint is not None and (done % config.checkpoint_every == 0 or done == config.steps):
+            _save_checkpoint(checkpoint, identity, done, elapsed + time.perf_counter() - t0,
+                             model, optimizer, schedule)
+    model.eval()
+    report = {"category": category, "meshes": evaluate_fit(model, targets, config.eval_samples, seed),
+              "time_s": elapsed + time.perf_counter() - t0, "cpu_s": time.process_time() - cpu0,
+              "steps": config.steps}
+    return model, report
+
+
+class NearestFaceCache:
+    """Nearest face of every point set of the fit, searched anew while ``stale`` is set."""
+
+    def __init__(self):
+        self.stale = True
+        self._faces: dict[tuple[int, str], torch.Tensor] = {}
+
+    def mean_distance(self, key: tuple[int, str], points: torch.Tensor, triangles: torch.Tensor,
+                      index: TriangleIndex | None = None) -> torch.Tensor:
+        """Mean exact distance of points [P, 3] to their nearest of triangles [F, 3, 3] -> [].
+
+        ``index`` is a prepared search over the same triangles (a fixed CAD mesh); without it one
+        is built from the (moving) triangles when the cache is stale.
+        """
+        if self.stale or key not in self._faces:
+            index = index or TriangleIndex.from_triangles(triangles.detach())
+            self._faces[key] = index.nearest(points.detach())
+        d2 = point_triangle_sqdist(points, triangles[self._faces[key]])
+        return (d2 + 1e-12).sqrt().mean()  # eps: sqrt has an infinite slope at 0
+
+
+def fitting_loss(model: DeformableMesh, targets: list[CadTarget], topology: MeshTopology,
+                 config: FitConfig, nearest: NearestFaceCache | None = None) -> tuple[torch.Tensor, dict[str, float]]:
+    """The objective of the module doc, averaged over the CAD models -> (loss [], parts)."""
+    nearest = nearest or NearestFaceCache()
+    verts_all = model(torch.eye(len(targets)))  # [K, V, 3]
+    dist = lap = nc = 0.0
+    for k, (verts, t) in enumerate(zip(verts_all, targets)):
+        d_fwd = nearest.mean_distance((k, "template"), verts, t.index.tri, t.index)  # template -> CAD
+        d_bwd = nearest.mean_distance((k, "cad"), t.points, verts[model.faces])  # CAD samples -> template
+        dist = dist + (d_fwd + d_bwd) / t.diag
+        lap = lap + laplacian_smoothing(verts, topology) / t.diag
+        nc = nc + normal_consistency(verts, model.faces, topology)
+    k = len(targets)
+    loss = (dist + config.w_laplacian * lap + config.w_normal * nc) / k
+    parts = {name: float(value.detach()) / k for name, value in
+             (("distance", dist), ("laplacian", lap), ("normal", nc))}
+    return loss, parts
+
+
+@torch.no_grad()
+def evaluate_fit(model: DeformableMesh, targets: list[CadTarget], n_samples: int, seed: int) -> list[dict]:
+    """Per CAD model: Chamfer (relative to its bbox diagonal), flipped and collapsed face counts."""
+    generator = torch.Generator().manual_seed(seed + 1)
+    topology = MeshTopology.from_faces(model.faces, model.template.shape[0])
+    rows = []
+    for k, t in enumerate(targets):
+        verts = model(model.one_hot(k + 1))
+        c = chamfer_distance(verts, model.faces, t.verts, t.faces, n_samples, generator)
+        rows.append({"name": t.name, "chamfer_rel": c["chamfer"] / t.diag,
+                     "hausdorff_rel": c["hausdorff"] / t.diag,
+                     "flipped_faces": int(flipped_faces(verts, model.faces, topology).sum()),
+                     "centroid_facing_faces": int(centroid_facing_faces(verts, model.faces).sum()),
+                     "collapsed_faces": int(collapsed_faces(verts, model.faces).sum()),
+                     "bbox_diag": t.diag})
+    return rows
+
+
+def fit_shapes(cad_dir: str | Path, out: str | Path, config: FitConfig | None = None, seed: int = 0,
+               progress: bool = True) -> dict:
+    """``ntdm fit-shapes``: fit every category under ``cad_dir`` and write ``out``.
+
+    Writes ``out/{category}/model.pt + config.json``, ``out/{category}/fitted/{NAME}.obj`` (the
+    one-hot shapes), ``out/{category}/report.json`` and ``out/report.json`` (all meshes, total time,
+    and a per-category entry). A category whose report matches the settings is not fitted again;
+    an interrupted one resumes from ``out/{category}/checkpoint.pt``.
+    """
+    config = config or FitConfig()
+    out = Path(out)
+    categories = find_cad_categories(cad_dir)
+    summary: dict = {"meshes": [], "time_s": 0.0, "categories": {}, "seed": seed, "config": asdict(config)}
+    for category, files in categories.items():
+        cat_dir = out / category
+        names = [f.stem for f in files]
+        report = _finished_report(cat_dir, config, seed, names)
+        if report is None:
+            meshes = [load_mesh(f) for f in files]
+            model, report = fit_category(meshes, names, category, config, seed, cat_dir / CHECKPOINT_FILE, progress)
+            model.save(cat_dir)
+            for k, name in enumerate(names):
+                verts = model(model.one_hot(k + 1)).detach().numpy()
+                save_mesh(cat_dir / "fitted" / f"{name}.obj", verts, model.faces.numpy())
+            report.update(seed=seed, config=asdict(config),
+                          chamfer_rel_mean=float(np.mean([m["chamfer_rel"] for m in report["meshes"]])),
+                          flipped_faces_total=sum(m["flipped_faces"] for m in report["meshes"]))
+            _write_json(cat_dir / REPORT_FILE, report)
+            (cat_dir / CHECKPOINT_FILE).unlink(missing_ok=True)
+        summary["meshes"] += [{"category": category, **m} for m in report["meshes"]]
+        summary["time_s"] += report["time_s"]
+        summary["categories"][category] = {k: report[k] for k in ("meshes", "time_s", "steps", "chamfer_rel_mean",
+                                                                  "flipped_faces_total")}
+    _write_json(out / REPORT_FILE, summary)
+    return summary
+
+
+# ---- helpers ----
+
+def _mean_half_extent(targets: list[CadTarget]) -> tuple[float, float, float]:
+    half = torch.stack([(t.verts.max(0).values - t.verts.min(0).values) / 2 for t in targets]).mean(0)
+    return tuple(float(max(h, 1e-3 * max(half))) for h in half)  # a flat CAD axis must stay positive
+
+
+def _write_json(path: Path, data: dict) -> None:
+    atomic_write(path, lambda f: json.dump(data, f, indent=2))
+
+
+def _finished_report(cat_dir: Path, config: FitConfig, seed: int, names: list[str]) -> dict | None:
+    path = cat_dir / REPORT_FILE
+    if not (path.is_file() and (cat_dir / "model.pt").is_file()):
+        return None
+    report = json.loads(path.read_text())
+    same = report.get("config") == asdict(config) and report.get("seed") == seed
+    return report if same and [m["name"] for m in report.get("meshes", [])] == names else None
+
+
+def _save_checkpoint(path, identity, step, elapsed, model, optimizer, schedule) -> None:
+    state = {"identity": identity, "step": step, "elapsed": elapsed, "model": model.state_dict(),
+             "optimizer": optimizer.state_dict(), "schedule": schedule.state_dict(),
+             "rng": torch.get_rng_state()}
+    atomic_write(path, lambda f: torch.save(state, f), binary=True)
+
+
+def _resume(path, identity, model, optimizer, schedule) -> tuple[int, float]:
+    if path is None or not Path(path).is_file():
+        return 0, 0.0
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    if state.get("identity") != identity:
+        return 0, 0.0  # a checkpoint of other settings or CAD files: start afresh
+    model.load_state_dict(state["model"])
+    optimizer.load_state_dict(state["optimizer"])
+    schedule.load_state_dict(state["schedule"])
+    torch.set_rng_state(state["rng"])
+    return int(state["step"]), float(state["elapsed"])
