@@ -1,0 +1,40 @@
+"""``ntdm fit-shapes CAD_DIR --out MODEL``: learn deformable meshes from CAD models (ntdm.geometry).
+
+CAD_DIR is one category folder (``CAD/car/01.off, 02.off, ...``) or a root with one folder per
+category. MODEL receives ``{category}/model.pt + config.json``, ``{category}/fitted/NAME.obj``,
+``{category}/report.json`` and ``report.json`` (Chamfer distance relative to each CAD mesh's
+bounding-box diagonal, flipped/collapsed faces, time). Re-running resumes: finished categories
+are kept, an interrupted one continues from its checkpoint.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import fields
+
+from ntdm.geometry.fitting import FitConfig, fit_shapes
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("fit-shapes", help="fit deformable meshes to CAD models", description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("cad_dir", metavar="CAD_DIR", help="category folder of meshes, or a root of category folders")
+    p.add_argument("--out", required=True, metavar="MODEL", help="output folder")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--fast", action="store_true",
+                   help="the demo setting (FitConfig.fast: 200 steps, narrower MLP); explicit options override it")
+    for f in fields(FitConfig):
+        p.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=None,
+                       help=f"default {f.default} ({FitConfig.fast().__dict__[f.name]} with --fast)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    overrides = {f.name: getattr(args, f.name) for f in fields(FitConfig) if getattr(args, f.name) is not None}
+    config = FitConfig.fast(**overrides) if args.fast else FitConfig(**overrides)
+    report = fit_shapes(args.cad_dir, args.out, config, seed=args.seed, progress=not args.quiet)
+    print(json.dumps({"time_s": round(report["time_s"], 2),
+                      "meshes": [{k: m[k] for k in ("category", "name", "chamfer_rel", "flipped_faces")}
+                                 for m in report["meshes"]]}, indent=1))
+    return 0
