@@ -1,0 +1,162 @@
+"""Res-Pose and Res-Class: the backbone of ntdm.features, global average pooling and linear heads.
+
+Pose is classification over bins (as the paper's Res50-Pose, following NeMo/StarMap's baseline):
+azimuth in ``n_azimuth`` bins over [0, 2 pi), elevation and theta in bins over [-pi/2, pi/2]; the
+prediction is the centre of the arg-max bin of each head and the loss the sum of the three cross
+entropies. The classifier has one head over the categories. Both train with Adam on the
+"train" split for the given number of epochs; the checkpoint is ``run_dir/baseline.pt`` with a
+``format_version``.
+"""
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from ntdm.export.files import atomic_write
+
+FORMAT_VERSION = 1
+TASKS = ("pose", "class")
+
+
+@dataclass(frozen=True)
+class AngleBins:
+    n_azimuth: int = 24
+    n_elevation: int = 12
+    n_theta: int = 12
+
+    @staticmethod
+    def _index(x: Tensor, lo: float, hi: float, n: int) -> Tensor:
+        return ((x - lo) / (hi - lo) * n).floor().long().clamp(0, n - 1)
+
+    @staticmethod
+    def _centre(i: Tensor, lo: float, hi: float, n: int) -> Tensor:
+        return lo + (i.float() + 0.5) * (hi - lo) / n
+
+    def encode(self, a: Tensor, e: Tensor, t: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Angles [N] (radians) -> bin indices [N] of each head."""
+        return (self._index(torch.remainder(a, 2 * math.pi), 0.0, 2 * math.pi, self.n_azimuth),
+                self._index(e, -math.pi / 2, math.pi / 2, self.n_elevation),
+                self._index(torch.remainder(t + math.pi, 2 * math.pi) - math.pi, -math.pi / 2, math.pi / 2, self.n_theta))
+
+    def decode(self, ia: Tensor, ie: Tensor, it: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Bin indices -> bin-centre angles."""
+        return (self._centre(ia, 0.0, 2 * math.pi, self.n_azimuth),
+                self._centre(ie, -math.pi / 2, math.pi / 2, self.n_elevation),
+                self._centre(it, -math.pi / 2, math.pi / 2, self.n_theta))
+
+
+class FeedForward(nn.Module):
+    """Backbone -> mean over the feature map -> heads. ``task``: "pose" or "class"."""
+
+    def __init__(self, task: str, categories: list[str], backbone: str = "effnet_lite0", feature_dim: int = 128,
+                 bins: AngleBins = AngleBins(), pretrained: bool = True):
+        super().__init__()
+        from ntdm.features.backbone import make_backbone
+
+        if task not in TASKS:
+            raise ValueError(f"task: expected one of {TASKS}, got {task!r}")
+        self.task, self.categories, self.bins = task, list(categories), bins
+        self.config = {"task": task, "categories": self.categories, "backbone": backbone,
+                       "feature_dim": feature_dim, "bins": asdict(bins)}
+        self.backbone = make_backbone(backbone, feature_dim, pretrained=pretrained)
+        sizes = (bins.n_azimuth, bins.n_elevation, bins.n_theta) if task == "pose" else (len(self.categories),)
+        self.heads = nn.ModuleList([nn.Linear(feature_dim, n) for n in sizes])
+
+    def forward(self, image: Tensor) -> list[Tensor]:
+        """image [N, 3, H, W] in [0, 1] -> logits of every head."""
+        h = self.backbone(image).mean((-1, -2))
+        return [head(h) for head in self.heads]
+
+    def loss(self, batch: dict) -> Tensor:
+        logits = self(batch["image"])
+        if self.task == "pose":
+            targets = self.bins.encode(batch["azimuth"], batch["elevation"], batch["theta"])
+        else:
+            targets = (torch.tensor([self.categories.index(c) for c in batch["category"]]),)
+        return sum(F.cross_entropy(lg, tg) for lg, tg in zip(logits, targets))
+
+    @torch.no_grad()
+    def predict(self, image: Tensor) -> dict:
+        logits = self(image)
+        if self.task == "pose":
+            a, e, t = self.bins.decode(*(lg.argmax(-1) for lg in logits))
+            return {"azimuth": a, "elevation": e, "theta": t}
+        return {"category": [self.categories[i] for i in logits[0].argmax(-1).tolist()]}
+
+
+def train_feedforward(data_root: str | os.PathLike, out_dir: str | os.PathLike, task: str, epochs: int = 6,
+                      batch_size: int = 8, lr: float = 1e-3, categories: list[str] | None = None, seed: int = 0,
+                      progress: bool = True) -> FeedForward:
+    """Train a baseline on ``data_root``'s train split (all categories jointly); saves
+    ``out_dir/baseline.pt`` (an existing one is loaded instead of retraining)."""
+    from torch.utils.data import DataLoader
+    from tqdm import tqdm
+
+    from ntdm.data import Pascal3DDataset, collate
+
+    path = Path(out_dir) / "baseline.pt"
+    if path.exists():
+        return load_feedforward(out_dir)
+    torch.manual_seed(seed)
+    ds = Pascal3DDataset(data_root, split="train", categories=categories, subset="L0")
+    model = FeedForward(task, ds.categories)
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    loader = DataLoader(ds, batch_size=batch_size, shuffle=True, collate_fn=collate,
+                        generator=torch.Generator().manual_seed(seed))
+    t0 = time.perf_counter()
+    model.train()
+    for _ in tqdm(range(epochs), desc=f"baseline {task}", disable=not progress):
+        for batch in loader:
+            opt.zero_grad(set_to_none=True)
+            model.loss(batch).backward()
+            opt.step()
+    model.eval()
+    payload = {"format_version": FORMAT_VERSION, "config": model.config, "state_dict": model.state_dict(),
+               "train_s": time.perf_counter() - t0, "epochs": epochs, "seed": seed}
+    atomic_write(path, lambda tmp: torch.save(payload, tmp))
+    return model
+
+
+def load_feedforward(run_dir: str | os.PathLike) -> FeedForward:
+    path = Path(run_dir) / "baseline.pt"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no baseline checkpoint here")
+    payload = torch.load(path, map_location="cpu", weights_only=True)
+    if payload.get("format_version") != FORMAT_VERSION:
+        raise ValueError(f"{path}: format_version {payload.get('format_version')!r}, expected {FORMAT_VERSION}")
+    c = payload["config"]
+    model = FeedForward(c["task"], c["categories"], c["backbone"], c["feature_dim"], AngleBins(**c["bins"]),
+                        pretrained=False)
+    model.load_state_dict(payload["state_dict"])
+    return model.eval()
+
+
+def evaluate_feedforward(model: FeedForward, data_root: str | os.PathLike, subsets: tuple[str, ...],
+                         split: str = "val") -> list:
+    """Per-image :class:`ntdm.evaluation.ImageScore` of a baseline (pose error or correctness)."""
+    from ntdm.camera import pose_rotation
+    from ntdm.data import Pascal3DDataset
+    from ntdm.evaluation.metrics import ImageScore, pose_errors
+
+    scores = []
+    for subset in subsets:
+        ds = Pascal3DDataset(data_root, split=split, subset=subset)
+        for k in range(len(ds)):
+            item = ds[k]
+            pred = model.predict(item["image"][None])
+            if model.task == "pose":
+                R = pose_rotation(pred["azimuth"][0], pred["elevation"][0], pred["theta"][0]).double().numpy()
+                R_gt = pose_rotation(item["azimuth"], item["elevation"], item["theta"]).double().numpy()
+                err = float(pose_errors(R[None], R_gt[None])[0])
+                scores.append(ImageScore(item["name"], subset, item["category"], err))
+            else:
+                scores.append(ImageScore(item["name"], subset, item["category"], None,
+                                         correct=pred["category"][0] == item["category"]))
+    return scores
