@@ -1,0 +1,477 @@
+"""The backend comparison: forward agreement, gradient fidelity and speed, Mitsuba vs raster.
+
+``compare_backends(out, seed)`` renders the same scenes with both backends and writes
+``out/comparison.json``, ``out/comparison.md`` and plots (``grad_errors.png``, ``sigma_sweep.png``,
+``speed.png``). Finished scenes are kept in ``out/scenes/*.json``, so a rerun resumes.
+
+Scenes: three meshes (a sphere, a deformed sphere, a procedural CAD car from ntdm.data.cad) x
+poses x two textures (smooth random unit features, and a constant one), rendered at 80 x 100
+pixels with the stride-8 camera (focal 375, distance 5). The loss is the paper's similarity loss
+(mode "max") against a feature map rendered at a nearby pose.
+
+Parameters: pose (azimuth, elevation, theta, distance), a uniform scale and three smooth radial
+vertex bumps, each in "pixel units" (one unit moves the object's rim by about one pixel), so that
+gradient vectors are comparable across parameters and cosines mean something.
+
+Gradient references are central differences with a step of half a unit:
+- each backend's own reference: the raster backend's *hard* forward at 8 x 8 samples per pixel
+  (the box-filtered image its soft silhouette approximates), and the Mitsuba forward at high spp
+  with common random numbers;
+- the Mitsuba FD reference, the unbiased one (an estimate of the derivative of the true pixel
+  average), against which both backends are also scored.
+The Mitsuba gradient is the mean of a few independent default-settings estimates (noise falls as
+1/sqrt(n)); the raster gradient is deterministic.
+
+Bias and variance of the soft rasterizer as sigma varies: for sub-pixel shifts of the principal
+point (which change which pixel centres fall near the rim, not the scene), the error of the soft
+gradient against the hard-FD reference of the same shift splits into the mean over shifts
+(bias: what sigma does to every image) and the spread around it (variance: pixel-grid aliasing).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import statistics
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+from tqdm import tqdm
+
+from ntdm.camera import Camera
+from ntdm.renderer import make_renderer
+from ntdm.template import icosphere
+
+N_PARAMS = 8
+PARAM_NAMES = ("azimuth", "elevation", "theta", "distance", "scale", "bump0", "bump1", "bump2")
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class CompareSettings:
+    """What the comparison runs; the defaults are the backends' own (paper) defaults."""
+
+    height: int = 80
+    width: int = 100
+    focal: float = 375.0  # 3000 / 8: the stride-8 feature camera
+    distance: float = 5.0
+    channels: int = 16
+    texture_size: int = 64
+    poses: int = 2  # per mesh
+    fd_step: float = 0.5  # pixel units
+    raster_fd_supersample: int = 8
+    mitsuba_fd_spp: int = 256
+    mitsuba_forward_spp: int = 64
+    mitsuba_estimates: int = 4
+    raster: dict = field(default_factory=dict)  # RasterSettings overrides (default: the backend's)
+    mitsuba: dict = field(default_factory=dict)  # MitsubaSettings overrides
+    sigmas: tuple = (0.05, 0.1, 0.2, 0.5, 1.0, 2.0)
+    shifts: int = 4  # sub-pixel principal-point shifts in the sigma sweep
+    speed_reps: int = 7
+    speed_channels: int = 128
+    speed_texture_size: int = 256
+
+
+# ---- Scenes ----
+
+@dataclass
+class Scene:
+    name: str
+    verts: Tensor  # [V, 3] at parameters 0
+    faces: Tensor  # [F, 3]
+    uv: Tensor  # [V, 3] template positions (polar uv)
+    bumps: Tensor  # [3, V, 3] displacement fields, 1 at their peak
+    texture: Tensor  # [b, q, q, C]
+    background: Tensor  # [C]
+    pose: tuple[float, float, float]  # azimuth, elevation, theta (radians)
+    unit_angle: float  # radians per pixel unit (rotating by it moves the rim ~1 px)
+    unit_scale: float  # relative scale change per pixel unit
+    unit_distance: float  # object units of camera distance per pixel unit
+    unit_length: float  # object units of vertex displacement per pixel unit (bumps)
+
+
+def _unit(x: Tensor) -> Tensor:
+    return F.normalize(x, dim=-1)
+
+
+def _smooth_texture(gen: torch.Generator, b: int, q: int, C: int) -> Tensor:
+    coarse = torch.randn(b, C, 6, 6, generator=gen)
+    return _unit(F.interpolate(coarse, size=(q, q), mode="bicubic", align_corners=False).permute(0, 2, 3, 1)).contiguous()
+
+
+def _meshes(seed: int) -> list[tuple[str, Tensor, Tensor, Tensor]]:
+    """(name, verts, faces, template positions) of the three test meshes (longest extent ~1)."""
+    t, f = icosphere(4)
+    gen = torch.Generator().manual_seed(seed)
+    centres = _unit(torch.randn(4, 3, generator=gen))
+    field_ = sum(0.25 * torch.randn(1, generator=gen) * torch.exp(-((t - c) ** 2).sum(-1) / 0.3) for c in centres)
+    deformed = t * (1.0 + field_)[:, None] * torch.tensor([0.5, 0.32, 0.26])
+    from ntdm.data.cad import build_cad_model
+
+    car = build_cad_model("car", 1, seed).mesh
+    cv = torch.as_tensor(np.asarray(car.vertices), dtype=torch.float32)
+    cf = torch.as_tensor(np.asarray(car.faces), dtype=torch.int64)
+    return [("sphere", t * 0.4, f, t), ("deformed", deformed, f, t), ("car", cv, cf, cv - cv.mean(0))]
+
+
+def build_scenes(seed: int, st: CompareSettings) -> list[Scene]:
+    gen = torch.Generator().manual_seed(seed)
+    poses = [(0.5, 0.25, 0.1), (2.3, 0.15, -0.15), (-1.3, 0.45, 0.25), (3.0, 0.05, 0.0)][: st.poses]
+    scenes = []
+    for mname, v, f, tmpl in _meshes(seed):
+        extent = float((v.amax(0) - v.amin(0)).max())
+        radius_px = st.focal * 0.5 * extent / st.distance  # rough rim radius in pixels
+        normals = _unit(tmpl)
+        for k, pose in enumerate(poses):
+            cam_dir = Camera.from_pose(*pose, st.distance, st.height, st.width, focal=st.focal).center() / st.distance
+            facing = torch.argsort(_unit(v) @ cam_dir, descending=True)
+            peaks = v[facing[torch.tensor([0, len(v) // 20, len(v) // 8])]]
+            d2 = ((v[None] - peaks[:, None]) ** 2).sum(-1)  # [3, V]
+            bumps = torch.exp(-d2 / (0.04 * extent ** 2))[..., None] * normals[None]
+            for tname in ("textured", "constant"):
+                C, q = st.channels, st.texture_size
+                if tname == "textured":
+                    tex = _smooth_texture(gen, 7, q, C)
+                else:
+                    tex = _unit(torch.randn(C, generator=gen)).expand(7, q, q, C).contiguous()
+                bg = _unit(torch.randn(C, generator=gen))
+                scenes.append(Scene(f"{mname}/{tname}/pose{k}", v, f, tmpl, bumps, tex, bg, pose,
+                                    unit_angle=1.0 / radius_px, unit_scale=1.0 / radius_px,
+                                    unit_distance=st.distance / radius_px, unit_length=st.distance / st.focal))
+    return scenes
+
+
+def scene_geometry(sc: Scene, p: Tensor, st: CompareSettings, principal: Tensor | None = None) -> tuple[Tensor, Camera]:
+    """Vertices and camera at parameters p [8] (pixel units)."""
+    a, e, t = sc.pose
+    u = sc.unit_angle
+    verts = sc.verts * (1.0 + p[4] * sc.unit_scale) + (p[5:8, None, None] * sc.bumps).sum(0) * sc.unit_length
+    if principal is None:
+        principal = torch.tensor([st.width / 2.0, st.height / 2.0])
+    cam = Camera.from_pose(a + p[0] * u, e + p[1] * u, t + p[2] * u, st.distance + p[3] * sc.unit_distance,
+                           st.height, st.width, focal=st.focal, principal=principal)
+    return verts, cam
+
+
+def target_features(sc: Scene, st: CompareSettings) -> Tensor:
+    """The image feature map: the scene at a nearby pose (hard raster, 4x4 samples), unit per pixel."""
+    r = make_renderer("raster", st.height, st.width, soft=False, supersample=4)
+    p = torch.tensor([2.0, -1.5, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0])
+    verts, cam = scene_geometry(sc, p, st)
+    with torch.no_grad():
+        out = r.render(verts, sc.faces, sc.uv, sc.texture, cam, sc.background)
+    return _unit(out.features.permute(1, 2, 0)).permute(2, 0, 1).contiguous()
+
+
+# ---- Gradients ----
+
+def central_differences(fn: Callable[[Tensor], float], n: int, h: float) -> Tensor:
+    out = torch.zeros(n, dtype=torch.float64)
+    for i in range(n):
+        e = torch.zeros(n)
+        e[i] = h
+        out[i] = (float(fn(e)) - float(fn(-e))) / (2 * h)
+    return out
+
+
+def autograd_gradient(renderer, sc: Scene, fmap: Tensor, st: CompareSettings, principal: Tensor | None = None) -> Tensor:
+    p = torch.zeros(N_PARAMS, requires_grad=True)
+    verts, cam = scene_geometry(sc, p, st, principal)
+    loss = renderer.similarity(verts, sc.faces, sc.uv, sc.texture, cam, fmap, sc.background).loss
+    (g,) = torch.autograd.grad(loss, p)
+    return g.double()
+
+
+def fd_gradient(renderer, sc: Scene, fmap: Tensor, st: CompareSettings, principal: Tensor | None = None) -> Tensor:
+    def loss(p: Tensor) -> float:
+        with torch.no_grad():
+            verts, cam = scene_geometry(sc, p, st, principal)
+            return float(renderer.similarity(verts, sc.faces, sc.uv, sc.texture, cam, fmap, sc.background).loss)
+
+    return central_differences(loss, N_PARAMS, st.fd_step)
+
+
+def grad_metrics(g: Tensor, ref: Tensor) -> dict:
+    rel = float((g - ref).norm() / ref.norm().clamp_min(1e-30))
+    cos = float((g * ref).sum() / (g.norm() * ref.norm()).clamp_min(1e-30))
+    return {"rel_err": rel, "cosine": cos}
+
+
+# ---- Forward ----
+
+def forward_metrics(raster, mitsuba, sc: Scene, st: CompareSettings) -> dict:
+    verts, cam = scene_geometry(sc, torch.zeros(N_PARAMS), st)
+    with torch.no_grad():
+        a = raster.render(verts, sc.faces, sc.uv, sc.texture, cam, sc.background)
+        b = mitsuba.render(verts, sc.faces, sc.uv, sc.texture, cam, sc.background)
+    ma, mb = a.mask > 0.5, b.mask > 0.5
+    iou = float((ma & mb).sum()) / max(1, int((ma | mb).sum()))
+    common = ma & mb
+    diff = (a.features - b.features).norm(dim=0)[common]
+    scale = b.features.norm(dim=0)[common].mean().clamp_min(1e-12)
+    return {"mask_iou": iou, "feat_l2": float(diff.mean()), "feat_l2_rel": float(diff.mean() / scale),
+            "gbuffer_face_agreement": float((a.face == b.face).float().mean())}
+
+
+# ---- Files ----
+
+def _write_atomic(path: Path, data: bytes | str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    with os.fdopen(fd, "wb") as fh:
+        fh.write(data.encode() if isinstance(data, str) else data)
+    os.replace(tmp, path)
+
+
+def _save_figure(fig, path: Path) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".png")
+    os.close(fd)
+    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    os.replace(tmp, path)
+
+
+def _settings_key(st: CompareSettings, seed: int) -> dict:
+    return {"format_version": FORMAT_VERSION, "seed": seed, "settings": asdict(st)}
+
+
+# ---- The comparison ----
+
+def _renderers(st: CompareSettings) -> dict:
+    H, W = st.height, st.width
+    return {
+        "raster": make_renderer("raster", H, W, **st.raster),
+        "raster_fd": make_renderer("raster", H, W, **{**st.raster, "soft": False, "supersample": st.raster_fd_supersample}),
+        "mitsuba": make_renderer("mitsuba", H, W, **st.mitsuba),
+        "mitsuba_fd": make_renderer("mitsuba", H, W, **{**st.mitsuba, "spp": st.mitsuba_fd_spp, "vary_seed": False}),
+        "mitsuba_fwd": make_renderer("mitsuba", H, W, **{**st.mitsuba, "spp": st.mitsuba_forward_spp, "vary_seed": False}),
+    }
+
+
+def compare_scene(sc: Scene, st: CompareSettings, r: dict) -> dict:
+    fmap = target_features(sc, st)
+    fwd = forward_metrics(r["raster"], r["mitsuba_fwd"], sc, st)
+    g_r = autograd_gradient(r["raster"], sc, fmap, st)
+    est = torch.stack([autograd_gradient(r["mitsuba"], sc, fmap, st) for _ in range(st.mitsuba_estimates)])
+    g_m = est.mean(0)
+    fd_r = fd_gradient(r["raster_fd"], sc, fmap, st)
+    fd_m = fd_gradient(r["mitsuba_fd"], sc, fmap, st)
+    single = [grad_metrics(e, fd_m)["rel_err"] for e in est]
+    return {
+        "name": sc.name, **fwd,
+        "grad": {
+            "mitsuba": {**grad_metrics(g_m, fd_m), "single_estimate_rel_err": statistics.median(single)},
+            "raster": grad_metrics(g_r, fd_r),
+        },
+        "grad_vs_mitsuba_fd": {"mitsuba": grad_metrics(g_m, fd_m), "raster": grad_metrics(g_r, fd_m),
+                               "raster_hard_fd": grad_metrics(fd_r, fd_m)},
+        "vectors": {"params": list(PARAM_NAMES), "raster": g_r.tolist(), "raster_fd": fd_r.tolist(),
+                    "mitsuba": g_m.tolist(), "mitsuba_fd": fd_m.tolist()},
+    }
+
+
+def sigma_sweep(sc: Scene, st: CompareSettings, seed: int) -> dict:
+    """Bias and variance of the soft raster gradient against its hard-FD reference, per sigma."""
+    fmap = target_features(sc, st)
+    gen = torch.Generator().manual_seed(seed + 1)
+    centre = torch.tensor([st.width / 2.0, st.height / 2.0])
+    shifts = [centre + torch.rand(2, generator=gen) - 0.5 for _ in range(st.shifts)]
+    hard = make_renderer("raster", st.height, st.width, **{**st.raster, "soft": False, "supersample": st.raster_fd_supersample})
+    refs = [fd_gradient(hard, sc, fmap, st, s) for s in shifts]
+    ref_norm = statistics.mean(float(x.norm()) for x in refs)
+    rows = []
+    for sigma in st.sigmas:
+        r = make_renderer("raster", st.height, st.width, **{**st.raster, "sigma": float(sigma)})
+        errs = torch.stack([autograd_gradient(r, sc, fmap, st, s) - ref for s, ref in zip(shifts, refs)])
+        mean = errs.mean(0)
+        spread = (errs - mean).norm(dim=1).pow(2).mean().sqrt()
+        cos = [grad_metrics(e + ref, ref)["cosine"] for e, ref in zip(errs, refs)]
+        rows.append({"sigma": float(sigma), "bias": float(mean.norm()) / ref_norm,
+                     "std": float(spread) / ref_norm, "cosine_median": statistics.median(cos)})
+    return {"scene": sc.name, "shifts": st.shifts, "rows": rows}
+
+
+def speed(st: CompareSettings, seed: int) -> dict:
+    """Median forward and forward+backward of the similarity loss, both backends alternately.
+
+    The 2562-vertex sphere at the comparison's image size, 7 bins, the speed texture size and
+    channels; gradients w.r.t. the vertices. Warm-up calls (kernel compilation) are not timed.
+    """
+    H, W = st.height, st.width
+    gen = torch.Generator().manual_seed(seed)
+    t, f = icosphere(4)
+    verts = t * 0.4
+    C, q = st.speed_channels, st.speed_texture_size
+    tex = _unit(torch.randn(7, q, q, C, generator=gen))
+    bg = _unit(torch.randn(C, generator=gen))
+    fmap = _unit(torch.randn(C, H, W, generator=gen).permute(1, 2, 0)).permute(2, 0, 1).contiguous()
+    cam = Camera.from_pose(0.5, 0.25, 0.1, st.distance, H, W, focal=st.focal)
+    backends = {"raster": make_renderer("raster", H, W, **st.raster),
+                "mitsuba": make_renderer("mitsuba", H, W, **st.mitsuba)}
+    times = {k: {"fwd": [], "fwdbwd": []} for k in backends}
+
+    def run(r, backward: bool) -> float:
+        v = verts.clone().requires_grad_(backward)
+        t0 = time.perf_counter()
+        loss = r.similarity(v, f, t, tex, cam, fmap, bg).loss
+        if backward:
+            loss.backward()
+        return (time.perf_counter() - t0) * 1e3
+
+    for r in backends.values():  # warm-up: compile kernels, validate the texture once
+        run(r, False), run(r, True)
+    for _ in range(st.speed_reps):
+        for name, r in backends.items():
+            times[name]["fwd"].append(run(r, False))
+            times[name]["fwdbwd"].append(run(r, True))
+    med = {k: {m: statistics.median(v) for m, v in d.items()} for k, d in times.items()}
+    return {
+        "mitsuba_fwd_ms": med["mitsuba"]["fwd"], "mitsuba_fwdbwd_ms": med["mitsuba"]["fwdbwd"],
+        "raster_fwd_ms": med["raster"]["fwd"], "raster_fwdbwd_ms": med["raster"]["fwdbwd"],
+        "ratio_raster_over_mitsuba": med["raster"]["fwdbwd"] / med["mitsuba"]["fwdbwd"],
+        "ratio_fwd_raster_over_mitsuba": med["raster"]["fwd"] / med["mitsuba"]["fwd"],
+        "setup": {"vertices": int(t.shape[0]), "faces": int(f.shape[0]), "height": H, "width": W,
+                  "channels": C, "bins": 7, "texture_size": q, "reps": st.speed_reps,
+                  "threads": torch.get_num_threads()},
+    }
+
+
+def compare_backends(out: str | os.PathLike, seed: int = 0, settings: CompareSettings | None = None,
+                     progress: bool = True) -> dict:
+    """Run the whole comparison into ``out`` (resuming finished scenes); returns the JSON dict."""
+    st = settings or CompareSettings()
+    out = Path(out)
+    (out / "scenes").mkdir(parents=True, exist_ok=True)
+    key = _settings_key(st, seed)
+    torch.manual_seed(seed)
+    r = _renderers(st)
+    scenes = build_scenes(seed, st)
+    results = []
+    for sc in tqdm(scenes, desc="scenes", disable=not progress):
+        path = out / "scenes" / (sc.name.replace("/", "_") + ".json")
+        if path.exists():
+            cached = json.loads(path.read_text())
+            if cached.get("key") == key:
+                results.append(cached["result"])
+                continue
+        res = compare_scene(sc, st, r)
+        _write_atomic(path, json.dumps({"key": key, "result": res}, indent=1))
+        results.append(res)
+    sweep_scene = next(s for s in scenes if s.name.startswith("deformed/textured"))
+    sweep = _cached(out / "sigma_sweep.json", key, lambda: sigma_sweep(sweep_scene, st, seed))
+    spd = _cached(out / "speed.json", key, lambda: speed(st, seed))
+    report = {"format_version": FORMAT_VERSION, "seed": seed, "settings": asdict(st),
+              "raster_settings": asdict(r["raster"].settings), "mitsuba_settings": asdict(r["mitsuba"].settings),
+              "scenes": results, "sigma_sweep": sweep, "speed": spd}
+    _write_atomic(out / "comparison.json", json.dumps(report, indent=1))
+    _write_atomic(out / "comparison.md", markdown_report(report))
+    plot_report(report, out)
+    return report
+
+
+def _cached(path: Path, key: dict, fn: Callable[[], dict]) -> dict:
+    if path.exists():
+        cached = json.loads(path.read_text())
+        if cached.get("key") == key:
+            return cached["result"]
+    res = fn()
+    _write_atomic(path, json.dumps({"key": key, "result": res}, indent=1))
+    return res
+
+
+# ---- Report ----
+
+def _median(xs) -> float:
+    return statistics.median(xs) if xs else math.nan
+
+
+def markdown_report(rep: dict) -> str:
+    lines = ["# Backend comparison: Mitsuba (projective sampling) vs raster (soft silhouette)", "",
+             f"seed {rep['seed']}; raster settings {rep['raster_settings']}; "
+             f"mitsuba settings {rep['mitsuba_settings']}.", "",
+             "Gradients of the similarity loss w.r.t. pose, scale and 3 vertex bumps (pixel units). "
+             "`own FD`: each backend against central differences of its own forward (raster: hard, "
+             "8x8 samples; Mitsuba: high spp, common random numbers). `Mitsuba FD`: against the "
+             "unbiased Mitsuba reference. Mitsuba gradient = mean of "
+             f"{rep['settings']['mitsuba_estimates']} default-settings estimates.", "",
+             "| scene | mask IoU | feat L2 (rel) | Mitsuba rel err / cos (own FD) | raster rel err / cos (own FD) "
+             "| raster rel err / cos (Mitsuba FD) |",
+             "|---|---|---|---|---|---|"]
+    for s in rep["scenes"]:
+        gm, gr, gx = s["grad"]["mitsuba"], s["grad"]["raster"], s["grad_vs_mitsuba_fd"]["raster"]
+        lines.append(f"| {s['name']} | {s['mask_iou']:.3f} | {s['feat_l2']:.3f} ({s['feat_l2_rel']:.3f}) | "
+                     f"{gm['rel_err']:.3f} / {gm['cosine']:.3f} | {gr['rel_err']:.3f} / {gr['cosine']:.3f} | "
+                     f"{gx['rel_err']:.3f} / {gx['cosine']:.3f} |")
+    sc = rep["scenes"]
+    lines += ["", f"Medians over {len(sc)} scenes: mask IoU {_median([s['mask_iou'] for s in sc]):.3f}; "
+              f"Mitsuba rel err {_median([s['grad']['mitsuba']['rel_err'] for s in sc]):.3f} "
+              f"(one estimate: {_median([s['grad']['mitsuba']['single_estimate_rel_err'] for s in sc]):.3f}); "
+              f"raster rel err vs own FD {_median([s['grad']['raster']['rel_err'] for s in sc]):.3f}, "
+              f"vs Mitsuba FD {_median([s['grad_vs_mitsuba_fd']['raster']['rel_err'] for s in sc]):.3f}; "
+              f"raster hard FD vs Mitsuba FD {_median([s['grad_vs_mitsuba_fd']['raster_hard_fd']['rel_err'] for s in sc]):.3f}.",
+              "", f"## Soft rasterizer vs sigma ({rep['sigma_sweep']['scene']}, "
+              f"{rep['sigma_sweep']['shifts']} sub-pixel shifts; errors relative to the reference norm)", "",
+              "| sigma (px^2) | bias | std | median cosine |", "|---|---|---|---|"]
+    for row in rep["sigma_sweep"]["rows"]:
+        lines.append(f"| {row['sigma']:g} | {row['bias']:.3f} | {row['std']:.3f} | {row['cosine_median']:.3f} |")
+    sp = rep["speed"]
+    su = sp["setup"]
+    lines += ["", f"## Speed (similarity loss, {su['vertices']} vertices, {su['height']}x{su['width']}, "
+              f"C = {su['channels']}, {su['bins']} bins, q = {su['texture_size']}, median of {su['reps']}, "
+              f"{su['threads']} threads, alternating)", "",
+              "| backend | forward ms | forward+backward ms |", "|---|---|---|",
+              f"| mitsuba | {sp['mitsuba_fwd_ms']:.1f} | {sp['mitsuba_fwdbwd_ms']:.1f} |",
+              f"| raster | {sp['raster_fwd_ms']:.1f} | {sp['raster_fwdbwd_ms']:.1f} |", "",
+              f"ratio raster / mitsuba (forward+backward): {sp['ratio_raster_over_mitsuba']:.3f}; "
+              f"forward: {sp['ratio_fwd_raster_over_mitsuba']:.3f}", ""]
+    return "\n".join(lines)
+
+
+def plot_report(rep: dict, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [s["name"] for s in rep["scenes"]]
+    x = np.arange(len(names))
+    fig, ax = plt.subplots(figsize=(max(6, 0.6 * len(names)), 4))
+    series = [("Mitsuba vs own FD", [s["grad"]["mitsuba"]["rel_err"] for s in rep["scenes"]]),
+              ("raster vs own (hard) FD", [s["grad"]["raster"]["rel_err"] for s in rep["scenes"]]),
+              ("raster vs Mitsuba FD", [s["grad_vs_mitsuba_fd"]["raster"]["rel_err"] for s in rep["scenes"]])]
+    for k, (label, ys) in enumerate(series):
+        ax.bar(x + (k - 1) * 0.27, ys, 0.27, label=label)
+    ax.set_xticks(x, names, rotation=60, ha="right", fontsize=7)
+    ax.set_ylabel("relative gradient error")
+    ax.legend(fontsize=8)
+    _save_figure(fig, out / "grad_errors.png")
+    plt.close(fig)
+
+    rows = rep["sigma_sweep"]["rows"]
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    s = [r["sigma"] for r in rows]
+    ax.plot(s, [r["bias"] for r in rows], "o-", label="bias (mean error over shifts)")
+    ax.plot(s, [r["std"] for r in rows], "s-", label="std (spread over sub-pixel shifts)")
+    ax.set_xscale("log")
+    ax.set_xlabel("sigma (squared pixels)")
+    ax.set_ylabel("error / |reference|")
+    ax.set_title("soft rasterizer gradient vs hard 8x8 FD")
+    ax.legend(fontsize=8)
+    _save_figure(fig, out / "sigma_sweep.png")
+    plt.close(fig)
+
+    sp = rep["speed"]
+    fig, ax = plt.subplots(figsize=(4.5, 3.2))
+    ax.bar([0, 1], [sp["mitsuba_fwd_ms"], sp["raster_fwd_ms"]], 0.35, label="forward")
+    ax.bar([0.35, 1.35], [sp["mitsuba_fwdbwd_ms"], sp["raster_fwdbwd_ms"]], 0.35, label="forward+backward")
+    ax.set_xticks([0.17, 1.17], ["mitsuba", "raster"])
+    ax.set_ylabel("median ms")
+    ax.legend(fontsize=8)
+    _save_figure(fig, out / "speed.png")
+    plt.close(fig)
