@@ -15,7 +15,7 @@ _COMMANDS = (
     "ntdm.commands.train",
     "ntdm.commands.make_data",
     "ntdm.commands.infer", "ntdm.commands.evaluate", "ntdm.commands.demo",
-    "ntdm.commands.fit_shapes",
+    "ntdm.commands.fit_shapes", "ntdm.commands.compare_backends",
 )
 
 
