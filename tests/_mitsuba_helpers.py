@@ -4,6 +4,7 @@ from __future__ import annotations
 import importlib.util
 import math
 import pathlib
+import sys
 
 import numpy as np
 import torch
@@ -21,6 +22,7 @@ def load_gradcheck():
     """scripts/gradcheck.py as a module (the FD machinery the tests and the benchmark share)."""
     spec = importlib.util.spec_from_file_location("ntdm_gradcheck", ROOT / "scripts" / "gradcheck.py")
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # dataclasses look their module up there
     spec.loader.exec_module(mod)
     return mod
 

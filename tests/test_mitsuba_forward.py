@@ -28,8 +28,8 @@ def test_hit_mask_matches_a_trimesh_ray_cast(scene):
 
 def test_coverage_equals_supersampled_ray_cast(scene):
     template, faces, verts, cam = scene
-    r = make_renderer("mitsuba", H, W, spp=16)
-    mask = r.render(verts, faces, template, torch.ones(1, 2, 2, 1), cam).mask
+    r = make_renderer("mitsuba", H, W, spp=16, sppp=8)  # the gradient tests' settings: shared kernels
+    mask = r.render(verts, faces, template, smooth_texture(7, 16, 8), cam).mask
     ref, *_ = trimesh_cast(verts, faces, cam, sub=8)
     err = (mask - torch.as_tensor(ref, dtype=torch.float32)).abs()
     # Stratified 4x4 vs 8x8 estimates of a pixel's coverage differ by < 1/4 even at an edge.

@@ -3,12 +3,16 @@
 Two entry points, both differentiable in ``verts_cam`` [V, 3] and ``rotations`` [b, 3, 3] (the
 camera-frame bin rotations, which carry the pose's effect on the view-bin coefficients):
 
-- :func:`weighted_image`: the fused scalar integrand and the coverage [H, W, 2] through
-  ``dr.wrap`` (one attached Dr.Jit pass; torch's backward traverses its AD graph);
-- :func:`feature_image`: the feature image and the coverage [H, W, C + 1]. The forward pass is
-  detached (C channels, no AD graph); the backward pass is one :func:`weighted_image` whose pixel
-  weights are the incoming gradient, which gives the exact vertex gradient of the rendered
-  estimate (interior and silhouette terms, every channel) from one scalar channel.
+- :func:`similarity_image`: the fused scalar integrand and the coverage [H, W, 2];
+- :func:`feature_image`: the feature image and the coverage [H, W, C + 1].
+
+Both forward passes are detached (no AD graph). Each backward pass is one attached Dr.Jit pass
+through ``dr.wrap`` (:func:`weighted_image`) whose per-pixel gains/weights are the incoming
+gradient, traversed at once: that is the exact vertex gradient of the rendered estimate (interior
+and silhouette terms, every channel) from one scalar channel, by linearity of the pixel average.
+Running the attached pass inside the backward also keeps each AD graph next to the scene state it
+was built from: the scene is shared between calls, and a Dr.Jit graph traversed after the mesh
+was given other vertices (e.g. the next hypothesis of a batch) returned zero gradients.
 """
 from __future__ import annotations
 
@@ -33,6 +37,13 @@ class RenderJob:
     seed: int
     spp: int
     sppp: int
+    focal: float
+    principal: tuple[float, float]
+
+    def activate(self, verts_flat) -> None:
+        """Give the (shared) scene this job's intrinsics and vertices."""
+        self.scene.set_intrinsics(self.focal, self.principal)
+        self.scene.set_vertices(verts_flat)
 
 
 def _torch(x, shape) -> Tensor:
@@ -47,14 +58,15 @@ def pixel_weights(weights: Tensor, offset: Tensor, gain: Tensor, use_max: bool) 
 
 def weighted_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor, pw: PixelWeights,
                    sppp: int | None = None) -> Tensor:
-    """Fused integrand (channel 0) and coverage (channel 1), [H, W, 2], differentiable.
+    """Fused integrand (channel 0) and coverage (channel 1), [H, W, 2], attached through ``dr.wrap``.
 
+    Call ``backward`` on it before the scene renders anything else (see the module docstring).
     ``sppp`` overrides the job's silhouette samples (0 drops the silhouette term).
     """
 
     @dr.wrap(source="torch", target="drjit")
     def attached(v, r):
-        job.scene.set_vertices(v.array)
+        job.activate(v.array)
         job.integrator.shading = replace(job.shading, rotations=r.array, normals=job.scene.vertex_normals)
         return job.integrator.render_weighted(job.scene.scene, job.scene.sensor, pw, job.seed, job.spp,
                                               job.sppp if sppp is None else sppp)
@@ -62,8 +74,21 @@ def weighted_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor, pw: Pix
     return attached(verts_cam.float().reshape(-1), rotations.float().reshape(-1))
 
 
+def _vjp(job: RenderJob, verts_cam: Tensor, rotations: Tensor, pw: PixelWeights, g_cover: Tensor):
+    """Gradients of ``sum(channel 0) + sum(g_cover * coverage)`` of :func:`weighted_image`."""
+    with torch.enable_grad():
+        v = verts_cam.detach().requires_grad_(True)
+        r = rotations.detach().requires_grad_(True)
+        out = weighted_image(job, v, r, pw)
+        total = out[..., 0].sum() + (out[..., 1] * g_cover).sum()
+        gv, gr = torch.autograd.grad(total, [v, r], allow_unused=True)
+    gv = torch.zeros_like(verts_cam) if gv is None else gv.to(verts_cam.dtype)
+    gr = torch.zeros_like(rotations) if gr is None else gr.to(rotations.dtype)
+    return gv, gr
+
+
 def _detached_setup(job: RenderJob, verts_cam: Tensor, rotations: Tensor) -> None:
-    job.scene.set_vertices(to_float(verts_cam))
+    job.activate(to_float(verts_cam))
     job.integrator.shading = replace(job.shading, rotations=to_float(rotations), normals=job.scene.vertex_normals)
 
 
@@ -84,15 +109,34 @@ class _FeatureImage(torch.autograd.Function):
         g_feat, g_mask = grad[..., :C].float(), grad[..., C].float()
         # Off the object the feature is the background vector: its weighted value is g . beta.
         pw = pixel_weights(g_feat, g_feat @ job.background.float(), torch.ones_like(g_mask), use_max=False)
-        with torch.enable_grad():
-            v = verts_cam.detach().requires_grad_(True)
-            r = rotations.detach().requires_grad_(True)
-            out = weighted_image(job, v, r, pw)
-            total = out[..., 0].sum() + (out[..., 1] * g_mask).sum()
-            gv, gr = torch.autograd.grad(total, [v, r], allow_unused=True)
-        gv = torch.zeros_like(verts_cam) if gv is None else gv.to(verts_cam.dtype)
-        gr = torch.zeros_like(rotations) if gr is None else gr.to(rotations.dtype)
-        return gv, gr, None
+        return (*_vjp(job, verts_cam, rotations, pw, g_mask), None)
+
+
+class _SimilarityImage(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, verts_cam: Tensor, rotations: Tensor, job: RenderJob, pw: PixelWeights, gain: Tensor) -> Tensor:
+        _detached_setup(job, verts_cam, rotations)
+        img = job.integrator.render_weighted(job.scene.scene, job.scene.sensor, pw, job.seed, job.spp, 0)
+        ctx.save_for_backward(verts_cam, rotations, gain)
+        ctx.job, ctx.pw = job, pw
+        return _torch(img, tuple(img.shape))
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):
+        verts_cam, rotations, gain = ctx.saved_tensors
+        pw = replace(ctx.pw, gain=to_float(gain * grad[..., 0].float()))
+        return (*_vjp(ctx.job, verts_cam, rotations, pw, grad[..., 1].float()), None, None, None)
+
+
+def similarity_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor, weights: Tensor, offset: Tensor,
+                     gain: Tensor, use_max: bool) -> Tensor:
+    """``g max(w.F', c)`` (or ``g w.F'``) on the object, ``g c`` off it, and the coverage: [H, W, 2]
+    pixel averages, differentiable in ``verts_cam`` and ``rotations``.
+
+    weights [H, W, C], offset [H, W], gain [H, W] (torch, constants).
+    """
+    pw = pixel_weights(weights, offset, gain, use_max)
+    return _SimilarityImage.apply(verts_cam, rotations, job, pw, gain.detach().float())
 
 
 def feature_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor) -> Tensor:

@@ -109,8 +109,9 @@ class MitsubaRenderer:
             background=to_float(background), surface=to_float(uv), surface_dim=int(uv.shape[1]),
             faces=scene.faces, normals=mi.Float(0.0),
         )
+        principal = tuple(float(x) for x in camera.principal.detach().cpu().reshape(2))
         return bridge.RenderJob(self.integrator, scene, shading, background.detach().float(), self._next_seed(),
-                                int(self.settings.spp), int(self.settings.sppp))
+                                int(self.settings.spp), int(self.settings.sppp), float(camera.focal), principal)
 
     @staticmethod
     def _camera_frame(verts: Tensor, camera: Camera, n_bins: int) -> tuple[Tensor, Tensor, Tensor]:
@@ -170,12 +171,13 @@ class MitsubaRenderer:
         check_texture(texture, feature_map.shape[0])
         f = feature_map.detach().float().permute(1, 2, 0)  # [H, W, C]
         offset = f @ background.detach().float()
-        pw = bridge.pixel_weights(f, offset, torch.ones_like(offset), use_max=(mode == "max"))
+        gain = torch.ones_like(offset)
+        pw = bridge.pixel_weights(f, offset, gain, use_max=(mode == "max"))
         items = []
         for v, cam in self._items(verts, camera):
             v_cam, rot, _ = self._camera_frame(v, cam, texture.shape[0])
             job = self._job(v_cam, faces, uv, texture, cam, background)
-            out = bridge.weighted_image(job, v_cam, rot, pw)
+            out = bridge.similarity_image(job, v_cam, rot, f, offset, gain, use_max=(mode == "max"))
             fg = bridge.gbuffer_arrays(job, v_cam, rot, pw)["foreground"]
             score = out[..., 0]
             items.append((score, fg, out[..., 1], 1.0 - score.mean()))

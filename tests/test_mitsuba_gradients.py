@@ -1,0 +1,61 @@
+"""Vertex and pose gradients of the Mitsuba backend against central finite differences.
+
+The machinery is scripts/gradcheck.py: the gradient is averaged over independent seeds, the
+finite difference uses common random numbers with stratified 16x16 samples per pixel and a step
+of 0.02 (object units / radians), at which its coverage noise is ~1 % and its curvature error
+O(h^2) far below that. The parameters in the default run have a gradient-to-noise ratio that
+makes 5 % a ~3-sigma bound; the rest run with more seeds in the slow set.
+"""
+import pytest
+
+from _mitsuba_helpers import load_gradcheck
+
+gc = load_gradcheck()
+OPTS = dict(spp=16, sppp=8, grad_seeds=4, fd_spp=256, fd_seeds=2, step=2e-2)
+_problems = {}
+
+
+def _problem(textured: bool, loss: str = "features"):
+    key = (textured, loss)
+    if key not in _problems:
+        pr = gc.Problem(textured=textured, loss=loss)
+        _problems[key] = (pr, pr.build())
+    return _problems[key]
+
+
+def _check(name, textured=True, loss="features", **over):
+    pr, p = _problem(textured, loss)
+    return gc.check_param("mitsuba", pr, p, name, **(OPTS | over))
+
+
+@pytest.mark.parametrize("name", ["scale", "translate_x", "distance", "rot_x"])
+def test_textured_gradient_matches_finite_differences(name):
+    res = _check(name, textured=True)
+    assert res["rel_err"] < 0.05, res
+
+
+@pytest.mark.parametrize("name", ["scale", "azimuth"])
+def test_constant_texture_gradient_matches_finite_differences(name):
+    res = _check(name, textured=False)
+    assert res["rel_err"] < 0.05, res
+
+
+def test_similarity_loss_gradient_matches_finite_differences():
+    res = _check("scale", loss="similarity", grad_seeds=6)
+    assert res["rel_err"] < 0.05, res
+
+
+def test_dropping_the_silhouette_term_breaks_agreement():
+    with_term = _check("scale")
+    without = _check("scale", sppp=0)
+    assert with_term["rel_err"] < 0.05
+    # The interior term alone misses the coverage change of the whole rim.
+    assert without["rel_err"] > 0.3, without
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("textured", [True, False])
+@pytest.mark.parametrize("name", gc.PARAMS)
+def test_every_parameter_matches_finite_differences(name, textured):
+    res = _check(name, textured=textured, grad_seeds=16, fd_seeds=4)
+    assert res["rel_err"] < 0.05, res

@@ -1,0 +1,100 @@
+"""Bad input, empty views, batching and the similarity contract of the Mitsuba backend.
+
+Settings (C = 8, 7 bins, q = 16, spp 16 / sppp 8) match the gradient tests so that kernels are shared.
+"""
+import pytest
+import torch
+import torch.nn.functional as F
+
+from _mitsuba_helpers import H, W, camera, ellipsoid, smooth_texture
+from ntdm.camera import Camera
+from ntdm.renderer import make_renderer
+
+C = 8
+
+
+@pytest.fixture(scope="module")
+def parts():
+    template, faces, verts = ellipsoid(2)
+    return template, faces, verts, smooth_texture(7, 16, C), camera()
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    return make_renderer("mitsuba", H, W, spp=16, sppp=8)
+
+
+@pytest.mark.parametrize("change,match", [
+    (lambda v, f, u, t: (v[:, :2], f, u, t), "verts: expected shape"),
+    (lambda v, f, u, t: (v.long(), f, u, t), "verts: expected a floating-point"),
+    (lambda v, f, u, t: (v.index_fill(0, torch.tensor([3]), float("nan")), f, u, t), "verts: expected finite"),
+    (lambda v, f, u, t: (v, f[:0], u, t), "faces: expected at least one face"),
+    (lambda v, f, u, t: (v, f.float(), u, t), "faces: expected an integer"),
+    (lambda v, f, u, t: (v, f, u[:, :2] * 3.0, t), r"uv: expected values in \[0, 1\]"),
+    (lambda v, f, u, t: (v, f, u[:-1], t), "uv: expected shape"),
+    (lambda v, f, u, t: (v, f, u, t[..., 0]), "texture: expected shape"),
+])
+def test_bad_input_names_the_argument(renderer, parts, change, match):
+    template, faces, verts, tex, cam = parts
+    v, f, u, t = change(verts, faces, template, tex)
+    with pytest.raises(ValueError, match=match):
+        renderer.render(v, f, u, t, cam)
+
+
+def test_texture_channels_must_match_the_feature_map(renderer, parts):
+    template, faces, verts, tex, cam = parts
+    fmap = F.normalize(torch.randn(C + 1, H, W), dim=0)
+    with pytest.raises(ValueError, match="texture: expected 9 channels"):
+        renderer.similarity(verts, faces, template, tex, cam, fmap, F.normalize(torch.randn(C + 1), dim=0))
+
+
+def test_camera_of_another_image_size_and_unknown_settings_are_refused(renderer, parts):
+    template, faces, verts, tex, _ = parts
+    with pytest.raises(ValueError, match="camera: expected image size"):
+        renderer.render(verts, faces, template, tex, Camera.from_pose(0.0, 0.0, 0.0, 5.0, H + 1, W))
+    with pytest.raises(ValueError, match="unknown settings"):
+        make_renderer("mitsuba", H, W, spp_interior=3)
+    with pytest.raises(ValueError, match="mode"):
+        renderer.similarity(verts, faces, template, tex, parts[4], torch.zeros(C, H, W), torch.zeros(C), mode="min")
+
+
+def test_object_outside_the_view_gives_empty_mask_and_zero_gradient(renderer, parts):
+    template, faces, verts, tex, cam = parts
+    shift = torch.zeros(3, requires_grad=True)
+    far_left = verts + torch.tensor([40.0, 0.0, 0.0]) + shift  # ~30 image widths off to the side
+    bg = torch.full((C,), 0.25)
+    out = renderer.render(far_left, faces, template, tex, cam, background=bg)
+    assert float(out.mask.abs().max()) == 0.0 and not bool((out.face >= 0).any())
+    assert torch.allclose(out.features, bg[:, None, None].expand(C, H, W))
+    (out.features.sum() + out.mask.sum()).backward()
+    assert torch.equal(shift.grad, torch.zeros(3))
+
+
+def test_batched_verts_and_cameras_give_a_leading_batch_dimension(parts):
+    template, faces, verts, tex, _ = parts
+    r = make_renderer("mitsuba", H, W, spp=16, sppp=8, vary_seed=False)
+    cams = Camera.from_pose(torch.tensor([0.4, -1.0]), 0.25, 0.1, 5.0, H, W, focal=camera().focal)
+    out = r.render(verts, faces, template, tex, cams)
+    assert out.features.shape == (2, C, H, W) and out.mask.shape == (2, H, W) and out.face.shape == (2, H, W)
+    single = r.render(verts, faces, template, tex, cams.index(1))
+    assert torch.allclose(out.features[1], single.features, atol=1e-5)
+    assert torch.equal(out.face[1], single.face)
+
+
+def test_similarity_is_the_dot_product_of_features_and_beats_the_background(parts):
+    template, faces, verts, tex, cam = parts
+    r = make_renderer("mitsuba", H, W, spp=16, sppp=8, vary_seed=False)
+    g = torch.Generator().manual_seed(3)
+    fmap = F.normalize(torch.randn(C, H, W, generator=g), dim=0)
+    beta = F.normalize(torch.randn(C, generator=g), dim=0)
+    feats = r.render(verts, faces, template, tex, cam, background=beta).features
+    plain = r.similarity(verts, faces, template, tex, cam, fmap, beta, mode="plain")
+    # The box filter is linear: the average of f.F' is f.(average of F'), with the same samples.
+    assert torch.allclose(plain.score, (fmap * feats).sum(0), atol=1e-4)
+    best = r.similarity(verts, faces, template, tex, cam, fmap, beta, mode="max")
+    assert bool((best.score >= plain.score - 1e-5).all())
+    off = best.mask == 0
+    assert torch.allclose(best.score[off], (fmap * beta[:, None, None]).sum(0)[off], atol=1e-5)
+    assert torch.allclose(best.loss, 1 - best.score.mean())
+    hit = r.gbuffer(verts, faces, template, cam).hit
+    assert bool((best.foreground <= hit).all()) and 0 < int(best.foreground.sum()) < int(hit.sum())
