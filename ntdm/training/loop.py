@@ -215,12 +215,9 @@ class Trainer:
         return contrastive_loss(f, a, tex[:, pos].transpose(0, 1), tex[:, neg], far, cls,
                                 self.background.bank, cfg.temperature)
 
-    def step(self, images: list[Tensor], views: list[View], cats: list[int], items: list[int], batch_total: int) -> float:
-        """One optimisation step on this process's share of a global batch of ``batch_total`` images.
-
-        images [3, H, W] each; views their cached views; cats category indices; items the images'
-        dataset indices (seed their random choices). Returns the global batch's mean loss.
-        """
+    def forward(self, images: list[Tensor], views: list[View], cats: list[int], items: list[int], step: int):
+        """Loss sum, texture-update sums and background samples of this process's images, with the
+        random choices of training step ``step`` -> (loss_sum, TextureUpdate, [n, d] background)."""
         cfg = self.config
         self.model.train()
         if cfg.freeze_bn:
@@ -229,7 +226,7 @@ class Trainer:
         update = self.textures.new_update()
         losses, bg = [], []
         for f, v, k, item in zip(feats, views, cats, items):
-            g = step_generator(cfg.seed, self.global_step, item)
+            g = step_generator(cfg.seed, step, item)
             surf = self._surface(f, v)
             surf_f, surf_a = surf.features[..., : cfg.feature_dim], surf.features[..., cfg.feature_dim:]
             loss = self._image_loss(k, surf_f, surf_a, surf.mask, g)
@@ -237,17 +234,25 @@ class Trainer:
                 losses.append(loss)
             update.add(k, F.normalize(surf_f.detach(), dim=-1), surf_a.detach(), surf.mask)
             bg.append(self._background_sample(f, v, g))
-        # DDP averages gradients over processes: scale so the result is the mean over the global batch.
         # A process whose images show no visible texel still joins DDP's gradient all-reduce.
         total = torch.stack(losses).sum() if losses else feats[0].sum() * 0.0
+        return total, update, torch.cat(bg)
+
+    def step(self, images: list[Tensor], views: list[View], cats: list[int], items: list[int], batch_total: int) -> float:
+        """One optimisation step on this process's share of a global batch of ``batch_total`` images.
+
+        images [3, H, W] each; views their cached views; cats category indices; items the images'
+        dataset indices (seed their random choices). Returns the global batch's mean loss.
+        """
+        total, update, bg = self.forward(images, views, cats, items, self.global_step)
         self.optimizer.zero_grad(set_to_none=True)
+        # DDP averages gradients over processes: scale so the result is the mean over the global batch.
         (total * (self.ddp.world / batch_total)).backward()
         self.optimizer.step()
         if self.ddp.world > 1:
             update.all_reduce()
-        update.apply(self.textures.theta, cfg.momentum)
-        for part in self.ddp.all_gather(torch.cat(bg)):
-            self.background.push(part.to(self.device))
+        update.apply(self.textures.theta, self.config.momentum)
+        self.push_background([bg])
         loss_sum = self.ddp.all_reduce(total.detach().reshape(1).clone())
         self.global_step += 1
         return float(loss_sum) / batch_total
@@ -255,7 +260,7 @@ class Trainer:
     @torch.no_grad()
     def estimate_textures(self, images: list[Tensor], views: list[View], cats: list[int], items: list[int],
                           update) -> list[Tensor]:
-        """E-step of the initial backbone on this process's share of the data: adds the images'
+        """E-step of the initial backbone on this process's share of a batch: adds the images'
         surface features to ``update`` and returns their sampled background features."""
         cfg = self.config
         self.model.eval()
@@ -268,16 +273,20 @@ class Trainer:
             bg.append(self._background_sample(f, v, step_generator(cfg.seed, -1, item)))
         return bg
 
-    def finish_estimate(self, update, bg: list[Tensor]) -> None:
-        """Set the textures to the E-step estimate (all-reduced) and fill the background bank."""
+    def finish_estimate(self, update) -> None:
+        """Set the textures to the E-step estimate (all-reduced over processes)."""
         if self.ddp.world > 1:
             update.all_reduce()
         update.assign(self.textures.theta)
-        local = torch.cat(bg) if bg else torch.zeros(0, self.config.feature_dim)
+        self.textures_estimated = True
+
+    def push_background(self, local: list[Tensor]) -> None:
+        """Background features of this process's images -> every process's bank, in rank order
+        (the order of the global batch, as in one process)."""
+        local = torch.cat(local) if local else torch.zeros(0, self.config.feature_dim)
         for part in self.ddp.all_gather(local):
             if part.numel():
                 self.background.push(part.to(self.device))
-        self.textures_estimated = True
 
     # ---- state ----
 
@@ -371,6 +380,28 @@ def evaluate_correspondence(backbone: nn.Module, textures: NeuralTextures, datas
     return out
 
 
+def _share(idx: list[int], ddp: _Distributed) -> list[int]:
+    """This process's contiguous share of a global batch."""
+    return [idx[int(j)] for j in torch.tensor_split(torch.arange(len(idx)), ddp.world)[ddp.rank]]
+
+
+def initial_textures(trainer: Trainer, dataset, views: list[View], item_cat: list[int], usable: list[int],
+                     progress: bool = False) -> None:
+    """E-step before the first M-step: the textures become the mean surface features of the
+    initial backbone (and the background bank fills), so the first positives are meaningful;
+    random positives let the first gradient steps collapse all features onto one direction."""
+    from tqdm import tqdm
+
+    cfg, ddp = trainer.config, trainer.ddp
+    update = trainer.textures.new_update()
+    for chunk in tqdm(batches(len(usable), cfg.batch_size, ddp.world, -1, cfg.seed), desc="initial textures",
+                      leave=False, disable=not progress):
+        mine = _share([usable[int(j)] for j in chunk], ddp)
+        trainer.push_background(trainer.estimate_textures([dataset[i]["image"] for i in mine], [views[i] for i in mine],
+                                                          [item_cat[i] for i in mine], mine, update))
+    trainer.finish_estimate(update)
+
+
 def _save_checkpoint(out: Path, trainer: Trainer) -> None:
     atomic_write(out / CHECKPOINT_FILE, lambda tmp: torch.save(trainer.state_dict(), tmp))
     write_text(out / LOG_FILE, "".join(json.dumps(e) + "\n" for e in trainer.log))
@@ -444,16 +475,7 @@ def train(data: str | os.PathLike, shapes: str | os.PathLike, out: str | os.Path
     usable = [i for i, k in enumerate(item_cat) if k >= 0]
 
     if not trainer.textures_estimated:
-        # E-step before the first M-step: textures start as the mean surface features of the
-        # initial backbone, so the first positives are meaningful (random ones collapse the features).
-        update, bg = trainer.textures.new_update(), []
-        for chunk in tqdm(batches(len(usable), config.batch_size, ddp.world, -1, config.seed), desc="initial textures",
-                          leave=False, disable=not (progress and main)):
-            idx = [usable[int(j)] for j in chunk]
-            mine = [idx[int(j)] for j in torch.tensor_split(torch.arange(len(idx)), ddp.world)[ddp.rank]]
-            bg += trainer.estimate_textures([train_set[i]["image"] for i in mine], [views[i] for i in mine],
-                                            [item_cat[i] for i in mine], mine, update)
-        trainer.finish_estimate(update, bg)
+        initial_textures(trainer, train_set, views, item_cat, usable, progress and main)
 
     bar = tqdm(total=config.epochs, initial=trainer.epoch, desc="epochs", disable=not (progress and main))
     while trainer.epoch < config.epochs:
@@ -462,7 +484,7 @@ def train(data: str | os.PathLike, shapes: str | os.PathLike, out: str | os.Path
                         leave=False, disable=not (progress and main))
         for s in range(trainer.step_in_epoch, len(chunks)):
             idx = [usable[int(j)] for j in chunks[s]]
-            mine = [idx[int(j)] for j in torch.tensor_split(torch.arange(len(idx)), ddp.world)[ddp.rank]]
+            mine = _share(idx, ddp)
             items = [train_set[i] for i in mine]
             t = time.perf_counter()
             loss = trainer.step([it["image"] for it in items], [views[i] for i in mine], [item_cat[i] for i in mine],

@@ -1,0 +1,203 @@
+"""The training loop (ntdm.training.loop) on a small rendered scene: step direction, accuracy, resume, DDP.
+
+The scene: two categories of deformable meshes, each painted with a smooth random RGB texture
+(one view bin) and rendered by the raster backend over random smooth backgrounds from random
+poses; 96x96 images (12x12 feature maps). Appearance is a function of the surface point, so a
+feature extractor can learn where on the surface a pixel lies.
+"""
+import functools
+import json
+import math
+import os
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from ntdm.camera import Camera
+from ntdm.training import FAST, TrainConfig, Trainer, load_trained, train
+from ntdm.training.loop import initial_textures, prepare_views
+
+SIZE, FOCAL = 96, 170.0
+CATS = ("ball", "egg")
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """The CPU is shared: one thread each is faster than oversubscribed threads."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@functools.lru_cache(maxsize=None)
+def scene(n_train: int = 8, n_val: int = 3, seed: int = 0):
+    from ntdm.geometry import DeformableMesh
+    from ntdm.renderer import make_renderer
+
+    g = torch.Generator().manual_seed(seed)
+    renderer = make_renderer("raster", SIZE, SIZE, soft=False)
+    shapes, sets = {}, {"train": [], "val": []}
+    for ci, c in enumerate(CATS):
+        torch.manual_seed(seed + ci)
+        model = DeformableMesh(2, c)
+        shapes[c] = model
+        coarse = torch.rand(1, 3, 6, 6, generator=g)
+        tex = F.interpolate(coarse, size=(32, 32), mode="bicubic", align_corners=False).clamp(0, 1)
+        tex = tex.permute(0, 2, 3, 1).contiguous()  # [1, 32, 32, 3]
+        for split, n in (("train", n_train), ("val", n_val)):
+            for i in range(n):
+                az = float(torch.rand(1, generator=g)) * 2 * math.pi
+                el = float(torch.rand(1, generator=g)) * 0.8 - 0.2
+                th = float(torch.rand(1, generator=g)) * 0.4 - 0.2
+                cam = Camera.from_pose(az, el, th, 5.0, SIZE, SIZE, focal=FOCAL)
+                cad = 1 + int(torch.randint(0, 2, (1,), generator=g))
+                with torch.no_grad():
+                    out = renderer.render(model(model.one_hot(cad)), model.faces, model.template, tex, cam,
+                                          background=torch.zeros(3))
+                bg = F.interpolate(torch.rand(1, 3, 8, 8, generator=g), size=(SIZE, SIZE), mode="bilinear",
+                                   align_corners=False)[0]
+                image = (out.features + (1 - out.mask)[None] * bg).clamp(0, 1)
+                sets[split].append({"image": image.float(), "category": c, "cad_index": cad, "camera": cam,
+                                    "name": f"{c}_{split}_{i}"})
+    return sets["train"], sets["val"], shapes
+
+
+def config(**changes) -> TrainConfig:
+    base = TrainConfig(**FAST).replace(texture_size=32, batch_size=4, checkpoint_every=0, epochs=1,
+                                       n_positive=200, n_negative=300, n_class_negative=100)
+    return base.replace(**changes)
+
+
+def _run(out, cfg, n_train=8, n_val=3):
+    tr, va, shapes = scene(n_train, n_val)
+    return train(None, None, out, cfg, train_set=tr, val_set=va, shape_models=shapes, progress=False)
+
+
+def test_one_step_lowers_the_loss_and_moves_seen_texels_towards_the_features():
+    tr, _, shapes = scene()
+    # Adam's first step is lr * sign(gradient) per parameter: a descent direction, so a small lr
+    # must lower the loss (a large one may overshoot on millions of parameters at once).
+    cfg = config(lr=1e-5)
+    views = prepare_views(tr, shapes, "raster", cfg)
+    trainer = Trainer(cfg, list(CATS))
+    item_cat = [CATS.index(it["category"]) for it in tr]
+    initial_textures(trainer, tr, views, item_cat, list(range(len(tr))))
+    idx = [0, 3, 4, 7]
+    batch = ([tr[i]["image"] for i in idx], [views[i] for i in idx], [item_cat[i] for i in idx], idx)
+    with torch.no_grad():
+        before, update, _ = trainer.forward(*batch, step=0)
+    theta0 = trainer.textures.theta.clone()
+    bank0 = trainer.background.bank.clone()
+    params0 = [p.detach().clone() for p in trainer.backbone.parameters()]
+    trainer.step(*batch, batch_total=len(idx))
+    assert any(not torch.equal(p0, p) for p0, p in zip(params0, trainer.backbone.parameters()))
+    assert not torch.equal(bank0, trainer.background.bank)  # the batch's off-object features went in
+
+    # Backbone: the same loss (same samples, same textures and bank) is lower after the step.
+    theta1 = trainer.textures.theta.clone()
+    trainer.textures.theta.copy_(theta0)
+    trainer.background.bank.copy_(bank0)
+    with torch.no_grad():
+        after, _, _ = trainer.forward(*batch, step=0)
+    trainer.textures.theta.copy_(theta1)
+    assert float(after) < float(before)
+
+    # Textures: every seen texel and bin is at least as close to this batch's mean surface feature
+    # as before (strictly closer where there was room), unseen texels are untouched.
+    seen = update.A > 0  # [K, b, q, q]
+    target = F.normalize(update.S, dim=-1)
+    cos0 = (theta0 * target).sum(-1)[seen]
+    cos1 = (theta1 * target).sum(-1)[seen]
+    assert bool((cos1 >= cos0 - 1e-6).all())
+    room = cos0 < 0.999  # the E-step put some texels at their features already
+    assert int(room.sum()) > 100 and float((cos1[room] > cos0[room] + 1e-7).float().mean()) > 0.9
+    assert torch.equal(theta1[~seen], theta0[~seen])
+
+
+def test_short_training_finds_correspondences_far_above_chance(tmp_path):
+    metrics = _run(tmp_path / "run", config(epochs=4), n_train=12)  # 24 images: 6 steps per epoch
+    print(f"\ncorrespondence_acc {metrics['correspondence_acc']:.3f}, chance {metrics['chance_acc']:.4f}, "
+          f"{metrics['heldout_pixels']} held-out pixels, {metrics['images_per_s']:.2f} images/s")
+    assert metrics["chance_acc"] < 0.05
+    assert metrics["correspondence_acc"] > 10 * metrics["chance_acc"]
+    assert metrics["correspondence_acc"] > 0.2
+    losses = [json.loads(line)["loss"] for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    assert len(losses) == 4 * 6 and sum(losses[-6:]) < sum(losses[:6])
+    on_disk = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert on_disk["correspondence_acc"] == metrics["correspondence_acc"] and on_disk["images_per_s"] > 0
+    tm = load_trained(tmp_path / "run")
+    assert tm.categories == list(CATS) and tm.textures["egg"].shape == (FAST_BINS, 32, 32, 128)
+
+
+FAST_BINS = TrainConfig().n_bins
+
+
+def _final_state(run):
+    payload = torch.load(run / "checkpoint.pt", weights_only=False)
+    return payload["backbone"], payload["textures"]["theta"], payload["background"]["bank"], payload["log"]
+
+
+def test_resume_after_an_interruption_gives_the_uninterrupted_result(tmp_path, monkeypatch):
+    cfg = config(epochs=2, checkpoint_every=1)
+    _run(tmp_path / "straight", cfg)  # 16 images, batches of 4: 4 steps per epoch
+
+    real_step = Trainer.step
+
+    def interrupted(self, *args, **kwargs):
+        if self.global_step == 5:  # after the checkpoint of step 5, mid-way through epoch 1
+            raise KeyboardInterrupt
+        return real_step(self, *args, **kwargs)
+
+    monkeypatch.setattr(Trainer, "step", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        _run(tmp_path / "resumed", cfg)
+    assert torch.load(tmp_path / "resumed" / "checkpoint.pt", weights_only=False)["step_in_epoch"] == 1
+    monkeypatch.setattr(Trainer, "step", real_step)
+    metrics = _run(tmp_path / "resumed", cfg)
+    assert metrics["resumed"] and metrics["steps"] == 8
+
+    a, b = _final_state(tmp_path / "straight"), _final_state(tmp_path / "resumed")
+    for k in a[0]:
+        assert torch.allclose(a[0][k].float(), b[0][k].float(), atol=1e-6), k
+    assert torch.allclose(a[1], b[1], atol=1e-6) and torch.allclose(a[2], b[2], atol=1e-6)
+    assert [e["loss"] for e in a[3]] == pytest.approx([e["loss"] for e in b[3]], rel=1e-5)
+
+
+def test_resume_refuses_a_checkpoint_with_other_settings(tmp_path):
+    _run(tmp_path / "run", config(epochs=1))
+    with pytest.raises(ValueError, match="texture_size"):
+        _run(tmp_path / "run", config(epochs=1, texture_size=16))
+
+
+def _ddp_worker(rank: int, world: int, init_file: str, out: str, cfg_dict: dict) -> None:
+    import torch.distributed as dist
+
+    torch.set_num_threads(1)
+    dist.init_process_group("gloo", init_method=f"file://{init_file}", rank=rank, world_size=world)
+    try:
+        _run(out, TrainConfig(**cfg_dict))
+    finally:
+        dist.destroy_process_group()
+
+
+@pytest.mark.slow
+def test_ddp_with_two_processes_matches_one_process(tmp_path):
+    import dataclasses
+
+    import torch.multiprocessing as mp
+
+    cfg = config(epochs=1, batch_size=4)
+    single = _run(tmp_path / "single", cfg)
+    mp.spawn(_ddp_worker, args=(2, str(tmp_path / "init"), str(tmp_path / "ddp"), dataclasses.asdict(cfg)),
+             nprocs=2, join=True)
+    ddp = json.loads((tmp_path / "ddp" / "metrics.json").read_text())
+    assert ddp["processes"] == 2 and single["processes"] == 1
+    a, b = _final_state(tmp_path / "single"), _final_state(tmp_path / "ddp")
+    for k in a[0]:
+        assert torch.allclose(a[0][k].float(), b[0][k].float(), rtol=1e-4, atol=1e-5), k
+    assert torch.allclose(a[1], b[1], atol=1e-4)
+    assert torch.allclose(a[2], b[2], atol=1e-5)
+    assert [e["loss"] for e in a[3]] == pytest.approx([e["loss"] for e in b[3]], rel=1e-4)
+    assert ddp["correspondence_acc"] == pytest.approx(single["correspondence_acc"], abs=0.02)
