@@ -143,7 +143,7 @@ def fit_category(meshes: list[trimesh.Trimesh], names: list[str], category: str,
     nearest = NearestFaceCache()
     for step in bar:
         optimizer.zero_grad(set_to_none=True)
-        nearest.stale = (step - start) % config.refresh_every == 0
+        nearest.stale = step % config.refresh_every == 0 or step == start  # resumed runs search first
         loss, parts = fitting_loss(model, targets, topology, config, nearest)
         loss.backward()
         optimizer.step()
