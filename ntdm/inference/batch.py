@@ -71,7 +71,11 @@ def infer_dataset(data_root: str | os.PathLike, out_dir: str | os.PathLike, trai
         n = len(ds) if limit is None else min(limit, len(ds))
         todo = [k for k in range(n) if k % n_shard == i_shard]
         for k in tqdm(todo, desc=f"infer {subset}", disable=not progress):
-            item = ds[k]
+            try:
+                item = ds[k]
+            except (OSError, ValueError) as err:  # unreadable image or annotation: say which, go on
+                failed.append({"index": k, "subset": subset, "error": str(err)})
+                continue
             if result_path(out, subset, item["name"]).exists():
                 skipped += 1
                 continue
