@@ -231,7 +231,7 @@ def run_job(args: tuple[str, Settings, Job]) -> dict:
     rng = np.random.default_rng(p.seed)
     H, W = settings.height, settings.width
     camera = Camera.from_pose(p.azimuth, p.elevation, p.theta, 5.0, H, W, focal=settings.focal, principal=p.principal)
-    look = draw_look(rng, novel_materials=job.kind == "texture")
+    look = draw_look(rng, novel_materials=job.kind == "texture", view_dir=camera.center().numpy())
     bg = background(H, W, rng, heldout=job.kind == "context")
     image, amodal = synthesize(model, camera, bg, look, rng, settings.spp, p.seed)
     common = dict(name=job.name, category=job.category, cad_index=p.cad_index, azimuth=p.azimuth,

@@ -37,12 +37,9 @@ def linear_to_srgb(x: np.ndarray) -> np.ndarray:
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)
 
 
-def sensor_dict(camera: Camera, spp: int = 16, pixel_centres: bool = False) -> dict:
-    """A Mitsuba ``perspective`` sensor whose projection equals ``camera.project`` (batch shape []).
-
-    ``pixel_centres``: one ray through each pixel centre (non-jittered stratified sampler), the
-    ray-cast amodal mask; otherwise ``spp`` random samples per pixel, box filtered.
-    """
+def sensor_dict(camera: Camera, spp: int = 16) -> dict:
+    """A Mitsuba ``perspective`` sensor whose projection equals ``camera.project`` (batch shape []);
+    ``spp`` random samples per pixel, box filtered."""
     if camera.batch_shape != torch.Size([]):
         raise ValueError(f"camera: expected batch shape [], got {tuple(camera.batch_shape)}")
     mi = mitsuba()
@@ -65,8 +62,7 @@ def sensor_dict(camera: Camera, spp: int = 16, pixel_centres: bool = False) -> d
         "to_world": mi.ScalarTransform4f(M.tolist()),
         "film": {"type": "hdrfilm", "width": W, "height": H, "pixel_format": "rgba",
                  "rfilter": {"type": "box"}, "component_format": "float32"},
-        "sampler": ({"type": "stratified", "sample_count": 1, "jitter": False} if pixel_centres
-                    else {"type": "independent", "sample_count": int(spp)}),
+        "sampler": {"type": "independent", "sample_count": int(spp)},
     }
 
 
@@ -86,9 +82,11 @@ class Look:
     extra: dict = field(default_factory=dict)
 
 
-def draw_look(rng: np.random.Generator, novel_materials: bool = False) -> Look:
+def draw_look(rng: np.random.Generator, novel_materials: bool = False, view_dir=None) -> Look:
     """Random appearance. ``novel_materials`` (OOD "texture"): procedural stripes/checkers and
-    metallic paints that the training looks never use (they use plain paint and photo/noise textures)."""
+    metallic paints that the training looks never use (they use plain paint and photo/noise textures).
+    ``view_dir`` (object to camera): the area light is kept >= 25 degrees off the viewing line,
+    so that it never appears in (or right behind) the frame."""
     hsv = np.array([rng.uniform(0, 360), rng.uniform(0.2, 0.9), rng.uniform(0.25, 0.95)], np.float32)
     import cv2
 
@@ -102,9 +100,13 @@ def draw_look(rng: np.random.Generator, novel_materials: bool = False) -> Look:
             tex = (procedural_texture(128, 128, rng, "noise") if rng.random() < 0.5
                    else random_crop(photo(str(rng.choice(["brick", "gravel", "coffee", "chelsea"]))), 128, 128, rng))
         metallic, rough = rng.uniform(0.0, 0.3), rng.uniform(0.25, 0.8)
-    az = rng.uniform(0, 2 * np.pi)
-    el = rng.uniform(np.radians(25), np.radians(75))
-    light_dir = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    v = None if view_dir is None else np.asarray(view_dir, float) / np.linalg.norm(view_dir)
+    while True:
+        az = rng.uniform(0, 2 * np.pi)
+        el = rng.uniform(np.radians(25), np.radians(75))
+        light_dir = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        if v is None or abs(float(light_dir @ v)) < np.cos(np.radians(25)):
+            break
     env = photo(str(rng.choice(["astronaut", "coffee", "rocket", "china", "grace_hopper", "chelsea"])))
     return Look(body_rgb=srgb_to_linear(rgb.astype(np.float64)), body_texture=tex, roughness=float(rough),
                 metallic=float(metallic), env=env, env_scale=float(rng.uniform(0.6, 1.4)),
@@ -164,7 +166,6 @@ def scene_dict(model: CadModel, camera: Camera, look: Look, rng: np.random.Gener
         "type": "scene",
         "integrator": {"type": "path", "max_depth": 5, "hide_emitters": True},
         "sensor": sensor_dict(camera, spp),
-        "mask_sensor": sensor_dict(camera, pixel_centres=True),
         "env": {"type": "envmap",
                 "bitmap": mi.Bitmap(srgb_to_linear(look.env.astype(np.float32) / 255.0).astype(np.float32)),
                 "scale": look.env_scale,
@@ -184,20 +185,31 @@ def scene_dict(model: CadModel, camera: Camera, look: Look, rng: np.random.Gener
     return scene
 
 
+def ray_cast_mask(scene, camera: Camera) -> np.ndarray:
+    """Amodal mask [H, W] bool: the ray through each pixel centre (Camera.ray_directions) hits a
+    non-emitting shape of ``scene``. A plain intersection kernel, so it compiles in milliseconds."""
+    mi = mitsuba()
+    cam = camera.detach()
+    d = cam.ray_directions().double().numpy().reshape(-1, 3)
+    o = np.broadcast_to(cam.center().double().numpy(), d.shape)
+    ray = mi.Ray3f(mi.Point3f(*(mi.Float(np.ascontiguousarray(o[:, k])) for k in range(3))),
+                   mi.Vector3f(*(mi.Float(np.ascontiguousarray(d[:, k])) for k in range(3))))
+    si = scene.ray_intersect(ray)
+    hit = si.is_valid() & ~si.shape.is_emitter()
+    return np.array(hit, dtype=bool).reshape(cam.height, cam.width)
+
+
 def render_object(model: CadModel, camera: Camera, look: Look, rng: np.random.Generator,
                   spp: int = 16, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Path-trace the object alone.
 
     Returns (linear premultiplied RGB [H, W, 3] float32, alpha coverage [H, W] float32 (box
-    filter), amodal mask [H, W] bool: the pixel-centre ray hits the object).
+    filter), amodal mask [H, W] bool from :func:`ray_cast_mask`).
     """
     mi = mitsuba()
     scene = mi.load_dict(scene_dict(model, camera, look, rng, spp))
-    main, centres = scene.sensors()
-    seed = int(seed) % (2 ** 31)
-    img = np.array(mi.render(scene, sensor=main, seed=seed), dtype=np.float32)
-    hit = np.array(mi.render(scene, sensor=centres, seed=seed, spp=1), dtype=np.float32)[..., 3] > 0.5
-    return img[..., :3], img[..., 3], hit
+    img = np.array(mi.render(scene, seed=int(seed) % (2 ** 31)), dtype=np.float32)
+    return img[..., :3], img[..., 3], ray_cast_mask(scene, camera)
 
 
 def composite(rgb_premul: np.ndarray, alpha: np.ndarray, background: np.ndarray,
