@@ -1,0 +1,158 @@
+"""The offline benchmark generator (ntdm.data.generate, synth, occluders, ood): geometry and ground truth."""
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from ntdm.camera import Camera
+from ntdm.data import Pascal3DDataset, load_cad_models
+from ntdm.data.generate import TRAIN_ELEVATION, TRAIN_THETA, Job, Settings, generate, plan
+from ntdm.data.occluders import BANDS, occlude
+from ntdm.data.ood import WEATHER, apply_weather
+from ntdm.data.silhouette import iou, silhouette
+
+SETTINGS = Settings(categories=("car", "chair"), per_category=2, levels=("L0", "L1", "L2", "L3"), val_per_level=2,
+                    nuisances=("shape", "pose", "texture", "context", "weather"), val_per_nuisance=1,
+                    cad_per_category=3, heldout_cad=1, height=96, width=128, focal=425.0, spp=4, seed=7)
+
+
+@pytest.fixture(scope="module")
+def benchmark(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench")
+    manifest = generate(out, SETTINGS, workers=1, progress=False)
+    return out, manifest
+
+
+def test_sensor_projects_like_camera_project():
+    """A small sphere at a known point lands where Camera.project puts its centre (off-centre principal, theta)."""
+    from ntdm.data.synth import sensor_dict
+    from ntdm.variant import mitsuba
+
+    mi = mitsuba()
+    cam = Camera.from_pose(0.8, 0.4, 0.3, 5.0, 96, 128, focal=425.0, principal=[57.0, 53.5])
+    X = [0.25, -0.1, 0.2]
+    scene = mi.load_dict({"type": "scene", "integrator": {"type": "path", "max_depth": 2},
+                          "sensor": sensor_dict(cam, spp=64),
+                          "ball": {"type": "sphere", "center": X, "radius": 0.04},
+                          "light": {"type": "point", "position": [0.0, -3.0, 3.0]}})
+    alpha = np.array(mi.render(scene, seed=1))[..., 3]
+    rows, cols = np.mgrid[0:96, 0:128] + 0.5
+    centroid = np.array([(alpha * cols).sum(), (alpha * rows).sum()]) / alpha.sum()
+    pix, depth = cam.project(torch.tensor([X]))
+    expected = pix[0].numpy()
+    # the projected centre of a sphere sits off its silhouette's centroid by ~ f r^2 x / z^3 < 0.02 px here
+    np.testing.assert_allclose(centroid, expected, atol=0.1)
+    assert alpha.sum() == pytest.approx(math.pi * (425.0 * 0.04 / float(depth[0])) ** 2, rel=0.05)
+
+
+def test_projected_cad_mesh_reproduces_every_rendered_amodal_mask(benchmark):
+    out, _ = benchmark
+    cads = load_cad_models(out)
+    subsets = ("L0", "L1", "L2", "L3") + SETTINGS.nuisances
+    n = 0
+    for split in ("train", "val"):
+        for subset in subsets if split == "val" else ("L0",):
+            ds = Pascal3DDataset(out, split, subset=subset)
+            for i in range(len(ds)):
+                it = ds[i]
+                mesh = cads[it["category"]][it["cad_index"] - 1]
+                proj = silhouette(mesh.vertices, mesh.faces, it["camera"])
+                assert iou(proj, it["amodal_mask"].numpy()) >= 0.97, it["name"]
+                n += 1
+    assert n == 2 * (2 + 4 * 2 + 5)
+
+
+def test_occlusion_ratios_fall_in_their_bands(benchmark):
+    out, manifest = benchmark
+    for level, (lo, hi) in BANDS.items():
+        ds = Pascal3DDataset(out, "val", subset=level)
+        assert len(ds) == 4
+        for i in range(len(ds)):
+            it = ds[i]
+            amodal, occ = it["amodal_mask"].numpy(), it["occluder_mask"].numpy()
+            assert lo <= (amodal & occ).sum() / amodal.sum() <= hi, it["name"]
+        assert lo <= manifest["occlusion_ratio_range"][level][0] <= manifest["occlusion_ratio_range"][level][1] <= hi
+
+
+def test_levels_share_the_clean_validation_renders(benchmark):
+    out, _ = benchmark
+    l0, l3 = Pascal3DDataset(out, "val", subset="L0"), Pascal3DDataset(out, "val", subset="L3")
+    a, b = l0[0], l3[0]
+    assert a["name"].split("/")[1] == b["name"].split("/")[1]
+    assert torch.equal(a["amodal_mask"], b["amodal_mask"]) and a["azimuth"] == b["azimuth"]
+    visible = ~b["occluder_mask"]
+    diff = (a["image"] - b["image"]).abs().amax(0)
+    assert float(diff[visible].mean()) < 0.02 < float(diff[b["occluder_mask"]].mean())  # only occluders changed pixels
+
+
+def test_ood_subsets_leave_the_training_distribution(benchmark):
+    out, _ = benchmark
+    train = Pascal3DDataset(out, "train")
+    assert {train[i]["cad_index"] for i in range(len(train))} <= set(SETTINGS.train_cads)
+    shape = Pascal3DDataset(out, "val", subset="shape")
+    assert {shape[i]["cad_index"] for i in range(len(shape))} == set(SETTINGS.heldout_cads)
+    for i in range(len(train)):
+        assert math.radians(TRAIN_ELEVATION[0]) <= train[i]["elevation"] <= math.radians(TRAIN_ELEVATION[1])
+        assert abs(train[i]["theta"]) <= math.radians(TRAIN_THETA) + 1e-6
+    for cat in SETTINGS.categories:  # plans of many pose-nuisance jobs: all outside the training range
+        for k in range(20):
+            p = plan(SETTINGS, Job("val", cat, "pose", k))
+            assert p.elevation > math.radians(TRAIN_ELEVATION[1]) or abs(p.theta) > math.radians(TRAIN_THETA)
+
+
+def test_manifest_counts_and_resume_skips_finished_images(benchmark):
+    out, manifest = benchmark
+    counts = manifest["counts"]
+    assert counts["train"] == {"car": 2, "chair": 2}
+    assert counts["val"]["carFGL3_BGL3"] == 2 and counts["val"]["chair_weather"] == 1
+    assert manifest["images_written"] == 2 * (2 + 4 * 2 + 5) and manifest["renders"] == 2 * (2 + 2 + 5)
+    ann = out / "val" / "annotations" / "car" / "car_00000.npz"
+    before = ann.stat().st_mtime_ns
+    again = generate(out, SETTINGS, workers=1, progress=False)
+    assert again["renders"] == 0 and again["skipped"] == manifest["renders"]
+    assert ann.stat().st_mtime_ns == before and again["counts"] == counts
+    with pytest.raises(ValueError, match="spp: 4 -> 8"):
+        generate(out, Settings(**{**SETTINGS.__dict__, "spp": 8}), workers=1, progress=False)
+    assert json.loads((out / "manifest.json").read_text())["status"] == "complete"
+
+
+def test_same_seed_gives_the_same_image(benchmark, tmp_path):
+    out, _ = benchmark
+    one = Settings(**{**SETTINGS.__dict__, "categories": ("car",), "per_category": 1, "levels": (), "nuisances": ()})
+    generate(tmp_path, one, workers=1, progress=False)
+    a = Pascal3DDataset(out, "train", ["car"])[0]
+    b = Pascal3DDataset(tmp_path, "train", ["car"])[0]
+    assert a["name"] == b["name"] and a["azimuth"] == b["azimuth"] and a["cad_index"] == b["cad_index"]
+    assert torch.equal(a["amodal_mask"], b["amodal_mask"])
+    assert float((a["image"] - b["image"]).abs().max()) <= 2.0 / 255  # the same path-traced image (JPEG-exact)
+
+
+def test_occlude_reaches_each_band_on_a_disc():
+    rows, cols = np.mgrid[0:96, 0:128]
+    amodal = (rows - 48) ** 2 + (cols - 64) ** 2 < 35 ** 2
+    image = np.full((96, 128, 3), 127, np.uint8)
+    for level, (lo, hi) in BANDS.items():
+        for seed in range(5):
+            out, occ, ratio = occlude(image, amodal, (lo, hi), np.random.default_rng(seed))
+            assert lo <= ratio <= hi and ratio == pytest.approx((occ & amodal).sum() / amodal.sum())
+            assert np.array_equal(out[~occ], image[~occ])
+
+
+@pytest.mark.parametrize("kind", WEATHER)
+def test_weather_effects_change_the_image_deterministically(kind):
+    img = np.random.default_rng(0).integers(0, 256, (64, 80, 3), dtype=np.uint8)
+    a = apply_weather(img, kind, np.random.default_rng(1))
+    b = apply_weather(img, kind, np.random.default_rng(1))
+    assert a.shape == img.shape and a.dtype == np.uint8 and np.array_equal(a, b)
+    assert np.abs(a.astype(int) - img).mean() > 10
+
+
+def test_bad_settings_are_refused():
+    with pytest.raises(ValueError, match="categories"):
+        Settings(categories=("spaceship",)).validate()
+    with pytest.raises(ValueError, match="levels"):
+        Settings(levels=("L4",)).validate()
+    with pytest.raises(ValueError, match="heldout_cad"):
+        Settings(cad_per_category=2, heldout_cad=2).validate()
