@@ -1,5 +1,4 @@
 """Loaders of NeMo-layout data (ntdm.data): fixtures written in the real formats, bad input, CAD files."""
-import math
 from pathlib import Path
 
 import numpy as np
@@ -7,7 +6,6 @@ import pytest
 import torch
 from PIL import Image
 
-from ntdm.camera import Camera
 from ntdm.data import (AnnotationError, Pascal3DDataset, build_cad_model, collate, load_cad_models, read_off,
                        write_annotation, write_off)
 from ntdm.data.cad import CATEGORIES

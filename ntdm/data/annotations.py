@@ -20,12 +20,13 @@ whole image (``principal == (px, py)``, ``resize_rate = 1``, no padding), ``foca
 from __future__ import annotations
 
 import os
-import tempfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from ntdm.export.files import atomic_write
 
 DISTANCE = 5.0
 REQUIRED = ("azimuth", "elevation", "theta", "distance", "focal", "viewport", "cad_index")
@@ -184,9 +185,8 @@ def write_annotation(path: str | os.PathLike, *, name: str, category: str, cad_i
         fields["occluder_mask"] = occ
         fields["occ_mask"] = occ.astype(np.uint8)  # NeMo's name for the same mask
     fields.update(extra or {})
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
-    with os.fdopen(fd, "wb") as fh:
-        np.savez_compressed(fh, **fields)
-    os.replace(tmp, path)
+    def _write(tmp: str) -> None:
+        with open(tmp, "wb") as fh:  # a file object, so that numpy does not append ".npz" to tmp
+            np.savez_compressed(fh, **fields)
+
+    atomic_write(path, _write, suffix=".npz")

@@ -15,13 +15,14 @@ from __future__ import annotations
 import math
 import os
 import re
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 import trimesh
+
+from ntdm.export.files import write_text
 
 ROLES = ("body", "trim", "glass", "metal")
 
@@ -355,15 +356,10 @@ def build_cad_model(category: str, cad_index: int, seed: int) -> CadModel:
 
 def write_off(mesh: trimesh.Trimesh, path: str | os.PathLike) -> None:
     """Write an OFF file atomically (temp file, then os.replace)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     lines = ["OFF", f"{len(mesh.vertices)} {len(mesh.faces)} 0"]
     lines += [f"{x:.6f} {y:.6f} {z:.6f}" for x, y, z in np.asarray(mesh.vertices)]
     lines += [f"3 {a} {b} {c}" for a, b, c in np.asarray(mesh.faces)]
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".off.tmp")
-    with os.fdopen(fd, "w") as fh:
-        fh.write("\n".join(lines) + "\n")
-    os.replace(tmp, path)
+    write_text(path, "\n".join(lines) + "\n")
 
 
 def read_off(path: str | os.PathLike) -> trimesh.Trimesh:

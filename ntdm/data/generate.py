@@ -27,7 +27,6 @@ import json
 import math
 import multiprocessing as mp
 import os
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -38,6 +37,7 @@ from ntdm.data.cad import CATEGORIES, build_cad_model, write_off
 from ntdm.data.dataset import LEVELS, subset_folder
 from ntdm.data.occluders import BANDS
 from ntdm.data.ood import WEATHER
+from ntdm.export.files import atomic_write, write_json, write_text
 
 NUISANCES = ("shape", "pose", "texture", "context", "weather")
 FORMAT_VERSION = 1
@@ -181,14 +181,10 @@ def is_done(out: Path, settings: Settings, job: Job) -> bool:
 def _write_jpeg(path: Path, image: np.ndarray, quality: int) -> None:
     import cv2
 
-    path.parent.mkdir(parents=True, exist_ok=True)
     ok, buf = cv2.imencode(".jpg", image[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
     if not ok:
         raise RuntimeError(f"{path}: JPEG encoding failed")
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".jpg.tmp")
-    with os.fdopen(fd, "wb") as fh:
-        fh.write(buf.tobytes())
-    os.replace(tmp, path)
+    atomic_write(path, lambda tmp: Path(tmp).write_bytes(buf.tobytes()))
 
 
 # ---- Worker side ----
@@ -255,22 +251,6 @@ def run_job(args: tuple[str, Settings, Job]) -> dict:
 
 # ---- Main side ----
 
-def _atomic_json(path: Path, obj) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".json.tmp")
-    with os.fdopen(fd, "w") as fh:
-        json.dump(obj, fh, indent=2, sort_keys=True)
-    os.replace(tmp, path)
-
-
-def _atomic_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".txt.tmp")
-    with os.fdopen(fd, "w") as fh:
-        fh.write(text)
-    os.replace(tmp, path)
-
-
 def _settings_json(settings: Settings) -> dict:
     return json.loads(json.dumps(asdict(settings)))
 
@@ -314,7 +294,7 @@ def write_lists(out: Path, settings: Settings, records: list[dict]) -> dict:
             by_list[path].append(r["name"])
             counts[r["split"]][key] = counts[r["split"]].get(key, 0) + 1
     for path, names in by_list.items():
-        _atomic_text(path, "".join(n + "\n" for n in names))
+        write_text(path, "".join(n + "\n" for n in names))
     return counts
 
 
@@ -328,7 +308,7 @@ def generate(out: str | os.PathLike, settings: Settings, workers: int = 2, progr
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     _check_resume(out, settings)
-    _atomic_json(out / "manifest.json", {"format_version": FORMAT_VERSION, "status": "in progress",
+    write_json(out / "manifest.json", {"format_version": FORMAT_VERSION, "status": "in progress",
                                          "settings": _settings_json(settings)})
     for cat in settings.categories:
         for i in range(1, settings.cad_per_category + 1):
@@ -372,5 +352,5 @@ def generate(out: str | os.PathLike, settings: Settings, workers: int = 2, progr
         "camera": {"focal_px": settings.focal, "height": settings.height, "width": settings.width,
                    "distance": 5.0, "note": "annotation focal = 1, viewport = focal_px"},
     }
-    _atomic_json(out / "manifest.json", manifest)
+    write_json(out / "manifest.json", manifest)
     return manifest

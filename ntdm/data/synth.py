@@ -16,7 +16,7 @@ camera space has +x left, +y up and looks down +z, ours +x right, +y up, looking
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -79,7 +79,6 @@ class Look:
     env_rotation: float  # degrees about z
     light_dir: np.ndarray  # [3] unit direction from the object to the area light
     light_power: float
-    extra: dict = field(default_factory=dict)
 
 
 def draw_look(rng: np.random.Generator, novel_materials: bool = False, view_dir=None) -> Look:
