@@ -6,8 +6,8 @@
 
 Scenes: three meshes (a sphere, a deformed sphere, a procedural CAD car from ntdm.data.cad) x
 poses x two textures (smooth random unit features, and a constant one), rendered at 80 x 100
-pixels with the stride-8 camera (focal 375, distance 5). The loss is the paper's similarity loss
-(mode "max") against a feature map rendered at a nearby pose.
+pixels with the stride-8 camera (focal 375, distance 5). The loss is the similarity loss
+``1 - mean(score)`` in mode "plain" (see LOSS_MODE) against a feature map rendered at a nearby pose.
 
 Parameters: pose (azimuth, elevation, theta, distance), a uniform scale and three smooth radial
 vertex bumps, each in "pixel units" (one unit moves the object's rim by about one pixel), so that
@@ -52,6 +52,10 @@ from ntdm.template import icosphere
 N_PARAMS = 8
 PARAM_NAMES = ("azimuth", "elevation", "theta", "distance", "scale", "bump0", "bump1", "bump2")
 FORMAT_VERSION = 1
+# "plain" (f.F' on the object, f.beta off it) is linear in the rendered features, so its gradient
+# is the renderers' own; "max" is flat wherever the object grows over pixels that prefer the
+# background (its FD is then exactly 0) and mixes the max's kinks into the comparison.
+LOSS_MODE = "plain"
 
 
 @dataclass(frozen=True)
@@ -184,7 +188,7 @@ def central_differences(fn: Callable[[Tensor], float], n: int, h: float) -> Tens
 def autograd_gradient(renderer, sc: Scene, fmap: Tensor, st: CompareSettings, principal: Tensor | None = None) -> Tensor:
     p = torch.zeros(N_PARAMS, requires_grad=True)
     verts, cam = scene_geometry(sc, p, st, principal)
-    loss = renderer.similarity(verts, sc.faces, sc.uv, sc.texture, cam, fmap, sc.background).loss
+    loss = renderer.similarity(verts, sc.faces, sc.uv, sc.texture, cam, fmap, sc.background, mode=LOSS_MODE).loss
     (g,) = torch.autograd.grad(loss, p)
     return g.double()
 
@@ -193,7 +197,8 @@ def fd_gradient(renderer, sc: Scene, fmap: Tensor, st: CompareSettings, principa
     def loss(p: Tensor) -> float:
         with torch.no_grad():
             verts, cam = scene_geometry(sc, p, st, principal)
-            return float(renderer.similarity(verts, sc.faces, sc.uv, sc.texture, cam, fmap, sc.background).loss)
+            return float(renderer.similarity(verts, sc.faces, sc.uv, sc.texture, cam, fmap, sc.background,
+                                             mode=LOSS_MODE).loss)
 
     return central_differences(loss, N_PARAMS, st.fd_step)
 
@@ -286,14 +291,16 @@ def sigma_sweep(sc: Scene, st: CompareSettings, seed: int) -> dict:
     refs = [fd_gradient(hard, sc, fmap, st, s) for s in shifts]
     ref_norm = statistics.mean(float(x.norm()) for x in refs)
     rows = []
-    for sigma in st.sigmas:
-        r = make_renderer("raster", st.height, st.width, **{**st.raster, "sigma": float(sigma)})
-        errs = torch.stack([autograd_gradient(r, sc, fmap, st, s) - ref for s, ref in zip(shifts, refs)])
-        mean = errs.mean(0)
-        spread = (errs - mean).norm(dim=1).pow(2).mean().sqrt()
-        cos = [grad_metrics(e + ref, ref)["cosine"] for e, ref in zip(errs, refs)]
-        rows.append({"sigma": float(sigma), "bias": float(mean.norm()) / ref_norm,
-                     "std": float(spread) / ref_norm, "cosine_median": statistics.median(cos)})
+    for cull in (False, True):
+        for sigma in st.sigmas:
+            r = make_renderer("raster", st.height, st.width,
+                              **{**st.raster, "sigma": float(sigma), "cull_backfaces": cull})
+            errs = torch.stack([autograd_gradient(r, sc, fmap, st, s) - ref for s, ref in zip(shifts, refs)])
+            mean = errs.mean(0)
+            spread = (errs - mean).norm(dim=1).pow(2).mean().sqrt()
+            cos = [grad_metrics(e + ref, ref)["cosine"] for e, ref in zip(errs, refs)]
+            rows.append({"sigma": float(sigma), "cull_backfaces": cull, "bias": float(mean.norm()) / ref_norm,
+                         "std": float(spread) / ref_norm, "cosine_median": statistics.median(cos)})
     return {"scene": sc.name, "shifts": st.shifts, "rows": rows}
 
 
@@ -324,8 +331,9 @@ def speed(st: CompareSettings, seed: int) -> dict:
             loss.backward()
         return (time.perf_counter() - t0) * 1e3
 
-    for r in backends.values():  # warm-up: compile kernels, validate the texture once
-        run(r, False), run(r, True)
+    for _ in range(2):  # warm-up: compile kernels (a second round catches lazily built ones)
+        for r in backends.values():
+            run(r, False), run(r, True)
     for _ in range(st.speed_reps):
         for name, r in backends.items():
             times[name]["fwd"].append(run(r, False))
@@ -417,9 +425,10 @@ def markdown_report(rep: dict) -> str:
               f"raster hard FD vs Mitsuba FD {_median([s['grad_vs_mitsuba_fd']['raster_hard_fd']['rel_err'] for s in sc]):.3f}.",
               "", f"## Soft rasterizer vs sigma ({rep['sigma_sweep']['scene']}, "
               f"{rep['sigma_sweep']['shifts']} sub-pixel shifts; errors relative to the reference norm)", "",
-              "| sigma (px^2) | bias | std | median cosine |", "|---|---|---|---|"]
+              "| sigma (px^2) | cull_backfaces | bias | std | median cosine |", "|---|---|---|---|---|"]
     for row in rep["sigma_sweep"]["rows"]:
-        lines.append(f"| {row['sigma']:g} | {row['bias']:.3f} | {row['std']:.3f} | {row['cosine_median']:.3f} |")
+        lines.append(f"| {row['sigma']:g} | {row['cull_backfaces']} | {row['bias']:.3f} | {row['std']:.3f} | "
+                     f"{row['cosine_median']:.3f} |")
     sp = rep["speed"]
     su = sp["setup"]
     lines += ["", f"## Speed (similarity loss, {su['vertices']} vertices, {su['height']}x{su['width']}, "
@@ -455,9 +464,12 @@ def plot_report(rep: dict, out: Path) -> None:
 
     rows = rep["sigma_sweep"]["rows"]
     fig, ax = plt.subplots(figsize=(5, 3.5))
-    s = [r["sigma"] for r in rows]
-    ax.plot(s, [r["bias"] for r in rows], "o-", label="bias (mean error over shifts)")
-    ax.plot(s, [r["std"] for r in rows], "s-", label="std (spread over sub-pixel shifts)")
+    for cull, style in ((False, "-"), (True, "--")):
+        part = [r for r in rows if r["cull_backfaces"] == cull]
+        s = [r["sigma"] for r in part]
+        tag = "front faces" if cull else "all faces"
+        ax.plot(s, [r["bias"] for r in part], "o" + style, color="C0", label=f"bias, {tag}")
+        ax.plot(s, [r["std"] for r in part], "s" + style, color="C1", label=f"std over sub-pixel shifts, {tag}")
     ax.set_xscale("log")
     ax.set_xlabel("sigma (squared pixels)")
     ax.set_ylabel("error / |reference|")

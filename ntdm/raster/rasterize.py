@@ -52,12 +52,21 @@ def drawable(depth: Tensor, faces: Tensor, pix: Tensor) -> Tensor:
     return (d > Z_NEAR).all(-1) & torch.isfinite(tri).all(-1).all(-1) & (area.abs() > 1e-12)
 
 
+def front_facing(pix: Tensor, faces: Tensor) -> Tensor:
+    """[B, F] bool: the face is seen from outside (counter-clockwise faces turn clockwise on screen,
+    whose rows grow downwards, so their signed area in (col, row) is negative)."""
+    tri = triangles(pix, faces)
+    e1, e2 = tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0]
+    return e1[..., 0] * e2[..., 1] - e1[..., 1] * e2[..., 0] < 0
+
+
 def face_pixel_pairs(pix: Tensor, depth: Tensor, faces: Tensor, height: int, width: int,
-                     radius: float = 0.0, chunk: int = DEFAULT_CHUNK) -> Iterator[Pairs]:
+                     radius: float = 0.0, chunk: int = DEFAULT_CHUNK, cull_backfaces: bool = False) -> Iterator[Pairs]:
     """Yield chunks of (face, pixel) pairs whose pixel centre lies in the face's bounding box.
 
     pix [B, V, 2] screen (col, row), depth [B, V] view depth, faces [F, 3]; ``radius`` (pixels)
-    grows every box (the soft silhouette needs pixels near a face, not only inside). Faces are
+    grows every box (the soft silhouette needs pixels near a face, not only inside);
+    ``cull_backfaces`` drops the faces seen from inside (:func:`front_facing`). Faces are
     never split across chunks, so a chunk holds at most ``max(chunk, largest face box)`` pairs.
     """
     with torch.no_grad():
@@ -67,6 +76,8 @@ def face_pixel_pairs(pix: Tensor, depth: Tensor, faces: Tensor, height: int, wid
         hi = tri.amax(2) + radius
         # Centres c + 0.5 inside [lo, hi]  <=>  c in [ceil(lo - 0.5), floor(hi - 0.5)].
         ok = drawable(depth, faces, pix)
+        if cull_backfaces:
+            ok = ok & front_facing(pix, faces)
         lo = torch.where(ok[..., None], lo, torch.zeros_like(lo))
         hi = torch.where(ok[..., None], hi, torch.full_like(hi, -1.0))
         c0 = torch.ceil(lo[..., 0] - 0.5).clamp(0, width).long()

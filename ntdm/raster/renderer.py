@@ -10,6 +10,7 @@ gamma              1e-4       depth-softmax temperature of the colour blend (PyT
 z_near, z_far      1, 100     depth normalisation of that blend (PyTorch3D's BlendParams defaults)
 faces_per_pixel    16         top-K faces per pixel (nearest in depth) in the soft silhouette;
                               None keeps every face within the blur radius
+cull_backfaces     False      soft silhouette from front faces only (ntdm.raster.soft)
 supersample        1          s x s samples per pixel, box-filtered (s = 8 is the hard-forward
                               reference of the finite-difference comparisons)
 temperature        5.0        view-bin softmax temperature T (ntdm.textures)
@@ -63,6 +64,7 @@ class RasterSettings:
     sigma: float = 0.2
     gamma: float = 1e-4
     faces_per_pixel: int | None = 16
+    cull_backfaces: bool = False
     z_near: float = 1.0
     z_far: float = 100.0
     supersample: int = 1
@@ -70,8 +72,9 @@ class RasterSettings:
     chunk: int = DEFAULT_CHUNK
 
     def __post_init__(self) -> None:
-        if not isinstance(self.soft, bool):
-            raise ValueError(f"raster setting soft: expected a bool, got {self.soft!r}")
+        for name in ("soft", "cull_backfaces"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"raster setting {name}: expected a bool, got {getattr(self, name)!r}")
         if not 0 < self.z_near < self.z_far:
             raise ValueError(f"raster settings z_near, z_far: expected 0 < z_near < z_far, got {self.z_near}, {self.z_far}")
         for name in ("sigma", "gamma", "temperature"):
@@ -283,7 +286,7 @@ class RasterRenderer:
             return frag.hit.reshape(-1).to(texture.dtype), pidx, self._shade(sc, texture, b, f, bary)
         sigma = st.sigma * sc.scale ** 2  # settings are in output pixels, the grid in samples
         sp = soft_ops.soft_pairs(sc.pix, sc.depth, sc.faces, H, W, soft_ops.blur_radius(sigma),
-                                 st.faces_per_pixel, st.chunk)
+                                 st.faces_per_pixel, st.chunk, st.cull_backfaces)
         x = soft_ops.coverage_logits(sc.pix, sc.faces, sp, H, W, sigma)
         alpha = soft_ops.coverage(x, sp.pixel, sc.n_samples)
         idx, w = soft_ops.colour_weights(x, sp, sc.n_samples, st.z_near, st.z_far, st.gamma)

@@ -15,6 +15,12 @@ but not neighbouring faces of one smooth layer, which blend by their ``P_f`` (a 
 from the mesh itself would let a neighbour that is 0.001 nearer win a pixel it barely touches).
 Each ``F'_f`` is shaded at the point of face f nearest to p (clamped barycentrics).
 
+On a closed mesh every rim edge joins a front and a back face at the same screen distance, so the
+union counts the rim twice: the soft mask's 0.5-level sits outside the true rim and its gradient
+w.r.t. a dilation is too large (by ~1.5x in ntdm.raster.compare). ``cull_backfaces`` (PyTorch3D's
+option of that name) keeps one layer and counts the rim once, at the price of deeper dents where
+the centre lies on an interior edge (``1 - 0.5 * 0.5``: no back layer fills them).
+
 Gradients: ``alpha`` carries the visibility (silhouette) gradient through ``d_f``; ``F'_f`` the
 interior one through the barycentrics; the depth order (z in ``w_f``) is treated as a constant,
 as the hard z-buffer's choice of face is.
@@ -67,16 +73,16 @@ def signed_sq_distance(tri: Tensor, p: Tensor) -> Tensor:
 
 
 def soft_pairs(pix: Tensor, depth: Tensor, faces: Tensor, height: int, width: int, radius: float,
-               faces_per_pixel: int | None, chunk: int = DEFAULT_CHUNK) -> SoftPairs:
+               faces_per_pixel: int | None, chunk: int = DEFAULT_CHUNK, cull_backfaces: bool = False) -> SoftPairs:
     """All (face, pixel) pairs with the pixel centre within ``radius`` pixels of the face.
 
     pix [B, V, 2], depth [B, V] (Camera.project). ``faces_per_pixel`` keeps the K nearest in depth
-    per pixel (None: all). No gradients: this only decides which pairs enter :func:`coverage`.
+    per pixel (None: all); ``cull_backfaces`` keeps only faces seen from outside. No gradients: this only decides which pairs enter :func:`coverage`.
     """
     keep: list[SoftPairs] = []
     with torch.no_grad():
         pix32, depth32 = pix.detach().float(), depth.detach().float()
-        for pr in face_pixel_pairs(pix32, depth32, faces, height, width, radius, chunk):
+        for pr in face_pixel_pairs(pix32, depth32, faces, height, width, radius, chunk, cull_backfaces):
             tri = pix32[pr.batch.unsqueeze(1), faces[pr.face]]
             p = pixel_centres(pr.pixel, height, width)
             sd2 = signed_sq_distance(tri, p)
