@@ -226,3 +226,18 @@ def test_gathered_shading_equals_the_texture_reference():
     for a, b in zip(g_got, g_ref):
         assert torch.allclose(a, b, atol=1e-4)
     assert torch.allclose(sample_texture(tex, uv)[:, 0], shade_gather(tex[:1], uv, n, d, 5.0), atol=1e-5)
+
+
+def test_culled_soft_mask_is_the_mask_of_the_front_faces_alone(scene):
+    from ntdm.raster.rasterize import front_facing
+
+    tex = torch.zeros(1, 4, 4, 1)
+    pix, _ = scene["cam"].project(scene["v"][None])
+    front = scene["f"][front_facing(pix, scene["f"])[0]]
+    assert 0 < len(front) < len(scene["f"])
+    culled = make_renderer("raster", H, W, cull_backfaces=True).render(
+        scene["v"], scene["f"], scene["t"], tex, scene["cam"]).mask
+    alone = make_renderer("raster", H, W).render(scene["v"], front, scene["t"], tex, scene["cam"]).mask
+    assert torch.allclose(culled, alone, atol=1e-6)
+    full = make_renderer("raster", H, W).render(scene["v"], scene["f"], scene["t"], tex, scene["cam"]).mask
+    assert float(full.sum()) > float(culled.sum())  # the back layer adds coverage (the rim twice)
