@@ -19,7 +19,6 @@ import platform
 import statistics
 import subprocess
 import sys
-import tempfile
 import time
 
 CONFIGS = {
@@ -122,12 +121,9 @@ def main(argv=None) -> int:
         configs.append(res)
     out = {"configs": configs, "device": device_name(a.backend), "backend": a.backend, "settings": settings}
     if a.json:
-        d = os.path.dirname(os.path.abspath(a.json))
-        os.makedirs(d, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=d, suffix=".tmp")
-        with os.fdopen(fd, "w") as fh:
-            json.dump(out, fh, indent=2)
-        os.replace(tmp, a.json)
+        from ntdm.export.files import write_json
+
+        write_json(a.json, out)
     return 0
 
 

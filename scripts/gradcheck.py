@@ -18,11 +18,8 @@ the NTDM reconstruction loss 1 - mean(max(f.F', f.beta)) against a fixed random 
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import os
 import sys
-import tempfile
 import time
 from dataclasses import asdict, dataclass
 
@@ -30,6 +27,7 @@ import torch
 import torch.nn.functional as F
 
 from ntdm.camera import Camera, rot_x, rot_z
+from ntdm.export.files import write_json
 from ntdm.renderer import make_renderer
 from ntdm.template import icosphere
 
@@ -169,15 +167,6 @@ def run(backend: str, problem: Problem, params=PARAMS, *, spp=16, sppp=8, grad_s
                   f"(se {res['fd_se']:.2g})  rel_err {100 * res['rel_err']:.2f} %  [{res['seconds']} s]", flush=True)
     out["max_rel_err"] = max(r["rel_err"] for r in out["params"].values())
     return out
-
-
-def write_json(path: str, data: dict) -> None:
-    d = os.path.dirname(os.path.abspath(path))
-    os.makedirs(d, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=d, suffix=".tmp")
-    with os.fdopen(fd, "w") as fh:
-        json.dump(data, fh, indent=2)
-    os.replace(tmp, path)
 
 
 def main(argv=None) -> int:

@@ -64,7 +64,7 @@ def test_object_outside_the_view_gives_empty_mask_and_zero_gradient(renderer, pa
     far_left = verts + torch.tensor([40.0, 0.0, 0.0]) + shift  # ~30 image widths off to the side
     bg = torch.full((C,), 0.25)
     out = renderer.render(far_left, faces, template, tex, cam, background=bg)
-    assert float(out.mask.abs().max()) == 0.0 and not bool((out.face >= 0).any())
+    assert float(out.mask.detach().abs().max()) == 0.0 and not bool((out.face >= 0).any())
     assert torch.allclose(out.features, bg[:, None, None].expand(C, H, W))
     (out.features.sum() + out.mask.sum()).backward()
     assert torch.equal(shift.grad, torch.zeros(3))

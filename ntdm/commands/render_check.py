@@ -11,10 +11,8 @@ of the visible face's vertices: red = the loss grows when the surface moves out,
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
-import tempfile
 import time
 
 import numpy as np
@@ -22,24 +20,9 @@ import torch
 import torch.nn.functional as F
 
 from ntdm.camera import Camera
+from ntdm.export.files import write_json, write_png
 from ntdm.renderer import make_renderer
 from ntdm.template import icosphere
-
-
-def _write_atomic(path: str, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(path), suffix=".tmp")
-    with os.fdopen(fd, "wb") as fh:
-        fh.write(data)
-    os.replace(tmp, path)
-
-
-def _png(path: str, rgb: np.ndarray) -> None:
-    import cv2
-
-    ok, buf = cv2.imencode(".png", cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR))
-    if not ok:
-        raise RuntimeError(f"could not encode {path}")
-    _write_atomic(path, buf.tobytes())
 
 
 def pca_colours(features: torch.Tensor, mask: torch.Tensor) -> np.ndarray:
@@ -122,18 +105,18 @@ def render_check(out: str, seed: int = 0, height: int = 80, width: int = 100, ch
     hit = face >= 0
     gimg = torch.zeros(height, width)
     gimg[hit] = g_n[faces[face[hit]]].mean(-1)
-    _png(os.path.join(out, "features.png"), pca_colours(o.features.detach(), o.mask.detach()))
-    _png(os.path.join(out, "mask.png"), np.repeat((o.mask.detach().numpy()[..., None] * 255).astype(np.uint8), 3, -1))
-    _png(os.path.join(out, "gradient.png"), signed_colours(gimg.numpy(), hit.numpy()))
+    write_png(os.path.join(out, "features.png"), pca_colours(o.features.detach(), o.mask.detach()))
+    write_png(os.path.join(out, "mask.png"), (o.mask.detach().numpy() * 255).round().astype(np.uint8))
+    write_png(os.path.join(out, "gradient.png"), signed_colours(gimg.numpy(), hit.numpy()))
     summary = {
         "image": [height, width], "channels": channels, "bins": 7, "vertices": int(verts.shape[0]),
         "pose": {"azimuth": az, "elevation": el, "theta": th, "distance": 5.0, "focal": focal},
         "spp": spp, "sppp": sppp, "fd_spp": fd_spp, "step": step, "seed": seed,
-        "coverage_pixels": float(o.mask.sum()), "loss": float(loss),
+        "coverage_pixels": float(o.mask.detach().sum()), "loss": float(loss.detach()),
         "dL_dscale": {"grad": grad, "fd": fd, "rel_err": rel}, "render_fwd_bwd_s": round(render_s, 3),
         "files": ["features.png", "mask.png", "gradient.png"],
     }
-    _write_atomic(os.path.join(out, "summary.json"), json.dumps(summary, indent=2).encode())
+    write_json(os.path.join(out, "summary.json"), summary)
     return summary
 
 

@@ -57,11 +57,12 @@ def pixel_weights(weights: Tensor, offset: Tensor, gain: Tensor, use_max: bool) 
 
 
 def weighted_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor, pw: PixelWeights,
-                   sppp: int | None = None) -> Tensor:
+                   sppp: int | None = None, dots: list | None = None) -> Tensor:
     """Fused integrand (channel 0) and coverage (channel 1), [H, W, 2], attached through ``dr.wrap``.
 
     Call ``backward`` on it before the scene renders anything else (see the module docstring).
-    ``sppp`` overrides the job's silhouette samples (0 drops the silhouette term).
+    ``sppp`` overrides the job's silhouette samples (0 drops the silhouette term); ``dots`` are
+    the texel dot products of a detached pass over the same samples and weights.
     """
 
     @dr.wrap(source="torch", target="drjit")
@@ -69,17 +70,18 @@ def weighted_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor, pw: Pix
         job.activate(v.array)
         job.integrator.shading = replace(job.shading, rotations=r.array, normals=job.scene.vertex_normals)
         return job.integrator.render_weighted(job.scene.scene, job.scene.sensor, pw, job.seed, job.spp,
-                                              job.sppp if sppp is None else sppp)
+                                              job.sppp if sppp is None else sppp, dots)[0]
 
     return attached(verts_cam.float().reshape(-1), rotations.float().reshape(-1))
 
 
-def _vjp(job: RenderJob, verts_cam: Tensor, rotations: Tensor, pw: PixelWeights, g_cover: Tensor):
+def _vjp(job: RenderJob, verts_cam: Tensor, rotations: Tensor, pw: PixelWeights, g_cover: Tensor,
+         dots: list | None = None):
     """Gradients of ``sum(channel 0) + sum(g_cover * coverage)`` of :func:`weighted_image`."""
     with torch.enable_grad():
         v = verts_cam.detach().requires_grad_(True)
         r = rotations.detach().requires_grad_(True)
-        out = weighted_image(job, v, r, pw)
+        out = weighted_image(job, v, r, pw, dots=dots)
         total = out[..., 0].sum() + (out[..., 1] * g_cover).sum()
         gv, gr = torch.autograd.grad(total, [v, r], allow_unused=True)
     gv = torch.zeros_like(verts_cam) if gv is None else gv.to(verts_cam.dtype)
@@ -116,16 +118,17 @@ class _SimilarityImage(torch.autograd.Function):
     @staticmethod
     def forward(ctx, verts_cam: Tensor, rotations: Tensor, job: RenderJob, pw: PixelWeights, gain: Tensor) -> Tensor:
         _detached_setup(job, verts_cam, rotations)
-        img = job.integrator.render_weighted(job.scene.scene, job.scene.sensor, pw, job.seed, job.spp, 0)
+        img, dots = job.integrator.render_weighted(job.scene.scene, job.scene.sensor, pw, job.seed, job.spp, 0)
         ctx.save_for_backward(verts_cam, rotations, gain)
-        ctx.job, ctx.pw = job, pw
+        ctx.job, ctx.pw, ctx.dots = job, pw, dots
         return _torch(img, tuple(img.shape))
 
     @staticmethod
     def backward(ctx, grad: Tensor):
         verts_cam, rotations, gain = ctx.saved_tensors
+        # Same samples, vertices and weights as the forward pass: its texel dot products still hold.
         pw = replace(ctx.pw, gain=to_float(gain * grad[..., 0].float()))
-        return (*_vjp(ctx.job, verts_cam, rotations, pw, grad[..., 1].float()), None, None, None)
+        return (*_vjp(ctx.job, verts_cam, rotations, pw, grad[..., 1].float(), ctx.dots), None, None, None)
 
 
 def similarity_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor, weights: Tensor, offset: Tensor,

@@ -222,7 +222,8 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
         pix = idx // spp
         col, row = pix % W, pix // W
         if jitter:
-            rng = mi.PCG32(size=n, initstate=mi.UInt64(seed), initseq=mi.UInt64(idx))
+            # Opaque: a literal seed would be baked into the kernel and recompile it every call.
+            rng = mi.PCG32(size=n, initstate=dr.opaque(mi.UInt64, seed), initseq=mi.UInt64(idx))
             off = mi.Point2f(rng.next_float32(), rng.next_float32())
             k = int(round(math.sqrt(spp)))
             if k * k == spp and k > 1:
@@ -246,23 +247,28 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
     # ---- The fused integrand, shared by the interior and the silhouette passes ----
 
     def _weighted(self, sh: Shading, pw: PixelWeights, pix: mi.UInt32, hit: mi.Bool, prim: mi.UInt32,
-                  b1: mi.Float, b2: mi.Float, d: mi.Vector3f) -> mi.Float:
-        """``g_p h(w_p . F'(x))`` on the object, ``g_p c_p`` off it; attached through the coefficients."""
+                  b1: mi.Float, b2: mi.Float, d: mi.Vector3f, dots: list | None = None) -> tuple[mi.Float, list]:
+        """``g_p h(w_p . F'(x))`` on the object, ``g_p c_p`` off it; attached through the coefficients.
+
+        Returns it and the 4b texel dot products ``w_p . Theta[t_j]``, which a later pass over the
+        same samples and weights may pass back as ``dots`` instead of recomputing them.
+        """
         uv = surface_uv(sh, prim, b1, b2, hit)
         n = surface_normal(sh, prim, b1, b2, hit)
         texels, coeffs = texel_terms(sh, uv, n, d)
-        with dr.suspend_grad():
-            # The texel dot products carry no vertex derivative: evaluate them in their own kernel.
-            w = dr.gather(mi.ArrayXf, pw.weights, pix, hit, shape=(sh.channels, dr.width(pix)))
-            dots = [dr.sum(w * gather_texel(sh, t, hit)) for t in texels]
-            dr.schedule(dots)
+        if dots is None:
+            with dr.suspend_grad():
+                # The texel dot products carry no vertex derivative: evaluate them in their own kernel.
+                w = dr.gather(mi.ArrayXf, pw.weights, pix, hit, shape=(sh.channels, dr.width(pix)))
+                dots = [dr.sum(w * gather_texel(sh, t, hit)) for t in texels]
+                dr.schedule(dots)
         D = mi.Float(0.0)
         for a, s in zip(coeffs, dots):
             D = dr.fma(a, s, D)
         c = dr.gather(mi.Float, pw.offset, pix)
         g = dr.gather(mi.Float, pw.gain, pix)
         on = dr.maximum(D, c) if pw.use_max else D
-        return g * dr.select(hit, on, c)
+        return g * dr.select(hit, on, c), dots
 
     # ---- Passes ----
 
@@ -289,9 +295,14 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
             return mi.TensorXf(buf, shape=(H, W, sh.channels + 1))
 
     def render_weighted(self, scene: mi.Scene, sensor: mi.Sensor, pw: PixelWeights, seed: int,
-                        spp: int | None = None, sppp: int | None = None) -> mi.TensorXf:
+                        spp: int | None = None, sppp: int | None = None,
+                        dots: list | None = None) -> tuple[mi.TensorXf, list]:
         """The fused integrand and the coverage ``[H, W, 2]``, attached to the vertex positions
-        (interior + primarily visible silhouette terms) and to ``Shading.rotations``."""
+        (interior + primarily visible silhouette terms) and to ``Shading.rotations``.
+
+        Also returns the interior samples' texel dot products; pass them as ``dots`` to a second
+        pass with the same seed, spp, vertices and weights (``gain`` may differ) to skip them.
+        """
         sh = self.shading
         spp = spp or self.spp
         sppp = self.sppp if sppp is None else sppp
@@ -302,13 +313,13 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
             ray, pix = self._primary_rays(sensor, spp, seed, jitter=True)
         si = scene.ray_intersect(ray, RAY_FLAGS, True)
         hit = si.is_valid()
-        value = self._weighted(sh, pw, pix, hit, si.prim_index, si.uv.x, si.uv.y, -ray.d)
+        value, dots = self._weighted(sh, pw, pix, hit, si.prim_index, si.uv.x, si.uv.y, -ray.d, dots)
         image = self._splat(W * H, pix, [value, dr.select(hit, 1.0, 0.0)], 1.0 / spp)
 
         # ---- Primarily visible silhouette (discontinuous) term ----
         if sppp > 0 and len(scene.silhouette_shapes()) > 0:
             image += self._silhouette(scene, sensor, pw, seed, sppp)
-        return mi.TensorXf(image, shape=(H, W, 2))
+        return mi.TensorXf(image, shape=(H, W, 2)), dots
 
     def _silhouette(self, scene: mi.Scene, sensor: mi.Sensor, pw: PixelWeights, seed: int, sppp: int) -> mi.Float:
         """Projective estimate of the boundary derivative of every pixel average; zero primal value.
@@ -323,7 +334,7 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
         with dr.suspend_grad():
             self.proj_detail.init_primarily_visible_silhouette(scene, sensor)
             # A stream of its own: the same seed must not reuse the interior pass's numbers.
-            rng = mi.PCG32(size=n_samples, initstate=mi.UInt64(seed ^ 0x5BD1E995),
+            rng = mi.PCG32(size=n_samples, initstate=dr.opaque(mi.UInt64, seed ^ 0x5BD1E995),
                            initseq=mi.UInt64(dr.arange(mi.UInt32, n_samples)) + (1 << 32))
             sample2 = mi.Point2f(rng.next_float32(), rng.next_float32())
             ss = self.proj_detail.sample_primarily_visible_silhouette(scene, mi.Point3f(0.0), sample2, True)
@@ -345,11 +356,11 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
 
             # Inside: the silhouette point itself; outside: what the ray grazing past it sees.
             d_view = -ss.d
-            inside = self._weighted(sh, pw, pix, active, ss.prim_index, ss.uv.x, ss.uv.y, d_view)
+            inside, _ = self._weighted(sh, pw, pix, active, ss.prim_index, ss.uv.x, ss.uv.y, d_view)
             ray_bg = ss.spawn_ray()
             si_bg = scene.ray_intersect(ray_bg, RAY_FLAGS, False, active)
             hit_bg = si_bg.is_valid() & active
-            outside = self._weighted(sh, pw, pix, hit_bg, si_bg.prim_index, si_bg.uv.x, si_bg.uv.y, d_view)
+            outside, _ = self._weighted(sh, pw, pix, hit_bg, si_bg.prim_index, si_bg.uv.x, si_bg.uv.y, d_view)
             delta = [inside - outside, dr.select(hit_bg, 0.0, 1.0)]
             weight = J * dr.rcp(ss.pdf)
 
@@ -382,7 +393,7 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
             }
             if pw is not None:
                 plain = PixelWeights(pw.weights, pw.offset, dr.full(mi.Float, 1.0, dr.width(pw.gain)), False)
-                score = self._weighted(sh, plain, pix, hit, si.prim_index, si.uv.x, si.uv.y, -ray.d)
+                score, _ = self._weighted(sh, plain, pix, hit, si.prim_index, si.uv.x, si.uv.y, -ray.d)
                 out["foreground"] = hit & (score > dr.gather(mi.Float, pw.offset, pix))
             dr.eval(out)
             return out

@@ -120,16 +120,19 @@ class MitsubaRenderer:
         Rb = bin_rotations(n_bins).to(verts)
         return camera.to_view(verts), R @ Rb @ R.transpose(-1, -2), R
 
-    def _items(self, verts: Tensor, camera: Camera):
+    def _items(self, verts: Tensor, camera: Camera) -> tuple[list, bool]:
+        """([(verts [V, 3], camera []) per batch element], whether the call is batched)."""
         B = batch_size(verts, camera)
         check_camera(camera, self.height, self.width, B)
+        items = []
         for i in range(B or 1):
             v = verts[i if verts.shape[0] > 1 else 0] if verts.dim() == 3 else verts
             cam = camera.index(i) if len(camera.batch_shape) == 1 else camera
-            yield v, cam
-        self._batched = B is not None
+            items.append((v, cam))
+        return items, B is not None
 
-    def _stack(self, items: list, batched: bool):
+    @staticmethod
+    def _stack(items: list, batched: bool) -> list:
         if batched:
             return [torch.stack(x) for x in zip(*items)]
         return list(items[0])
@@ -153,13 +156,14 @@ class MitsubaRenderer:
             raise ValueError(f"background: expected shape [{C}] to match the texture, got "
                              f"{getattr(background, 'shape', type(background))}")
         items = []
-        for v, cam in self._items(verts, camera):
+        elements, batched = self._items(verts, camera)
+        for v, cam in elements:
             v_cam, rot, R = self._camera_frame(v, cam, texture.shape[0])
             job = self._job(v_cam, faces, uv, texture, cam, background)
             img = bridge.feature_image(job, v_cam, rot)
             g_uv, g_n, g_d, g_f, _ = self._gbuffer_object_frame(bridge.gbuffer_arrays(job, v_cam, rot), R)
             items.append((img[..., :C].permute(2, 0, 1), img[..., C], g_uv, g_n, g_d, g_f))
-        return RenderOutput(*self._stack(items, self._batched))
+        return RenderOutput(*self._stack(items, batched))
 
     def similarity(self, verts: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
                    feature_map: Tensor, background: Tensor, mode: str = "max") -> SimilarityOutput:
@@ -174,23 +178,25 @@ class MitsubaRenderer:
         gain = torch.ones_like(offset)
         pw = bridge.pixel_weights(f, offset, gain, use_max=(mode == "max"))
         items = []
-        for v, cam in self._items(verts, camera):
+        elements, batched = self._items(verts, camera)
+        for v, cam in elements:
             v_cam, rot, _ = self._camera_frame(v, cam, texture.shape[0])
             job = self._job(v_cam, faces, uv, texture, cam, background)
             out = bridge.similarity_image(job, v_cam, rot, f, offset, gain, use_max=(mode == "max"))
             fg = bridge.gbuffer_arrays(job, v_cam, rot, pw)["foreground"]
             score = out[..., 0]
             items.append((score, fg, out[..., 1], 1.0 - score.mean()))
-        return SimilarityOutput(*self._stack(items, self._batched))
+        return SimilarityOutput(*self._stack(items, batched))
 
     def gbuffer(self, verts: Tensor, faces: Tensor, uv: Tensor, camera: Camera) -> GBuffer:
         """Pixel-centre uv, object-frame normal, depth, face and hit (no gradients)."""
         check_mesh(verts, faces, uv)
         dummy = torch.zeros(1, 1, 1, 1)
         items = []
+        elements, batched = self._items(verts, camera)
         with torch.no_grad():
-            for v, cam in self._items(verts, camera):
+            for v, cam in elements:
                 v_cam, rot, R = self._camera_frame(v, cam, 1)
                 job = self._job(v_cam, faces, uv, dummy, cam, torch.zeros(1))
                 items.append(self._gbuffer_object_frame(bridge.gbuffer_arrays(job, v_cam, rot), R))
-        return GBuffer(*self._stack(items, self._batched))
+        return GBuffer(*self._stack(items, batched))
