@@ -107,3 +107,40 @@ def test_fit_recovers_pose_and_mask(shapes, backend, occluded):
     if occluded:  # the occluder band is explained as background, not as object
         fg_in_occ = (fit.foreground & scene.occluder).sum() / scene.occluder.sum()
         assert fg_in_occ < 0.2
+
+
+class _FixedFeatures(torch.nn.Module):
+    """A backbone stand-in returning a prepared feature map (the test controls the features)."""
+
+    def __init__(self, fmap):
+        super().__init__()
+        self.fmap = fmap
+
+    def forward(self, image):
+        return self.fmap[None].expand(image.shape[0], -1, -1, -1)
+
+
+def test_class_is_right_when_two_categories_compete(shapes):
+    """Image of the 'car' model; the 'bus' model has another texture and shape: infer_image must
+    pick car, with masks at image resolution that are consistent."""
+    from ntdm.inference.pipeline import Renderers, infer_image
+    from ntdm.training.artifacts import TrainedModel
+
+    bus = EllipsoidShapes("bus", (0.3, 0.5, 0.4), torch.tensor([[0.1, 0.1, 0.0], [0.0, -0.1, 0.1]]))
+    tex = {"car": smooth_texture(16, seed=0), "bus": smooth_texture(16, seed=1)}
+    r = make_renderer("raster", H, W)
+    pose = dict(azimuth=math.pi / 3, elevation=0.0, theta=0.0, distance=5.0)  # a point of the coarse grid
+    scene = make_scene(r, shapes, tex["car"], _camera(**pose), shapes.one_hot(1))
+    trained = TrainedModel(_FixedFeatures(scene.feature_map), tex, scene.bank, ["car", "bus"], 5.0, 8)
+    cfg = InferenceConfig(n_azimuth=6, n_elevation=1, elevation_range=(0.0, 0.0), n_theta=1, steps=10)
+    cam_img = Camera.from_pose(0.0, 0.0, 0.0, 5.0, 8 * H, 8 * W, focal=8 * FOCAL)
+    res = infer_image(torch.rand(3, 8 * H, 8 * W), cam_img, trained, {"car": shapes, "bus": bus},
+                      Renderers("raster"), cfg)
+    assert res.category == "car"
+    assert res.losses["car"] < res.losses["bus"]
+    assert res.amodal_mask.shape == (8 * H, 8 * W)
+    assert not bool((res.visible_mask & ~res.amodal_mask).any())
+    assert bool((res.occlusion_mask == (res.amodal_mask & ~res.visible_mask)).all())
+    pruned = infer_image(torch.rand(3, 8 * H, 8 * W), cam_img, trained, {"car": shapes, "bus": bus},
+                         Renderers("raster"), InferenceConfig(**{**cfg.to_dict(), "prune_top": 1}))
+    assert pruned.category == "car" and pruned.pruned == ["bus"] and set(pruned.losses) == {"car"}

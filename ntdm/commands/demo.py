@@ -17,6 +17,8 @@ def register(subparsers) -> None:
         if f.type in ("int", "float", "str"):
             p.add_argument("--" + f.name.replace("_", "-"), type={"int": int, "float": float, "str": str}[f.type],
                            default=None, help=f"default {f.default}")
+    p.add_argument("--compare", action="store_true",
+                   help="also the feed-forward baselines, the Table-3 ablations and the other backend")
     p.set_defaults(func=main)
 
 
@@ -28,6 +30,7 @@ def main(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(max(1, torch.get_num_threads()))
     changes = {f.name: getattr(args, f.name) for f in fields(DemoSettings) if getattr(args, f.name, None) is not None}
+    changes["compare"] = bool(args.compare)
     res = run_demo(args.out, args.seed, replace(DemoSettings(), **changes), progress=not args.quiet)
     print(occlusion_table(res["metrics"]))
     print("stage times (s): " + ", ".join(f"{k} {v:.0f}" for k, v in res["times_s"].items()))

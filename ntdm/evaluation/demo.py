@@ -31,6 +31,16 @@ class DemoSettings:
     infer_steps: int = 30
     init_batch: int = 48
     backend: str = "raster"
+    compare: bool = False  # also the baselines, the ablations and the other backend (Table 3)
+
+
+# Table-3 ablations as inference settings (name, InferenceConfig overrides, backend or None = default)
+ABLATIONS = (
+    ("w/o BG", {"loss_mode": "plain"}, None),
+    ("fix shape", {"fix_shape": True}, None),
+    ("random latent init", {"latent_init": "random"}, None),
+    ("average latent init", {"latent_init": "average"}, None),
+)
 
 
 def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | None = None,
@@ -78,10 +88,49 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
                   progress=progress)
     times["infer"] = time.perf_counter() - t
 
+    runs = {f"NTDM ({s.backend})": infer_dir}
+    extra = {}
+    if s.compare:
+        t = time.perf_counter()
+        runs.update(_comparison_runs(out, data, trained, shapes, icfg, s, seed, progress))
+        extra = _baselines(out, data, s, seed, progress)
+        times["compare"] = time.perf_counter() - t
+
     t = time.perf_counter()
-    metrics = evaluate_runs({f"NTDM ({s.backend})": infer_dir}, data, out, settings={"seed": seed, "demo": vars(s)})
+    metrics = evaluate_runs(runs, data, out, settings={"seed": seed, "demo": vars(s)}, extra=extra)
     times["evaluate"] = time.perf_counter() - t
     paths = {"data": data, "shapes": shapes_dir, "train": train_dir, "infer": infer_dir,
              "metrics": out / "metrics.json", "tables": out / "tables.md",
              "plot": out / "accuracy_vs_occlusion.png"}
     return {"metrics": metrics, "paths": paths, "times_s": times}
+
+
+def _comparison_runs(out: Path, data: Path, trained, shapes: dict, icfg, s: DemoSettings, seed: int,
+                     progress: bool) -> dict[str, Path]:
+    """Inference with every ablation of :data:`ABLATIONS` and with the other backend."""
+    from dataclasses import replace
+
+    from ntdm.inference.batch import infer_dataset
+
+    runs = {}
+    other = "mitsuba" if s.backend == "raster" else "raster"
+    variants = [(n, o, b) for n, o, b in ABLATIONS] + [(f"NTDM ({other})", {}, other)]
+    for name, overrides, backend in variants:
+        d = out / "infer_ablations" / name.replace(" ", "_").replace("/", "")
+        infer_dataset(data, d, trained, shapes, replace(icfg, **overrides), backend=backend or s.backend,
+                      subsets=s.levels, seed=seed, export_mesh=False, progress=progress)
+        runs[name] = d
+    return runs
+
+
+def _baselines(out: Path, data: Path, s: DemoSettings, seed: int, progress: bool) -> dict[str, dict]:
+    """Res-Pose and Res-Class trained with the same backbone and epochs, scored per split."""
+    from ntdm.baselines import evaluate_feedforward, train_feedforward
+    from ntdm.evaluation.metrics import summarize_by_split
+
+    extra = {}
+    for task, name in (("pose", "Res-Pose"), ("class", "Res-Class")):
+        model = train_feedforward(data, out / "baselines" / task, task, epochs=s.train_epochs,
+                                  categories=list(s.categories), seed=seed, progress=progress)
+        extra[name] = summarize_by_split(evaluate_feedforward(model, data, s.levels))
+    return extra
