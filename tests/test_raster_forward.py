@@ -11,17 +11,9 @@ from ntdm.raster.texels import shade as shade_gather
 from ntdm.renderer import make_renderer
 from ntdm.template import icosphere, polar_uv
 from ntdm.textures import sample_texture, shade
+from _raster_threads import one_thread  # noqa: F401  (autouse fixture)
 
 H, W = 40, 50
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """The test machine is shared: one intra-op thread avoids OpenMP contention (it was 50x slower)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 FOCAL = 3000.0 / 16
 
 
@@ -139,14 +131,18 @@ def test_hard_features_are_the_shaded_ray_cast_hit(scene):
     assert torch.allclose(out.features.reshape(6, -1).T[off], torch.full((int(off.sum()), 6), 0.25))
 
 
-def test_supersampled_hard_coverage_is_the_projected_area():
-    # One triangle facing the camera; its projected area is known from the shoelace formula.
+def _triangle():
+    """(camera, verts, faces, projected area in px^2) of one triangle facing the camera (shoelace)."""
     cam = _camera(a=0.0, e=0.0, th=0.3)
     verts = torch.tensor([[-0.4, 0.0, -0.2], [0.45, 0.0, -0.3], [0.05, 0.0, 0.35]])
-    faces = torch.tensor([[0, 1, 2]])
     pix, _ = cam.project(verts)
     x, y = pix[:, 0].double(), pix[:, 1].double()
-    area = 0.5 * abs(float((x * y.roll(-1) - x.roll(-1) * y).sum()))
+    return cam, verts, torch.tensor([[0, 1, 2]]), 0.5 * abs(float((x * y.roll(-1) - x.roll(-1) * y).sum()))
+
+
+def test_supersampled_hard_coverage_is_the_projected_area():
+    cam, verts, faces, area = _triangle()
+    pix, _ = cam.project(verts)
     perimeter = float((pix - pix.roll(-1, 0)).norm(dim=-1).sum())
     s = 8
     out = make_renderer("raster", H, W, soft=False, supersample=s).render(
@@ -173,12 +169,7 @@ def test_soft_mask_follows_the_hard_coverage(scene):
 def test_soft_coverage_of_one_triangle_keeps_its_area(sigma):
     # sigmoid(+-d^2/sigma) is odd about the edge, so along straight edges the soft mask gains outside
     # what it loses inside; only the three corners (within the blur radius r) deviate, by O(r^2).
-    cam = _camera(a=0.0, e=0.0, th=0.3)
-    verts = torch.tensor([[-0.4, 0.0, -0.2], [0.45, 0.0, -0.3], [0.05, 0.0, 0.35]])
-    faces = torch.tensor([[0, 1, 2]])
-    pix, _ = cam.project(verts)
-    x, y = pix[:, 0].double(), pix[:, 1].double()
-    area = 0.5 * abs(float((x * y.roll(-1) - x.roll(-1) * y).sum()))
+    cam, verts, faces, area = _triangle()
     out = make_renderer("raster", H, W, soft=True, sigma=sigma).render(
         verts, faces, polar_uv(verts), torch.zeros(1, 4, 4, 1), cam)
     r2 = sigma * math.log(1e4)  # squared blur radius

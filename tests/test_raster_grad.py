@@ -14,17 +14,9 @@ import torch
 from ntdm.camera import Camera
 from ntdm.renderer import make_renderer
 from ntdm.template import icosphere
+from _raster_threads import one_thread  # noqa: F401  (autouse fixture)
 
 H, W = 30, 40
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """The test machine is shared: one intra-op thread avoids OpenMP contention (it was 50x slower)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 def _cosine(a: torch.Tensor, b: torch.Tensor) -> float:

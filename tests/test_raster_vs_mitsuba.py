@@ -8,6 +8,7 @@ import torch.nn.functional as F
 from ntdm.camera import Camera
 from ntdm.renderer import make_renderer
 from ntdm.template import icosphere
+from _raster_threads import one_thread  # noqa: F401  (autouse fixture)
 
 try:
     importlib.import_module("ntdm.mi_integrator.renderer")
@@ -15,15 +16,6 @@ except Exception as exc:  # noqa: BLE001 - no usable Mitsuba here (e.g. libLLVM 
     pytest.skip(f"Mitsuba backend unavailable: {exc}", allow_module_level=True)
 
 H, W = 80, 100
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """The test machine is shared: one intra-op thread avoids OpenMP contention."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 @pytest.fixture(scope="module")
