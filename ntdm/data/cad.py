@@ -1,6 +1,7 @@
 """Procedural CAD models per PASCAL3D+ category, and the ``CAD/{category}/NN.off`` files.
 
-Every model is built from trimesh primitives with random proportions per instance, fused into
+Every model is built from trimesh primitives (or, for the bicycle's instance 1, assembled from
+the real bicycle that pybullet ships) with random proportions per instance, fused into
 one watertight solid (manifold3d boolean union), and put in the PASCAL3D+ object frame
 (shared/DESIGN.md): z up, the front facing -y (azimuth 0 looks at the front), centred on its
 bounding box and scaled so that its longest extent is 1. The parts are kept beside the fused
@@ -306,6 +307,52 @@ def _two_wheeler(rng, motor: bool):
     return parts
 
 
+def pybullet_bicycle() -> list[tuple[trimesh.Trimesh, str]]:
+    """The real bicycle mesh that pybullet ships (``pybullet_data/bicycle/bike.urdf``), assembled
+    at its rest pose with pybullet's own forward kinematics.
+
+    The URDF's left frame half is a mirrored copy of the right one with inverted winding (not
+    watertight), so it is rebuilt by mirroring the right half. The bike rides along +x; it is
+    turned so that its front faces -y (PASCAL3D+).
+    """
+    import pybullet as pb
+    import pybullet_data
+
+    folder = Path(pybullet_data.getDataPath()) / "bicycle"
+    cid = pb.connect(pb.DIRECT)
+    try:
+        body = pb.loadURDF(str(folder / "bike.urdf"), physicsClientId=cid)
+        visuals = pb.getVisualShapeData(body, physicsClientId=cid)
+        links = {j: pb.getLinkState(body, j, computeForwardKinematics=True, physicsClientId=cid)[4:6]
+                 for j in range(pb.getNumJoints(body, physicsClientId=cid))}
+    finally:
+        pb.disconnect(cid)
+    links[-1] = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))  # the base link frame (loaded at the origin)
+
+    def pose(pos, quat) -> np.ndarray:
+        x, y, z, w = quat
+        T = trimesh.transformations.quaternion_matrix([w, x, y, z])
+        T[:3, 3] = pos
+        return T
+
+    roles = {"frame": "body", "handlebar": "metal", "wheel": "trim"}
+    parts = []
+    for v in visuals:
+        name = Path(v[4].decode() if isinstance(v[4], bytes) else v[4]).name
+        if name == "frame_scaled_left.stl":
+            mesh = trimesh.load(folder / "files" / "frame_scaled_right.stl", force="mesh")
+            mesh.apply_transform(np.diag([1.0, 1.0, -1.0, 1.0]))  # trimesh re-winds faces on a mirror
+        else:
+            mesh = trimesh.load(folder / "files" / name, force="mesh")
+        mesh.apply_scale(v[3])
+        mesh.apply_transform(pose(*links[v[1]]) @ pose(v[5], v[6]))
+        parts.append((mesh, next(r for k, r in roles.items() if k in name)))
+    turn = trimesh.transformations.rotation_matrix(-math.pi / 2, [0, 0, 1])  # +x (front) -> -y
+    for m, _ in parts:
+        m.apply_transform(turn)
+    return parts
+
+
 BUILDERS: dict[str, Callable[[np.random.Generator], list]] = {
     "aeroplane": _aeroplane,
     "bicycle": lambda rng: _two_wheeler(rng, motor=False),
@@ -321,6 +368,7 @@ BUILDERS: dict[str, Callable[[np.random.Generator], list]] = {
     "tvmonitor": _tvmonitor,
 }
 CATEGORIES = tuple(sorted(BUILDERS))
+SHIPPED = {"bicycle": pybullet_bicycle}  # real meshes from installed packages: they are cad_index 1
 
 
 def _normalise(parts: list[tuple[trimesh.Trimesh, str]]) -> list[tuple[trimesh.Trimesh, str]]:
@@ -339,13 +387,18 @@ def _normalise(parts: list[tuple[trimesh.Trimesh, str]]) -> list[tuple[trimesh.T
 
 
 def build_cad_model(category: str, cad_index: int, seed: int) -> CadModel:
-    """Build instance ``cad_index`` (1-based) of ``category``; the same arguments give the same mesh."""
+    """Build instance ``cad_index`` (1-based) of ``category``; the same arguments give the same mesh.
+
+    Where a package ships a real mesh of the category (SHIPPED), it is instance 1 and the
+    procedural ones follow.
+    """
     if category not in BUILDERS:
         raise ValueError(f"category: expected one of {list(CATEGORIES)}, got {category!r}")
     if cad_index < 1:
         raise ValueError(f"cad_index: expected >= 1 (1-based as PASCAL3D+), got {cad_index}")
     rng = np.random.default_rng([seed, CATEGORIES.index(category), cad_index])
-    parts = _normalise(BUILDERS[category](rng))
+    shipped = SHIPPED.get(category)
+    parts = _normalise(shipped() if shipped is not None and cad_index == 1 else BUILDERS[category](rng))
     fused = trimesh.boolean.union([p for p, _ in parts], engine="manifold")
     if not fused.is_watertight:
         raise RuntimeError(f"{category} #{cad_index}: the fused CAD mesh is not watertight")

@@ -24,28 +24,46 @@ def project_vertices(vertices: np.ndarray, camera: Camera) -> np.ndarray:
     return pix.numpy()
 
 
-def silhouette(vertices: np.ndarray, faces: np.ndarray, camera: Camera) -> np.ndarray:
+def _inside(tri: np.ndarray, cc: np.ndarray, rr: np.ndarray) -> np.ndarray:
+    """Pixel centres (cc, rr) [..., h, w] inside triangles tri [..., 3, 2] (either winding)."""
+    e = []
+    for k in range(3):
+        a, b = tri[..., k, :], tri[..., (k + 1) % 3, :]
+        e.append((b[..., 0, None, None] - a[..., 0, None, None]) * (rr - a[..., 1, None, None])
+                 - (b[..., 1, None, None] - a[..., 1, None, None]) * (cc - a[..., 0, None, None]))
+    return ((e[0] >= 0) & (e[1] >= 0) & (e[2] >= 0)) | ((e[0] <= 0) & (e[1] <= 0) & (e[2] <= 0))
+
+
+def silhouette(vertices: np.ndarray, faces: np.ndarray, camera: Camera, tile: int = 8) -> np.ndarray:
     """Binary silhouette [H, W] bool of the mesh: pixels whose centre lies in a projected triangle.
 
-    Exact point-in-triangle tests with edge functions over each triangle's pixel bounding box
-    (OpenCV's polygon fill also marks pixels that edges merely touch, ~0.5 px too wide).
+    Exact point-in-triangle tests with edge functions (OpenCV's polygon fill also marks pixels
+    that edges merely touch, ~0.5 px too wide). Triangles whose pixel box fits a ``tile`` x
+    ``tile`` square are tested together in one array operation; larger ones one by one.
     """
     cam = camera.detach()
     H, W = cam.height, cam.width
     tris = project_vertices(vertices, cam)[np.asarray(faces)]  # [F, 3, 2] (col, row)
-    lo = np.floor(tris.min(1) - 0.5).astype(np.int64)
+    lo = np.floor(tris.min(1) - 0.5).astype(np.int64)  # first pixel whose centre may be inside
     hi = np.ceil(tris.max(1) - 0.5).astype(np.int64)
     keep = (hi[:, 0] >= 0) & (hi[:, 1] >= 0) & (lo[:, 0] < W) & (lo[:, 1] < H)
+    tris, lo, hi = tris[keep], lo[keep], hi[keep]
     mask = np.zeros((H, W), bool)
-    for tri, (c0, r0), (c1, r1) in zip(tris[keep], lo[keep].clip(0), hi[keep]):
+    small = ((hi - lo) < tile).all(1)
+    # ---- small triangles: one [n, tile, tile] test ----
+    steps = np.arange(tile)
+    cols = lo[small, 0, None, None] + steps[None, None, :]  # [n, 1, tile]
+    rows = lo[small, 1, None, None] + steps[None, :, None]  # [n, tile, 1]
+    cols, rows = np.broadcast_arrays(cols, rows)
+    hit = _inside(tris[small], cols + 0.5, rows + 0.5) & (cols >= 0) & (cols < W) & (rows >= 0) & (rows < H)
+    mask[rows[hit], cols[hit]] = True
+    # ---- large triangles: over their own pixel box ----
+    for tri, (c0, r0), (c1, r1) in zip(tris[~small], lo[~small].clip(0), hi[~small]):
         c1, r1 = min(int(c1), W - 1), min(int(r1), H - 1)
         if c1 < c0 or r1 < r0:
             continue
         cc, rr = np.meshgrid(np.arange(c0, c1 + 1) + 0.5, np.arange(r0, r1 + 1) + 0.5)
-        e = [(tri[(k + 1) % 3, 0] - tri[k, 0]) * (rr - tri[k, 1]) - (tri[(k + 1) % 3, 1] - tri[k, 1]) * (cc - tri[k, 0])
-             for k in range(3)]
-        inside = ((e[0] >= 0) & (e[1] >= 0) & (e[2] >= 0)) | ((e[0] <= 0) & (e[1] <= 0) & (e[2] <= 0))
-        mask[r0:r1 + 1, c0:c1 + 1] |= inside
+        mask[r0:r1 + 1, c0:c1 + 1] |= _inside(tri, cc, rr)
     return mask
 
 
