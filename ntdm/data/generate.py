@@ -35,7 +35,7 @@ import numpy as np
 
 from ntdm.data.cad import CATEGORIES, build_cad_model, write_off
 from ntdm.data.dataset import LEVELS, subset_folder
-from ntdm.data.occluders import BANDS
+from ntdm.data.occluders import BANDS, occlude
 from ntdm.data.ood import WEATHER
 from ntdm.export.files import atomic_write, write_json, write_text
 
@@ -204,11 +204,20 @@ def _worker_init(threads: int) -> None:
     dr.set_thread_count(threads)
 
 
+def _occlude_with_retries(image: np.ndarray, amodal: np.ndarray, level: str, seed: int, attempts: int = 5):
+    """ntdm.data.occluders.occlude with fresh occluders when a draw misses the band (thin objects)."""
+    for attempt in range(attempts):
+        try:
+            return occlude(image, amodal, BANDS[level], np.random.default_rng([seed, LEVELS.index(level), attempt]))
+        except RuntimeError:
+            if attempt == attempts - 1:
+                raise
+
+
 def run_job(args: tuple[str, Settings, Job]) -> dict:
     """Render one job and write its images and annotations; returns its record for the manifest."""
     from ntdm.camera import Camera
     from ntdm.data.annotations import write_annotation
-    from ntdm.data.occluders import occlude
     from ntdm.data.ood import apply_weather
     from ntdm.data.photos import background
     from ntdm.data.synth import draw_look, synthesize
@@ -238,7 +247,7 @@ def run_job(args: tuple[str, Settings, Job]) -> dict:
         img_path, ann_path = _paths(out, job, folder)
         img, occ = image, None
         if subset in BANDS:
-            img, occ, ratio = occlude(image, amodal, BANDS[subset], np.random.default_rng([p.seed, LEVELS.index(subset)]))
+            img, occ, ratio = _occlude_with_retries(image, amodal, subset, p.seed)
             record["occlusion"][subset] = ratio
         if job.kind == "weather":
             img = apply_weather(img, p.extra["weather"], rng)
