@@ -30,9 +30,9 @@ def test_coverage_equals_supersampled_ray_cast(scene):
     template, faces, verts, cam = scene
     r = make_renderer("mitsuba", H, W, spp=16, sppp=8)  # the gradient tests' settings: shared kernels
     mask = r.render(verts, faces, template, smooth_texture(7, 16, 8), cam).mask
-    ref, *_ = trimesh_cast(verts, faces, cam, sub=8)
+    ref, *_ = trimesh_cast(verts, faces, cam, sub=4)
     err = (mask - torch.as_tensor(ref, dtype=torch.float32)).abs()
-    # Stratified 4x4 vs 8x8 estimates of a pixel's coverage differ by < 1/4 even at an edge.
+    # Stratified-jittered vs regular 4x4 estimates of an edge pixel differ by a few of 16 samples.
     assert float(err.max()) < 0.26
     assert abs(float(mask.sum()) - ref.sum()) < 0.01 * ref.sum()
 

@@ -39,6 +39,7 @@ class RenderJob:
     sppp: int
     focal: float
     principal: tuple[float, float]
+    gbuffer: dict | None = None  # filled by the forward passes: the pixel-centre G-buffer, same vertices
 
     def activate(self, verts_flat) -> None:
         """Give the (shared) scene this job's intrinsics and vertices."""
@@ -99,6 +100,7 @@ class _FeatureImage(torch.autograd.Function):
     def forward(ctx, verts_cam: Tensor, rotations: Tensor, job: RenderJob) -> Tensor:
         _detached_setup(job, verts_cam, rotations)
         img = job.integrator.render_features(job.scene.scene, job.scene.sensor, job.seed, job.spp)
+        job.gbuffer = _gbuffer(job)
         ctx.save_for_backward(verts_cam, rotations)
         ctx.job = job
         return _torch(img, tuple(img.shape))
@@ -119,6 +121,7 @@ class _SimilarityImage(torch.autograd.Function):
     def forward(ctx, verts_cam: Tensor, rotations: Tensor, job: RenderJob, pw: PixelWeights, gain: Tensor) -> Tensor:
         _detached_setup(job, verts_cam, rotations)
         img, dots = job.integrator.render_weighted(job.scene.scene, job.scene.sensor, pw, job.seed, job.spp, 0)
+        job.gbuffer = _gbuffer(job, pw)
         ctx.save_for_backward(verts_cam, rotations, gain)
         ctx.job, ctx.pw, ctx.dots = job, pw, dots
         return _torch(img, tuple(img.shape))
@@ -136,20 +139,27 @@ def similarity_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor, weigh
     """``g max(w.F', c)`` (or ``g w.F'``) on the object, ``g c`` off it, and the coverage: [H, W, 2]
     pixel averages, differentiable in ``verts_cam`` and ``rotations``.
 
-    weights [H, W, C], offset [H, W], gain [H, W] (torch, constants).
+    weights [H, W, C], offset [H, W], gain [H, W] (torch, constants). Also sets ``job.gbuffer``
+    with the foreground decision ``hit & (w.F' > c)`` at the pixel centres.
     """
     pw = pixel_weights(weights, offset, gain, use_max)
     return _SimilarityImage.apply(verts_cam, rotations, job, pw, gain.detach().float())
 
 
 def feature_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor) -> Tensor:
-    """Pixel-averaged features and coverage [H, W, C + 1], differentiable in both tensors."""
+    """Pixel-averaged features and coverage [H, W, C + 1], differentiable in both tensors; also
+    sets ``job.gbuffer``."""
     return _FeatureImage.apply(verts_cam, rotations, job)
 
 
 def gbuffer_arrays(job: RenderJob, verts_cam: Tensor, rotations: Tensor, pw: PixelWeights | None = None) -> dict:
     """Pixel-centre G-buffer as torch tensors (camera-frame normals), no gradients."""
     _detached_setup(job, verts_cam.detach(), rotations.detach())
+    return _gbuffer(job, pw)
+
+
+def _gbuffer(job: RenderJob, pw: PixelWeights | None = None) -> dict:
+    """G-buffer of the scene as it is (see :func:`gbuffer_arrays`)."""
     out = job.integrator.render_gbuffer(job.scene.scene, job.scene.sensor, pw)
     H, W = job.scene.height, job.scene.width
     # Vector arrays convert as [components, H*W] (structure of arrays).

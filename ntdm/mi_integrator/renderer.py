@@ -91,9 +91,22 @@ class MitsubaRenderer:
             self._scene.set_intrinsics(camera.focal, principal)
         return self._scene
 
+    @staticmethod
+    def _texture_id(texture: Tensor) -> tuple:
+        return (texture.data_ptr(), tuple(texture.shape), texture._version, texture.dtype)
+
+    def _check_texture(self, texture: Tensor, n_channels: int | None = None) -> None:
+        """ntdm.renderer.check_texture, once per texture version: its finiteness scan of a
+        paper-size texture (58 M values) costs more than a render."""
+        if isinstance(texture, Tensor) and self._texture_id(texture) == self._texture_key:
+            if n_channels is not None and texture.shape[-1] != n_channels:
+                check_texture(texture, n_channels)
+            return
+        check_texture(texture, n_channels)
+
     def _texels_for(self, texture: Tensor) -> mi.Float:
         # Converting a paper-size texture (7*256*256*128 floats) costs ~0.1 s: do it once per version.
-        key = (texture.data_ptr(), tuple(texture.shape), texture._version, texture.dtype)
+        key = self._texture_id(texture)
         if key != self._texture_key:
             self._texels = to_float(texture)
             self._texture_key = key
@@ -148,7 +161,7 @@ class MitsubaRenderer:
                background: Tensor | None = None) -> RenderOutput:
         """Feature image [C, H, W] (``background`` off the object, default 0), coverage and G-buffer."""
         check_mesh(verts, faces, uv)
-        check_texture(texture)
+        self._check_texture(texture)
         C = texture.shape[-1]
         if background is None:
             background = torch.zeros(C)
@@ -161,7 +174,7 @@ class MitsubaRenderer:
             v_cam, rot, R = self._camera_frame(v, cam, texture.shape[0])
             job = self._job(v_cam, faces, uv, texture, cam, background)
             img = bridge.feature_image(job, v_cam, rot)
-            g_uv, g_n, g_d, g_f, _ = self._gbuffer_object_frame(bridge.gbuffer_arrays(job, v_cam, rot), R)
+            g_uv, g_n, g_d, g_f, _ = self._gbuffer_object_frame(job.gbuffer, R)
             items.append((img[..., :C].permute(2, 0, 1), img[..., C], g_uv, g_n, g_d, g_f))
         return RenderOutput(*self._stack(items, batched))
 
@@ -172,18 +185,17 @@ class MitsubaRenderer:
             raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
         check_mesh(verts, faces, uv)
         check_feature_map(feature_map, background, self.height, self.width)
-        check_texture(texture, feature_map.shape[0])
+        self._check_texture(texture, feature_map.shape[0])
         f = feature_map.detach().float().permute(1, 2, 0)  # [H, W, C]
         offset = f @ background.detach().float()
         gain = torch.ones_like(offset)
-        pw = bridge.pixel_weights(f, offset, gain, use_max=(mode == "max"))
         items = []
         elements, batched = self._items(verts, camera)
         for v, cam in elements:
             v_cam, rot, _ = self._camera_frame(v, cam, texture.shape[0])
             job = self._job(v_cam, faces, uv, texture, cam, background)
             out = bridge.similarity_image(job, v_cam, rot, f, offset, gain, use_max=(mode == "max"))
-            fg = bridge.gbuffer_arrays(job, v_cam, rot, pw)["foreground"]
+            fg = job.gbuffer["foreground"]
             score = out[..., 0]
             items.append((score, fg, out[..., 1], 1.0 - score.mean()))
         return SimilarityOutput(*self._stack(items, batched))
