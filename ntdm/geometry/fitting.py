@@ -23,8 +23,8 @@ relative to the CAD mesh's bounding-box diagonal.
 """
 from __future__ import annotations
 
+import hashlib
 import json
-import math
 import time
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -234,7 +234,8 @@ def fit_shapes(cad_dir: str | Path, out: str | Path, config: FitConfig | None = 
     for category, files in categories.items():
         cat_dir = out / category
         names = [f.stem for f in files]
-        report = _finished_report(cat_dir, config, seed, names)
+        digests = [hashlib.sha1(f.read_bytes()).hexdigest() for f in files]
+        report = _finished_report(cat_dir, config, seed, digests)
         if report is None:
             meshes = [load_mesh(f) for f in files]
             model, report = fit_category(meshes, names, category, config, seed, cat_dir / CHECKPOINT_FILE, progress)
@@ -242,7 +243,7 @@ def fit_shapes(cad_dir: str | Path, out: str | Path, config: FitConfig | None = 
             for k, name in enumerate(names):
                 verts = model(model.one_hot(k + 1)).detach().numpy()
                 save_mesh(cat_dir / "fitted" / f"{name}.obj", verts, model.faces.numpy())
-            report.update(seed=seed, config=asdict(config),
+            report.update(seed=seed, config=asdict(config), cad_sha1=digests,
                           chamfer_rel_mean=float(np.mean([m["chamfer_rel"] for m in report["meshes"]])),
                           flipped_faces_total=sum(m["flipped_faces"] for m in report["meshes"]))
             _write_json(cat_dir / REPORT_FILE, report)
@@ -266,13 +267,14 @@ def _write_json(path: Path, data: dict) -> None:
     atomic_write(path, lambda f: json.dump(data, f, indent=2))
 
 
-def _finished_report(cat_dir: Path, config: FitConfig, seed: int, names: list[str]) -> dict | None:
+def _finished_report(cat_dir: Path, config: FitConfig, seed: int, digests: list[str]) -> dict | None:
+    """The category's report if it was fitted with these settings to these exact CAD files."""
     path = cat_dir / REPORT_FILE
     if not (path.is_file() and (cat_dir / "model.pt").is_file()):
         return None
     report = json.loads(path.read_text())
     same = report.get("config") == asdict(config) and report.get("seed") == seed
-    return report if same and [m["name"] for m in report.get("meshes", [])] == names else None
+    return report if same and report.get("cad_sha1") == digests else None
 
 
 def _save_checkpoint(path, identity, step, elapsed, model, optimizer, schedule) -> None:
