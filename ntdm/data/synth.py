@@ -3,9 +3,15 @@
 The scene: the model's parts grouped by material role, each a principled BSDF (random colours,
 image textures on the body, dark glossy glass, metal, rubber), lit by an environment map made
 from a real photo plus a rectangular area light (soft shadows on the object); the film is RGBA
-with a box filter and directly visible emitters hidden, so that alpha is the pixel coverage
-(amodal mask). The object is composited over a background with a planar contact shadow
-(ntdm.data.silhouette.planar_shadow) from the area light's direction.
+with a box filter and directly visible emitters hidden, so that alpha is the pixel coverage used
+for compositing. The amodal mask is a ray cast of the scene through the pixel centres
+(:func:`ray_cast_mask`), the renderers' G-buffer convention. The object is composited over a
+background with a planar contact shadow (ntdm.data.silhouette.planar_shadow) from the area
+light's direction.
+
+Cost: every image is a new scene, so Dr.Jit compiles its path-tracing kernel anew (~1 s on this
+CPU; the principled BSDF specialises on its values, so even opaque parameters change the
+kernel), against ~0.1 s of rendering at 192x256, spp 16.
 
 The sensor (:func:`sensor_dict`) reproduces :meth:`ntdm.camera.Camera.project` exactly: Mitsuba's
 camera space has +x left, +y up and looks down +z, ours +x right, +y up, looking down -z, so
