@@ -192,7 +192,8 @@ def _write_jpeg(path: Path, image: np.ndarray, quality: int) -> None:
 _CAD_CACHE: dict = {}
 
 
-def _worker_init(threads: int) -> None:
+def _worker_init() -> None:
+    """Pool worker set-up: one thread each for torch and Dr.Jit, so that workers share the cores."""
     import torch
 
     torch.set_num_threads(1)
@@ -201,7 +202,7 @@ def _worker_init(threads: int) -> None:
     mitsuba()
     import drjit as dr
 
-    dr.set_thread_count(threads)
+    dr.set_thread_count(1)
 
 
 def _occlude_with_retries(image: np.ndarray, amodal: np.ndarray, level: str, seed: int, attempts: int = 5):
@@ -327,14 +328,13 @@ def generate(out: str | os.PathLike, settings: Settings, workers: int = 2, progr
     t0 = time.time()
     records = []
     bar = tqdm(total=len(args), desc="make-data", unit="img", disable=not progress)
-    if workers == 1:
-        _worker_init(max(1, os.cpu_count() or 1))
+    if workers == 1:  # in this process: leave its torch / Dr.Jit thread settings alone
         for a in args:
             records.append(run_job(a))
             bar.update()
     else:
         ctx = mp.get_context("spawn")  # Dr.Jit's thread pool does not survive fork
-        with ctx.Pool(workers, initializer=_worker_init, initargs=(1,)) as pool:
+        with ctx.Pool(workers, initializer=_worker_init) as pool:
             for r in pool.imap_unordered(run_job, args, chunksize=1):
                 records.append(r)
                 bar.update()
