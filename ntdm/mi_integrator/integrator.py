@@ -135,9 +135,12 @@ def surface_normal(sh: Shading, prim: mi.UInt32, b1: mi.Float, b2: mi.Float, act
 def view_alpha(sh: Shading, n: mi.Vector3f, d: mi.Vector3f) -> list:
     """``alpha_b = softmax_b(T dot(d, M_b n))`` for the b bins (ntdm.textures.view_coefficients)."""
     logits = []
+    # One gather per lane, not a broadcast of 9b width-1 arrays: the adjoint of a broadcast is a
+    # horizontal reduction, one kernel per matrix entry; that of a gather is one fused scatter.
+    zero = dr.zeros(mi.UInt32, dr.width(n))
     for b in range(sh.n_bins):
-        row = [mi.Vector3f(*(dr.gather(mi.Float, sh.rotations, mi.UInt32(9 * b + 3 * i + j)) for j in range(3)))
-               for i in range(3)]
+        row = [mi.Vector3f(*(dr.gather(mi.Float, sh.rotations, zero + (9 * b + 3 * i + j), mode=dr.ReduceMode.Local)
+                             for j in range(3))) for i in range(3)]
         Mn = mi.Vector3f(dr.dot(row[0], n), dr.dot(row[1], n), dr.dot(row[2], n))
         logits.append(sh.temperature * dr.dot(d, Mn))
     top = logits[0]
