@@ -4,7 +4,7 @@ for each renderer backend; prints a Markdown table and writes it as JSON (``--ou
 
 The measured pieces are the initial search (all 144 x k hypotheses, batched) and the median
 time of one Adam step (forward + backward of the renderer and the shape network); the total is
-``search + steps x step`` (extrapolated from ``--measure-steps`` steps, so the paper's 300 steps do
+``search + steps x step`` (wall and process CPU time; extrapolated from ``--measure-steps`` steps, so the paper's 300 steps do
 not have to run in full on a CPU). Inputs are synthetic but sized like the real thing: a
 DeformableMesh with an untrained MLP (the cost does not depend on its weights), a random unit
 texture [7, q, q, C] and a random unit feature map, so numbers are comparable across machines.
@@ -52,21 +52,25 @@ def bench_one(backend: str, s: dict, measure_steps: int, seed: int) -> dict:
     tex_aug = augment_texture(tex)
     initial_search(r, model, tex_aug, target, cam0, InferenceConfig(n_azimuth=1, n_elevation=1, n_theta=1,
                                                                     init_batch=s["init_batch"]))  # warm-up/compile
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     losses, poses, latents = initial_search(r, model, tex_aug, target, cam0, cfg)
-    t_search = time.perf_counter() - t
+    t_search, c_search = time.perf_counter() - t, time.process_time() - c
     best = int(losses.argmin())
     pi, li = divmod(best, losses.shape[1])
     start = Hypothesis(poses[pi, 0], poses[pi, 1], poses[pi, 2], torch.tensor(5.0), cam0.principal,
                        latents[li], torch.ones(3))
-    per_step = []
+    per_step, per_step_cpu = [], []
     for _ in range(measure_steps):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         optimize(r, model, tex_aug, target, start, focal, InferenceConfig(steps=1))
         per_step.append(time.perf_counter() - t)
+        per_step_cpu.append(time.process_time() - c)
     step = statistics.median(per_step[1:] if len(per_step) > 1 else per_step)
+    step_cpu = statistics.median(per_step_cpu[1:] if len(per_step_cpu) > 1 else per_step_cpu)
     return {"backend": backend, "hypotheses": int(losses.numel()), "search_s": t_search, "step_s": step,
-            "steps": s["steps"], "total_s": t_search + s["steps"] * step, **{k: s[k] for k in ("h", "w", "C", "q", "level", "k")}}
+            "steps": s["steps"], "total_s": t_search + s["steps"] * step,
+            "search_cpu_s": c_search, "step_cpu_s": step_cpu, "total_cpu_s": c_search + s["steps"] * step_cpu,
+            **{k: s[k] for k in ("h", "w", "C", "q", "level", "k")}}
 
 
 def main(argv=None) -> int:
@@ -86,11 +90,13 @@ def main(argv=None) -> int:
             row = {"setting": name, **bench_one(backend, SETTINGS[name], args.measure_steps, args.seed)}
             rows.append(row)
             print(json.dumps(row), file=sys.stderr)
-    print("| setting | backend | feature map | C | q | level | hypotheses | search s | step s | steps | total s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| setting | backend | feature map | C | q | level | hypotheses | search s | step s | steps | total s "
+          "| total CPU s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['setting']} | {r['backend']} | {r['h']}x{r['w']} | {r['C']} | {r['q']} | {r['level']} | "
-              f"{r['hypotheses']} | {r['search_s']:.2f} | {r['step_s']:.3f} | {r['steps']} | {r['total_s']:.1f} |")
+              f"{r['hypotheses']} | {r['search_s']:.2f} | {r['step_s']:.3f} | {r['steps']} | {r['total_s']:.1f} "
+              f"| {r['total_cpu_s']:.1f} |")
     if args.out:
         from ntdm.export.files import write_json
 
