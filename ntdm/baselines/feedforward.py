@@ -93,7 +93,7 @@ class FeedForward(nn.Module):
 
 def train_feedforward(data_root: str | os.PathLike, out_dir: str | os.PathLike, task: str, epochs: int = 6,
                       batch_size: int = 8, lr: float = 1e-3, categories: list[str] | None = None, seed: int = 0,
-                      progress: bool = True) -> FeedForward:
+                      feature_dim: int = 128, progress: bool = True) -> FeedForward:
     """Train a baseline on ``data_root``'s train split (all categories jointly); saves
     ``out_dir/baseline.pt`` (an existing one is loaded instead of retraining)."""
     from torch.utils.data import DataLoader
@@ -106,7 +106,7 @@ def train_feedforward(data_root: str | os.PathLike, out_dir: str | os.PathLike, 
         return load_feedforward(out_dir)
     torch.manual_seed(seed)
     ds = Pascal3DDataset(data_root, split="train", categories=categories, subset="L0")
-    model = FeedForward(task, ds.categories)
+    model = FeedForward(task, ds.categories, feature_dim=feature_dim)
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     loader = DataLoader(ds, batch_size=batch_size, shuffle=True, collate_fn=collate,
                         generator=torch.Generator().manual_seed(seed))

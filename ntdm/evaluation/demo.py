@@ -28,6 +28,7 @@ class DemoSettings:
     shape_steps: int = 150
     shape_level: int = 3  # icosphere level of the template (the paper: 4)
     train_epochs: int = 4
+    feature_dim: int = 32  # backbone/texture channels (the paper: 128); the renderers' cost grows with it
     infer_steps: int = 30
     init_batch: int = 48
     backend: str = "raster"
@@ -76,7 +77,8 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
     t = time.perf_counter()
     train_dir = out / "train"
     if not (train_dir / "model.pt").exists():
-        cfg = TrainConfig(seed=seed).replace(**{**FAST, "epochs": s.train_epochs, "renderer": s.backend})
+        cfg = TrainConfig(seed=seed).replace(**{**FAST, "epochs": s.train_epochs, "renderer": s.backend,
+                                                 "feature_dim": s.feature_dim})
         train(data, shapes_dir, train_dir, cfg, categories=list(s.categories), progress=progress)
     times["train"] = time.perf_counter() - t
 
@@ -131,6 +133,7 @@ def _baselines(out: Path, data: Path, s: DemoSettings, seed: int, progress: bool
     extra = {}
     for task, name in (("pose", "Res-Pose"), ("class", "Res-Class")):
         model = train_feedforward(data, out / "baselines" / task, task, epochs=s.train_epochs,
-                                  categories=list(s.categories), seed=seed, progress=progress)
+                                  categories=list(s.categories), seed=seed, feature_dim=s.feature_dim,
+                                  progress=progress)
         extra[name] = summarize_by_split(evaluate_feedforward(model, data, s.levels))
     return extra
