@@ -167,6 +167,14 @@ def test_annotation_field_of_the_wrong_type_names_file_and_field(tmp_path, field
         ds[0]
 
 
+def test_truncated_annotation_names_the_file(tmp_path):
+    ds = _one_sample(tmp_path)
+    path = tmp_path / "val" / "annotations" / "car" / "s.npz"
+    path.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(AnnotationError, match=r"s\.npz: not a readable \.npz"):
+        ds[0]
+
+
 def test_mask_of_the_wrong_shape_is_refused(tmp_path):
     ds = _one_sample(tmp_path, amodal_mask=np.ones((H + 1, W), bool))
     with pytest.raises(AnnotationError, match=r"'amodal_mask'.*shape"):
