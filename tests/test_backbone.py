@@ -5,7 +5,7 @@ import torch
 from ntdm.features import BACKBONES, make_backbone
 
 
-@pytest.mark.parametrize("name", BACKBONES)
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n == "resnet50" else n for n in BACKBONES])
 def test_output_is_unit_features_at_stride_8_for_any_image_size(name):
     torch.manual_seed(0)
     net = make_backbone(name, feature_dim=16, pretrained=name == "effnet_lite0").eval()

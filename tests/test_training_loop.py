@@ -141,22 +141,22 @@ def _final_state(run):
 
 def test_resume_after_an_interruption_gives_the_uninterrupted_result(tmp_path, monkeypatch):
     cfg = config(epochs=2, checkpoint_every=1)
-    _run(tmp_path / "straight", cfg)  # 16 images, batches of 4: 4 steps per epoch
+    _run(tmp_path / "straight", cfg, n_train=4)  # 8 images, batches of 4: 2 steps per epoch
 
     real_step = Trainer.step
 
     def interrupted(self, *args, **kwargs):
-        if self.global_step == 5:  # after the checkpoint of step 5, mid-way through epoch 1
+        if self.global_step == 3:  # after the checkpoint of step 3, mid-way through epoch 1
             raise KeyboardInterrupt
         return real_step(self, *args, **kwargs)
 
     monkeypatch.setattr(Trainer, "step", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        _run(tmp_path / "resumed", cfg)
+        _run(tmp_path / "resumed", cfg, n_train=4)
     assert torch.load(tmp_path / "resumed" / "checkpoint.pt", weights_only=False)["step_in_epoch"] == 1
     monkeypatch.setattr(Trainer, "step", real_step)
-    metrics = _run(tmp_path / "resumed", cfg)
-    assert metrics["resumed"] and metrics["steps"] == 8
+    metrics = _run(tmp_path / "resumed", cfg, n_train=4)
+    assert metrics["resumed"] and metrics["steps"] == 4
 
     a, b = _final_state(tmp_path / "straight"), _final_state(tmp_path / "resumed")
     for k in a[0]:
@@ -166,9 +166,9 @@ def test_resume_after_an_interruption_gives_the_uninterrupted_result(tmp_path, m
 
 
 def test_resume_refuses_a_checkpoint_with_other_settings(tmp_path):
-    _run(tmp_path / "run", config(epochs=1))
+    _run(tmp_path / "run", config(epochs=1), n_train=4)
     with pytest.raises(ValueError, match="texture_size"):
-        _run(tmp_path / "run", config(epochs=1, texture_size=16))
+        _run(tmp_path / "run", config(epochs=1, texture_size=16), n_train=4)
 
 
 def _ddp_worker(rank: int, world: int, init_file: str, out: str, cfg_dict: dict) -> None:

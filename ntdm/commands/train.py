@@ -41,7 +41,7 @@ def register(subparsers) -> None:
                       ("texture_size", int), ("n_bins", int), ("feature_dim", int), ("tau", float),
                       ("n_positive", int), ("n_negative", int), ("n_class_negative", int),
                       ("background_size", int), ("checkpoint_every", int), ("temperature", float),
-                      ("momentum", float)):
+                      ("momentum", float), ("fragment_stride", int)):
         p.add_argument("--" + name.replace("_", "-"), type=typ, default=None,
                        help=f"default {getattr(d, name)} ({FAST[name]} with --fast)" if name in FAST
                        else f"default {getattr(d, name)}")
@@ -72,6 +72,6 @@ def main(args: argparse.Namespace) -> int:
     metrics = train(args.data, args.shapes, args.out, config_from_args(args), categories=args.categories,
                     progress=not args.quiet, device=args.device)
     if metrics:
-        print(json.dumps({k: metrics[k] for k in ("correspondence_acc", "chance_acc", "images_per_s",
+        print(json.dumps({k: metrics[k] for k in ("correspondence_acc", "chance_acc", "images_per_s", "images_per_cpu_s",
                                                   "heldout_pixels", "epochs", "final_loss")}))
     return 0

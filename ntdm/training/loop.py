@@ -76,10 +76,16 @@ class TrainConfig:
     background_size: int = 2048
     background_per_image: int = 32
     max_extent: float = MAX_EXTENT
+    fragment_stride: int = STRIDE  # uv fragment resolution; < 8 upsamples the features bilinearly first
     renderer: str = "raster"
     freeze_bn: bool = True
     checkpoint_every: int = 50  # steps; a checkpoint is also written after every epoch
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.fragment_stride not in (1, 2, 4, 8):
+            raise ValueError(f"fragment_stride: expected 1, 2, 4 or 8 (a divisor of the backbone stride), "
+                             f"got {self.fragment_stride}")
 
     def replace(self, **changes) -> "TrainConfig":
         unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
@@ -89,8 +95,12 @@ class TrainConfig:
 
 
 # The CPU demo setting: ~2-3 minutes for ~3 categories x 20-40 images on 2 cores.
+# fragment_stride 4: on small crops (16x20 feature maps) thin objects such as aeroplanes have
+# almost no 2x2 on-object blocks at stride 8; a stride-4 fragment of the bilinearly upsampled
+# features covers every training image.
 FAST = dict(texture_size=64, epochs=6, batch_size=4, lr=3e-4, lr_decay=0.9, n_positive=300,
-            n_negative=600, n_class_negative=150, background_size=512, background_per_image=16)
+            n_negative=600, n_class_negative=150, background_size=512, background_per_image=16,
+            fragment_stride=4)
 
 
 class _Distributed:
@@ -165,22 +175,29 @@ class Trainer:
         self.global_step = 0
         self.log: list[dict] = []
         self.train_seconds = 0.0
+        self.train_cpu_seconds = 0.0  # process CPU time: throughput on a machine shared with other jobs
         self.images_seen = 0
         self.textures_estimated = False
 
     # ---- one batch ----
 
     def _features(self, images: list[Tensor], views: list[View]) -> list[Tensor]:
-        """Unit features of each image cropped to its view's size: list of [d, h, w].
+        """Features of each image at its view's resolution, cropped to its size: list of [d, h, w].
 
         Images of different sizes are padded at the bottom/right (which keeps pixel (i, j) where it
-        is), so the batch is one forward pass, as DDP requires.
+        is), so the batch is one forward pass, as DDP requires. With ``fragment_stride < 8`` the
+        unit features are upsampled bilinearly (align_corners=False keeps pixel centres aligned)
+        and no longer exactly unit; the surface features are normalised after the transformation.
         """
         H = max(im.shape[-2] for im in images)
         W = max(im.shape[-1] for im in images)
         batch = torch.stack([F.pad(im, (0, W - im.shape[-1], 0, H - im.shape[-2]), mode="replicate")
                              for im in images]).to(self.device)
-        return [f[:, : v.hit.shape[0], : v.hit.shape[1]] for f, v in zip(self.model(batch), views)]
+        feats = self.model(batch)
+        if self.config.fragment_stride != STRIDE:
+            feats = F.interpolate(feats, scale_factor=STRIDE // self.config.fragment_stride, mode="bilinear",
+                                  align_corners=False)
+        return [f[:, : v.hit.shape[0], : v.hit.shape[1]] for f, v in zip(feats, views)]
 
     def _surface(self, f: Tensor, v: View):
         """Surface features of one image [d, h, w]; its view coefficients ride along as channels."""
@@ -303,6 +320,7 @@ class Trainer:
             "global_step": self.global_step,
             "log": self.log,
             "train_seconds": self.train_seconds,
+            "train_cpu_seconds": self.train_cpu_seconds,
             "images_seen": self.images_seen,
             "textures_estimated": self.textures_estimated,
         }
@@ -313,7 +331,7 @@ class Trainer:
         self.background.load_state_dict(state["background"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
-        for key in ("epoch", "step_in_epoch", "global_step", "log", "train_seconds", "images_seen",
+        for key in ("epoch", "step_in_epoch", "global_step", "log", "train_seconds", "train_cpu_seconds", "images_seen",
                     "textures_estimated"):
             setattr(self, key, state[key])
 
@@ -328,8 +346,11 @@ def _categories(train_set, shapes: dict, requested: list[str] | None) -> list[st
     return cats
 
 
-def prepare_views(dataset, shapes: dict, backend: str, config: TrainConfig, progress: bool = False) -> list[View]:
-    """The cached :class:`View` of every item of ``dataset`` at stride 8 (ground-truth mesh and pose)."""
+def prepare_views(dataset, shapes: dict, backend: str, config: TrainConfig, progress: bool = False,
+                  stride: int | None = None) -> list[View]:
+    """The cached :class:`View` of every item of ``dataset`` at ``stride`` (default the config's
+    fragment stride), from the ground-truth mesh and pose."""
+    stride = stride or config.fragment_stride
     from tqdm import tqdm
 
     from ntdm.renderer import make_renderer
@@ -338,7 +359,7 @@ def prepare_views(dataset, shapes: dict, backend: str, config: TrainConfig, prog
     views = []
     for i in tqdm(range(len(dataset)), desc="G-buffers", disable=not progress, leave=False):
         item = dataset[i]
-        cam = item["camera"].scaled(1.0 / STRIDE)
+        cam = item["camera"].scaled(1.0 / stride)
         key = (cam.height, cam.width)
         if key not in renderers:
             renderers[key] = make_renderer(backend, cam.height, cam.width)
@@ -486,10 +507,11 @@ def train(data: str | os.PathLike, shapes: str | os.PathLike, out: str | os.Path
             idx = [usable[int(j)] for j in chunks[s]]
             mine = _share(idx, ddp)
             items = [train_set[i] for i in mine]
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             loss = trainer.step([it["image"] for it in items], [views[i] for i in mine], [item_cat[i] for i in mine],
                                 mine, len(idx))
             trainer.train_seconds += time.perf_counter() - t
+            trainer.train_cpu_seconds += time.process_time() - c
             trainer.images_seen += len(idx)
             trainer.step_in_epoch = s + 1
             trainer.log.append({"step": trainer.global_step, "epoch": trainer.epoch, "loss": loss,
@@ -511,7 +533,8 @@ def train(data: str | os.PathLike, shapes: str | os.PathLike, out: str | os.Path
     if main:
         save_trained(out, trainer.backbone, trainer.textures.as_dict(), trainer.background.bank,
                      config.view_temperature, STRIDE, dataclasses.asdict(config))
-        val_views = prepare_views(val_set, shape_models, config.renderer, config, progress)
+        # Held-out pixels are those of the stride-8 feature map, the resolution inference works at.
+        val_views = prepare_views(val_set, shape_models, config.renderer, config, progress, stride=STRIDE)
         corr = evaluate_correspondence(trainer.backbone, trainer.textures, val_set, val_views, config.tau, dev)
         epoch_loss: dict[int, list[float]] = {}
         for e in trainer.log:
@@ -520,6 +543,7 @@ def train(data: str | os.PathLike, shapes: str | os.PathLike, out: str | os.Path
             "correspondence_acc": corr["correspondence_acc"],
             "chance_acc": corr["chance_acc"],
             "images_per_s": trainer.images_seen / trainer.train_seconds if trainer.train_seconds > 0 else math.nan,
+            "images_per_cpu_s": trainer.images_seen / trainer.train_cpu_seconds if trainer.train_cpu_seconds > 0 else math.nan,
             "heldout_pixels": corr["pixels"],
             "per_category": corr["per_category"],
             "tau": config.tau,
