@@ -148,17 +148,21 @@ def _slow_reference(features, uv, hit, q, max_extent=0.2):
     return torch.from_numpy(out), torch.from_numpy(cnt)
 
 
+def _assert_matches_reference(f, uv, hit, q):
+    out = image_to_surface(f, uv, hit, q)
+    ref, cnt = _slow_reference(f, uv, hit, q)
+    assert out.mask.sum() > 50
+    assert torch.equal(out.count, cnt)
+    assert torch.allclose(out.features, ref, atol=1e-9)
+
+
 def test_matches_a_slow_per_texel_reference():
     H, W, q = 5, 6, 24
     uv = _warped_fragment(H, W, 7)
     hit = torch.ones(H, W, dtype=torch.bool)
     hit[4, 0] = hit[0, 5] = False
     f = torch.randn(3, H, W, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
-    out = image_to_surface(f, uv, hit, q)
-    ref, cnt = _slow_reference(f, uv, hit, q)
-    assert out.mask.sum() > 50
-    assert torch.equal(out.count, cnt)
-    assert torch.allclose(out.features, ref, atol=1e-9)
+    _assert_matches_reference(f, uv, hit, q)
 
 
 @pytest.mark.slow
@@ -168,11 +172,7 @@ def test_matches_the_slow_reference_on_a_larger_fragment_with_seams_and_holes():
     uv[..., 0] = torch.remainder(uv[..., 0] + 0.55, 1.0)  # moves the seam into the fragment
     hit = torch.rand(H, W, generator=torch.Generator().manual_seed(5)) > 0.15
     f = torch.randn(2, H, W, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
-    out = image_to_surface(f, uv, hit, q)
-    ref, cnt = _slow_reference(f, uv, hit, q)
-    assert out.mask.sum() > 50
-    assert torch.equal(out.count, cnt)
-    assert torch.allclose(out.features, ref, atol=1e-9)
+    _assert_matches_reference(f, uv, hit, q)
 
 
 def test_gradients_to_features_and_uv_match_central_finite_differences():

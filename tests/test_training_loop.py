@@ -18,17 +18,10 @@ from ntdm.camera import Camera
 from ntdm.training import FAST, TrainConfig, Trainer, load_trained, train
 from ntdm.training.loop import initial_textures, prepare_views
 
+from _raster_threads import one_thread  # noqa: F401  (autouse: one intra-op thread on the shared CPU)
+
 SIZE, FOCAL = 96, 170.0
 CATS = ("ball", "egg")
-
-
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """The CPU is shared: one thread each is faster than oversubscribed threads."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 @functools.lru_cache(maxsize=None)
