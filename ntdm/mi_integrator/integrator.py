@@ -13,7 +13,7 @@
      - interior (continuous) samples per pixel
    * - ``sppp``
      - int
-     - 2
+     - 1
      - primarily-visible silhouette samples per pixel (0 drops the silhouette term)
    * - ``temperature``
      - float
@@ -201,7 +201,7 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
     def __init__(self, props=mi.Properties()):
         super().__init__(props)
         self.spp = int(props.get("spp", 4))
-        self.sppp = int(props.get("sppp", 2))
+        self.sppp = int(props.get("sppp", 1))
         self.temperature = float(props.get("temperature", 5.0))
         self.proj_detail = mi.ad.ProjectiveDetail(self)
         self.shading: Shading | None = None  # set per call by the bridge

@@ -40,7 +40,7 @@ class MitsubaSettings:
     """
 
     spp: int = 4
-    sppp: int = 2
+    sppp: int = 1
     temperature: float = TEMPERATURE
     seed: int = 0
     vary_seed: bool = True
