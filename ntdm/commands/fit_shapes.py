@@ -22,7 +22,8 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, metavar="MODEL", help="output folder")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--fast", action="store_true",
-                   help="the demo setting (FitConfig.fast: 200 steps, narrower MLP); explicit options override it")
+                   help="the demo setting (FitConfig.fast: level-3 template, 150 steps, narrower MLP); "
+                        "explicit options override it")
     for f in fields(FitConfig):
         p.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=None,
                        help=f"default {f.default} ({FitConfig.fast().__dict__[f.name]} with --fast)")

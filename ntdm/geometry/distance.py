@@ -26,6 +26,7 @@ from scipy.spatial import cKDTree
 from torch import Tensor
 
 DEFAULT_MAX_PAIRS = 1 << 21  # point-triangle pairs per brute-force chunk (~ 200 MB of temporaries)
+BALL_GROUP = 256  # points per ball-query group of TriangleIndex.nearest
 
 
 def _dot(x: Tensor, y: Tensor) -> Tensor:
@@ -160,21 +161,23 @@ class TriangleIndex:
         if uncertain.numel() == 0:
             return idx
         # ---- Ball query for the points the k candidates could not settle ----
-        balls = self.tree.query_ball_point(pts[uncertain.numpy()], r=best[uncertain].numpy() + self.r_small)
-        counts = torch.tensor([len(b) for b in balls], dtype=torch.int64)
-        owner = torch.repeat_interleave(torch.arange(uncertain.numel()), counts)
-        face = small[torch.from_numpy(np.concatenate(balls).astype(np.int64))]
-        pair_d2 = torch.empty(face.shape[0], dtype=points.dtype)
-        for s in range(0, face.shape[0], self.max_pairs):
-            sl = slice(s, s + self.max_pairs)
-            pair_d2[sl] = point_triangle_sqdist(points[uncertain[owner[sl]]], tri[face[sl]])
-        ball_min = torch.full((uncertain.numel(),), float("inf"), dtype=points.dtype)
-        ball_min.scatter_reduce_(0, owner, pair_d2, reduce="amin")
-        is_min = pair_d2 <= ball_min[owner]
-        winner = torch.full((uncertain.numel(),), tri.shape[0], dtype=torch.int64)
-        winner.scatter_reduce_(0, owner[is_min], face[is_min], reduce="amin")
-        better = ball_min < best_d2[uncertain]
-        idx[uncertain[better]] = winner[better]
+        # In groups of points, so that the ragged candidate lists stay small in memory.
+        for group in uncertain.split(BALL_GROUP):
+            balls = self.tree.query_ball_point(pts[group.numpy()], r=best[group].numpy() + self.r_small)
+            counts = torch.tensor([len(b) for b in balls], dtype=torch.int64)
+            owner = torch.repeat_interleave(torch.arange(group.numel()), counts)
+            face = small[torch.from_numpy(np.concatenate(balls).astype(np.int64))]
+            pair_d2 = torch.empty(face.shape[0], dtype=points.dtype)
+            for s in range(0, face.shape[0], self.max_pairs):
+                sl = slice(s, s + self.max_pairs)
+                pair_d2[sl] = point_triangle_sqdist(points[group[owner[sl]]], tri[face[sl]])
+            ball_min = torch.full((group.numel(),), float("inf"), dtype=points.dtype)
+            ball_min.scatter_reduce_(0, owner, pair_d2, reduce="amin")
+            is_min = pair_d2 <= ball_min[owner]
+            winner = torch.full((group.numel(),), tri.shape[0], dtype=torch.int64)
+            winner.scatter_reduce_(0, owner[is_min], face[is_min], reduce="amin")
+            better = ball_min < best_d2[group]
+            idx[group[better]] = winner[better]
         return idx
 
 
