@@ -135,3 +135,27 @@ def test_hard_coverage_carries_no_gradient_but_hard_features_do():
     assert not out.mask.requires_grad
     (g,) = torch.autograd.grad(out.features.sum(), verts)
     assert float(g.abs().sum()) > 0
+
+
+def test_soft_forward_is_continuous_and_its_gradient_matches_its_differences():
+    # Every cut-off of the soft silhouette goes to 0 continuously (faces_per_pixel=None), so central
+    # differences of the soft forward itself converge to its gradient; the residual (~5 %) comes from
+    # the C0 kinks of clamped barycentrics and bilinear texels.
+    torch.manual_seed(0)
+    t, f = icosphere(3)
+    h_, w_ = 40, 50
+    cam = Camera.from_pose(0.3, 0.2, 0.1, 5.0, h_, w_, focal=187.5)
+    tex = torch.nn.functional.interpolate(torch.randn(7, 4, 6, 6), size=(64, 64), mode="bicubic", align_corners=False)
+    tex = torch.nn.functional.normalize(tex.permute(0, 2, 3, 1), dim=-1).contiguous()
+    fmap = torch.nn.functional.normalize(torch.randn(4, h_, w_), dim=0)
+    bg = torch.nn.functional.normalize(torch.randn(4), dim=0)
+    r = make_renderer("raster", h_, w_)
+
+    def loss(p):
+        return r.similarity(t * 0.4 + p, f, t, tex, cam, fmap, bg, mode="plain").loss
+
+    p = torch.zeros(3, requires_grad=True)
+    (grad,) = torch.autograd.grad(loss(p), p)
+    with torch.no_grad():
+        fd = _central(loss, torch.zeros(3), 1e-3)
+    assert float((grad - fd).norm() / fd.norm()) < 0.1, (grad, fd)

@@ -8,8 +8,8 @@ sigma              0.2        soft edge width, squared pixels of the output imag
                               (``P_f = sigmoid(+-d^2 / sigma)``, blur radius ``3.03 sqrt(sigma)``)
 gamma              1e-4       depth-softmax temperature of the colour blend (PyTorch3D's default)
 z_near, z_far      1, 100     depth normalisation of that blend (PyTorch3D's BlendParams defaults)
-faces_per_pixel    16         top-K faces per pixel (nearest in depth) in the soft silhouette;
-                              None keeps every face within the blur radius
+faces_per_pixel    None       top-K faces per pixel (nearest in depth) in the soft silhouette;
+                              None keeps every face within the blur radius (continuous forward)
 cull_backfaces     False      soft silhouette from front faces only (ntdm.raster.soft)
 supersample        1          s x s samples per pixel, box-filtered (s = 8 is the hard-forward
                               reference of the finite-difference comparisons)
@@ -63,7 +63,7 @@ class RasterSettings:
     soft: bool = True
     sigma: float = 0.2
     gamma: float = 1e-4
-    faces_per_pixel: int | None = 16
+    faces_per_pixel: int | None = None
     cull_backfaces: bool = False
     z_near: float = 1.0
     z_far: float = 100.0
@@ -289,7 +289,8 @@ class RasterRenderer:
                                  st.faces_per_pixel, st.chunk, st.cull_backfaces)
         x = soft_ops.coverage_logits(sc.pix, sc.faces, sp, H, W, sigma)
         alpha = soft_ops.coverage(x, sp.pixel, sc.n_samples)
-        idx, w = soft_ops.colour_weights(x, sp, sc.n_samples, st.z_near, st.z_far, st.gamma)
+        z = soft_ops.pair_depth(sc.pix, sc.depth, sc.faces, sp, H, W)
+        idx, w = soft_ops.colour_weights(x, z, sp, sc.n_samples, st.z_near, st.z_far, st.gamma)
         b, f, p = sp.batch[idx], sp.face[idx], sp.pixel[idx]
         bary = barycentrics(sc.pix, sc.depth, sc.faces, b, f, pixel_centres(p, H, W), clip=True)
         colour = self._shade(sc, texture, b, f, bary) * w.unsqueeze(-1).to(texture.dtype)

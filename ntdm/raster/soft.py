@@ -3,7 +3,8 @@
 Every face f near a pixel centre p contributes a probability of covering it,
 ``P_f(p) = sigmoid(s_f(p) * d_f(p)^2 / sigma)`` with ``d_f`` the screen distance from p to the
 triangle (pixels) and ``s_f = +1`` inside, ``-1`` outside (SoftRas Eq. 1). Faces farther than the
-blur radius ``r = sqrt(sigma * ln(1/eps - 1))`` (P_f < eps) are dropped, and of the rest only the
+blur radius ``r = sqrt(sigma * ln(1/eps - 1))`` (P_f < eps) are dropped (P_f is shifted by eps so
+that it reaches 0 there continuously), and of the rest only the
 ``faces_per_pixel`` nearest in depth are kept (PyTorch3D's top-K). The pixel's coverage is the
 probabilistic union ``alpha = 1 - prod_f (1 - P_f)`` (PyTorch3D's SoftSilhouetteShader), and its
 object colour is the depth-softmax blend of the kept faces' features (softmax_rgb_blend without
@@ -22,8 +23,10 @@ option of that name) keeps one layer and counts the rim once, at the price of de
 the centre lies on an interior edge (``1 - 0.5 * 0.5``: no back layer fills them).
 
 Gradients: ``alpha`` carries the visibility (silhouette) gradient through ``d_f``; ``F'_f`` the
-interior one through the barycentrics; the depth order (z in ``w_f``) is treated as a constant,
-as the hard z-buffer's choice of face is.
+interior one through the barycentrics; ``w_f`` through ``P_f`` and the depths. Every cut-off is
+continuous (``P_f`` and the pruned weights reach 0 smoothly), so with ``faces_per_pixel=None``
+the soft forward is continuous and its finite differences match the gradient; a top-K limit makes
+it jump where the K-th face changes (PyTorch3D's behaviour; it bounds memory).
 """
 from __future__ import annotations
 
@@ -118,32 +121,45 @@ def coverage_logits(pix: Tensor, faces: Tensor, sp: SoftPairs, height: int, widt
 
 
 def coverage(x: Tensor, pixel: Tensor, n_pixels: int) -> Tensor:
-    """Probabilistic union ``1 - prod_f (1 - sigmoid(x_f))`` per pixel -> [n_pixels].
+    """Probabilistic union ``1 - prod_f (1 - P_f)`` per pixel -> [n_pixels].
 
-    Computed as ``1 - exp(sum_f log sigmoid(-x_f))`` (``-softplus(x_f)``), stable for faces that
-    cover the pixel deeply (``P_f`` = 1 to float precision).
+    ``P_f = (sigmoid(x_f) - EPS) / (1 - EPS)`` is the SoftRas probability shifted to reach 0 exactly
+    at the blur radius, so that a face entering or leaving the radius does not make the image jump
+    (finite differences of the soft forward then match its gradient). ``1 - P_f =
+    sigmoid(-x_f) / (1 - EPS)``, summed in log space (``-softplus(x_f)``), stays exact for faces
+    that cover the pixel deeply.
     """
-    log_miss = torch.zeros(n_pixels, dtype=x.dtype, device=x.device)
-    log_miss = log_miss.index_add(0, pixel, -F.softplus(x))
+    log_keep = (-F.softplus(x) - math.log1p(-EPS)).clamp(max=0.0)
+    log_miss = torch.zeros(n_pixels, dtype=x.dtype, device=x.device).index_add(0, pixel, log_keep)
     return 1.0 - torch.exp(log_miss)
 
 
-def colour_weights(x: Tensor, sp: SoftPairs, n_pixels: int, z_near: float, z_far: float,
+def pair_depth(pix: Tensor, depth: Tensor, faces: Tensor, sp: SoftPairs, height: int, width: int) -> Tensor:
+    """Differentiable view depth [N] of each pair's face point nearest the pixel centre."""
+    tri = pix[sp.batch.unsqueeze(1), faces[sp.face]]
+    l = clip_barycentrics(screen_barycentrics(tri, pixel_centres(sp.pixel, height, width)))
+    return 1.0 / (l / depth[sp.batch.unsqueeze(1), faces[sp.face]]).sum(-1)
+
+
+def colour_weights(x: Tensor, z: Tensor, sp: SoftPairs, n_pixels: int, z_near: float, z_far: float,
                    gamma: float) -> tuple[Tensor, Tensor]:
     """Normalised depth-softmax weights of the pairs worth shading.
 
-    x [N] coverage logits; z_near, z_far the depth normalisation (view depth). Returns (idx [M]
-    into the pairs, w [M] summing to 1 per pixel that has any pair). Pairs whose weight is below
-    WEIGHT_PRUNE of their pixel's total are dropped before shading (they are behind, with the
-    paper-default gamma = 1e-4 by factors like exp(-100)).
+    x [N] coverage logits, z [N] pair depths (:func:`pair_depth`); z_near, z_far the depth
+    normalisation (view depth). Returns (idx [M]
+    into the pairs, w [M] summing to 1 per pixel that has any pair). The raw weights
+    ``P_f exp((zi_f - max zi) / gamma)`` are taken relative to the pixel's largest and lowered by
+    WEIGHT_PRUNE (``relu(w / w_max - WEIGHT_PRUNE)``): pairs behind (by factors like exp(-100) at
+    gamma = 1e-4) are not shaded, and weights still go to 0 continuously.
     """
-    zi = (z_far - sp.depth) / (z_far - z_near)
+    zi = (z_far - z) / (z_far - z_near)
     zmax = torch.full((n_pixels,), -float("inf"), device=x.device).scatter_reduce(0, sp.pixel, zi, reduce="amax")
-    logw = F.logsigmoid(x) + ((zi - zmax[sp.pixel]) / gamma)
+    p = ((torch.sigmoid(x) - EPS) / (1.0 - EPS)).clamp_min(0.0)
+    w = p * torch.exp((zi - zmax[sp.pixel]) / gamma)
+    wmax = torch.zeros(n_pixels, dtype=w.dtype, device=w.device).scatter_reduce(0, sp.pixel, w, reduce="amax")
+    w = F.relu(w / wmax[sp.pixel].clamp_min(1e-30) - WEIGHT_PRUNE)
     with torch.no_grad():
-        lmax = torch.full((n_pixels,), -float("inf"), device=x.device).scatter_reduce(
-            0, sp.pixel, logw.detach(), reduce="amax")
-        idx = torch.nonzero(logw.detach() - lmax[sp.pixel] > math.log(WEIGHT_PRUNE)).squeeze(1)
-    w = torch.exp(logw[idx] - lmax[sp.pixel[idx]].detach())
+        idx = torch.nonzero(w > 0).squeeze(1)
+    w = w[idx]
     total = torch.zeros(n_pixels, dtype=w.dtype, device=w.device).index_add(0, sp.pixel[idx], w)
     return idx, w / total[sp.pixel[idx]]
