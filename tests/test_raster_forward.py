@@ -232,3 +232,13 @@ def test_culled_soft_mask_is_the_mask_of_the_front_faces_alone(scene):
     assert torch.allclose(culled, alone, atol=1e-6)
     full = make_renderer("raster", H, W).render(scene["v"], scene["f"], scene["t"], tex, scene["cam"]).mask
     assert float(full.sum()) > float(culled.sum())  # the back layer adds coverage (the rim twice)
+
+
+def test_per_vertex_uv_is_interpolated_linearly(scene):
+    uv_v = polar_uv(scene["t"])  # [V, 2] given per vertex: interpolated as is, no per-sample polar map
+    g = make_renderer("raster", H, W).gbuffer(scene["v"], scene["f"], uv_v, scene["cam"])
+    face_ref = scene["face"].reshape(-1)
+    same = (g.face.reshape(-1).numpy() == face_ref) & (face_ref >= 0)
+    corner = scene["f"].numpy()[face_ref[same]]
+    ref = (scene["bary"][same][:, :, None] * uv_v.double().numpy()[corner]).sum(1)
+    np.testing.assert_allclose(g.uv.reshape(-1, 2).numpy()[same], ref, atol=1e-4)  # float32 barycentrics
