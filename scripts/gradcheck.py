@@ -7,8 +7,8 @@ a central difference ``(L(+h) - L(-h)) / 2h``. Both sides are Monte-Carlo estima
 is averaged over ``--grad-seeds`` independent renders (standard error reported), the difference
 is taken with common random numbers at high ``--fd-spp`` over ``--fd-seeds`` seeds (``fd_se``).
 
-Losses: ``features`` = sum(w * features) + sum(w_m * mask) with fixed random w in [0.5, 1.5]
-(texture values around 1); ``similarity`` =
+Losses: ``features`` = sum(w * features) + sum(w_m * mask) with fixed random, spatially smooth
+w around 1 (texture values around 1); ``similarity`` =
 the NTDM reconstruction loss 1 - mean(max(f.F', f.beta)) against a fixed random feature map.
 
     python scripts/gradcheck.py --backend mitsuba --json out.json
@@ -70,9 +70,16 @@ class Problem:
         cam = dict(azimuth=0.4, elevation=0.25, theta=0.1, distance=5.0)
         # Positive weights and texture values: the silhouette terms of all pixels add up coherently,
         # so that the derivative stands out of the Monte-Carlo noise of a few hundred samples.
-        w = torch.rand(self.channels, self.height, self.width, generator=g) + 0.5
-        w_mask = torch.rand(self.height, self.width, generator=g) + 0.5
-        fmap = F.normalize(torch.randn(self.channels, self.height, self.width, generator=g), dim=0)
+        # Weights and image features vary smoothly across pixels: with independent values per
+        # pixel the loss would wiggle at the pixel scale and a finite difference over a step of
+        # ~0.6 px would measure a smoothed derivative, not the one at 0 (a bias of 5-100 %).
+        def field(channels: int) -> torch.Tensor:
+            coarse = torch.randn(channels, 5, 6, generator=g)[None]
+            return F.interpolate(coarse, size=(self.height, self.width), mode="bicubic", align_corners=False)[0]
+
+        w = 1.0 + 0.4 * field(self.channels)
+        w_mask = 1.0 + 0.4 * field(1)[0]
+        fmap = F.normalize(field(self.channels), dim=0)
         beta = F.normalize(torch.randn(self.channels, generator=g), dim=0)
         # The bumped vertex: the one facing the camera most obliquely at ~60 degrees, so that it
         # moves both interior shading and the silhouette little but measurably.
