@@ -2,7 +2,9 @@
 
 For CAD models ``Lambda_1..n`` with one-hot latents ``z_k``, minimise over ``Psi`` and ``s``
 
-    sum_k  d(Gamma(z_k), Lambda_k) / diag_k  +  w_n * NC(Gamma(z_k))  +  w_l * Lap(Gamma(z_k)) / diag_k
+    mean_k  d(Gamma(z_k), Lambda_k) / diag_k  +  w_n * NC(Gamma(z_k))  +  w_l * Lap(Gamma(z_k)) / diag_k
+
+(the paper's sum over k, divided by n so that the weights do not depend on the number of models)
 
 with ``d(A, B) = mean_{v in A} min_{f in B} d(v, f) + mean_{p in B} min_{f in A} d(p, f)``, exact
 point-to-triangle distances (ntdm.geometry.distance) in both directions. The CAD side's points
