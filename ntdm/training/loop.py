@@ -4,7 +4,9 @@ One step, for a batch of images of known category, CAD index and pose:
 
 1. ``F = backbone(images)``: unit features at stride 8;
 2. the cached :class:`~ntdm.training.views.View` of each image (uv fragment, hit mask and view
-   coefficients from the renderer's G-buffer of the ground-truth mesh and camera);
+   coefficients from the renderer's G-buffer of the ground-truth mesh and camera) at the
+   ``fragment_stride`` (8 as the paper; 4 in the fast setting, for which the features are first
+   upsampled bilinearly x2: small crops leave thin objects almost no 2x2 on-object blocks at 8);
 3. surface features by ntdm.image_to_surface (the view coefficients ride along as extra channels,
    so each texel also gets its alpha);
 4. the loss (ntdm.training.loss) on ``n_positive`` random visible texels, against ``n_negative``
@@ -543,6 +545,7 @@ def train(data: str | os.PathLike, shapes: str | os.PathLike, out: str | os.Path
             "correspondence_acc": corr["correspondence_acc"],
             "chance_acc": corr["chance_acc"],
             "images_per_s": trainer.images_seen / trainer.train_seconds if trainer.train_seconds > 0 else math.nan,
+            # CPU time of this (rank-0) process: under DDP, images of all processes per one's CPU time.
             "images_per_cpu_s": trainer.images_seen / trainer.train_cpu_seconds if trainer.train_cpu_seconds > 0 else math.nan,
             "heldout_pixels": corr["pixels"],
             "per_category": corr["per_category"],
