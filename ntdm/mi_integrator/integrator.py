@@ -150,7 +150,7 @@ def view_alpha(sh: Shading, n: mi.Vector3f, d: mi.Vector3f) -> list:
     ex = [dr.exp(lg - top) for lg in logits]
     total = ex[0]
     for e in ex[1:]:
-        total += e
+        total = total + e  # not `+=`: Dr.Jit adds in place, which would overwrite ex[0]
     inv = dr.rcp(total)
     return [e * inv for e in ex]
 
