@@ -25,7 +25,7 @@ import torch.nn.functional as F
 SETTINGS = {
     # name: (feature map h, w, channels C, texture q, template level, latents k, steps, init batch)
     "paper": dict(h=80, w=100, C=128, q=256, level=4, k=6, steps=300, init_batch=48),
-    "cpu-default": dict(h=16, w=20, C=128, q=64, level=3, k=4, steps=30, init_batch=48),
+    "cpu-default": dict(h=16, w=20, C=32, q=64, level=3, k=4, steps=30, init_batch=48),  # the demo
 }
 
 
