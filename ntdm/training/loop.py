@@ -274,7 +274,7 @@ class Trainer:
         self.push_background([bg])
         loss_sum = self.ddp.all_reduce(total.detach().reshape(1).clone())
         self.global_step += 1
-        return float(loss_sum) / batch_total
+        return float(loss_sum) / batch_total + 0.0  # + 0.0: a batch without visible texels logs 0, not -0
 
     @torch.no_grad()
     def estimate_textures(self, images: list[Tensor], views: list[View], cats: list[int], items: list[int],
