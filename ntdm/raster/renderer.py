@@ -264,7 +264,8 @@ class RasterRenderer:
             return X, n, t
         # On the polar axis atan2 and acos have no derivative (NaN); there u is undefined and v
         # sits in the clamped border rows, so those samples get no uv gradient.
-        axis = (t[:, 0] ** 2 + t[:, 1] ** 2 <= 1e-10 * (t * t).sum(-1)).unsqueeze(-1)
+        # (float32: z / r rounds to 1 within ~3e-4 rad of the axis, where acos' is infinite.)
+        axis = (t[:, 0] ** 2 + t[:, 1] ** 2 <= 1e-6 * (t * t).sum(-1)).unsqueeze(-1)
         off_axis = torch.where(axis, t.detach() + torch.tensor([1.0, 0.0, 0.0]).to(t), t)
         return X, n, torch.where(axis, polar_uv(t.detach()), polar_uv(off_axis))
 
