@@ -71,6 +71,7 @@ def test_gbuffers_agree(scene):
 
 
 def test_single_bin_features_agree_inside_the_mask(scene):
+    # Texture addressing alone (one bin, no view dependence).
     tex = scene["tex"][:1]
     args = (scene["v"], scene["f"], scene["t"], tex, scene["cam"], scene["bg"])
     m = scene["mitsuba"].render(*args)
@@ -80,9 +81,6 @@ def test_single_bin_features_agree_inside_the_mask(scene):
     assert float(err.mean()) < 0.02 * float(r.features.norm(dim=0)[inner].mean())
 
 
-@pytest.mark.xfail(reason="2026-12-14: Mitsuba's 7-bin F' differs from ntdm.textures.shade (mean L2 ~1.5x the "
-                          "feature norm) while the raster backend equals it to 1e-6; see the raster report",
-                   strict=False)
 def test_seven_bin_features_agree_inside_the_mask(scene):
     args = (scene["v"], scene["f"], scene["t"], scene["tex"], scene["cam"], scene["bg"])
     m = scene["mitsuba"].render(*args)
