@@ -100,3 +100,23 @@ def test_plain_texture_equals_mitsuba_stock_emitter_rendering(scene, tmp_path):
     assert float(diff[:, inner].max()) < 0.06
     assert float(diff.max()) < 0.4
     assert float(diff.mean()) < 0.01
+
+
+def test_view_binned_features_match_the_torch_reference(scene):
+    """7 bins: the pixel averages equal ntdm.textures.shade at the pixel centre's uv/normal/view
+    direction up to the field's variation inside a pixel (second order for a smooth field)."""
+    from ntdm.textures import shade
+
+    template, faces, verts, cam = scene
+    tex = smooth_texture(7, 16, 4, seed=2) + 2.0 * torch.arange(7.0)[:, None, None, None]  # distinct bins
+    out = make_renderer("mitsuba", H, W, spp=64, sppp=1).render(verts, faces, template, tex, cam)
+    inner = torch.as_tensor(trimesh_cast(verts, faces, cam, sub=4)[0] == 1.0)
+    hit = out.face >= 0
+    ref = torch.zeros_like(out.features)
+    ref[:, hit] = shade(tex, out.uv[hit], out.normal[hit], -cam.ray_directions()[hit], 5.0).T
+    err = (ref - out.features).abs()[:, inner].flatten()
+    assert float(out.features[:, inner].std()) > 1.0  # the bins really differ across the object
+    # Values span ~3.5-10; near the rim the bins' weights change within a pixel (T = 5), so the
+    # tail is wider than the bulk: 0.1 % of the centre-vs-average differences reach ~0.5.
+    assert float(err.median()) < 0.01 and float(torch.quantile(err, 0.9)) < 0.03
+    assert float(torch.quantile(err, 0.99)) < 0.15
