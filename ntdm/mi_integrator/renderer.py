@@ -113,11 +113,12 @@ class MitsubaRenderer:
         return self._texels
 
     def _job(self, verts_cam: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
-             background: Tensor) -> bridge.RenderJob:
+             background: Tensor, cache_texture: bool = True) -> bridge.RenderJob:
         scene = self._scene_for(verts_cam, faces, camera)
         b, q, _, C = texture.shape
         shading = Shading(
-            texels=self._texels_for(texture), n_bins=int(b), size=int(q), channels=int(C),
+            texels=self._texels_for(texture) if cache_texture else to_float(texture),
+            n_bins=int(b), size=int(q), channels=int(C),
             rotations=mi.Float(0.0), temperature=float(self.settings.temperature),
             background=to_float(background), surface=to_float(uv), surface_dim=int(uv.shape[1]),
             faces=scene.faces, normals=mi.Float(0.0),
@@ -209,6 +210,7 @@ class MitsubaRenderer:
         with torch.no_grad():
             for v, cam in elements:
                 v_cam, rot, R = self._camera_frame(v, cam, 1)
-                job = self._job(v_cam, faces, uv, dummy, cam, torch.zeros(1))
+                # The G-buffer reads no texture: keep the cached one for the next render.
+                job = self._job(v_cam, faces, uv, dummy, cam, torch.zeros(1), cache_texture=False)
                 items.append(self._gbuffer_object_frame(bridge.gbuffer_arrays(job, v_cam, rot), R))
         return GBuffer(*self._stack(items, batched))
