@@ -60,7 +60,7 @@ class TrainConfig:
     """Training settings; the defaults are the paper's where it gives them."""
 
     backbone: str = DEFAULT_BACKBONE
-    pretrained: bool = True
+    pretrained: bool | str = True  # True: shipped ImageNet weights; a path: a torchvision checkpoint
     feature_dim: int = 128
     n_bins: int = N_BINS
     texture_size: int = 256
