@@ -34,6 +34,13 @@ def _as_tensor(x, like: Tensor | None = None) -> Tensor:
     return torch.as_tensor(x, dtype=dtype, device=device)
 
 
+def _as_tensors(first, *rest) -> list[Tensor]:
+    """Tensors of the first argument's dtype/device (scalars allowed), e.g. a batched azimuth
+    with scalar elevation and distance."""
+    a = _as_tensor(first)
+    return [a] + [_as_tensor(x, a) for x in rest]
+
+
 def rot_x(a: Tensor) -> Tensor:
     """Right-handed rotation about x by ``a`` radians. ``a``: [...] -> [..., 3, 3]."""
     c, s = torch.cos(a), torch.sin(a)
@@ -63,9 +70,7 @@ def pose_rotation(azimuth, elevation, theta) -> Tensor:
 
 def camera_center(azimuth, elevation, distance) -> Tensor:
     """Camera centre in the object frame. [...] -> [..., 3]."""
-    a = _as_tensor(azimuth)
-    e = _as_tensor(elevation, a)
-    d = _as_tensor(distance, a)
+    a, e, d = torch.broadcast_tensors(*_as_tensors(azimuth, elevation, distance))
     return torch.stack(
         [d * torch.cos(e) * torch.sin(a), -d * torch.cos(e) * torch.cos(a), d * torch.sin(e)], -1
     )

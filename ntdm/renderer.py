@@ -142,8 +142,12 @@ def check_texture(texture: Tensor, n_channels: int | None = None) -> None:
         _fail("texture", f"1..{MAX_CHANNELS} channels", C)
     if n_channels is not None and C != n_channels:
         _fail("texture", f"{n_channels} channels to match the feature map", C)
-    if not texture.is_floating_point() or not bool(torch.isfinite(texture).all()):
-        _fail("texture", "finite floating-point values", texture.dtype)
+    if not texture.is_floating_point():
+        _fail("texture", "a floating-point tensor", texture.dtype)
+    # The sum is finite for every finite texture short of overflow and costs no temporary the
+    # size of a paper texture (58 M values); only then the exact element-wise check.
+    if not bool(torch.isfinite(texture.sum())) and not bool(torch.isfinite(texture).all()):
+        _fail("texture", "finite values", "NaN or inf")
 
 
 def check_feature_map(feature_map: Tensor, background: Tensor, height: int, width: int) -> None:

@@ -80,3 +80,12 @@ def test_scaled_camera_projects_to_scaled_pixels():
     p_full, _ = cam.project(X)
     p_small, _ = cam.scaled(1 / 8).project(X)
     np.testing.assert_allclose((p_full / 8).numpy(), p_small.numpy(), atol=1e-4)
+
+
+def test_batched_azimuth_with_scalar_pose_values():
+    a = torch.linspace(-3.0, 3.0, 12)
+    cam = Camera.from_pose(a, 0.3, 0.1, 5.0, 64, 80)
+    assert cam.center().shape == (12, 3) and cam.rotation().shape == (12, 3, 3)
+    pix, depth = cam.project(torch.zeros(12, 1, 3))
+    assert pix.shape == (12, 1, 2)
+    np.testing.assert_allclose(depth.numpy(), 5.0, rtol=1e-5)
