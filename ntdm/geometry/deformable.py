@@ -11,7 +11,6 @@ The last layer of ``Psi`` starts at zero, so an untrained model is the scaled te
 """
 from __future__ import annotations
 
-import json
 import math
 import os
 from pathlib import Path
@@ -19,7 +18,7 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from ntdm.geometry.meshio import atomic_write
+from ntdm.export.files import atomic_write, write_json
 from ntdm.template import DEFAULT_LEVEL, icosphere
 
 FORMAT_VERSION = 1
@@ -126,8 +125,8 @@ class DeformableMesh(nn.Module):
         config = {"format_version": FORMAT_VERSION, **self.config,
                   "scale": [float(x) for x in self.scale.detach()]}
         payload = {"format_version": FORMAT_VERSION, "config": config, "state_dict": self.state_dict()}
-        atomic_write(directory / MODEL_FILE, lambda f: torch.save(payload, f), binary=True)
-        atomic_write(directory / CONFIG_FILE, lambda f: json.dump(config, f, indent=2))
+        atomic_write(directory / MODEL_FILE, lambda tmp: torch.save(payload, tmp))
+        write_json(directory / CONFIG_FILE, config)
 
     @classmethod
     def load(cls, directory: str | os.PathLike, map_location: str = "cpu") -> "DeformableMesh":

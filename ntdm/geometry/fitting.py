@@ -38,7 +38,8 @@ from tqdm import tqdm
 
 from ntdm.geometry.deformable import DeformableMesh
 from ntdm.geometry.distance import TriangleIndex, point_triangle_sqdist
-from ntdm.geometry.meshio import atomic_write, find_cad_categories, load_mesh, save_mesh
+from ntdm.export.files import atomic_write, write_json
+from ntdm.geometry.meshio import find_cad_categories, load_mesh, save_mesh
 from ntdm.geometry.quality import (centroid_facing_faces, chamfer_distance, collapsed_faces, flipped_faces,
                                    sample_surface)
 from ntdm.geometry.regularizers import laplacian_smoothing, normal_consistency
@@ -249,13 +250,13 @@ def fit_shapes(cad_dir: str | Path, out: str | Path, config: FitConfig | None = 
             report.update(seed=seed, config=asdict(config), cad_sha1=digests,
                           chamfer_rel_mean=float(np.mean([m["chamfer_rel"] for m in report["meshes"]])),
                           flipped_faces_total=sum(m["flipped_faces"] for m in report["meshes"]))
-            _write_json(cat_dir / REPORT_FILE, report)
+            write_json(cat_dir / REPORT_FILE, report)
             (cat_dir / CHECKPOINT_FILE).unlink(missing_ok=True)
         summary["meshes"] += [{"category": category, **m} for m in report["meshes"]]
         summary["time_s"] += report["time_s"]
         summary["categories"][category] = {k: report[k] for k in ("meshes", "time_s", "steps", "chamfer_rel_mean",
                                                                   "flipped_faces_total")}
-    _write_json(out / REPORT_FILE, summary)
+    write_json(out / REPORT_FILE, summary)
     return summary
 
 
@@ -264,10 +265,6 @@ def fit_shapes(cad_dir: str | Path, out: str | Path, config: FitConfig | None = 
 def _mean_half_extent(targets: list[CadTarget]) -> tuple[float, float, float]:
     half = torch.stack([(t.verts.max(0).values - t.verts.min(0).values) / 2 for t in targets]).mean(0)
     return tuple(float(max(h, 1e-3 * max(half))) for h in half)  # a flat CAD axis must stay positive
-
-
-def _write_json(path: Path, data: dict) -> None:
-    atomic_write(path, lambda f: json.dump(data, f, indent=2))
 
 
 def _finished_report(cat_dir: Path, config: FitConfig, seed: int, digests: list[str]) -> dict | None:
@@ -284,7 +281,7 @@ def _save_checkpoint(path, identity, step, elapsed, model, optimizer, schedule) 
     state = {"identity": identity, "step": step, "elapsed": elapsed, "model": model.state_dict(),
              "optimizer": optimizer.state_dict(), "schedule": schedule.state_dict(),
              "rng": torch.get_rng_state()}
-    atomic_write(path, lambda f: torch.save(state, f), binary=True)
+    atomic_write(path, lambda tmp: torch.save(state, tmp))
 
 
 def _resume(path, identity, model, optimizer, schedule) -> tuple[int, float]:

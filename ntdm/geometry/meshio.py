@@ -6,28 +6,14 @@ folder is either one category (mesh files inside) or a root with one sub-folder 
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
-from typing import Callable, IO
 
 import numpy as np
 import trimesh
 
+from ntdm.export.files import atomic_write
+
 MESH_SUFFIXES = (".off", ".obj", ".ply", ".stl")
-
-
-def atomic_write(path: str | os.PathLike, write: Callable[[IO], None], binary: bool = False) -> None:
-    """Call ``write(file)`` on a temporary file beside ``path``, then rename it to ``path``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}")
-    try:
-        with os.fdopen(fd, "wb" if binary else "w") as f:
-            write(f)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def load_mesh(path: str | os.PathLike) -> trimesh.Trimesh:
@@ -59,7 +45,7 @@ def save_mesh(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray) 
         raise ValueError(f"{path}: unsupported mesh format '{path.suffix}', expected one of {MESH_SUFFIXES}")
     mesh = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64), np.asarray(faces), process=False)
     data = mesh.export(file_type=path.suffix.lower()[1:])
-    atomic_write(path, lambda f: f.write(data if isinstance(data, bytes) else data.encode()), binary=True)
+    atomic_write(path, lambda tmp: Path(tmp).write_bytes(data if isinstance(data, bytes) else data.encode()))
 
 
 def list_mesh_files(folder: str | os.PathLike) -> list[Path]:

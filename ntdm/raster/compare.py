@@ -33,7 +33,6 @@ import json
 import math
 import os
 import statistics
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -46,6 +45,7 @@ from torch import Tensor
 from tqdm import tqdm
 
 from ntdm.camera import Camera
+from ntdm.export.files import atomic_write, write_text
 from ntdm.renderer import make_renderer
 from ntdm.template import icosphere
 
@@ -227,19 +227,8 @@ def forward_metrics(raster, mitsuba, sc: Scene, st: CompareSettings) -> dict:
 
 # ---- Files ----
 
-def _write_atomic(path: Path, data: bytes | str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    with os.fdopen(fd, "wb") as fh:
-        fh.write(data.encode() if isinstance(data, str) else data)
-    os.replace(tmp, path)
-
-
 def _save_figure(fig, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".png")
-    os.close(fd)
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    os.replace(tmp, path)
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png"), suffix=".png")
 
 
 def _settings_key(st: CompareSettings, seed: int) -> dict:
@@ -369,7 +358,7 @@ def compare_backends(out: str | os.PathLike, seed: int = 0, settings: CompareSet
                 results.append(cached["result"])
                 continue
         res = compare_scene(sc, st, r)
-        _write_atomic(path, json.dumps({"key": key, "result": res}, indent=1))
+        write_text(path, json.dumps({"key": key, "result": res}, indent=1))
         results.append(res)
     sweep_scene = next(s for s in scenes if s.name.startswith("deformed/textured"))
     sweep = _cached(out / "sigma_sweep.json", key, lambda: sigma_sweep(sweep_scene, st, seed))
@@ -377,8 +366,8 @@ def compare_backends(out: str | os.PathLike, seed: int = 0, settings: CompareSet
     report = {"format_version": FORMAT_VERSION, "seed": seed, "settings": asdict(st),
               "raster_settings": asdict(r["raster"].settings), "mitsuba_settings": asdict(r["mitsuba"].settings),
               "scenes": results, "sigma_sweep": sweep, "speed": spd}
-    _write_atomic(out / "comparison.json", json.dumps(report, indent=1))
-    _write_atomic(out / "comparison.md", markdown_report(report))
+    write_text(out / "comparison.json", json.dumps(report, indent=1))
+    write_text(out / "comparison.md", markdown_report(report))
     plot_report(report, out)
     return report
 
@@ -389,7 +378,7 @@ def _cached(path: Path, key: dict, fn: Callable[[], dict]) -> dict:
         if cached.get("key") == key:
             return cached["result"]
     res = fn()
-    _write_atomic(path, json.dumps({"key": key, "result": res}, indent=1))
+    write_text(path, json.dumps({"key": key, "result": res}, indent=1))
     return res
 
 
