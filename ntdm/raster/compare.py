@@ -232,7 +232,9 @@ def _save_figure(fig, path: Path) -> None:
 
 
 def _settings_key(st: CompareSettings, seed: int) -> dict:
-    return {"format_version": FORMAT_VERSION, "seed": seed, "settings": asdict(st)}
+    # Through JSON so that it compares equal to the key read back from a cached file (tuples
+    # become lists there).
+    return json.loads(json.dumps({"format_version": FORMAT_VERSION, "seed": seed, "settings": asdict(st)}))
 
 
 # ---- The comparison ----
