@@ -31,7 +31,7 @@ CONFIGS = {
 }
 
 
-def worker(name: str, backend: str, iters: int, settings: dict) -> dict:
+def worker(name: str, backend: str, iters: int, settings: dict, seed: int = 0) -> dict:
     """Time one config in this process (the first call included)."""
     import torch
     import torch.nn.functional as F
@@ -43,7 +43,7 @@ def worker(name: str, backend: str, iters: int, settings: dict) -> dict:
     torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
     c = CONFIGS[name]
     H, W, C = c["H"], c["W"], c["C"]
-    g = torch.Generator().manual_seed(0)
+    g = torch.Generator().manual_seed(seed)
     template, faces = icosphere(c["level"])
     texture = F.normalize(torch.randn(c["bins"], c["q"], c["q"], C, generator=g), dim=-1)
     fmap = F.normalize(torch.randn(C, H, W, generator=g), dim=0)
@@ -75,9 +75,9 @@ def worker(name: str, backend: str, iters: int, settings: dict) -> dict:
             "bins": c["bins"], "q": c["q"], "vertices": int(template.shape[0]), "iters": iters}
 
 
-def run_config(name: str, backend: str, iters: int, settings: dict) -> dict:
+def run_config(name: str, backend: str, iters: int, settings: dict, seed: int = 0) -> dict:
     cmd = [sys.executable, os.path.abspath(__file__), "--worker", name, "--backend", backend,
-           "--iters", str(iters), "--settings", json.dumps(settings)]
+           "--iters", str(iters), "--settings", json.dumps(settings), "--seed", str(seed)]
     results = []
     for _ in range(2):  # first process: may compile; second: warm kernel cache
         out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
@@ -104,18 +104,18 @@ def main(argv=None) -> int:
     ap.add_argument("--configs", default=",".join(CONFIGS), help="comma-separated subset of " + ",".join(CONFIGS))
     ap.add_argument("--iters", type=int, default=10)
     ap.add_argument("--settings", default="{}", help='backend settings as JSON, e.g. \'{"spp": 4, "sppp": 1}\'')
-    ap.add_argument("--seed", type=int, default=0, help="unused by the timings; kept for the CLI convention")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the random texture, feature map and weights")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     settings = json.loads(a.settings)
     if a.worker:
-        print(json.dumps(worker(a.worker, a.backend, a.iters, settings)))
+        print(json.dumps(worker(a.worker, a.backend, a.iters, settings, a.seed)))
         return 0
     configs = []
     for name in [s for s in a.configs.split(",") if s]:
         if name not in CONFIGS:
             ap.error(f"--configs: unknown {name!r}; expected some of {sorted(CONFIGS)}")
-        res = run_config(name, a.backend, a.iters, settings)
+        res = run_config(name, a.backend, a.iters, settings, a.seed)
         print(f"{name:26s} fwd {res['fwd_ms']:7.1f} ms  fwd+bwd {res['fwdbwd_ms']:7.1f} ms  first call "
               f"{res['first_call_s']:.2f} s (cold {res['cold_first_call_s']:.2f} s)", flush=True)
         configs.append(res)
