@@ -17,7 +17,7 @@ import torch
 @dataclass(frozen=True)
 class DemoSettings:
     categories: tuple[str, ...] = ("car", "aeroplane")
-    per_category: int = 16  # training images per category
+    per_category: int = 32  # training images per category
     levels: tuple[str, ...] = ("L0", "L2")  # clean and occluded validation images
     val_per_level: int = 4  # per category
     height: int = 128
@@ -25,9 +25,9 @@ class DemoSettings:
     focal: float = 560.0  # keeps the object at the same relative size as the generator's default
     spp: int = 4
     cad_per_category: int = 4
-    shape_steps: int = 150
+    shape_steps: int = 300
     shape_level: int = 3  # icosphere level of the template (the paper: 4)
-    train_epochs: int = 4
+    train_epochs: int = 40
     feature_dim: int = 32  # backbone/texture channels (the paper: 128); the renderers' cost grows with it
     infer_steps: int = 30
     init_batch: int = 48
