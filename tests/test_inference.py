@@ -92,7 +92,7 @@ def test_initial_search_ranks_the_true_pose_first(shapes):
     assert torch.allclose(poses[p], torch.tensor([math.pi / 2, 0.0, 0.0]), atol=1e-6) and k == 1
 
 
-@pytest.mark.parametrize("backend", ["raster", pytest.param("mitsuba", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("backend", ["raster", "mitsuba"])
 @pytest.mark.parametrize("occluded", [False, True])
 def test_fit_recovers_pose_and_mask(shapes, backend, occluded):
     torch.manual_seed(0)
