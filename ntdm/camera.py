@@ -95,7 +95,7 @@ def rotation_error(R_pred, R_gt) -> Tensor:
     [..., 3, 3]; NaN inputs give NaN (callers count a NaN prediction as error pi).
     """
     R_pred = _as_tensor(R_pred).double()
-    R_gt = _as_tensor(R_gt, R_pred)
+    R_gt = _as_tensor(R_gt).to(R_pred)
     trace = torch.einsum("...ij,...ij->...", R_pred, R_gt)  # tr(R_pred^T R_gt)
     return torch.acos(((trace - 1.0) / 2.0).clamp(-1.0, 1.0))
 

@@ -89,3 +89,10 @@ def test_batched_azimuth_with_scalar_pose_values():
     pix, depth = cam.project(torch.zeros(12, 1, 3))
     assert pix.shape == (12, 1, 2)
     np.testing.assert_allclose(depth.numpy(), 5.0, rtol=1e-5)
+
+
+def test_rotation_error_takes_mixed_precision():
+    R32 = pose_rotation(torch.tensor(0.4), torch.tensor(0.2), torch.tensor(0.1))
+    R64 = pose_rotation(torch.tensor(0.4), torch.tensor(0.2), torch.tensor(0.1 + math.pi / 6)).double()
+    assert abs(float(rotation_error(R64, R32)) - math.pi / 6) < 1e-5
+    assert abs(float(rotation_error(R32.numpy(), R64.numpy())) - math.pi / 6) < 1e-5
