@@ -129,18 +129,39 @@ def loss_value(renderer, p: dict, problem: Problem, verts: torch.Tensor, camera:
 
 
 def check_param(backend: str, problem: Problem, p: dict, name: str, *, spp: int, sppp: int, grad_seeds: int,
-                fd_spp: int, fd_seeds: int, step: float, settings: dict | None = None) -> dict:
-    """Gradient vs finite difference of one parameter: grad, grad_se, fd, fd_se, rel_err."""
+                fd_spp: int, fd_seeds: int, step: float, settings: dict | None = None, grad_nodes: int = 1) -> dict:
+    """Gradient vs finite difference of one parameter: grad, grad_se, fd, fd_se, rel_err.
+
+    ``grad_nodes = 1``: ``grad`` is the derivative at 0. ``grad_nodes = n > 1``: ``grad`` is the mean
+    of the derivative over the difference's interval [-step, step] (trapezoid rule on n equally
+    spaced nodes, each seed's value the weighted sum over the nodes), which the central difference
+    equals exactly, ``(L(h) - L(-h)) / 2h = (1/2h) int L'``, up to the quadrature error. Use it
+    where L' itself varies within the step: textured translate_x, whose derivative is a near
+    cancellation of leading and trailing rim terms, goes from ~145 at -0.02 to ~55 at +0.02 (both
+    by the gradient and by sub-interval differences), so the central difference (~95) is not L'(0)
+    (~70).
+    """
     H, W = problem.height, problem.width
     settings = dict(settings or {})
-    grads = []
-    r = make_renderer(backend, H, W, **({"spp": spp, "sppp": sppp, "seed": 1000 * problem.seed} | settings)
-                      if backend == "mitsuba" else settings)
-    for _ in range(grad_seeds):
-        eps = torch.zeros((), requires_grad=True)
-        v, cam = displaced(p, name, eps, H, W)
-        (g,) = torch.autograd.grad(loss_value(r, p, problem, v, cam), [eps])
-        grads.append(float(g))
+    if grad_nodes < 1:
+        raise ValueError(f"grad_nodes: expected >= 1, got {grad_nodes}")
+    if grad_nodes == 1:
+        nodes, weights = [0.0], [1.0]
+    else:
+        nodes = [-step + 2 * step * i / (grad_nodes - 1) for i in range(grad_nodes)]
+        weights = [(0.5 if i in (0, grad_nodes - 1) else 1.0) / (grad_nodes - 1) for i in range(grad_nodes)]
+    grads = [0.0] * grad_seeds
+    for i, (e0, wt) in enumerate(zip(nodes, weights)):
+        # Independent samples per node (seeds base + i * grad_seeds + k), so the average over the
+        # nodes also averages their noise; node 0 of a single-node check is the plain derivative.
+        seed = 1000 * problem.seed + i * grad_seeds
+        r = make_renderer(backend, H, W, **({"spp": spp, "sppp": sppp, "seed": seed} | settings)
+                          if backend == "mitsuba" else settings)
+        for k in range(grad_seeds):
+            eps = torch.tensor(float(e0), requires_grad=True)
+            v, cam = displaced(p, name, eps, H, W)
+            (g,) = torch.autograd.grad(loss_value(r, p, problem, v, cam), [eps])
+            grads[k] += wt * float(g)
     fds = []
     for k in range(fd_seeds):
         rf = make_renderer(backend, H, W, **({"spp": fd_spp, "sppp": 0, "seed": 77 + k, "vary_seed": False}
@@ -158,15 +179,15 @@ def check_param(backend: str, problem: Problem, p: dict, name: str, *, spp: int,
 
 
 def run(backend: str, problem: Problem, params=PARAMS, *, spp=16, sppp=8, grad_seeds=8, fd_spp=256, fd_seeds=2,
-        step=2e-2, settings=None, progress=True) -> dict:
+        step=2e-2, settings=None, progress=True, grad_nodes=1) -> dict:
     p = problem.build()
     out = {"backend": backend, "params": {}, "config": asdict(problem) | dict(
         spp=spp, sppp=sppp, grad_seeds=grad_seeds, fd_spp=fd_spp, fd_seeds=fd_seeds, step=step,
-        settings=settings or {})}
+        grad_nodes=grad_nodes, settings=settings or {})}
     for name in params:
         t0 = time.time()
         res = check_param(backend, problem, p, name, spp=spp, sppp=sppp, grad_seeds=grad_seeds, fd_spp=fd_spp,
-                          fd_seeds=fd_seeds, step=step, settings=settings)
+                          fd_seeds=fd_seeds, step=step, settings=settings, grad_nodes=grad_nodes)
         res["seconds"] = round(time.time() - t0, 2)
         out["params"][name] = res
         if progress:
@@ -193,6 +214,8 @@ def main(argv=None) -> int:
     ap.add_argument("--fd-spp", type=int, default=256)
     ap.add_argument("--fd-seeds", type=int, default=2)
     ap.add_argument("--step", type=float, default=2e-2)
+    ap.add_argument("--grad-nodes", type=int, default=1,
+                    help="> 1: compare the mean gradient over [-step, step] (trapezoid, this many nodes)")
     ap.add_argument("--no-silhouette", action="store_true", help="mitsuba: drop the silhouette term (sppp=0)")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
@@ -201,7 +224,7 @@ def main(argv=None) -> int:
                       loss=a.loss, seed=a.seed)
     params = [s for s in a.params.split(",") if s]
     out = run(a.backend, problem, params, spp=a.spp, sppp=0 if a.no_silhouette else a.sppp,
-              grad_seeds=a.grad_seeds, fd_spp=a.fd_spp, fd_seeds=a.fd_seeds, step=a.step)
+              grad_seeds=a.grad_seeds, fd_spp=a.fd_spp, fd_seeds=a.fd_seeds, step=a.step, grad_nodes=a.grad_nodes)
     print(f"max rel_err {100 * out['max_rel_err']:.2f} %")
     if a.json:
         write_json(a.json, out)

@@ -53,12 +53,16 @@ def test_dropping_the_silhouette_term_breaks_agreement():
     assert without["rel_err"] > 0.3, without
 
 
-_KNOWN_BIAS = pytest.mark.xfail(strict=True, reason=(
-    "textured translate_x: grad 67 +- 14 vs FD 110 +- 4 (16/4 seeds), ~3 standard errors apart; its "
-    "derivative is 1/40 of translate_y's and the cause (a small bias or heavy-tailed interior noise) "
-    "is not resolved"))
-_CASES = [pytest.param(n, t, marks=_KNOWN_BIAS) if (n, t) == ("translate_x", True) else (n, t)
-          for t in (True, False) for n in gc.PARAMS]
+# Textured translate_x: its derivative is a near cancellation of the leading and trailing rim
+# terms and varies strongly inside the difference's interval: L' ~ 145 at -0.02, ~70 at 0, ~55 at
+# +0.02, by the gradient (60 seeds per point) and independently by differences over 0.005-wide
+# sub-intervals (spp 1024, 16 seeds). The central difference over +-0.02 (~95) is its mean over the
+# interval, not L'(0); the gradient averaged over the same interval (9 trapezoid nodes) gives ~90
+# and is what the difference has to match (gradcheck.check_param, grad_nodes). Its difference has a
+# per-seed spread of ~19 at 256 spp (4 seeds gave 110 against 98 +- 3 over 32 seeds): here it
+# takes 1024 spp and 16 seeds (94 +- 1.5).
+_OVERRIDES = {("translate_x", True): dict(grad_nodes=9, fd_spp=1024, fd_seeds=16)}
+_CASES = [(n, t) for t in (True, False) for n in gc.PARAMS]
 
 
 @pytest.mark.slow
@@ -66,6 +70,6 @@ _CASES = [pytest.param(n, t, marks=_KNOWN_BIAS) if (n, t) == ("translate_x", Tru
 def test_every_parameter_matches_finite_differences(name, textured):
     # Some derivatives are small next to the Monte-Carlo noise (e.g. translate_x here: leading and
     # trailing edges nearly cancel); for those, agreement within 3 combined standard errors.
-    res = _check(name, textured=textured, grad_seeds=16, fd_seeds=4)
+    res = _check(name, textured=textured, **(dict(grad_seeds=16, fd_seeds=4) | _OVERRIDES.get((name, textured), {})))
     noise = 3.0 * (res["grad_se"] ** 2 + res["fd_se"] ** 2) ** 0.5
     assert abs(res["grad"] - res["fd"]) <= max(0.05 * abs(res["fd"]), noise), res
