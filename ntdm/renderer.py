@@ -178,7 +178,8 @@ def batch_size(verts: Tensor, camera: Camera) -> int | None:
         sizes.add(verts.shape[0])
     if len(camera.batch_shape) == 1:
         sizes.add(camera.batch_shape[0])
-    sizes.discard(1) if len(sizes) > 1 else None
+    if len(sizes) > 1:
+        sizes.discard(1)  # a batch of 1 broadcasts against any B
     if len(sizes) > 1:
         raise ValueError(f"verts batch {verts.shape[0]} and camera batch {tuple(camera.batch_shape)} differ")
     return sizes.pop() if sizes else None
