@@ -20,6 +20,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ntdm.export.files import atomic_write
+from ntdm.determinism import deterministic
 
 FORMAT_VERSION = 1
 TASKS = ("pose", "class")
@@ -91,6 +92,7 @@ class FeedForward(nn.Module):
         return {"category": [self.categories[i] for i in logits[0].argmax(-1).tolist()]}
 
 
+@deterministic()
 def train_feedforward(data_root: str | os.PathLike, out_dir: str | os.PathLike, task: str, epochs: int = 6,
                       batch_size: int = 8, lr: float = 1e-3, categories: list[str] | None = None, seed: int = 0,
                       feature_dim: int = 128, progress: bool = True) -> FeedForward:
@@ -138,6 +140,7 @@ def load_feedforward(run_dir: str | os.PathLike) -> FeedForward:
     return model.eval()
 
 
+@deterministic()
 def evaluate_feedforward(model: FeedForward, data_root: str | os.PathLike, subsets: tuple[str, ...],
                          split: str = "val") -> list:
     """Per-image :class:`ntdm.evaluation.ImageScore` of a baseline (pose error or correctness)."""

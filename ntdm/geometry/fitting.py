@@ -44,6 +44,7 @@ from ntdm.geometry.quality import (centroid_facing_faces, chamfer_distance, coll
                                    sample_surface)
 from ntdm.geometry.regularizers import laplacian_smoothing, normal_consistency
 from ntdm.geometry.topology import MeshTopology
+from ntdm.determinism import deterministic
 
 CHECKPOINT_FILE = "checkpoint.pt"
 REPORT_FILE = "report.json"
@@ -222,6 +223,7 @@ def evaluate_fit(model: DeformableMesh, targets: list[CadTarget], n_samples: int
     return rows
 
 
+@deterministic()
 def fit_shapes(cad_dir: str | Path, out: str | Path, config: FitConfig | None = None, seed: int = 0,
                progress: bool = True) -> dict:
     """``ntdm fit-shapes``: fit every category under ``cad_dir`` and write ``out``.

@@ -14,6 +14,7 @@ from ntdm.export.files import write_json
 from ntdm.export.results import result_path, write_result
 from ntdm.inference.config import InferenceConfig
 from ntdm.inference.pipeline import Renderers, infer_image
+from ntdm.determinism import deterministic
 
 
 def parse_shard(text: str | None) -> tuple[int, int]:
@@ -43,6 +44,7 @@ def load_models(model_dir: str | os.PathLike, shapes_dir: str | os.PathLike):
     return trained, shapes
 
 
+@deterministic()
 def infer_dataset(data_root: str | os.PathLike, out_dir: str | os.PathLike, trained, shapes: dict,
                   cfg: InferenceConfig, backend: str = "raster", subsets: tuple[str, ...] = ("L0",),
                   split: str = "val", categories: list[str] | None = None, shard: tuple[int, int] = (0, 1),

@@ -49,6 +49,7 @@ from ntdm.training.loss import contrastive_loss
 from ntdm.training.sampling import random_subset, step_generator, texel_uv, uv_to_sphere
 from ntdm.training.textures import NeuralTextures
 from ntdm.training.views import View, surface_view
+from ntdm.determinism import deterministic
 
 CHECKPOINT_FILE = "checkpoint.pt"
 LOG_FILE = "log.jsonl"
@@ -77,6 +78,10 @@ class TrainConfig:
     n_class_negative: int = 500  # texels of the other categories (split evenly)
     background_size: int = 2048
     background_per_image: int = 32
+    # Background features come only from pixels at least this many image pixels from the object:
+    # the backbone's receptive field carries the object into the pixels around it, and a bank of
+    # such features outscores the texture on the object itself (cf. NeMo's mask_remove_near).
+    background_margin: int = 16
     max_extent: float = MAX_EXTENT
     fragment_stride: int = STRIDE  # uv fragment resolution; < 8 upsamples the features bilinearly first
     renderer: str = "raster"
@@ -150,6 +155,14 @@ def batches(n_items: int, batch_size: int, world: int, epoch: int, seed: int) ->
     return chunks
 
 
+def _dilate(mask: Tensor, radius: int) -> Tensor:
+    """A bool mask [h, w] grown by ``radius`` pixels (square structuring element)."""
+    if radius <= 0:
+        return mask
+    m = mask.float()[None, None]
+    return F.max_pool2d(m, 2 * radius + 1, stride=1, padding=radius)[0, 0] > 0.5
+
+
 class Trainer:
     """Backbone, textures, background bank, optimiser and schedule; :meth:`step` runs one batch."""
 
@@ -208,8 +221,10 @@ class Trainer:
                                 self.config.texture_size, self.config.max_extent)
 
     def _background_sample(self, f: Tensor, v: View, g: torch.Generator) -> Tensor:
-        """Up to ``background_per_image`` off-object features of one image -> [n, d] (detached, CPU)."""
-        off = (~v.hit).reshape(-1).nonzero()[:, 0].cpu()
+        """Up to ``background_per_image`` features of one image from pixels at least
+        ``background_margin`` image pixels off the object -> [n, d] (detached, CPU)."""
+        off = (~_dilate(v.hit, self.config.background_margin // self.config.fragment_stride)).reshape(-1)
+        off = off.nonzero()[:, 0].cpu()
         pick = random_subset(off, self.config.background_per_image, g).to(self.device)
         return f.detach().reshape(f.shape[0], -1)[:, pick].T.cpu()
 
@@ -446,6 +461,7 @@ def _resume(out: Path, trainer: Trainer) -> bool:
     return True
 
 
+@deterministic()
 def train(data: str | os.PathLike, shapes: str | os.PathLike, out: str | os.PathLike, config: TrainConfig,
           categories: list[str] | None = None, progress: bool = True, device: str | None = None,
           train_set=None, val_set=None, shape_models: dict | None = None) -> dict:
