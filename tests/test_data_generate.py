@@ -156,3 +156,18 @@ def test_bad_settings_are_refused():
         Settings(levels=("L4",)).validate()
     with pytest.raises(ValueError, match="heldout_cad"):
         Settings(cad_per_category=2, heldout_cad=2).validate()
+
+
+def test_procedural_cars_have_a_distinct_front_and_back():
+    """The nose (-y, azimuth 0 looks at it) is lower than the boot and the cabin sits behind the
+    middle, on every instance: a front/back-symmetric car would make poses 180 degrees ambiguous."""
+    from ntdm.data.cad import build_cad_model
+
+    for i in range(1, 6):
+        m = build_cad_model("car", i, seed=0)
+        v = m.mesh.vertices
+        front, back = v[v[:, 1] < -0.45], v[v[:, 1] > 0.45]
+        assert front[:, 2].max() < back[:, 2].max() - 0.02, i
+        top = v[v[:, 2] > v[:, 2].max() - 1e-6]  # the cabin roof
+        assert top[:, 1].mean() > 0.03, i
+        assert m.mesh.is_watertight

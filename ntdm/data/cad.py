@@ -83,18 +83,29 @@ def _wheel_torus(radius, tube, center) -> trimesh.Trimesh:
 # ---- Category builders: rng -> [(part, role)], front towards -y, z up ----
 
 def _car(rng: np.random.Generator):
+    # Front (-y) and rear are told apart as on a real car: the cabin sits behind the middle, the
+    # hood slopes down to a lower nose than the boot, and the nose carries a dark grille between
+    # two metal headlights. (A box body with a centred cabin and one material looks the same from
+    # the front and the back, which makes half of all poses ambiguous by 180 degrees.)
     L, W = 1.0, rng.uniform(0.38, 0.46)
     h = rng.uniform(0.13, 0.18)
     r = rng.uniform(0.07, 0.09)
     z0 = r * rng.uniform(0.6, 0.9)
-    cab_len = rng.uniform(0.4, 0.6)
+    cab_len = rng.uniform(0.4, 0.55)
     cab_h = rng.uniform(0.11, 0.17)
-    cab_y = rng.uniform(-0.05, 0.12)
-    parts = [(_box([W, L, h], [0, 0, z0 + h / 2]), "body")]
+    cab_y = rng.uniform(0.06, 0.14)
+    nose_drop = h * rng.uniform(0.3, 0.45)  # the nose is this much lower than the boot
     top = z0 + h
+    body = _hull([[sx * W / 2, y, z] for sx in (-1, 1)
+                  for y, z in ((-L / 2, z0), (L / 2, z0), (L / 2, top), (-0.1, top), (-L / 2, top - nose_drop))])
+    parts = [(body, "body")]
     cab = _hull([[sx * W * 0.46, cab_y + sy * cab_len / 2 * (0.7 if zz else 1.0), top + zz * cab_h]
                  for sx in (-1, 1) for sy in (-1, 1) for zz in (0, 1)])
     parts.append((cab, "glass"))
+    face_h = h - nose_drop
+    for sx in (-1, 1):  # headlights, just proud of the nose
+        parts.append((_box([W * 0.2, 0.02, face_h * 0.35], [sx * W * 0.32, -L / 2, z0 + face_h * 0.68]), "metal"))
+    parts.append((_box([W * 0.34, 0.02, face_h * 0.45], [0, -L / 2, z0 + face_h * 0.45]), "trim"))
     for sy in (-1, 1):
         for sx in (-1, 1):
             parts.append((_cylinder(r, 0.06, [sx * (W / 2 - 0.02), sy * L * 0.31, r], "x"), "trim"))
