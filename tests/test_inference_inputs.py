@@ -55,3 +55,25 @@ def test_shard_parsing():
     for bad in ("4/4", "a/b", "1"):
         with pytest.raises(ValueError, match="--shard"):
             parse_shard(bad)
+
+
+def test_upsampled_features_are_unit_and_the_stride_must_divide_the_backbones():
+    from types import SimpleNamespace
+
+    from ntdm.inference.pipeline import extract_features, inference_stride
+
+    class Net(torch.nn.Module):  # stride-8 "backbone": unit features of an 8x8 average pooling
+        def forward(self, x):
+            f = torch.nn.functional.avg_pool2d(x, 8, ceil_mode=True)
+            return torch.nn.functional.normalize(torch.cat([f, 1 - f], 1), dim=1)
+
+    img = torch.rand(3, 40, 56)
+    f8 = extract_features(Net(), img, 8)
+    f4 = extract_features(Net(), img, 8, upsample=2)
+    assert f8.shape == (6, 5, 7) and f4.shape == (6, 10, 14)
+    assert torch.allclose(f4.norm(dim=0), torch.ones(10, 14), atol=1e-5)
+    trained = SimpleNamespace(stride=8, config={})
+    assert inference_stride(trained, InferenceConfig()) == 8
+    assert inference_stride(trained, InferenceConfig(feature_stride=4)) == 4
+    with pytest.raises(ValueError, match="feature_stride: expected a divisor of the backbone stride 8, got 3"):
+        inference_stride(trained, InferenceConfig(feature_stride=3))

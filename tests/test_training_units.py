@@ -169,3 +169,31 @@ def test_trained_model_round_trip_and_clear_errors(tmp_path):
         load_trained(tmp_path)
     with pytest.raises(FileNotFoundError, match="no trained model"):
         load_trained(tmp_path / "nothing")
+
+
+def _dist(i, j):
+    """Chebyshev distance of pixel (i, j) from the block rows 8..11, columns 10..13."""
+    return torch.maximum(torch.maximum(8 - i, i - 11).clamp_min(0), torch.maximum(10 - j, j - 13).clamp_min(0))
+
+
+def test_background_samples_keep_the_margin_from_the_object():
+    """Every background feature comes from a pixel at least ``background_margin`` image pixels
+    (Chebyshev distance, in fragment pixels) from the object; without margin, from any off pixel."""
+    from ntdm.training import FAST, TrainConfig, Trainer
+    from ntdm.training.views import View
+
+    h, w = 20, 24
+    hit = torch.zeros(h, w, dtype=torch.bool)
+    hit[8:12, 10:14] = True
+    # feature of pixel (i, j) encodes its coordinates, so a sample says where it came from
+    ii, jj = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
+    f = torch.stack([ii, jj]).float()
+    view = View(torch.zeros(h, w, 2), hit, torch.zeros(h, w, 7))
+    for margin, radius in ((16, 4), (0, 0)):
+        cfg = TrainConfig(**FAST).replace(feature_dim=2, background_margin=margin, background_per_image=500)
+        trainer = Trainer.__new__(Trainer)
+        trainer.config, trainer.device = cfg, torch.device("cpu")
+        got = trainer._background_sample(f, view, torch.Generator().manual_seed(0))
+        i, j = got[:, 0], got[:, 1]
+        assert int(_dist(i, j).min()) == radius + 1
+        assert got.shape[0] == min(500, int((_dist(ii, jj) > radius).sum()))

@@ -23,7 +23,9 @@ def add_inference_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--init-batch", type=int, default=None, help="hypotheses per batched render of the search")
     p.add_argument("--latent-init", choices=LATENT_INITS, default=None)
     p.add_argument("--loss-mode", choices=LOSS_MODES, default=None, help="'plain' = the w/o-BG ablation")
-    p.add_argument("--clutter", choices=CLUTTER_MODES, default=None)
+    p.add_argument("--clutter", choices=CLUTTER_MODES, default=None, help="background score: bank mean (default) or best entry")
+    p.add_argument("--feature-stride", type=int, choices=(2, 4, 8), default=None,
+                   help="compare features at this stride (upsampled from the backbone's 8)")
     p.add_argument("--fix-shape", action="store_true", help="the fix-shape ablation (average latent)")
     p.add_argument("--optimize-principal", action="store_true")
     p.add_argument("--prune-top", type=int, default=None, help="fit only the N categories with the best initial loss")
@@ -32,7 +34,7 @@ def add_inference_args(p: argparse.ArgumentParser) -> None:
 def config_from_args(args: argparse.Namespace) -> InferenceConfig:
     base = InferenceConfig() if args.paper else cpu_config()
     changes = {k: getattr(args, k) for k in ("steps", "lr", "init_batch", "latent_init", "loss_mode", "clutter",
-                                             "prune_top") if getattr(args, k) is not None}
+                                             "prune_top", "feature_stride") if getattr(args, k) is not None}
     if args.fix_shape:
         changes["fix_shape"] = True
     if args.optimize_principal:

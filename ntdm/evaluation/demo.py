@@ -17,7 +17,7 @@ import torch
 @dataclass(frozen=True)
 class DemoSettings:
     categories: tuple[str, ...] = ("car", "aeroplane")
-    per_category: int = 32  # training images per category
+    per_category: int = 64  # training images per category
     levels: tuple[str, ...] = ("L0", "L2")  # clean and occluded validation images
     val_per_level: int = 4  # per category
     height: int = 128
@@ -27,7 +27,7 @@ class DemoSettings:
     cad_per_category: int = 4
     shape_steps: int = 300
     shape_level: int = 3  # icosphere level of the template (the paper: 4)
-    train_epochs: int = 40
+    train_epochs: int = 20
     feature_dim: int = 32  # backbone/texture channels (the paper: 128); the renderers' cost grows with it
     infer_steps: int = 30
     init_batch: int = 48
@@ -53,7 +53,7 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
     from ntdm.geometry import FitConfig, fit_shapes
     from ntdm.inference.batch import infer_dataset, load_models
     from ntdm.inference.config import cpu_config
-    from ntdm.training.loop import FAST, TrainConfig, train
+    from ntdm.training.loop import train
 
     s = settings or DemoSettings()
     out = Path(out)
@@ -77,9 +77,7 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
     t = time.perf_counter()
     train_dir = out / "train"
     if not (train_dir / "model.pt").exists():
-        cfg = TrainConfig(seed=seed).replace(**{**FAST, "epochs": s.train_epochs, "renderer": s.backend,
-                                                 "feature_dim": s.feature_dim})
-        train(data, shapes_dir, train_dir, cfg, categories=list(s.categories), progress=progress)
+        train(data, shapes_dir, train_dir, _train_config(s, seed), categories=list(s.categories), progress=progress)
     times["train"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -95,6 +93,7 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
     if s.compare:
         t = time.perf_counter()
         runs.update(_comparison_runs(out, data, trained, shapes, icfg, s, seed, progress))
+        runs["single bin (b = 1)"] = _single_bin_run(out, data, shapes_dir, shapes, icfg, s, seed, progress)
         extra = _baselines(out, data, s, seed, progress)
         times["compare"] = time.perf_counter() - t
 
@@ -105,6 +104,30 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
              "metrics": out / "metrics.json", "tables": out / "tables.md",
              "plot": out / "accuracy_vs_occlusion.png"}
     return {"metrics": metrics, "paths": paths, "times_s": times}
+
+
+def _train_config(s: DemoSettings, seed: int, **changes):
+    from ntdm.training.loop import FAST, TrainConfig
+
+    return TrainConfig(seed=seed).replace(**{**FAST, "epochs": s.train_epochs, "renderer": s.backend,
+                                             "feature_dim": s.feature_dim, **changes})
+
+
+def _single_bin_run(out: Path, data: Path, shapes_dir: Path, shapes: dict, icfg, s: DemoSettings, seed: int,
+                    progress: bool) -> Path:
+    """Table 3's "single bin" row: a model trained with one texture per category (b = 1)."""
+    from ntdm.inference.batch import infer_dataset
+    from ntdm.training.artifacts import load_trained
+    from ntdm.training.loop import train
+
+    train_dir = out / "train_b1"
+    if not (train_dir / "model.pt").exists():
+        train(data, shapes_dir, train_dir, _train_config(s, seed, n_bins=1), categories=list(s.categories),
+              progress=progress)
+    d = out / "infer_ablations" / "single_bin"
+    infer_dataset(data, d, load_trained(train_dir), shapes, icfg, backend=s.backend, subsets=s.levels, seed=seed,
+                  export_mesh=False, progress=progress)
+    return d
 
 
 def _comparison_runs(out: Path, data: Path, trained, shapes: dict, icfg, s: DemoSettings, seed: int,

@@ -35,9 +35,18 @@ class InferenceConfig:
     optimize_scale: bool = True  # instance scale s' (per axis, optimised in log space)
     # ---- loss ----
     loss_mode: str = "max"  # "max": FG/BG per pixel (paper Eq. 6); "plain": w/o BG
-    clutter: str = "max"  # beta per pixel: best-matching background-bank entry, or the bank mean
+    # beta: the normalised bank mean (NeMo's inference), or per pixel the best-matching bank entry.
+    # "mean" is the default: with "max" the best of ~500 background features beats the texture on
+    # most object pixels even at the true pose (demo model: 0-40 % of them counted as object), which
+    # flattens the loss over poses; with "mean" 20-70 % (measured with the demo's model, 8 images).
+    clutter: str = "mean"
     # ---- classification ----
     prune_top: int | None = None  # fit only the categories with the best initial losses
+    # ---- features ----
+    # Stride of the compared feature map: None = the backbone's (8), or 4 / 2 by upsampling its
+    # features bilinearly (4x / 16x the pixels to render; no better poses on the demo's 128x160
+    # crops in a check of 8 images, so not the default).
+    feature_stride: int | None = None
     # ---- renderer ----
     renderer_settings: dict = field(default_factory=dict)
 

@@ -1,8 +1,8 @@
 """The reconstruction loss of render-and-compare (paper Eq. 6) on top of ``Renderer.similarity``.
 
 For every pixel i with unit image feature f_i the background model gives a clutter score
-``c_i = f_i . beta_i``; ``beta_i`` is the best-matching entry of the unit background bank
-(``clutter="max"``, NeMo's choice) or the normalised bank mean (``clutter="mean"``). On the
+``c_i = f_i . beta_i``; ``beta_i`` is the normalised bank mean (``clutter="mean"``, NeMo's
+inference and our default) or the best-matching entry of the unit background bank (``clutter="max"``). On the
 projected object a pixel is foreground when the rendered feature matches better,
 ``f_i . F'_i > c_i``; the loss is ``1 - (sum_FG f.F' + sum_BG c) / N`` over all N pixels
 (``loss_mode="plain"``, the w/o-BG ablation, counts every object pixel as foreground).

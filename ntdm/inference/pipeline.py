@@ -73,11 +73,26 @@ def check_image(image, stride: int, name: str = "image") -> None:
                          f"need at least {need}x{need} ({MIN_FEATURE_SIZE} feature pixels per side)")
 
 
-def extract_features(backbone: torch.nn.Module, image: Tensor, stride: int) -> Tensor:
-    """Unit image features [d, ceil(H/stride), ceil(W/stride)] of an image [3, H, W] in [0, 1]."""
+def extract_features(backbone: torch.nn.Module, image: Tensor, stride: int, upsample: int = 1) -> Tensor:
+    """Unit image features [d, ceil(H/stride) * upsample, ceil(W/stride) * upsample] of an image
+    [3, H, W] in [0, 1]; ``upsample > 1`` interpolates the backbone's map bilinearly (pixel centres
+    aligned, as training's ``fragment_stride``) and renormalises it."""
     check_image(image, stride)
     with torch.no_grad():
-        return backbone(image[None])[0].detach()
+        f = backbone(image[None])
+        if upsample > 1:
+            f = F.normalize(F.interpolate(f, scale_factor=upsample, mode="bilinear", align_corners=False), dim=1)
+        return f[0].detach()
+
+
+def inference_stride(trained, cfg: InferenceConfig) -> int:
+    """The stride of the feature map render-and-compare works at: ``cfg.feature_stride``, or by
+    default the backbone's own."""
+    net = int(trained.stride)
+    s = int(cfg.feature_stride or net)
+    if s < 1 or net % s:
+        raise ValueError(f"feature_stride: expected a divisor of the backbone stride {net}, got {s}")
+    return s
 
 
 def feature_camera(camera: Camera, feature_map: Tensor, stride: int) -> Camera:
@@ -111,8 +126,8 @@ def infer_image(image: Tensor, camera: Camera, trained, shapes: dict, renderers:
     principal point, focal and size define the projection.
     """
     t0 = time.perf_counter()
-    stride = int(trained.stride)
-    fmap = extract_features(trained.backbone, image, stride)
+    stride = inference_stride(trained, cfg)
+    fmap = extract_features(trained.backbone, image, int(trained.stride), int(trained.stride) // stride)
     t_feat = time.perf_counter() - t0
     cats = categories or [c for c in trained.categories if c in shapes and c in trained.textures]
     missing = [c for c in cats if c not in shapes or c not in trained.textures]
