@@ -59,3 +59,20 @@ def test_resume_skips_finished_images(demo):
     summary = json.loads((out / "infer" / "summary.json").read_text())
     assert summary["images_done"] == 0 and summary["images_skipped_existing"] == 1
     assert res["times_s"]["train"] < 5.0  # the trained model was reused
+
+
+def test_compare_adds_every_table3_row_and_the_baselines(tmp_path):
+    """``--compare``: the ablations, the other backend, the single-bin model and both feed-forward
+    baselines end up in metrics.json and in the Table-3 Markdown."""
+    from dataclasses import replace
+
+    run_demo(tmp_path, seed=0, settings=replace(TINY, compare=True), progress=False)
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    expected = {"NTDM (raster)", "NTDM (mitsuba)", "w/o BG", "fix shape", "random latent init",
+                "average latent init", "single bin (b = 1)", "Res-Pose", "Res-Class"}
+    assert expected <= set(metrics), sorted(metrics)
+    for name in expected:
+        assert metrics[name]["L0"]["n"] == 1, name
+    tables = (tmp_path / "tables.md").read_text()
+    for name in ("w/o BG", "single bin (b = 1)", "Res-Pose"):
+        assert name in tables
