@@ -90,3 +90,16 @@ def test_plots_are_written(tmp_path):
     p = plot_occlusion(metrics, tmp_path / "occ.png")
     q = plot_nuisances(metrics, tmp_path / "nuis.png")
     assert p.stat().st_size > 1000 and q.stat().st_size > 1000
+
+
+def test_time_per_image_is_the_median_and_reaches_the_table3_layout():
+    from ntdm.evaluation.metrics import ImageScore, summarize
+    from ntdm.evaluation.tables import ablation_table
+
+    scores = [ImageScore(f"i{k}", "L0", "car", 0.0, time_s=t) for k, t in enumerate((1.0, 2.0, 10.0))]
+    m = summarize(scores)
+    assert m["s_per_image"] == 2.0
+    assert summarize([ImageScore("a", "L0", "car", 0.0)])["s_per_image"] is None
+    table = ablation_table({"NTDM": {"L0": m}, "untimed": {"L0": summarize([ImageScore("a", "L0", "car", 0.0)])}})
+    assert "| NTDM | 100.0 | 100.0 | ✗ | ✗ | 0.0 | 2.00 | 3 |" in table
+    assert "| untimed | 100.0 | 100.0 | ✗ | ✗ | 0.0 | ✗ | 1 |" in table

@@ -19,7 +19,7 @@ from ntdm.camera import rotation_error_np
 
 SPLITS_OCCLUSION = ("L0", "L1", "L2", "L3")
 SPLITS_NUISANCE = ("shape", "pose", "texture", "context", "weather")
-METRIC_KEYS = ("acc_pi6", "acc_pi18", "median_deg", "amodal_iou", "visible_iou", "cls_acc", "n")
+METRIC_KEYS = ("acc_pi6", "acc_pi18", "median_deg", "amodal_iou", "visible_iou", "cls_acc", "n", "s_per_image")
 
 
 @dataclass(frozen=True)
@@ -28,7 +28,7 @@ class ImageScore:
 
     ``pose_error`` in radians (pi for a failed prediction); ``amodal_iou`` / ``visible_iou`` None
     where the method predicts no such mask or the ground truth has none; ``correct`` None where
-    the method does not classify.
+    the method does not classify; ``time_s`` the method's wall time for the image (None: not timed).
     """
 
     name: str
@@ -38,6 +38,7 @@ class ImageScore:
     amodal_iou: float | None = None
     visible_iou: float | None = None
     correct: bool | None = None
+    time_s: float | None = None
 
 
 def pose_errors(R_pred: np.ndarray, R_gt: np.ndarray) -> np.ndarray:
@@ -68,9 +69,15 @@ def _mean(values: Iterable[float | None]) -> float | None:
     return float(np.mean(vals)) if vals else None
 
 
+def _median(values: Iterable[float | None]) -> float | None:
+    vals = [v for v in values if v is not None]
+    return float(np.median(vals)) if vals else None
+
+
 def summarize(scores: Sequence[ImageScore]) -> dict:
     """Pooled metrics of a set of images: ``acc_pi6, acc_pi18`` (fractions in [0, 1]),
-    ``median_deg``, ``amodal_iou``, ``visible_iou``, ``cls_acc`` (None where not applicable), ``n``.
+    ``median_deg``, ``amodal_iou``, ``visible_iou``, ``cls_acc`` (None where not applicable), ``n``,
+    ``s_per_image`` (median wall time per image in seconds, None where not timed).
 
     Images with ``pose_error=None`` (a method without pose output) are left out of the pose
     numbers; a NaN error counts as pi.
@@ -85,6 +92,7 @@ def summarize(scores: Sequence[ImageScore]) -> dict:
         "visible_iou": _mean(s.visible_iou for s in scores),
         "cls_acc": _mean(None if s.correct is None else float(s.correct) for s in scores),
         "n": len(scores),
+        "s_per_image": _median(s.time_s for s in scores),
     }
     return out
 

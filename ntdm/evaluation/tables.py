@@ -64,15 +64,17 @@ def nuisance_table(metrics: dict[str, dict[str, dict]], splits: tuple[str, ...] 
 
 def ablation_table(metrics: dict[str, dict[str, dict]], split: str = "L0") -> str:
     """Markdown of Table 3: a row per setup (method key), the metrics on ``split``."""
-    head = ["Setup", "Pose π/6", "Pose π/18", "Seg IoU", "Cls Acc", "median °", "n"]
+    head = ["Setup", "Pose π/6", "Pose π/18", "Seg IoU", "Cls Acc", "median °", "s / image", "n"]
     lines = [_row(head), _row(["---"] * len(head))]
     for method, per_split in metrics.items():
         m = per_split.get(split)
         med = MISSING if m is None or m.get("median_deg") is None else f"{m['median_deg']:.1f}"
         n = "0" if m is None else str(m.get("n", 0))
+        sec = MISSING if m is None or m.get("s_per_image") is None else f"{m['s_per_image']:.2f}"
         lines.append(_row([method, _pct(m, "acc_pi6"), _pct(m, "acc_pi18"), _pct(m, "amodal_iou"),
-                           _pct(m, "cls_acc"), med, n]))
-    return "\n".join(lines) + f"\n\nSplit {split}; numbers in percent except the median error.\n"
+                           _pct(m, "cls_acc"), med, sec, n]))
+    return "\n".join(lines) + (f"\n\nSplit {split}; numbers in percent except the median error (degrees) and the "
+                               "median wall time per image (seconds).\n")
 
 
 def write_metrics(out_dir: str | os.PathLike, metrics: dict[str, dict[str, dict]], settings: dict,
