@@ -77,3 +77,24 @@ def test_upsampled_features_are_unit_and_the_stride_must_divide_the_backbones():
     assert inference_stride(trained, InferenceConfig(feature_stride=4)) == 4
     with pytest.raises(ValueError, match="feature_stride: expected a divisor of the backbone stride 8, got 3"):
         inference_stride(trained, InferenceConfig(feature_stride=3))
+
+
+def test_starting_points_skip_poses_close_to_a_better_one():
+    import math
+
+    from ntdm.inference.fit import starting_points
+    from ntdm.inference.init_grid import pose_grid
+
+    az, el, th = pose_grid(InferenceConfig())
+    poses = torch.stack([az, el, th], -1)  # [144, 3]
+    losses = torch.linspace(0, 1, 144 * 2).reshape(144, 2)  # best: pose 0 (latent 0, then 1), pose 1, ...
+    assert starting_points(losses, poses, 1) == [(0, 0)]
+    picks = starting_points(losses, poses, 3)
+    assert len(picks) == 3 and picks[0] == (0, 0)
+    assert all(li == 0 for _, li in picks)  # pose 0 at latent 1 is the same rotation: skipped
+    from ntdm.camera import pose_rotation, rotation_error
+
+    R = [pose_rotation(*poses[p]) for p, _ in picks]
+    assert min(float(rotation_error(R[i], R[j])) for i in range(3) for j in range(i)) >= math.pi / 4
+    with pytest.raises(ValueError, match="starts"):
+        InferenceConfig(starts=0)

@@ -28,13 +28,15 @@ def add_inference_args(p: argparse.ArgumentParser) -> None:
                    help="compare features at this stride (upsampled from the backbone's 8)")
     p.add_argument("--fix-shape", action="store_true", help="the fix-shape ablation (average latent)")
     p.add_argument("--optimize-principal", action="store_true")
+    p.add_argument("--starts", type=int, default=None,
+                   help="optimise from the N best initial poses at least 45 degrees apart (default 1)")
     p.add_argument("--prune-top", type=int, default=None, help="fit only the N categories with the best initial loss")
 
 
 def config_from_args(args: argparse.Namespace) -> InferenceConfig:
     base = InferenceConfig() if args.paper else cpu_config()
     changes = {k: getattr(args, k) for k in ("steps", "lr", "init_batch", "latent_init", "loss_mode", "clutter",
-                                             "prune_top", "feature_stride") if getattr(args, k) is not None}
+                                             "prune_top", "feature_stride", "starts") if getattr(args, k) is not None}
     if args.fix_shape:
         changes["fix_shape"] = True
     if args.optimize_principal:

@@ -26,6 +26,7 @@ class InferenceConfig:
     latent_init: str = "onehot"  # one z per CAD subtype; "average" (k=1) or "random" (k subtypes)
     init_batch: int = 48  # hypotheses per batched render of the initial search
     # ---- optimisation ----
+    starts: int = 1  # optimise from this many best, mutually >= 45 degrees apart, initial poses; keep the best
     steps: int = 300
     lr: float = 0.05
     betas: tuple[float, float] = (0.4, 0.6)  # NeMo's inference Adam
@@ -57,7 +58,7 @@ class InferenceConfig:
             raise ValueError(f"loss_mode: expected one of {LOSS_MODES}, got {self.loss_mode!r}")
         if self.clutter not in CLUTTER_MODES:
             raise ValueError(f"clutter: expected one of {CLUTTER_MODES}, got {self.clutter!r}")
-        for name in ("n_azimuth", "n_elevation", "n_theta", "init_batch"):
+        for name in ("n_azimuth", "n_elevation", "n_theta", "init_batch", "starts"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
         if self.steps < 0:

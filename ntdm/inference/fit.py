@@ -7,13 +7,14 @@ scale; :func:`fit_category` does both and reports the fit.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
 import torch
 from torch import Tensor
 
-from ntdm.camera import Camera
+from ntdm.camera import Camera, pose_rotation, rotation_error
 from ntdm.inference.config import InferenceConfig
 from ntdm.inference.init_grid import initial_latents, pose_grid
 from ntdm.inference.objective import Target, augment_texture, reconstruction
@@ -123,27 +124,48 @@ def optimize(renderer: Renderer, model, texture_aug: Tensor, target: Target, sta
     return result, losses
 
 
+def starting_points(losses: Tensor, poses: Tensor, n: int, min_separation: float = math.pi / 4) -> list[tuple[int, int]]:
+    """The ``n`` best (pose, latent) indices of the initial search whose rotations lie at least
+    ``min_separation`` radians from every better one picked (so several starts are not one basin
+    sampled twice); losses [P, k], poses (a, e, t) [P, 3]. Fewer when the grid has fewer."""
+    R = pose_rotation(poses[:, 0], poses[:, 1], poses[:, 2])  # [P, 3, 3]
+    picked: list[tuple[int, int]] = []
+    for flat in torch.argsort(losses.reshape(-1)).tolist():
+        pi, li = divmod(flat, losses.shape[1])
+        if all(float(rotation_error(R[pi], R[pj])) >= min_separation for pj, _ in picked):
+            picked.append((pi, li))
+            if len(picked) == n:
+                break
+    return picked
+
+
 def fit_category(renderer: Renderer, model, texture: Tensor, target: Target, camera0: Camera,
                  cfg: InferenceConfig, generator: torch.Generator | None = None,
                  search: tuple[Tensor, Tensor, Tensor] | None = None) -> CategoryFit:
-    """Initial search (or a precomputed ``search`` result), then Adam; the fit with its masks."""
+    """Initial search (or a precomputed ``search`` result), then Adam from the best hypothesis
+    (from the ``cfg.starts`` best well-separated ones, keeping the lowest final loss); the fit
+    with its masks."""
     t0 = time.perf_counter()
     texture_aug = augment_texture(texture)
     losses, poses, latents = search if search is not None else initial_search(
         renderer, model, texture_aug, target, camera0, cfg, generator)
     t_init = time.perf_counter() - t0
-    best = int(torch.argmin(losses))
-    pi, li = divmod(best, losses.shape[1])
-    a, e, t = poses[pi]
-    start = Hypothesis(a.clone(), e.clone(), t.clone(), torch.tensor(cfg.distance), camera0.principal.clone(),
-                       latents[li].clone(), torch.ones(3))
-    result, step_losses = optimize(renderer, model, texture_aug, target, start, camera0.focal, cfg)
-    with torch.no_grad():
-        verts = model(result.z, result.scale)
-        cam = result.camera(target.height, target.width, camera0.focal)
-        out = reconstruction(renderer, verts, model.faces, model.template, texture_aug, cam, target, cfg.loss_mode)
+    best = None
+    for pi, li in starting_points(losses, poses, cfg.starts):
+        a, e, t = poses[pi]
+        start = Hypothesis(a.clone(), e.clone(), t.clone(), torch.tensor(cfg.distance), camera0.principal.clone(),
+                           latents[li].clone(), torch.ones(3))
+        result, step_losses = optimize(renderer, model, texture_aug, target, start, camera0.focal, cfg)
+        with torch.no_grad():
+            verts = model(result.z, result.scale)
+            cam = result.camera(target.height, target.width, camera0.focal)
+            out = reconstruction(renderer, verts, model.faces, model.template, texture_aug, cam, target,
+                                 cfg.loss_mode)
+        if best is None or float(out.loss) < best[0]:
+            best = (float(out.loss), pi, li, start, result, step_losses, verts, out)
+    loss, pi, li, start, result, step_losses, verts, out = best
     return CategoryFit(
         category=getattr(model, "category", ""), start=start, result=result, init_loss=float(losses[pi, li]),
-        loss=float(out.loss), losses=step_losses, verts=verts.detach(), foreground=out.foreground.detach(),
+        loss=loss, losses=step_losses, verts=verts.detach(), foreground=out.foreground.detach(),
         coverage=out.mask.detach(), init_time_s=t_init, time_s=time.perf_counter() - t0,
     )
