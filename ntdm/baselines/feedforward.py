@@ -153,13 +153,15 @@ def evaluate_feedforward(model: FeedForward, data_root: str | os.PathLike, subse
         ds = Pascal3DDataset(data_root, split=split, subset=subset)
         for k in range(len(ds)):
             item = ds[k]
+            t0 = time.perf_counter()
             pred = model.predict(item["image"][None])
+            dt = time.perf_counter() - t0
             if model.task == "pose":
                 R = pose_rotation(pred["azimuth"][0], pred["elevation"][0], pred["theta"][0]).double().numpy()
                 R_gt = pose_rotation(item["azimuth"], item["elevation"], item["theta"]).double().numpy()
                 err = float(pose_errors(R[None], R_gt[None])[0])
-                scores.append(ImageScore(item["name"], subset, item["category"], err))
+                scores.append(ImageScore(item["name"], subset, item["category"], err, time_s=dt))
             else:
                 scores.append(ImageScore(item["name"], subset, item["category"], None,
-                                         correct=pred["category"][0] == item["category"]))
+                                         correct=pred["category"][0] == item["category"], time_s=dt))
     return scores

@@ -1,0 +1,102 @@
+#!/usr/bin/env python
+"""More inference settings on a finished demo run, scored beside everything the demo wrote.
+
+Runs inference on the demo's validation images with each named variant of the CPU default (the
+demo's model, shapes and data, nothing retrained), then scores every run found under the demo
+folder (``infer/`` and, after ``ntdm demo --compare``, ``infer_ablations/*``, as its settings.json
+names them)
+together with the feed-forward baselines it trained (scored again, so they are timed too); writes
+``DEMO/variants/{metrics.json, tables.md, accuracy_vs_occlusion.png}`` and prints the tables.
+Each variant resumes (images already done are skipped).
+
+    .venv/bin/python scripts/demo_variants.py --demo runs/demo --variants clutter-max,starts-3,stride-4
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+# name: InferenceConfig overrides
+VARIANTS = {
+    "clutter-max": {"clutter": "max"},
+    "clutter-mean": {"clutter": "mean"},
+    "starts-3": {"starts": 3},
+    "stride-4": {"feature_stride": 4},
+    "steps-60": {"steps": 60},
+}
+BASELINES = (("pose", "Res-Pose"), ("class", "Res-Class"))  # (task, method name) as ntdm demo --compare
+
+
+def _located(demo: Path, recorded: str) -> Path:
+    """A run folder the demo recorded, found again if the demo folder was moved or the recorded
+    path is relative to another working directory."""
+    path = Path(recorded)
+    if path.is_dir():
+        return path
+    parts = path.parts
+    for anchor in ("infer_ablations", "infer"):
+        if anchor in parts:
+            return demo.joinpath(*parts[parts.index(anchor):])
+    raise FileNotFoundError(f"{demo}/settings.json: run folder {recorded} not found")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--demo", default="runs/demo", help="a finished `ntdm demo` folder")
+    p.add_argument("--variants", default="clutter-max,starts-3",
+                   help=f"comma-separated, from {', '.join(VARIANTS)}")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quiet", action="store_true")
+    args = p.parse_args(argv)
+
+    from ntdm.baselines import evaluate_feedforward, load_feedforward
+    from ntdm.evaluation.demo import DemoSettings
+    from ntdm.evaluation.metrics import summarize_by_split
+    from ntdm.evaluation.run import evaluate_runs
+    from ntdm.evaluation.tables import ablation_table, occlusion_table
+    from ntdm.inference.batch import infer_dataset, load_models
+    from ntdm.inference.config import cpu_config
+
+    demo = Path(args.demo)
+    names = [v for v in args.variants.split(",") if v]
+    unknown = [v for v in names if v not in VARIANTS]
+    if unknown:
+        p.error(f"--variants: unknown {unknown}; expected names from {list(VARIANTS)}")
+    settings_path = demo / "settings.json"
+    if not (demo / "train" / "model.pt").is_file() or not settings_path.is_file():
+        p.error(f"--demo {demo}: expected a finished demo run (train/model.pt and settings.json)")
+    recorded = json.loads(settings_path.read_text())
+    saved = recorded.get("demo", {})
+    s = DemoSettings(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()})
+    trained, shapes = load_models(demo / "train", demo / "shapes")
+    base = cpu_config(steps=s.infer_steps, init_batch=s.init_batch)
+    data = demo / "data"
+
+    # the demo's own runs under the names it gave them (its settings.json), then the variants
+    runs = {name: _located(demo, d) for name, d in
+            recorded.get("runs", {"NTDM (" + s.backend + ")": str(demo / "infer")}).items()}
+    for name in names:
+        d = demo / "infer_variants" / name
+        infer_dataset(data, d, trained, shapes, replace(base, **VARIANTS[name]), backend=s.backend,
+                      subsets=s.levels, seed=args.seed, export_mesh=False, progress=not args.quiet)
+        runs[f"NTDM ({s.backend}, {name})"] = d
+    extra = {}
+    for task, name in BASELINES:  # scored again (fast), so that they are timed on this machine too
+        if (demo / "baselines" / task / "baseline.pt").is_file():
+            model = load_feedforward(demo / "baselines" / task)
+            extra[name] = summarize_by_split(evaluate_feedforward(model, data, s.levels))
+    metrics = evaluate_runs(runs, data, demo / "variants", settings={"seed": args.seed, "demo": saved,
+                                                                     "variants": {n: VARIANTS[n] for n in names}},
+                            extra=extra)
+    print(occlusion_table(metrics))
+    for lv in s.levels:
+        print(ablation_table(metrics, lv))
+    print(f"written: {demo / 'variants'}/metrics.json, tables.md, accuracy_vs_occlusion.png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
