@@ -81,13 +81,13 @@ def main(argv: list[str] | None = None) -> int:
     for name in names:
         d = demo / "infer_variants" / name
         infer_dataset(data, d, trained, shapes, replace(base, **VARIANTS[name]), backend=s.backend,
-                      subsets=s.levels, seed=args.seed, export_mesh=False, progress=not args.quiet)
+                      subsets=s.subsets, seed=args.seed, export_mesh=False, progress=not args.quiet)
         runs[f"NTDM ({s.backend}, {name})"] = d
     extra = {}
     for task, name in BASELINES:  # scored again (fast), so that they are timed on this machine too
         if (demo / "baselines" / task / "baseline.pt").is_file():
             model = load_feedforward(demo / "baselines" / task)
-            extra[name] = summarize_by_split(evaluate_feedforward(model, data, s.levels))
+            extra[name] = summarize_by_split(evaluate_feedforward(model, data, s.subsets))
     metrics = evaluate_runs(runs, data, demo / "variants", settings={"seed": args.seed, "demo": saved,
                                                                      "variants": {n: VARIANTS[n] for n in names}},
                             extra=extra)

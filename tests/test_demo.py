@@ -76,3 +76,13 @@ def test_compare_adds_every_table3_row_and_the_baselines(tmp_path):
     tables = (tmp_path / "tables.md").read_text()
     for name in ("w/o BG", "single bin (b = 1)", "Res-Pose"):
         assert name in tables
+
+
+def test_nuisance_subsets_become_table2_columns(tmp_path):
+    from dataclasses import replace
+
+    run_demo(tmp_path, seed=0, settings=replace(TINY, nuisances=("pose",), val_per_nuisance=1), progress=False)
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    (per_split,) = metrics.values()
+    assert set(per_split) == {"L0", "pose"} and per_split["pose"]["n"] == 1
+    assert "OOD nuisances (Table 2 layout)" in (tmp_path / "tables.md").read_text()

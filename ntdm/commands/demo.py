@@ -17,9 +17,16 @@ def register(subparsers) -> None:
         if f.type in ("int", "float", "str"):
             p.add_argument("--" + f.name.replace("_", "-"), type={"int": int, "float": float, "str": str}[f.type],
                            default=None, help=f"default {f.default}")
+        elif f.type == "tuple[str, ...]":
+            p.add_argument("--" + f.name.replace("_", "-"), type=_names, default=None,
+                           help=f"comma-separated, default {','.join(f.default) or 'none'}")
     p.add_argument("--compare", action="store_true",
                    help="also the feed-forward baselines, the Table-3 ablations and the other backend")
     p.set_defaults(func=main)
+
+
+def _names(text: str) -> tuple[str, ...]:
+    return tuple(x for x in text.split(",") if x)
 
 
 def main(args: argparse.Namespace) -> int:

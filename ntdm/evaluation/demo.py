@@ -20,6 +20,8 @@ class DemoSettings:
     per_category: int = 64  # training images per category
     levels: tuple[str, ...] = ("L0", "L2")  # clean and occluded validation images
     val_per_level: int = 4  # per category
+    nuisances: tuple[str, ...] = ()  # OOD subsets (shape, pose, texture, context, weather): Table 2 columns
+    val_per_nuisance: int = 4  # per category
     height: int = 128
     width: int = 160
     focal: float = 560.0  # keeps the object at the same relative size as the generator's default
@@ -33,6 +35,11 @@ class DemoSettings:
     init_batch: int = 48
     backend: str = "raster"
     compare: bool = False  # also the baselines, the ablations and the other backend (Table 3)
+
+    @property
+    def subsets(self) -> tuple[str, ...]:
+        """The validation subsets inference runs on: the occlusion levels, then the nuisances."""
+        return tuple(self.levels) + tuple(self.nuisances)
 
 
 # Table-3 ablations as inference settings (name, InferenceConfig overrides, backend or None = default)
@@ -63,8 +70,9 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
     t = time.perf_counter()
     data = out / "data"
     generate(data, Settings(categories=s.categories, per_category=s.per_category, levels=s.levels,
-                            val_per_level=s.val_per_level, nuisances=(), val_per_nuisance=0,
-                            cad_per_category=s.cad_per_category, heldout_cad=0, height=s.height, width=s.width,
+                            val_per_level=s.val_per_level, nuisances=s.nuisances,
+                            val_per_nuisance=s.val_per_nuisance if s.nuisances else 0,
+                            cad_per_category=s.cad_per_category, heldout_cad=1 if "shape" in s.nuisances else 0, height=s.height, width=s.width,
                             focal=s.focal, spp=s.spp, seed=seed), workers=2, progress=progress)
     times["data"] = time.perf_counter() - t
 
@@ -84,7 +92,7 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
     trained, shapes = load_models(train_dir, shapes_dir)
     infer_dir = out / "infer"
     icfg = cpu_config(steps=s.infer_steps, init_batch=s.init_batch)
-    infer_dataset(data, infer_dir, trained, shapes, icfg, backend=s.backend, subsets=s.levels, seed=seed,
+    infer_dataset(data, infer_dir, trained, shapes, icfg, backend=s.backend, subsets=s.subsets, seed=seed,
                   progress=progress)
     times["infer"] = time.perf_counter() - t
 
@@ -125,7 +133,7 @@ def _single_bin_run(out: Path, data: Path, shapes_dir: Path, shapes: dict, icfg,
         train(data, shapes_dir, train_dir, _train_config(s, seed, n_bins=1), categories=list(s.categories),
               progress=progress)
     d = out / "infer_ablations" / "single_bin"
-    infer_dataset(data, d, load_trained(train_dir), shapes, icfg, backend=s.backend, subsets=s.levels, seed=seed,
+    infer_dataset(data, d, load_trained(train_dir), shapes, icfg, backend=s.backend, subsets=s.subsets, seed=seed,
                   export_mesh=False, progress=progress)
     return d
 
@@ -143,7 +151,7 @@ def _comparison_runs(out: Path, data: Path, trained, shapes: dict, icfg, s: Demo
     for name, overrides, backend in variants:
         d = out / "infer_ablations" / name.replace(" ", "_").replace("/", "")
         infer_dataset(data, d, trained, shapes, replace(icfg, **overrides), backend=backend or s.backend,
-                      subsets=s.levels, seed=seed, export_mesh=False, progress=progress)
+                      subsets=s.subsets, seed=seed, export_mesh=False, progress=progress)
         runs[name] = d
     return runs
 
@@ -158,5 +166,5 @@ def _baselines(out: Path, data: Path, s: DemoSettings, seed: int, progress: bool
         model = train_feedforward(data, out / "baselines" / task, task, epochs=s.train_epochs,
                                   categories=list(s.categories), seed=seed, feature_dim=s.feature_dim,
                                   progress=progress)
-        extra[name] = summarize_by_split(evaluate_feedforward(model, data, s.levels))
+        extra[name] = summarize_by_split(evaluate_feedforward(model, data, s.subsets))
     return extra
