@@ -33,6 +33,6 @@ def test_heads_and_loss():
              "theta": torch.tensor([0.0, -0.1]), "category": ["car", "bus"]}
     loss = net.loss(batch)
     # untrained heads: each cross entropy near log(n_bins)
-    assert abs(float(loss) - (math.log(24) + 2 * math.log(12))) < 1.5
+    assert abs(float(loss.detach()) - (math.log(24) + 2 * math.log(12))) < 1.5
     cls = FeedForward("class", ["car", "bus"], pretrained=False)
     assert cls.predict(img)["category"][0] in ("car", "bus")
