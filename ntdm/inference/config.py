@@ -45,8 +45,8 @@ class InferenceConfig:
     prune_top: int | None = None  # fit only the categories with the best initial losses
     # ---- features ----
     # Stride of the compared feature map: None = the backbone's (8), or 4 / 2 by upsampling its
-    # features bilinearly (4x / 16x the pixels to render; no better poses on the demo's 128x160
-    # crops in a check of 8 images, so not the default).
+    # features bilinearly (4x / 16x the pixels to render; on the demo's 128x160 crops 1.6x the
+    # time per image for +3 / +8 points amodal IoU at L0 / L2, poses within one image: not the default).
     feature_stride: int | None = None
     # ---- renderer ----
     renderer_settings: dict = field(default_factory=dict)
