@@ -72,7 +72,9 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
     generate(data, Settings(categories=s.categories, per_category=s.per_category, levels=s.levels,
                             val_per_level=s.val_per_level, nuisances=s.nuisances,
                             val_per_nuisance=s.val_per_nuisance if s.nuisances else 0,
-                            cad_per_category=s.cad_per_category, heldout_cad=1 if "shape" in s.nuisances else 0, height=s.height, width=s.width,
+                            cad_per_category=s.cad_per_category,
+                            heldout_cad=1 if "shape" in s.nuisances else 0,  # the OOD "shape" subset's unseen CAD
+                            height=s.height, width=s.width,
                             focal=s.focal, spp=s.spp, seed=seed), workers=2, progress=progress)
     times["data"] = time.perf_counter() - t
 
