@@ -27,7 +27,6 @@ VARIANTS = {
     "stride-4": {"feature_stride": 4},
     "steps-60": {"steps": 60},
 }
-BASELINES = (("pose", "Res-Pose"), ("class", "Res-Class"))  # (task, method name) as ntdm demo --compare
 
 
 def _located(demo: Path, recorded: str) -> Path:
@@ -53,12 +52,11 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
 
     from ntdm.baselines import evaluate_feedforward, load_feedforward
-    from ntdm.evaluation.demo import DemoSettings
+    from ntdm.evaluation.demo import BASELINES, DemoSettings
     from ntdm.evaluation.metrics import summarize_by_split
     from ntdm.evaluation.run import evaluate_runs
     from ntdm.evaluation.tables import ablation_table, occlusion_table
     from ntdm.inference.batch import infer_dataset, load_models
-    from ntdm.inference.config import cpu_config
 
     demo = Path(args.demo)
     names = [v for v in args.variants.split(",") if v]
@@ -72,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     saved = recorded.get("demo", {})
     s = DemoSettings(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()})
     trained, shapes = load_models(demo / "train", demo / "shapes")
-    base = cpu_config(steps=s.infer_steps, init_batch=s.init_batch)
+    base = s.inference_config()
     data = demo / "data"
 
     # the demo's own runs under the names it gave them (its settings.json), then the variants

@@ -10,8 +10,12 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
+
+if TYPE_CHECKING:
+    from ntdm.inference.config import InferenceConfig
 
 
 @dataclass(frozen=True)
@@ -36,11 +40,21 @@ class DemoSettings:
     backend: str = "raster"
     compare: bool = False  # also the baselines, the ablations and the other backend (Table 3)
 
+    def inference_config(self) -> "InferenceConfig":
+        """The demo's inference settings: the CPU default with its steps and batch size."""
+        from ntdm.inference.config import cpu_config
+
+        return cpu_config(steps=self.infer_steps, init_batch=self.init_batch)
+
     @property
     def subsets(self) -> tuple[str, ...]:
         """The validation subsets inference runs on: the occlusion levels, then the nuisances."""
         return tuple(self.levels) + tuple(self.nuisances)
 
+
+# The feed-forward baselines: (task of ntdm.baselines.FeedForward, method name); trained under
+# OUT/baselines/TASK by --compare
+BASELINES = (("pose", "Res-Pose"), ("class", "Res-Class"))
 
 # Table-3 ablations as inference settings (name, InferenceConfig overrides, backend or None = default)
 ABLATIONS = (
@@ -59,7 +73,6 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
     from ntdm.evaluation.run import evaluate_runs
     from ntdm.geometry import FitConfig, fit_shapes
     from ntdm.inference.batch import infer_dataset, load_models
-    from ntdm.inference.config import cpu_config
     from ntdm.training.loop import train
 
     s = settings or DemoSettings()
@@ -93,7 +106,7 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
     t = time.perf_counter()
     trained, shapes = load_models(train_dir, shapes_dir)
     infer_dir = out / "infer"
-    icfg = cpu_config(steps=s.infer_steps, init_batch=s.init_batch)
+    icfg = s.inference_config()
     infer_dataset(data, infer_dir, trained, shapes, icfg, backend=s.backend, subsets=s.subsets, seed=seed,
                   progress=progress)
     times["infer"] = time.perf_counter() - t
@@ -164,7 +177,7 @@ def _baselines(out: Path, data: Path, s: DemoSettings, seed: int, progress: bool
     from ntdm.evaluation.metrics import summarize_by_split
 
     extra = {}
-    for task, name in (("pose", "Res-Pose"), ("class", "Res-Class")):
+    for task, name in BASELINES:
         model = train_feedforward(data, out / "baselines" / task, task, epochs=s.train_epochs,
                                   categories=list(s.categories), seed=seed, feature_dim=s.feature_dim,
                                   progress=progress)
