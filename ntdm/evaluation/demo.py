@@ -21,7 +21,10 @@ if TYPE_CHECKING:
 @dataclass(frozen=True)
 class DemoSettings:
     categories: tuple[str, ...] = ("car", "aeroplane")
-    per_category: int = 64  # training images per category
+    # Training images per category. The number of images, not of epochs, limits the features at this
+    # size: at the same 640 steps, 64 images x 20 epochs gave a held-out correspondence accuracy of
+    # 0.40, 128 x 10 gave 0.66 (256 x 5: 0.68, 256 x 10: 0.71); 64 x 40 overfits (0.33).
+    per_category: int = 128
     levels: tuple[str, ...] = ("L0", "L2")  # clean and occluded validation images
     val_per_level: int = 4  # per category
     nuisances: tuple[str, ...] = ()  # OOD subsets (shape, pose, texture, context, weather): Table 2 columns
@@ -33,7 +36,7 @@ class DemoSettings:
     cad_per_category: int = 4
     shape_steps: int = 300
     shape_level: int = 3  # icosphere level of the template (the paper: 4)
-    train_epochs: int = 20
+    train_epochs: int = 10
     feature_dim: int = 32  # backbone/texture channels (the paper: 128); the renderers' cost grows with it
     infer_steps: int = 30
     init_batch: int = 48
