@@ -2,7 +2,7 @@
 import pytest
 import torch
 
-from ntdm.features import BACKBONES, make_backbone
+from ntdm.features import BACKBONES, make_backbone, upsample_features
 
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n == "resnet50" else n for n in BACKBONES])
@@ -56,3 +56,19 @@ def test_efficientnet_lite0_loads_the_shipped_imagenet_weights():
     assert torch.equal(net.trunk.stem[0].weight, shipped["_conv_stem.weight"])
     assert torch.equal(net.trunk.blocks[10]._project_conv.weight, shipped["_blocks.10._project_conv.weight"])
     assert net.trunk.channels == (40, 112, 320)
+
+
+@pytest.mark.parametrize("factor", [2, 4])
+def test_upsampled_features_keep_pixel_centres(factor):
+    # A map linear in the image coordinate of its cell centres, u(j) = s (j + 1/2), must be
+    # linear in the finer cells' centres, s/factor (k + 1/2), wherever interpolation (not the
+    # border clamp) applies; align_corners=True would stretch it instead.
+    s, w = 8, 6
+    centres = s * (torch.arange(w, dtype=torch.float64) + 0.5)
+    f = centres.expand(1, 2, 3, w).clone()
+    up = upsample_features(f, factor)
+    assert up.shape == (1, 2, 3 * factor, w * factor)
+    fine = s / factor * (torch.arange(w * factor, dtype=torch.float64) + 0.5)
+    inside = (fine >= centres[0]) & (fine <= centres[-1])
+    torch.testing.assert_close(up[0, 0, 0, inside], fine[inside], rtol=0, atol=1e-9)
+    assert upsample_features(f, 1) is f

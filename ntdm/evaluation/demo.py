@@ -139,7 +139,6 @@ def _train_config(s: DemoSettings, seed: int, **changes):
 def _single_bin_run(out: Path, data: Path, shapes_dir: Path, shapes: dict, icfg, s: DemoSettings, seed: int,
                     progress: bool) -> Path:
     """Table 3's "single bin" row: a model trained with one texture per category (b = 1)."""
-    from ntdm.inference.batch import infer_dataset
     from ntdm.training.artifacts import load_trained
     from ntdm.training.loop import train
 
@@ -147,10 +146,8 @@ def _single_bin_run(out: Path, data: Path, shapes_dir: Path, shapes: dict, icfg,
     if not (train_dir / "model.pt").exists():
         train(data, shapes_dir, train_dir, _train_config(s, seed, n_bins=1), categories=list(s.categories),
               progress=progress)
-    d = out / "infer_ablations" / "single_bin"
-    infer_dataset(data, d, load_trained(train_dir), shapes, icfg, backend=s.backend, subsets=s.subsets, seed=seed,
-                  export_mesh=False, progress=progress)
-    return d
+    return _ablation_run(out / "infer_ablations" / "single_bin", data, load_trained(train_dir), shapes, icfg,
+                         s.backend, s, seed, progress)
 
 
 def _comparison_runs(out: Path, data: Path, trained, shapes: dict, icfg, s: DemoSettings, seed: int,
@@ -158,17 +155,21 @@ def _comparison_runs(out: Path, data: Path, trained, shapes: dict, icfg, s: Demo
     """Inference with every ablation of :data:`ABLATIONS` and with the other backend."""
     from dataclasses import replace
 
-    from ntdm.inference.batch import infer_dataset
-
-    runs = {}
     other = "mitsuba" if s.backend == "raster" else "raster"
     variants = [(n, o, b) for n, o, b in ABLATIONS] + [(f"NTDM ({other})", {}, other)]
-    for name, overrides, backend in variants:
-        d = out / "infer_ablations" / name.replace(" ", "_").replace("/", "")
-        infer_dataset(data, d, trained, shapes, replace(icfg, **overrides), backend=backend or s.backend,
-                      subsets=s.subsets, seed=seed, export_mesh=False, progress=progress)
-        runs[name] = d
-    return runs
+    return {name: _ablation_run(out / "infer_ablations" / name.replace(" ", "_").replace("/", ""), data, trained,
+                                shapes, replace(icfg, **overrides), backend or s.backend, s, seed, progress)
+            for name, overrides, backend in variants}
+
+
+def _ablation_run(d: Path, data: Path, trained, shapes: dict, icfg, backend: str, s: DemoSettings, seed: int,
+                  progress: bool) -> Path:
+    """Inference of one comparison row on the demo's subsets into ``d`` (no meshes); returns ``d``."""
+    from ntdm.inference.batch import infer_dataset
+
+    infer_dataset(data, d, trained, shapes, icfg, backend=backend, subsets=s.subsets, seed=seed,
+                  export_mesh=False, progress=progress)
+    return d
 
 
 def _baselines(out: Path, data: Path, s: DemoSettings, seed: int, progress: bool) -> dict[str, dict]:

@@ -267,3 +267,16 @@ def make_backbone(name: str = DEFAULT_BACKBONE, feature_dim: int = 128, pretrain
     if pretrained:
         net.load_torchvision(pretrained)
     return net
+
+
+def upsample_features(features: Tensor, factor: int) -> Tensor:
+    """Feature maps [N, d, h, w] -> [N, d, h * factor, w * factor], bilinear.
+
+    ``align_corners=False`` keeps pixel centres where they are: cell j of stride s covers image
+    pixels [s j, s (j + 1)), so its centre s (j + 1/2) is the centre of the same image area at
+    stride s / factor. Training's uv fragments and inference's finer feature maps both rely on
+    this; the result is no longer unit length (renormalise where unit features are needed).
+    """
+    if factor == 1:
+        return features
+    return F.interpolate(features, scale_factor=factor, mode="bilinear", align_corners=False)

@@ -17,6 +17,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from ntdm.camera import Camera, pose_rotation
+from ntdm.features.backbone import upsample_features
 from ntdm.inference.config import InferenceConfig
 from ntdm.inference.fit import CategoryFit, fit_category, initial_search
 from ntdm.inference.objective import Target, augment_texture
@@ -75,13 +76,13 @@ def check_image(image, stride: int, name: str = "image") -> None:
 
 def extract_features(backbone: torch.nn.Module, image: Tensor, stride: int, upsample: int = 1) -> Tensor:
     """Unit image features [d, ceil(H/stride) * upsample, ceil(W/stride) * upsample] of an image
-    [3, H, W] in [0, 1]; ``upsample > 1`` interpolates the backbone's map bilinearly (pixel centres
-    aligned, as training's ``fragment_stride``) and renormalises it."""
+    [3, H, W] in [0, 1]; ``upsample > 1`` interpolates the backbone's map bilinearly (as training's
+    ``fragment_stride``: :func:`~ntdm.features.backbone.upsample_features`) and renormalises it."""
     check_image(image, stride)
     with torch.no_grad():
         f = backbone(image[None])
         if upsample > 1:
-            f = F.normalize(F.interpolate(f, scale_factor=upsample, mode="bilinear", align_corners=False), dim=1)
+            f = F.normalize(upsample_features(f, upsample), dim=1)
         return f[0].detach()
 
 

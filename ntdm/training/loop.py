@@ -40,7 +40,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ntdm.export.files import atomic_write, write_json, write_text
-from ntdm.features.backbone import DEFAULT_BACKBONE, STRIDE, make_backbone
+from ntdm.features.backbone import DEFAULT_BACKBONE, STRIDE, make_backbone, upsample_features
 from ntdm.image_to_surface import MAX_EXTENT, image_to_surface
 from ntdm.textures import N_BINS, TEMPERATURE
 from ntdm.training.background import BackgroundBank
@@ -201,17 +201,13 @@ class Trainer:
 
         Images of different sizes are padded at the bottom/right (which keeps pixel (i, j) where it
         is), so the batch is one forward pass, as DDP requires. With ``fragment_stride < 8`` the
-        unit features are upsampled bilinearly (align_corners=False keeps pixel centres aligned)
-        and no longer exactly unit; the surface features are normalised after the transformation.
+        unit features are upsampled bilinearly (:func:`upsample_features`) and no longer exactly unit; the surface features are normalised after the transformation.
         """
         H = max(im.shape[-2] for im in images)
         W = max(im.shape[-1] for im in images)
         batch = torch.stack([F.pad(im, (0, W - im.shape[-1], 0, H - im.shape[-2]), mode="replicate")
                              for im in images]).to(self.device)
-        feats = self.model(batch)
-        if self.config.fragment_stride != STRIDE:
-            feats = F.interpolate(feats, scale_factor=STRIDE // self.config.fragment_stride, mode="bilinear",
-                                  align_corners=False)
+        feats = upsample_features(self.model(batch), STRIDE // self.config.fragment_stride)
         return [f[:, : v.hit.shape[0], : v.hit.shape[1]] for f, v in zip(feats, views)]
 
     def _surface(self, f: Tensor, v: View):
