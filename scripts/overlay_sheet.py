@@ -8,7 +8,6 @@ Each tile is ``NAME_overlay.png`` (predicted mask and pose drawn on the image) w
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from pathlib import Path
 
@@ -23,28 +22,21 @@ def main() -> int:
     ap.add_argument("--columns", type=int, default=4)
     args = ap.parse_args()
 
-    import torch
+    from ntdm.evaluation.run import score_results
+    from ntdm.export.results import read_result
 
-    from ntdm.camera import pose_rotation, rotation_error
-    from ntdm.data import Pascal3DDataset
-
-    preds = sorted(p for p in args.split_dir.glob("*.json") if (p.with_name(p.stem + "_overlay.png")).exists())
-    if not preds:
-        raise SystemExit(f"{args.split_dir}: no NAME.json with NAME_overlay.png beside it")
-    ds = Pascal3DDataset(args.data, split="val", subset=json.loads(preds[0].read_text())["subset"])
-    truth = {ds[k]["name"]: ds[k] for k in range(len(ds))}
+    results = [r for r in map(read_result, sorted(args.split_dir.glob("*.json"))) if r.get("overlay")]
+    if not results:
+        raise SystemExit(f"{args.split_dir}: no result JSON with an overlay beside it")
+    # The evaluation's own matching and pose error (raises naming any image missing from the data)
+    scores = {sc.name: sc for sc in score_results(results, args.data)}
     tiles = []
-    for p in preds:
-        d = json.loads(p.read_text())
-        gt = truth.get(d["name"])
-        if gt is None:
-            raise SystemExit(f"{p}: image {d['name']!r} is not in {args.data} (val, {d['subset']})")
-        err = rotation_error(pose_rotation(*(torch.tensor(d[k]) for k in ("azimuth", "elevation", "theta"))),
-                             pose_rotation(*(torch.tensor(gt[k]) for k in ("azimuth", "elevation", "theta"))))
-        im = Image.open(p.with_name(p.stem + "_overlay.png")).convert("RGB")
+    for r in results:
+        sc = scores[r["name"]]
+        im = Image.open(r["overlay"]).convert("RGB")
         tile = Image.new("RGB", (im.width, im.height + 14), "white")
         tile.paste(im, (0, 0))
-        ImageDraw.Draw(tile).text((2, im.height + 1), f"{gt['category']}->{d['category']} {math.degrees(float(err)):.0f} deg",
+        ImageDraw.Draw(tile).text((2, im.height + 1), f"{sc.category}->{r['category']} {math.degrees(sc.pose_error):.0f} deg",
                                   fill="black")
         tiles.append(tile)
     cols = min(args.columns, len(tiles))

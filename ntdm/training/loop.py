@@ -201,7 +201,8 @@ class Trainer:
 
         Images of different sizes are padded at the bottom/right (which keeps pixel (i, j) where it
         is), so the batch is one forward pass, as DDP requires. With ``fragment_stride < 8`` the
-        unit features are upsampled bilinearly (:func:`upsample_features`) and no longer exactly unit; the surface features are normalised after the transformation.
+        unit features are upsampled bilinearly (:func:`upsample_features`) and no longer exactly
+        unit; the surface features are normalised after the transformation.
         """
         H = max(im.shape[-2] for im in images)
         W = max(im.shape[-1] for im in images)
