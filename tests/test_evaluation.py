@@ -82,6 +82,22 @@ def test_tables_layout_and_missing_cells(tmp_path):
     assert back["NTDM"]["L2"]["acc_pi6"] == 0.0 and back["Res-Pose"]["L0"]["cls_acc"] is None
 
 
+def test_nuisance_table_blocks_and_mean():
+    metrics = {"NTDM": summarize_by_split([ImageScore("a", "pose", "car", 0.01, amodal_iou=0.8, correct=True),
+                                           ImageScore("b", "weather", "car", 1.0, amodal_iou=0.4, correct=False)]),
+               "Res-Class": summarize_by_split([ImageScore("a", "pose", "car", float("nan"), correct=True),
+                                                ImageScore("b", "weather", "car", float("nan"), correct=True)])}
+    blocks = nuisance_table(metrics).split("\n\n")
+    assert [b.splitlines()[0].split(" | ")[0] for b in blocks] == ["| Pose Acc π/6", "| Pose Acc π/18",
+                                                                 "| Amodal IoU", "| Cls Acc"]
+    # columns in Table 2's order (pose before weather), then the mean of the two
+    assert blocks[0].splitlines()[0] == "| Pose Acc π/6 | pose | weather | mean |"
+    assert "| NTDM | 100.0 | 0.0 | 50.0 |" in blocks[0]
+    assert "| NTDM | 80.0 | 40.0 | 60.0 |" in blocks[2]
+    assert "| Res-Class | ✗ | ✗ | ✗ |" in blocks[2]  # no masks: no cell and no mean
+    assert "| Res-Class | 100.0 | 100.0 | 100.0 |" in blocks[3]
+
+
 def test_plots_are_written(tmp_path):
     from ntdm.evaluation.plots import plot_nuisances, plot_occlusion
 

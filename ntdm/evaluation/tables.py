@@ -3,7 +3,8 @@
 - :func:`occlusion_table`: Table 1 — Acc@pi/6 and Acc@pi/18 over L0-L3, amodal IoU, top-1
   classification accuracy (percent).
 - :func:`nuisance_table`: Table 2 — the OOD-CV nuisances (shape, pose, texture, context,
-  weather) and their mean, one block per metric.
+  weather) and their mean, one block per metric (the paper's pose and amodal IoU, and top-1
+  classification, which the paper's Table 2 leaves out but every method here reports).
 - :func:`ablation_table`: Table 3 — one row per setup: Acc@pi/6, Acc@pi/18, seg IoU.
 A method without a number for a cell (no such output, or no images) shows ``✗``.
 """
@@ -51,7 +52,8 @@ def nuisance_table(metrics: dict[str, dict[str, dict]], splits: tuple[str, ...] 
     if not present:
         return ""
     out = []
-    for key, title in (("acc_pi6", "Pose Acc π/6"), ("acc_pi18", "Pose Acc π/18"), ("amodal_iou", "Amodal IoU")):
+    for key, title in (("acc_pi6", "Pose Acc π/6"), ("acc_pi18", "Pose Acc π/18"), ("amodal_iou", "Amodal IoU"),
+                       ("cls_acc", "Cls Acc")):
         head = [title] + present + ["mean"]
         lines = [_row(head), _row(["---"] * len(head))]
         for method, per_split in metrics.items():
