@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
 
     from ntdm.baselines import evaluate_feedforward, load_feedforward
-    from ntdm.evaluation.demo import BASELINES, DemoSettings
+    from ntdm.evaluation.demo import BASELINES, COMPARE_ROWS, DemoSettings
     from ntdm.evaluation.metrics import summarize_by_split
     from ntdm.evaluation.run import evaluate_runs
     from ntdm.evaluation.tables import ablation_table, occlusion_table
@@ -68,6 +68,8 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--demo {demo}: expected a finished demo run (train/model.pt and settings.json)")
     recorded = json.loads(settings_path.read_text())
     saved = recorded.get("demo", {})
+    if isinstance(saved.get("compare"), bool):  # runs before the row groups: --compare was all or nothing
+        saved["compare"] = COMPARE_ROWS if saved["compare"] else ()
     s = DemoSettings(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()})
     trained, shapes = load_models(demo / "train", demo / "shapes")
     base = s.inference_config()

@@ -66,7 +66,9 @@ def test_compare_adds_every_table3_row_and_the_baselines(tmp_path):
     baselines end up in metrics.json and in the Table-3 Markdown."""
     from dataclasses import replace
 
-    run_demo(tmp_path, seed=0, settings=replace(TINY, compare=True), progress=False)
+    from ntdm.evaluation.demo import COMPARE_ROWS
+
+    run_demo(tmp_path, seed=0, settings=replace(TINY, compare=COMPARE_ROWS), progress=False)
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     expected = {"NTDM (raster)", "NTDM (mitsuba)", "w/o BG", "fix shape", "random latent init",
                 "average latent init", "single bin (b = 1)", "Res-Pose", "Res-Class"}
@@ -76,6 +78,22 @@ def test_compare_adds_every_table3_row_and_the_baselines(tmp_path):
     tables = (tmp_path / "tables.md").read_text()
     for name in ("w/o BG", "single bin (b = 1)", "Res-Pose"):
         assert name in tables
+
+
+def test_compare_row_groups_are_checked_on_the_command_line_and_in_the_settings(capsys):
+    from ntdm.cli import build_parser
+    from ntdm.evaluation.demo import COMPARE_ROWS
+
+    parse = build_parser().parse_args
+    assert parse(["demo", "--compare"]).compare == COMPARE_ROWS
+    assert parse(["demo", "--compare", "all"]).compare == COMPARE_ROWS
+    assert parse(["demo", "--compare", "baselines,backend"]).compare == ("baselines", "backend")
+    assert parse(["demo"]).compare is None
+    with pytest.raises(SystemExit):
+        parse(["demo", "--compare", "baselines,ablation"])
+    assert "unknown row group(s) ['ablation']" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="compare"):
+        DemoSettings(compare=("everything",))
 
 
 def test_nuisance_subsets_become_table2_columns(tmp_path):

@@ -6,7 +6,7 @@ from dataclasses import fields, replace
 
 
 def register(subparsers) -> None:
-    from ntdm.evaluation.demo import DemoSettings
+    from ntdm.evaluation.demo import COMPARE_ROWS, DemoSettings
 
     p = subparsers.add_parser("demo", help="make data, fit shapes, train, infer, evaluate (about 15 min on CPU)",
                               description=__doc__)
@@ -14,19 +14,36 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true")
     for f in fields(DemoSettings):
+        if f.name == "compare":
+            continue  # its own flag below: bare --compare means every row group
         if f.type in ("int", "float", "str"):
             p.add_argument("--" + f.name.replace("_", "-"), type={"int": int, "float": float, "str": str}[f.type],
                            default=None, help=f"default {f.default}")
         elif f.type == "tuple[str, ...]":
             p.add_argument("--" + f.name.replace("_", "-"), type=_names, default=None,
                            help=f"comma-separated, default {','.join(f.default) or 'none'}")
-    p.add_argument("--compare", action="store_true",
-                   help="also the feed-forward baselines, the Table-3 ablations and the other backend")
+    p.add_argument("--compare", nargs="?", const=COMPARE_ROWS, default=None, type=_rows, metavar="ROWS",
+                   help="also the comparison rows of Table 3: a comma list of " + ",".join(COMPARE_ROWS)
+                        + " (ablations: w/o BG, fix shape, random/average latent init; backend: the other "
+                        "renderer; single-bin: a b = 1 model; baselines: Res-Pose and Res-Class); "
+                        "bare --compare: all of them")
     p.set_defaults(func=main)
 
 
 def _names(text: str) -> tuple[str, ...]:
     return tuple(x for x in text.split(",") if x)
+
+
+def _rows(text: str) -> tuple[str, ...]:
+    """--compare's comma list of row groups ("all" = every one), checked at parse time."""
+    from ntdm.evaluation.demo import COMPARE_ROWS
+
+    rows = COMPARE_ROWS if text == "all" else _names(text)
+    bad = [r for r in rows if r not in COMPARE_ROWS]
+    if bad or not rows:
+        raise argparse.ArgumentTypeError(f"unknown row group(s) {bad or [text]}; expected a comma list of "
+                                         f"{','.join(COMPARE_ROWS)} or all")
+    return rows
 
 
 def main(args: argparse.Namespace) -> int:
@@ -37,7 +54,8 @@ def main(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(max(1, torch.get_num_threads()))
     changes = {f.name: getattr(args, f.name) for f in fields(DemoSettings) if getattr(args, f.name, None) is not None}
-    changes["compare"] = bool(args.compare)
+    if args.compare is not None:
+        changes["compare"] = args.compare
     res = run_demo(args.out, args.seed, replace(DemoSettings(), **changes), progress=not args.quiet)
     print(occlusion_table(res["metrics"]))
     print("stage times (s): " + ", ".join(f"{k} {v:.0f}" for k, v in res["times_s"].items()))

@@ -29,9 +29,13 @@ class DemoSettings:
     val_per_level: int = 4  # per category
     nuisances: tuple[str, ...] = ()  # OOD subsets (shape, pose, texture, context, weather): Table 2 columns
     val_per_nuisance: int = 4  # per category
-    height: int = 128
-    width: int = 160
-    focal: float = 560.0  # keeps the object at the same relative size as the generator's default
+    # Crop size. The stride-8 features of a 128x160 crop are 16x20 cells, on which an aeroplane
+    # (5-9 % of the crop) covers a few dozen: its held-out correspondence accuracy was 0.28 and no
+    # aeroplane pose was right; 192x240 gives 0.49 (car 0.80 -> 0.89), all 16 L0 images classified
+    # right and Acc pi/6 50 % (2026-12-14), for 2.2x the training time and the same time per image.
+    height: int = 192
+    width: int = 240
+    focal: float = 840.0  # keeps the object at the same relative size as the generator's default
     spp: int = 4
     cad_per_category: int = 4
     shape_steps: int = 300
@@ -41,7 +45,13 @@ class DemoSettings:
     infer_steps: int = 30
     init_batch: int = 48
     backend: str = "raster"
-    compare: bool = False  # also the baselines, the ablations and the other backend (Table 3)
+    # Comparison row groups of COMPARE_ROWS to run beside NTDM (Table 3); () = none
+    compare: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        bad = [r for r in self.compare if r not in COMPARE_ROWS]
+        if bad:
+            raise ValueError(f"compare: unknown row group(s) {bad}; expected any of {COMPARE_ROWS}")
 
     def inference_config(self) -> "InferenceConfig":
         """The demo's inference settings: the CPU default with its steps and batch size."""
@@ -54,6 +64,11 @@ class DemoSettings:
         """The validation subsets inference runs on: the occlusion levels, then the nuisances."""
         return tuple(self.levels) + tuple(self.nuisances)
 
+
+# What --compare can add, in the order it runs: the Table-3 ablations (as inference settings), the
+# other rendering backend, the single-bin model (b = 1, a second training) and the feed-forward
+# baselines (two more trainings)
+COMPARE_ROWS = ("ablations", "backend", "single-bin", "baselines")
 
 # The feed-forward baselines: (task of ntdm.baselines.FeedForward, method name); trained under
 # OUT/baselines/TASK by --compare
@@ -119,8 +134,10 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
     if s.compare:
         t = time.perf_counter()
         runs.update(_comparison_runs(out, data, trained, shapes, icfg, s, seed, progress))
-        runs["single bin (b = 1)"] = _single_bin_run(out, data, shapes_dir, shapes, icfg, s, seed, progress)
-        extra = _baselines(out, data, s, seed, progress)
+        if "single-bin" in s.compare:
+            runs["single bin (b = 1)"] = _single_bin_run(out, data, shapes_dir, shapes, icfg, s, seed, progress)
+        if "baselines" in s.compare:
+            extra = _baselines(out, data, s, seed, progress)
         times["compare"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -155,11 +172,14 @@ def _single_bin_run(out: Path, data: Path, shapes_dir: Path, shapes: dict, icfg,
 
 def _comparison_runs(out: Path, data: Path, trained, shapes: dict, icfg, s: DemoSettings, seed: int,
                      progress: bool) -> dict[str, Path]:
-    """Inference with every ablation of :data:`ABLATIONS` and with the other backend."""
+    """Inference with every ablation of :data:`ABLATIONS` and with the other backend, as far as
+    ``s.compare`` asks for them."""
     from dataclasses import replace
 
     other = "mitsuba" if s.backend == "raster" else "raster"
-    variants = [(n, o, b) for n, o, b in ABLATIONS] + [(f"NTDM ({other})", {}, other)]
+    variants = [(n, o, b) for n, o, b in ABLATIONS] if "ablations" in s.compare else []
+    if "backend" in s.compare:
+        variants.append((f"NTDM ({other})", {}, other))
     return {name: _ablation_run(out / "infer_ablations" / name.replace(" ", "_").replace("/", ""), data, trained,
                                 shapes, replace(icfg, **overrides), backend or s.backend, s, seed, progress)
             for name, overrides, backend in variants}
