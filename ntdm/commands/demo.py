@@ -8,8 +8,8 @@ from dataclasses import fields, replace
 def register(subparsers) -> None:
     from ntdm.evaluation.demo import COMPARE_ROWS, DemoSettings
 
-    p = subparsers.add_parser("demo", help="make data, fit shapes, train, infer, evaluate (about 15 min on CPU)",
-                              description=__doc__)
+    p = subparsers.add_parser("demo", description=__doc__,
+                              help="make data, fit shapes, train, infer, evaluate (about 11 min on a 2-core CPU)")
     p.add_argument("--out", default="runs/demo", help="output folder (resumed when it exists)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true")

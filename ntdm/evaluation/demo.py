@@ -1,7 +1,7 @@
 """The end-to-end demo: data -> shapes -> training -> inference (clean and occluded) -> metrics.
 
 Every stage is the public function of its part, with CPU-sized defaults chosen so the whole run
-takes about 15 minutes on a 2-core CPU; each stage resumes (a second run reuses finished stages).
+takes about 11 minutes on a 2-core CPU; each stage resumes (a second run reuses finished stages).
 The same stages at full size are the README's recipe.
 """
 from __future__ import annotations
@@ -32,7 +32,8 @@ class DemoSettings:
     # Crop size. The stride-8 features of a 128x160 crop are 16x20 cells, on which an aeroplane
     # (5-9 % of the crop) covers a few dozen: its held-out correspondence accuracy was 0.28 and no
     # aeroplane pose was right; 192x240 gives 0.49 (car 0.80 -> 0.89), all 16 L0 images classified
-    # right and Acc pi/6 50 % (2026-12-14), for 2.2x the training time and the same time per image.
+    # right and Acc pi/6 50 % (2026-12-14), for 1.8x the training time and about the same time per
+    # image.
     height: int = 192
     width: int = 240
     focal: float = 840.0  # keeps the object at the same relative size as the generator's default
