@@ -36,14 +36,15 @@ def _names(text: str) -> tuple[str, ...]:
 
 def _rows(text: str) -> tuple[str, ...]:
     """--compare's comma list of row groups ("all" = every one), checked at parse time."""
-    from ntdm.evaluation.demo import COMPARE_ROWS
+    from ntdm.evaluation.demo import COMPARE_ROWS, check_compare_rows
 
     rows = COMPARE_ROWS if text == "all" else _names(text)
-    bad = [r for r in rows if r not in COMPARE_ROWS]
-    if bad or not rows:
-        raise argparse.ArgumentTypeError(f"unknown row group(s) {bad or [text]}; expected a comma list of "
-                                         f"{','.join(COMPARE_ROWS)} or all")
-    return rows
+    if not rows:
+        raise argparse.ArgumentTypeError(f"expected a comma list of {','.join(COMPARE_ROWS)} or all, got {text!r}")
+    try:
+        return check_compare_rows(rows)
+    except ValueError as err:  # the settings' own check, as an argparse error
+        raise argparse.ArgumentTypeError(str(err)) from None
 
 
 def main(args: argparse.Namespace) -> int:

@@ -50,9 +50,7 @@ class DemoSettings:
     compare: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
-        bad = [r for r in self.compare if r not in COMPARE_ROWS]
-        if bad:
-            raise ValueError(f"compare: unknown row group(s) {bad}; expected any of {COMPARE_ROWS}")
+        check_compare_rows(self.compare)
 
     def inference_config(self) -> "InferenceConfig":
         """The demo's inference settings: the CPU default with its steps and batch size."""
@@ -70,6 +68,14 @@ class DemoSettings:
 # other rendering backend, the single-bin model (b = 1, a second training) and the feed-forward
 # baselines (two more trainings)
 COMPARE_ROWS = ("ablations", "backend", "single-bin", "baselines")
+
+
+def check_compare_rows(rows: tuple[str, ...]) -> tuple[str, ...]:
+    """``rows`` if every name is one of :data:`COMPARE_ROWS`, else a ValueError naming the others."""
+    bad = [r for r in rows if r not in COMPARE_ROWS]
+    if bad:
+        raise ValueError(f"compare: unknown row group(s) {bad}; expected any of {COMPARE_ROWS}")
+    return rows
 
 # The feed-forward baselines: (task of ntdm.baselines.FeedForward, method name); trained under
 # OUT/baselines/TASK by --compare
