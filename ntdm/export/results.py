@@ -30,7 +30,10 @@ JSON_FIELDS = {
     "latent": "fitted shape latent z", "instance_scale": "fitted s' [3]",
     "loss": "final reconstruction loss of the predicted category", "init_loss": "its best initial-search loss",
     "losses": "{category: final loss}", "init_losses": "{category: best initial loss}",
-    "pruned": "categories dropped after the initial search", "steps": "Adam steps",
+    "pruned": "categories dropped after the initial search", "steps": "Adam steps at most (cfg.steps)",
+    "steps_used": "{category: Adam steps run} (the convergence stop may end a fit early)",
+    "skipped_steps": "{category: steps not applied because the gradient was NaN/inf}",
+    "search": "{category: 'cached' (pre-rendered maps) or 'direct'}",
     "time_s": "wall time of the image (features, search, fits, masks)", "feature_time_s": "backbone time",
     "amodal_mask": "PNG path, relative to the JSON", "visible_mask": "PNG path", "occlusion_mask": "PNG path",
     "overlay": "PNG path", "mesh": "OBJ path (or null)", "backend": "renderer backend", "seed": "int",
@@ -75,7 +78,9 @@ def write_result(out_dir: str | os.PathLike, name: str, subset: str, image: np.n
         "focal": float(result.camera.focal), "R": result.R.tolist(), "T": result.T.tolist(),
         "latent": h.z.tolist(), "instance_scale": h.scale.tolist(), "loss": result.fit.loss,
         "init_loss": result.fit.init_loss, "losses": result.losses, "init_losses": result.init_losses,
-        "pruned": result.pruned, "steps": steps, "time_s": result.time_s, "feature_time_s": result.feature_time_s,
+        "pruned": result.pruned, "steps": steps, "steps_used": result.steps_used,
+        "skipped_steps": result.skipped_steps, "search": result.search,
+        "time_s": result.time_s, "feature_time_s": result.feature_time_s,
         **files, "backend": backend, "seed": seed,
     }
     return write_json(json_path, record)

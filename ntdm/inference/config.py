@@ -12,6 +12,7 @@ from dataclasses import asdict, dataclass, field, replace
 LATENT_INITS = ("onehot", "average", "random")
 LOSS_MODES = ("max", "plain")  # "plain": the paper's w/o-BG ablation (every object pixel is FG)
 CLUTTER_MODES = ("max", "mean")
+SEARCH_MODES = ("cached", "direct")
 
 
 @dataclass(frozen=True)
@@ -25,12 +26,25 @@ class InferenceConfig:
     distance: float = 5.0  # NeMo's crops normalise objects to distance 5
     latent_init: str = "onehot"  # one z per CAD subtype; "average" (k=1) or "random" (k subtypes)
     init_batch: int = 48  # hypotheses per batched render of the initial search
+    # "cached": score the grid against maps rendered once per model (ntdm.inference.search_maps;
+    # exact for the raster backend, the same choice within a documented bound for Mitsuba);
+    # "direct": render every hypothesis for every image (the reference). latent_init="random"
+    # draws new latents per image, so it always searches directly.
+    search: str = "cached"
+    search_margin: int = 4  # feature pixels of principal-point shift the maps serve before a re-render
+    search_dtype: str = "float16"  # storage of the maps ("float32" doubles their memory)
+    search_chunk: int = 64  # hypotheses scored at once (bounds the working memory)
     # ---- optimisation ----
     starts: int = 1  # optimise from this many best, mutually >= 45 degrees apart, initial poses; keep the best
     steps: int = 300
     lr: float = 0.05
     betas: tuple[float, float] = (0.4, 0.6)  # NeMo's inference Adam
     lr_decay: float = 0.2  # multiply the learning rate by this at every third of the steps
+    # Convergence stop (ntdm.inference.fit.converged): a fit ends early when the mean loss of its
+    # last `converge_window` steps is less than `converge_tol` below that of the window before;
+    # converge_window = 0 always runs `steps`.
+    converge_window: int = 10
+    converge_tol: float = 1e-3
     optimize_principal: bool = False  # principal-point offset (feature-map pixels)
     fix_shape: bool = False  # the paper's "fix shape" ablation: z = average latent, not optimised
     optimize_scale: bool = True  # instance scale s' (per axis, optimised in log space)
@@ -58,7 +72,14 @@ class InferenceConfig:
             raise ValueError(f"loss_mode: expected one of {LOSS_MODES}, got {self.loss_mode!r}")
         if self.clutter not in CLUTTER_MODES:
             raise ValueError(f"clutter: expected one of {CLUTTER_MODES}, got {self.clutter!r}")
-        for name in ("n_azimuth", "n_elevation", "n_theta", "init_batch", "starts"):
+        if self.search not in SEARCH_MODES:
+            raise ValueError(f"search: expected one of {SEARCH_MODES}, got {self.search!r}")
+        if self.search_dtype not in ("float16", "float32"):
+            raise ValueError(f"search_dtype: expected 'float16' or 'float32', got {self.search_dtype!r}")
+        if self.search_margin < 0 or self.converge_window < 0:
+            raise ValueError(f"search_margin and converge_window: expected >= 0, got {self.search_margin}, "
+                             f"{self.converge_window}")
+        for name in ("n_azimuth", "n_elevation", "n_theta", "init_batch", "starts", "search_chunk"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
         if self.steps < 0:

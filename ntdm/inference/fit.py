@@ -1,9 +1,12 @@
 """Fitting one category's neural textured deformable mesh to one image by render-and-compare.
 
 :func:`initial_search` renders every (pose, latent) hypothesis of the grid in batches of
-``cfg.init_batch`` and returns their losses; :func:`optimize` starts from the best and runs Adam
-on azimuth, elevation, theta, distance, (principal offset), shape latent z and log instance
-scale; :func:`fit_category` does both and reports the fit.
+``cfg.init_batch`` and returns their losses (the direct search, the reference);
+:func:`search_from_maps` gets the same losses from pre-rendered maps
+(ntdm.inference.search_maps). :func:`optimize_many` runs Adam on azimuth, elevation, theta,
+distance, (principal offset), shape latent z and log instance scale for many starts at once,
+with a convergence stop; :func:`fit_categories` fits the best starts of every candidate
+category together and reports one fit per category.
 """
 from __future__ import annotations
 
@@ -51,6 +54,8 @@ class CategoryFit:
     verts: Tensor | None = None  # [V, 3] fitted mesh, object frame
     foreground: Tensor | None = None  # [h, w] bool FG (visible object) at the fit
     coverage: Tensor | None = None  # [h, w] float amodal coverage at the fit
+    steps: int = 0  # Adam steps run (the convergence stop may end a fit before cfg.steps)
+    skipped_steps: int = 0  # of those, steps whose gradient was NaN/inf and was not applied
     init_time_s: float = 0.0
     time_s: float = 0.0
 
@@ -82,46 +87,127 @@ def initial_search(renderer: Renderer, model, texture_aug: Tensor, target: Targe
     return losses.reshape(P, k), torch.stack([az, el, th], -1), latents
 
 
-def optimize(renderer: Renderer, model, texture_aug: Tensor, target: Target, start: Hypothesis, focal: float,
-             cfg: InferenceConfig) -> tuple[Hypothesis, list[float]]:
-    """Adam from ``start`` for ``cfg.steps`` steps; returns the final hypothesis and the losses."""
-    p = {
-        "azimuth": start.azimuth.clone().requires_grad_(True),
-        "elevation": start.elevation.clone().requires_grad_(True),
-        "theta": start.theta.clone().requires_grad_(True),
-        "distance": start.distance.clone().requires_grad_(True),
-    }
-    offset = torch.zeros(2, requires_grad=cfg.optimize_principal)
-    z = start.z.clone().requires_grad_(not cfg.fix_shape)
-    log_scale = start.scale.log().clone().requires_grad_(cfg.optimize_scale)
-    params = list(p.values()) + [t for t in (offset, z, log_scale) if t.requires_grad]
-    optim = torch.optim.Adam(params, lr=cfg.lr, betas=cfg.betas)
-    every = max(1, cfg.steps // 3)
-    sched = torch.optim.lr_scheduler.StepLR(optim, step_size=every, gamma=cfg.lr_decay)
-    losses: list[float] = []
-    skipped = 0
-    for _ in range(cfg.steps):
-        optim.zero_grad(set_to_none=True)
-        verts = model(z, log_scale.exp())
-        cam = Camera(p["azimuth"], p["elevation"], p["theta"], p["distance"], start.principal + offset,
-                     target.height, target.width, focal)
-        loss = reconstruction(renderer, verts, model.faces, model.template, texture_aug, cam, target,
-                              cfg.loss_mode).loss
-        loss.backward()
-        if any(not bool(torch.isfinite(t.grad).all()) for t in params if t.grad is not None):
+def converged(losses: list[float], window: int, tol: float) -> bool:
+    """The convergence stop: True when the mean loss of the last ``window`` steps is not at
+    least ``tol`` below the mean of the ``window`` steps before (so at least ``2 window`` steps
+    ran); ``window = 0`` never stops. Means over a window, because a Mitsuba loss carries
+    sampling noise of a few 1e-3 from step to step."""
+    if window < 1 or len(losses) < 2 * window:
+        return False
+    before = sum(losses[-2 * window:-window]) / window
+    last = sum(losses[-window:]) / window
+    return before - last < tol
+
+
+@dataclass
+class FitProblem:
+    """One Adam fit to run: a category's model and (augmented) texture against one image."""
+
+    renderer: Renderer
+    model: object
+    texture_aug: Tensor  # [b, q, q, C + 1]
+    target: Target
+    focal: float
+    start: Hypothesis
+
+
+@dataclass
+class FitTrace:
+    """What :func:`optimize_many` returns per problem."""
+
+    result: Hypothesis
+    losses: list[float]  # one per step run
+    skipped_steps: int  # steps whose gradient was NaN/inf and so not applied
+
+
+class _Adam:
+    """The optimiser state of one fit: its own leaf tensors, Adam and learning-rate schedule."""
+
+    def __init__(self, problem: FitProblem, cfg: InferenceConfig):
+        st = problem.start
+        self.problem = problem
+        self.angles = [t.clone().requires_grad_(True) for t in (st.azimuth, st.elevation, st.theta, st.distance)]
+        self.offset = torch.zeros(2, requires_grad=cfg.optimize_principal)
+        self.z = st.z.clone().requires_grad_(not cfg.fix_shape)
+        self.log_scale = st.scale.log().clone().requires_grad_(cfg.optimize_scale)
+        self.params = self.angles + [t for t in (self.offset, self.z, self.log_scale) if t.requires_grad]
+        self.optim = torch.optim.Adam(self.params, lr=cfg.lr, betas=cfg.betas)
+        self.sched = torch.optim.lr_scheduler.StepLR(self.optim, step_size=max(1, cfg.steps // 3),
+                                                     gamma=cfg.lr_decay)
+        self.losses: list[float] = []
+        self.skipped = 0
+        self.done = cfg.steps == 0
+
+    def step(self, loss: float) -> None:
+        if any(not bool(torch.isfinite(t.grad).all()) for t in self.params if t.grad is not None):
             # A rare degenerate sample (e.g. a sliver at the silhouette) gave a NaN/inf gradient:
             # skip this step rather than let one bad estimate destroy the fit.
-            optim.zero_grad(set_to_none=True)
-            skipped += 1
-        optim.step()
-        sched.step()
+            self.optim.zero_grad(set_to_none=True)
+            self.skipped += 1
+        self.optim.step()
+        self.sched.step()
+        self.optim.zero_grad(set_to_none=True)
         with torch.no_grad():  # keep the camera in front of the object
-            p["distance"].clamp_(min=0.5)
-        losses.append(float(loss.detach()))
-    result = Hypothesis(p["azimuth"].detach(), p["elevation"].detach(), p["theta"].detach(),
-                        p["distance"].detach(), (start.principal + offset).detach(), z.detach(),
-                        log_scale.exp().detach())
-    return result, losses
+            self.angles[3].clamp_(min=0.5)
+        self.losses.append(loss)
+
+    def hypothesis(self) -> Hypothesis:
+        a, e, t, d = (x.detach() for x in self.angles)
+        st = self.problem.start
+        return Hypothesis(a, e, t, d, (st.principal + self.offset).detach(), self.z.detach(),
+                          self.log_scale.exp().detach())
+
+
+def _group_key(p: FitProblem) -> tuple:
+    # Problems that can share one batched render: same renderer, mesh model, texture and image.
+    return id(p.renderer), id(p.model), id(p.texture_aug), id(p.target), float(p.focal)
+
+
+def _batched_loss(fits: list[_Adam], loss_mode: str) -> Tensor:
+    """Losses [n] of fits sharing renderer, model, texture and target, in one batched render."""
+    p = fits[0].problem
+    z = torch.stack([f.z for f in fits])
+    scale = torch.stack([f.log_scale for f in fits]).exp()
+    verts = p.model(z, scale)  # [n, V, 3]
+    a, e, t, d = (torch.stack([f.angles[i] for f in fits]) for i in range(4))
+    principal = torch.stack([f.problem.start.principal + f.offset for f in fits])
+    cam = Camera(a, e, t, d, principal, p.target.height, p.target.width, p.focal)
+    return reconstruction(p.renderer, verts, p.model.faces, p.model.template, p.texture_aug, cam, p.target,
+                          loss_mode).loss.reshape(len(fits))
+
+
+def optimize_many(problems: list[FitProblem], cfg: InferenceConfig) -> list[FitTrace]:
+    """Adam on every problem at once: each step renders the active fits of a group (same
+    renderer, model, texture and image, e.g. the ``--starts`` of one category) as one batch.
+
+    Each fit keeps its own Adam state and schedule, so the result is that of running the
+    problems one after the other (with a deterministic renderer up to the batch's summation
+    order: Adam carries its 1e-7 differences to 1e-4 in the angles after 12 steps; the Mitsuba backend's samples differ). A fit
+    stops after ``cfg.steps`` steps or at the convergence stop (:func:`converged` with
+    ``cfg.converge_window``, ``cfg.converge_tol``).
+    """
+    fits = [_Adam(p, cfg) for p in problems]
+    groups: dict[tuple, list[_Adam]] = {}
+    for f in fits:
+        groups.setdefault(_group_key(f.problem), []).append(f)
+    while any(not f.done for f in fits):
+        for members in groups.values():
+            active = [f for f in members if not f.done]
+            if not active:
+                continue
+            loss = _batched_loss(active, cfg.loss_mode)
+            loss.sum().backward()  # each fit's leaves get their own loss's gradient
+            for f, value in zip(active, loss.detach().tolist()):
+                f.step(value)
+                f.done = len(f.losses) >= cfg.steps or converged(f.losses, cfg.converge_window, cfg.converge_tol)
+    return [FitTrace(f.hypothesis(), f.losses, f.skipped) for f in fits]
+
+
+def optimize(renderer: Renderer, model, texture_aug: Tensor, target: Target, start: Hypothesis, focal: float,
+             cfg: InferenceConfig) -> tuple[Hypothesis, list[float]]:
+    """Adam from ``start`` (one problem of :func:`optimize_many`); the final hypothesis and the losses."""
+    trace = optimize_many([FitProblem(renderer, model, texture_aug, target, focal, start)], cfg)[0]
+    return trace.result, trace.losses
 
 
 def starting_points(losses: Tensor, poses: Tensor, n: int, min_separation: float = math.pi / 4) -> list[tuple[int, int]]:
@@ -139,6 +225,55 @@ def starting_points(losses: Tensor, poses: Tensor, n: int, min_separation: float
     return picked
 
 
+def search_from_maps(maps, target: Target, camera0: Camera, cfg: InferenceConfig) -> tuple[Tensor, Tensor, Tensor]:
+    """:func:`initial_search`'s (losses [P, k], poses [P, 3], latents [k, K]) from pre-rendered
+    maps (ntdm.inference.search_maps) that serve ``camera0``."""
+    from ntdm.inference.search_maps import score_search_maps
+
+    losses = score_search_maps(maps, target.feature_map, target.clutter, camera0.principal, cfg.loss_mode,
+                               cfg.search_chunk)
+    return losses, maps.poses, maps.latents
+
+
+def fit_categories(renderer: Renderer, models: dict, textures: dict[str, Tensor], target: Target, camera0: Camera,
+                   cfg: InferenceConfig, searches: dict[str, tuple[Tensor, Tensor, Tensor]],
+                   init_times: dict[str, float] | None = None) -> dict[str, CategoryFit]:
+    """Adam from the ``cfg.starts`` best well-separated hypotheses of each category's search, all
+    categories and starts in one :func:`optimize_many`; per category the start with the lowest
+    final loss wins. ``textures`` are the plain [b, q, q, C] textures; ``searches`` the initial
+    search results per category."""
+    t0 = time.perf_counter()
+    problems, owner = [], []
+    augmented = {c: augment_texture(textures[c]) for c in searches}
+    for c, (losses, poses, latents) in searches.items():
+        for pi, li in starting_points(losses, poses, cfg.starts):
+            a, e, t = poses[pi]
+            start = Hypothesis(a.clone(), e.clone(), t.clone(), torch.tensor(cfg.distance),
+                               camera0.principal.clone(), latents[li].clone(), torch.ones(3))
+            problems.append(FitProblem(renderer, models[c], augmented[c], target, camera0.focal, start))
+            owner.append((c, pi, li))
+    traces = optimize_many(problems, cfg)
+    fits: dict[str, CategoryFit] = {}
+    with torch.no_grad():
+        for (c, pi, li), prob, tr in zip(owner, problems, traces):
+            model, h = models[c], tr.result
+            verts = model(h.z, h.scale)
+            out = reconstruction(renderer, verts, model.faces, model.template, augmented[c],
+                                 h.camera(target.height, target.width, camera0.focal), target, cfg.loss_mode)
+            if c in fits and float(out.loss) >= fits[c].loss:
+                continue
+            fits[c] = CategoryFit(
+                category=c, start=prob.start, result=h, init_loss=float(searches[c][0][pi, li]),
+                loss=float(out.loss), losses=tr.losses, verts=verts.detach(), foreground=out.foreground.detach(),
+                coverage=out.mask.detach(), steps=len(tr.losses), skipped_steps=tr.skipped_steps,
+            )
+    fit_time = (time.perf_counter() - t0) / max(1, len(fits))  # the joint loop's time, shared out
+    for c, f in fits.items():
+        f.init_time_s = (init_times or {}).get(c, 0.0)
+        f.time_s = f.init_time_s + fit_time
+    return fits
+
+
 def fit_category(renderer: Renderer, model, texture: Tensor, target: Target, camera0: Camera,
                  cfg: InferenceConfig, generator: torch.Generator | None = None,
                  search: tuple[Tensor, Tensor, Tensor] | None = None) -> CategoryFit:
@@ -146,26 +281,8 @@ def fit_category(renderer: Renderer, model, texture: Tensor, target: Target, cam
     (from the ``cfg.starts`` best well-separated ones, keeping the lowest final loss); the fit
     with its masks."""
     t0 = time.perf_counter()
-    texture_aug = augment_texture(texture)
-    losses, poses, latents = search if search is not None else initial_search(
-        renderer, model, texture_aug, target, camera0, cfg, generator)
-    t_init = time.perf_counter() - t0
-    best = None
-    for pi, li in starting_points(losses, poses, cfg.starts):
-        a, e, t = poses[pi]
-        start = Hypothesis(a.clone(), e.clone(), t.clone(), torch.tensor(cfg.distance), camera0.principal.clone(),
-                           latents[li].clone(), torch.ones(3))
-        result, step_losses = optimize(renderer, model, texture_aug, target, start, camera0.focal, cfg)
-        with torch.no_grad():
-            verts = model(result.z, result.scale)
-            cam = result.camera(target.height, target.width, camera0.focal)
-            out = reconstruction(renderer, verts, model.faces, model.template, texture_aug, cam, target,
-                                 cfg.loss_mode)
-        if best is None or float(out.loss) < best[0]:
-            best = (float(out.loss), pi, li, start, result, step_losses, verts, out)
-    loss, pi, li, start, result, step_losses, verts, out = best
-    return CategoryFit(
-        category=getattr(model, "category", ""), start=start, result=result, init_loss=float(losses[pi, li]),
-        loss=loss, losses=step_losses, verts=verts.detach(), foreground=out.foreground.detach(),
-        coverage=out.mask.detach(), init_time_s=t_init, time_s=time.perf_counter() - t0,
-    )
+    if search is None:
+        search = initial_search(renderer, model, augment_texture(texture), target, camera0, cfg, generator)
+    c = getattr(model, "category", "")
+    return fit_categories(renderer, {c: model}, {c: texture}, target, camera0, cfg, {c: search},
+                          {c: time.perf_counter() - t0})[c]

@@ -19,7 +19,8 @@ from torch import Tensor
 from ntdm.camera import Camera, pose_rotation
 from ntdm.features.backbone import upsample_features
 from ntdm.inference.config import InferenceConfig
-from ntdm.inference.fit import CategoryFit, fit_category, initial_search
+from ntdm.inference.fit import CategoryFit, fit_categories, initial_search, search_from_maps
+from ntdm.inference.init_grid import initial_latents, pose_grid
 from ntdm.inference.objective import Target, augment_texture
 from ntdm.renderer import GBuffer, Renderer, make_renderer
 
@@ -33,12 +34,23 @@ class Renderers:
         self.backend = backend
         self.settings = settings
         self._cache: dict[tuple[int, int], Renderer] = {}
+        self._stores: dict[tuple, object] = {}
 
     def get(self, height: int, width: int) -> Renderer:
         key = (int(height), int(width))
         if key not in self._cache:
             self._cache[key] = make_renderer(self.backend, *key, **self.settings)
         return self._cache[key]
+
+    def search_store(self, cfg: InferenceConfig, directory=None):
+        """The SearchMapStore (ntdm.inference.search_maps) of these renderers for ``cfg``'s map
+        settings, kept across calls (and on disk under ``directory`` when given)."""
+        from ntdm.inference.search_maps import SearchMapStore
+
+        key = (cfg.search_margin, cfg.search_dtype, cfg.init_batch, None if directory is None else str(directory))
+        if key not in self._stores:
+            self._stores[key] = SearchMapStore(self, directory, cfg.search_margin, cfg.search_dtype, cfg.init_batch)
+        return self._stores[key]
 
 
 @dataclass
@@ -57,6 +69,9 @@ class ImageResult:
     losses: dict[str, float]  # final loss per fitted category
     init_losses: dict[str, float]  # best initial-search loss per candidate category
     pruned: list[str] = field(default_factory=list)  # categories dropped after the first pass
+    search: dict[str, str] = field(default_factory=dict)  # per category: "cached" or "direct"
+    steps_used: dict[str, int] = field(default_factory=dict)  # Adam steps per fitted category
+    skipped_steps: dict[str, int] = field(default_factory=dict)  # of those, not applied (NaN/inf gradient)
     time_s: float = 0.0
     feature_time_s: float = 0.0
 
@@ -103,6 +118,18 @@ def feature_camera(camera: Camera, feature_map: Tensor, stride: int) -> Camera:
     return replace(camera.scaled(1.0 / stride), height=feature_map.shape[1], width=feature_map.shape[2])
 
 
+def _search(renderers: Renderers, renderer: Renderer, model, texture: Tensor, target: Target, cam_f: Camera,
+            cfg: InferenceConfig, generator, search_dir, category: str) -> tuple[tuple[Tensor, Tensor, Tensor], str]:
+    """One category's initial search, from pre-rendered maps or direct; and which it was."""
+    if cfg.search == "direct" or (cfg.latent_init == "random" and not cfg.fix_shape):
+        return initial_search(renderer, model, augment_texture(texture), target, cam_f, cfg, generator), "direct"
+    poses = torch.stack(pose_grid(cfg), -1)
+    latents = initial_latents(model, "average" if cfg.fix_shape else cfg.latent_init, generator)
+    maps = renderers.search_store(cfg, search_dir).get(category, model, texture, cam_f, poses, latents,
+                                                       cfg.distance)
+    return search_from_maps(maps, target, cam_f, cfg), "cached"
+
+
 def image_masks(renderer: Renderer, fit: CategoryFit, model, camera: Camera,
                 stride: int) -> tuple[Tensor, Tensor, Tensor, GBuffer]:
     """(amodal, visible, occlusion) [H, W] bool at the resolution of ``camera``, and the G-buffer."""
@@ -118,13 +145,15 @@ def image_masks(renderer: Renderer, fit: CategoryFit, model, camera: Camera,
 
 def infer_image(image: Tensor, camera: Camera, trained, shapes: dict, renderers: Renderers,
                 cfg: InferenceConfig, categories: list[str] | None = None,
-                generator: torch.Generator | None = None) -> ImageResult:
+                generator: torch.Generator | None = None, search_dir=None) -> ImageResult:
     """Render-and-compare inference on one image [3, H, W] with its (intrinsic) ``camera``.
 
     ``trained``: an ntdm.training TrainedModel (backbone, textures, background, stride);
     ``shapes``: {category: DeformableMesh}; ``categories``: the candidates (default: every
     category that has both a texture and a shape model). The camera's angles are ignored; its
-    principal point, focal and size define the projection.
+    principal point, focal and size define the projection. ``cfg.search="cached"`` scores the
+    initial grid against maps kept by ``renderers`` (rendered on first use, and saved under
+    ``search_dir`` when given, e.g. beside the trained model).
     """
     t0 = time.perf_counter()
     stride = inference_stride(trained, cfg)
@@ -139,15 +168,17 @@ def infer_image(image: Tensor, camera: Camera, trained, shapes: dict, renderers:
     cam_f = feature_camera(camera, fmap, stride)
     renderer = renderers.get(cam_f.height, cam_f.width)
 
-    searches = {}
+    searches, init_times, how = {}, {}, {}
     for c in cats:
-        tex = augment_texture(trained.textures[c].float())
-        searches[c] = initial_search(renderer, shapes[c], tex, target, cam_f, cfg, generator)
+        t = time.perf_counter()
+        searches[c], how[c] = _search(renderers, renderer, shapes[c], trained.textures[c].float(), target, cam_f,
+                                      cfg, generator, search_dir, c)
+        init_times[c] = time.perf_counter() - t
     init_losses = {c: float(s[0].min()) for c, s in searches.items()}
     ranked = sorted(cats, key=init_losses.get)
     kept = ranked[: cfg.prune_top] if cfg.prune_top else ranked
-    fits = {c: fit_category(renderer, shapes[c], trained.textures[c].float(), target, cam_f, cfg, generator,
-                            search=searches[c]) for c in kept}
+    fits = fit_categories(renderer, shapes, {c: trained.textures[c].float() for c in kept}, target, cam_f, cfg,
+                          {c: searches[c] for c in kept}, init_times)
     best = min(fits, key=lambda c: fits[c].loss)
     fit = fits[best]
 
@@ -160,6 +191,7 @@ def infer_image(image: Tensor, camera: Camera, trained, shapes: dict, renderers:
     return ImageResult(
         category=best, fit=fit, camera=cam_img, R=R, T=-(R @ cam_img.center()), amodal_mask=amodal,
         visible_mask=visible, occlusion_mask=occlusion, gbuffer=gb, losses={c: f.loss for c, f in fits.items()},
-        init_losses=init_losses, pruned=[c for c in ranked if c not in kept],
+        init_losses=init_losses, pruned=[c for c in ranked if c not in kept], search=how,
+        steps_used={c: f.steps for c, f in fits.items()}, skipped_steps={c: f.skipped_steps for c, f in fits.items()},
         time_s=time.perf_counter() - t0, feature_time_s=t_feat,
     )
