@@ -1,15 +1,21 @@
 #!/usr/bin/env python
-"""Inference time for one image and one category, at the paper's settings and at the CPU default,
-for each renderer backend; prints a Markdown table and writes it as JSON (``--out``).
+"""Inference time per image: the direct path (every hypothesis rendered for every image, the
+fits one after the other, all steps) against the new path (pre-rendered search maps, the fits
+batched, the convergence stop), at the demo's and the paper's settings, for each backend, in
+one run; prints a Markdown table and writes JSON (``--json``).
 
-The measured pieces are the initial search (all 144 x k hypotheses, batched) and the median
-time of one Adam step (forward + backward of the renderer and the shape network); the total is
-``search + steps x step`` (wall and process CPU time; extrapolated from ``--measure-steps`` steps, so the paper's 300 steps do
-not have to run in full on a CPU). Inputs are synthetic but sized like the real thing: a
-DeformableMesh with an untrained MLP (the cost does not depend on its weights), a random unit
-texture [7, q, q, C] and a random unit feature map, so numbers are comparable across machines.
+Both paths run the real ``ntdm.inference.pipeline.infer_image`` on a synthetic but sized-alike
+problem: ``--categories`` untrained DeformableMesh models (their cost does not depend on the
+MLP's weights), smooth random unit textures [7, q, q, C], and an image whose feature map is the
+first category's rendering at a known pose over clutter drawn near a background bank, so the fits
+have something to converge to and the steps used are meaningful. The backbone is replaced by
+that fixed feature map (the backbone's time is not the subject; the demo reports it).
 
-    .venv/bin/python scripts/bench_infer.py --backends raster,mitsuba --out runs/bench_infer.json
+Measured per (setting, backend): ``maps_s`` (rendering the search maps, once per model and
+camera geometry; a later process reads them from disk), and for each path the search time per
+category, the median time of one Adam step, the steps used, and the total per image (median of
+``--images`` images with different true poses; the direct path's total runs ``--direct-steps``
+steps and adds the rest as median steps, so the paper's 300 steps need not run on a CPU).
 """
 from __future__ import annotations
 
@@ -18,89 +24,158 @@ import json
 import statistics
 import sys
 import time
+from dataclasses import replace
 
 import torch
 import torch.nn.functional as F
 
 SETTINGS = {
-    # name: (feature map h, w, channels C, texture q, template level, latents k, steps, init batch)
-    "paper": dict(h=80, w=100, C=128, q=256, level=4, k=6, steps=300, init_batch=48),
-    "cpu-default": dict(h=16, w=20, C=32, q=64, level=3, k=4, steps=30, init_batch=48),  # the demo
+    # name: feature map h x w, channels C, texture q, template level, latents k, Adam steps
+    "demo": dict(h=24, w=30, C=32, q=64, level=3, k=4, steps=30),  # DemoSettings: 192x240 crops, stride 8
+    "paper": dict(h=80, w=100, C=128, q=256, level=4, k=6, steps=300),
 }
+POSES = [(1.0, 0.3, 0.1), (4.0, 0.1, -0.2), (2.2, 0.5, 0.0), (5.5, 0.2, 0.15), (0.3, 0.0, -0.1)]
 
 
-def bench_one(backend: str, s: dict, measure_steps: int, seed: int) -> dict:
+class _FixedFeatures(torch.nn.Module):
+    """Backbone stand-in: returns the prepared feature map whatever the image."""
+
+    def __init__(self, fmap: torch.Tensor):
+        super().__init__()
+        self.fmap = fmap
+
+    def forward(self, image):
+        return self.fmap[None].expand(image.shape[0], -1, -1, -1)
+
+
+def _problem(s: dict, backend: str, n_cat: int, pose, seed: int):
+    """(trained model stand-in, shapes, image, image camera) for one synthetic image."""
     from ntdm.camera import Camera
     from ntdm.geometry import DeformableMesh
-    from ntdm.inference.config import InferenceConfig
-    from ntdm.inference.fit import Hypothesis, initial_search, optimize
-    from ntdm.inference.objective import Target, augment_texture
     from ntdm.renderer import make_renderer
+    from ntdm.training.artifacts import TrainedModel
 
     g = torch.Generator().manual_seed(seed)
-    model = DeformableMesh(s["k"], "bench", level=s["level"])
-    for p in model.parameters():
-        p.requires_grad_(False)
-    tex = F.normalize(torch.randn(7, s["q"], s["q"], s["C"], generator=g), dim=-1)
-    fmap = F.normalize(torch.randn(s["C"], s["h"], s["w"], generator=g), dim=0)
-    bank = F.normalize(torch.randn(32, s["C"], generator=g), dim=1)
-    target = Target(fmap, bank)
+    shapes, textures = {}, {}
+    for i in range(n_cat):
+        name = f"cat{i}"
+        m = DeformableMesh(s["k"], name, cad_names=[f"{j + 1:02d}" for j in range(s["k"])], level=s["level"])
+        for p in m.parameters():
+            p.requires_grad_(False)
+        shapes[name] = m
+        base = torch.randn(1, s["C"], 6, 12, generator=g).expand(7, -1, -1, -1)
+        tex = F.interpolate(base, size=(s["q"], s["q"]), mode="bicubic", align_corners=False)
+        textures[name] = F.normalize(tex, dim=1).permute(0, 2, 3, 1).contiguous()
     focal = 3000.0 / 8 * s["h"] / 80  # NeMo's crops: focal 3000 px at 640 x 800, stride 8
-    cam0 = Camera.from_pose(0.0, 0.0, 0.0, 5.0, s["h"], s["w"], focal=focal)
-    r = make_renderer(backend, s["h"], s["w"])
-    cfg = InferenceConfig(steps=measure_steps, init_batch=s["init_batch"])
-    tex_aug = augment_texture(tex)
-    initial_search(r, model, tex_aug, target, cam0, InferenceConfig(n_azimuth=1, n_elevation=1, n_theta=1,
-                                                                    init_batch=s["init_batch"]))  # warm-up/compile
-    t, c = time.perf_counter(), time.process_time()
-    losses, poses, latents = initial_search(r, model, tex_aug, target, cam0, cfg)
-    t_search, c_search = time.perf_counter() - t, time.process_time() - c
-    best = int(losses.argmin())
-    pi, li = divmod(best, losses.shape[1])
-    start = Hypothesis(poses[pi, 0], poses[pi, 1], poses[pi, 2], torch.tensor(5.0), cam0.principal,
-                       latents[li], torch.ones(3))
-    per_step, per_step_cpu = [], []
-    for _ in range(measure_steps):
-        t, c = time.perf_counter(), time.process_time()
-        optimize(r, model, tex_aug, target, start, focal, InferenceConfig(steps=1))
-        per_step.append(time.perf_counter() - t)
-        per_step_cpu.append(time.process_time() - c)
-    step = statistics.median(per_step[1:] if len(per_step) > 1 else per_step)
-    step_cpu = statistics.median(per_step_cpu[1:] if len(per_step_cpu) > 1 else per_step_cpu)
-    return {"backend": backend, "hypotheses": int(losses.numel()), "search_s": t_search, "step_s": step,
-            "steps": s["steps"], "total_s": t_search + s["steps"] * step,
-            "search_cpu_s": c_search, "step_cpu_s": step_cpu, "total_cpu_s": c_search + s["steps"] * step_cpu,
-            **{k: s[k] for k in ("h", "w", "C", "q", "level", "k")}}
+    cam_f = Camera.from_pose(*pose, 5.0, s["h"], s["w"], focal=focal)
+    m0 = shapes["cat0"]
+    with torch.no_grad():
+        out = make_renderer("raster", s["h"], s["w"]).render(m0(m0.one_hot(1)), m0.faces, m0.template,
+                                                             textures["cat0"], cam_f)
+    bank = F.normalize(torch.randn(8, s["C"], generator=g), dim=1)
+    pick = torch.randint(0, 8, (s["h"], s["w"]), generator=g)
+    clutter = F.normalize(bank[pick].permute(2, 0, 1) + 0.5 * torch.randn(s["C"], s["h"], s["w"], generator=g), dim=0)
+    a = out.mask[None]
+    fmap = F.normalize(a * F.normalize(out.features, dim=0) + (1 - a) * clutter, dim=0)
+    trained = TrainedModel(_FixedFeatures(fmap), textures, bank, list(shapes), 5.0, 8)
+    image = torch.rand(3, 8 * s["h"], 8 * s["w"], generator=g)
+    cam_img = Camera.from_pose(0.0, 0.0, 0.0, 5.0, 8 * s["h"], 8 * s["w"], focal=8 * focal)
+    return trained, shapes, image, cam_img
+
+
+def _timed_steps(fn, n: int) -> float:
+    """Median wall time of ``n`` calls of ``fn`` after one warm-up call."""
+    fn()
+    times = []
+    for _ in range(n):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
+def bench(setting: str, backend: str, images: int, n_cat: int, direct_steps: int, seed: int) -> dict:
+    from ntdm.inference.config import InferenceConfig
+    from ntdm.inference.fit import FitProblem, Hypothesis, optimize_many
+    from ntdm.inference.objective import Target, augment_texture
+    from ntdm.inference.pipeline import Renderers, infer_image
+
+    s = SETTINGS[setting]
+    new_cfg = InferenceConfig(steps=s["steps"])
+    direct_cfg = replace(new_cfg, search="direct", converge_window=0, steps=min(direct_steps, s["steps"]))
+    renderers = Renderers(backend)
+    rows = {"setting": setting, "backend": backend, "categories": n_cat, **s}
+
+    # Search maps: rendered once per model and geometry (the first image pays it).
+    trained, shapes, image, cam = _problem(s, backend, n_cat, POSES[0], seed)
+    t = time.perf_counter()
+    infer_image(image, cam, trained, shapes, renderers, replace(new_cfg, steps=0))
+    rows["maps_s"] = (time.perf_counter() - t) / n_cat
+
+    # One Adam step of one fit (forward + backward + update), the same code for both paths.
+    target = Target(trained.backbone.fmap, trained.background, new_cfg.clutter)
+    m0 = shapes["cat0"]
+    r = renderers.get(s["h"], s["w"])
+    start = Hypothesis(torch.tensor(1.0), torch.tensor(0.3), torch.tensor(0.0), torch.tensor(5.0),
+                       torch.tensor([s["w"] / 2, s["h"] / 2]), m0.one_hot(1), torch.ones(3))
+    prob = FitProblem(r, m0, augment_texture(trained.textures["cat0"]), target, cam.focal / 8, start)
+    one = replace(new_cfg, steps=1, converge_window=0)
+    rows["step_s"] = _timed_steps(lambda: optimize_many([prob], one), 5)
+
+    new, direct = [], []
+    for i in range(images):
+        trained, shapes, image, cam = _problem(s, backend, n_cat, POSES[i % len(POSES)], seed)
+        res = infer_image(image, cam, trained, shapes, renderers, new_cfg)
+        new.append({"total_s": res.time_s, "search_s": statistics.mean(res.search_time_s.values()),
+                    "steps_used": statistics.mean(res.steps_used.values())})
+        res_d = infer_image(image, cam, trained, shapes, renderers, direct_cfg)
+        rest = (s["steps"] - direct_cfg.steps) * n_cat * rows["step_s"]
+        direct.append({"total_s": res_d.time_s + rest, "search_s": statistics.mean(res_d.search_time_s.values()),
+                       "steps_used": s["steps"]})
+        # Same start? The initial searches must pick the same best hypothesis per category.
+        new[-1]["same_start"] = all(abs(res.init_losses[c] - res_d.init_losses[c]) < 5e-3 for c in shapes)
+    for name, runs in (("direct", direct), ("new", new)):
+        for k in ("total_s", "search_s", "steps_used"):
+            rows[f"{name}_{k}"] = statistics.median(x[k] for x in runs)
+    rows["speedup"] = rows["direct_total_s"] / rows["new_total_s"]
+    rows["same_best_initial_loss"] = sum(x["same_start"] for x in new)
+    rows["images"] = images
+    return rows
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--backends", default="raster,mitsuba")
-    p.add_argument("--settings", default="cpu-default,paper", help=f"comma-separated of {list(SETTINGS)}")
-    p.add_argument("--measure-steps", type=int, default=5)
+    p.add_argument("--backends", default="mitsuba,raster")
+    p.add_argument("--settings", default="demo,paper", help=f"comma-separated of {list(SETTINGS)}")
+    p.add_argument("--images", type=int, default=3, help="synthetic images per setting and backend")
+    p.add_argument("--categories", type=int, default=2, help="candidate categories per image")
+    p.add_argument("--direct-steps", type=int, default=10,
+                   help="Adam steps the direct path runs per fit before extrapolating the rest")
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default=None, help="JSON file for the rows")
+    p.add_argument("--json", default=None, help="JSON file for the rows")
     args = p.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
     rows = []
     for name in args.settings.split(","):
         for backend in args.backends.split(","):
-            row = {"setting": name, **bench_one(backend, SETTINGS[name], args.measure_steps, args.seed)}
+            row = bench(name, backend, args.images, args.categories, args.direct_steps, args.seed)
             rows.append(row)
             print(json.dumps(row), file=sys.stderr)
-    print("| setting | backend | feature map | C | q | level | hypotheses | search s | step s | steps | total s "
-          "| total CPU s |")
+    print("| setting | backend | feature map | C | q | level | k | maps s (once) | step s | direct: search s / "
+          "total s per image | new: search s / steps used / total s per image | speed-up |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['setting']} | {r['backend']} | {r['h']}x{r['w']} | {r['C']} | {r['q']} | {r['level']} | "
-              f"{r['hypotheses']} | {r['search_s']:.2f} | {r['step_s']:.3f} | {r['steps']} | {r['total_s']:.1f} "
-              f"| {r['total_cpu_s']:.1f} |")
-    if args.out:
+              f"{r['k']} | {r['maps_s']:.1f} | {r['step_s']:.3f} | {r['direct_search_s']:.2f} / "
+              f"{r['direct_total_s']:.1f} | {r['new_search_s']:.3f} / {r['new_steps_used']:.0f} / "
+              f"{r['new_total_s']:.2f} | {r['speedup']:.1f}x |")
+    if args.json:
         from ntdm.export.files import write_json
 
-        write_json(args.out, {"rows": rows, "threads": torch.get_num_threads(), "seed": args.seed})
+        write_json(args.json, {"rows": rows, "threads": torch.get_num_threads(), "seed": args.seed,
+                               "categories_per_image": args.categories})
     return 0
 
 

@@ -171,3 +171,23 @@ def test_procedural_cars_have_a_distinct_front_and_back():
         top = v[v[:, 2] > v[:, 2].max() - 1e-6]  # the cabin roof
         assert top[:, 1].mean() > 0.03, i
         assert m.mesh.is_watertight
+
+
+def test_test_split_is_held_out_and_leaves_val_unchanged(benchmark, tmp_path):
+    """A test split is drawn like val from its own seeds: its own names and poses, the same
+    layout, and adding it to a data set changes no existing image."""
+    out, _ = benchmark
+    grown = Settings(**{**SETTINGS.__dict__, "categories": ("car",), "per_category": 0, "levels": ("L0", "L2"),
+                        "val_per_level": 1, "nuisances": ("pose",), "val_per_nuisance": 0, "test_per_level": 2,
+                        "test_per_nuisance": 1})
+    manifest = generate(tmp_path, grown, workers=1, progress=False)
+    assert manifest["counts"]["test"] == {"car": 2, "carFGL2_BGL2": 2, "car_pose": 1}
+    test = Pascal3DDataset(tmp_path, "test", ["car"], subset="L2")
+    val = Pascal3DDataset(tmp_path, "val", ["car"], subset="L2")
+    assert [test[k]["name"].split("/")[-1] for k in range(2)] == ["car_test_00000", "car_test_00001"]
+    assert test[0]["azimuth"] != val[0]["azimuth"]
+    assert len(Pascal3DDataset(tmp_path, "test", ["car"], subset="pose")) == 1
+    # val's first image is the one the module's data set (no test split) holds
+    ref = Pascal3DDataset(out, "val", ["car"], subset="L2")[0]
+    assert val[0]["name"] == ref["name"] and val[0]["azimuth"] == ref["azimuth"]
+    assert torch.equal(val[0]["amodal_mask"], ref["amodal_mask"])

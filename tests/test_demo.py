@@ -6,7 +6,8 @@ import pytest
 
 from ntdm.evaluation.demo import DemoSettings, run_demo
 
-TINY = DemoSettings(categories=("car",), per_category=2, levels=("L0",), val_per_level=1, height=48, width=64,
+TINY = DemoSettings(categories=("car",), per_category=2, levels=("L0",), val_per_level=1, test_per_level=1,
+                    height=48, width=64,
                     focal=210.0, spp=1, cad_per_category=2, shape_steps=3, shape_level=2, train_epochs=1,
                     infer_steps=2, init_batch=144)
 

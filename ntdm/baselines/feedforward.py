@@ -3,7 +3,9 @@
 Pose is classification over bins (as the paper's Res50-Pose, following NeMo/StarMap's baseline):
 azimuth in ``n_azimuth`` bins over [0, 2 pi), elevation and theta in bins over [-pi/2, pi/2]; the
 prediction is the centre of the arg-max bin of each head and the loss the sum of the three cross
-entropies. The classifier has one head over the categories. Both train with Adam on the
+entropies. The classifier has one head over the categories. ``task="pose+class"`` puts both on
+one backbone (loss: the sum of all four cross entropies), a cheaper stand-in for the two
+separate networks where training time is short (the demo on a CPU). All train with Adam on the
 "train" split for the given number of epochs; the checkpoint is ``run_dir/baseline.pt`` with a
 ``format_version``.
 """
@@ -23,7 +25,7 @@ from ntdm.export.files import atomic_write
 from ntdm.determinism import deterministic
 
 FORMAT_VERSION = 1
-TASKS = ("pose", "class")
+TASKS = ("pose", "class", "pose+class")
 
 
 @dataclass(frozen=True)
@@ -54,7 +56,7 @@ class AngleBins:
 
 
 class FeedForward(nn.Module):
-    """Backbone -> mean over the feature map -> heads. ``task``: "pose" or "class"."""
+    """Backbone -> mean over the feature map -> heads. ``task``: "pose", "class" or "pose+class"."""
 
     def __init__(self, task: str, categories: list[str], backbone: str = "effnet_lite0", feature_dim: int = 128,
                  bins: AngleBins = AngleBins(), pretrained: bool = True):
@@ -67,8 +69,17 @@ class FeedForward(nn.Module):
         self.config = {"task": task, "categories": self.categories, "backbone": backbone,
                        "feature_dim": feature_dim, "bins": asdict(bins)}
         self.backbone = make_backbone(backbone, feature_dim, pretrained=pretrained)
-        sizes = (bins.n_azimuth, bins.n_elevation, bins.n_theta) if task == "pose" else (len(self.categories),)
+        sizes = ((bins.n_azimuth, bins.n_elevation, bins.n_theta) if self.does_pose else ()) + (
+            (len(self.categories),) if self.does_class else ())
         self.heads = nn.ModuleList([nn.Linear(feature_dim, n) for n in sizes])
+
+    @property
+    def does_pose(self) -> bool:
+        return "pose" in self.task.split("+")
+
+    @property
+    def does_class(self) -> bool:
+        return "class" in self.task.split("+")
 
     def forward(self, image: Tensor) -> list[Tensor]:
         """image [N, 3, H, W] in [0, 1] -> logits of every head."""
@@ -77,19 +88,23 @@ class FeedForward(nn.Module):
 
     def loss(self, batch: dict) -> Tensor:
         logits = self(batch["image"])
-        if self.task == "pose":
-            targets = self.bins.encode(batch["azimuth"], batch["elevation"], batch["theta"])
-        else:
-            targets = (torch.tensor([self.categories.index(c) for c in batch["category"]]),)
+        targets = ()
+        if self.does_pose:
+            targets += self.bins.encode(batch["azimuth"], batch["elevation"], batch["theta"])
+        if self.does_class:
+            targets += (torch.tensor([self.categories.index(c) for c in batch["category"]]),)
         return sum(F.cross_entropy(lg, tg) for lg, tg in zip(logits, targets))
 
     @torch.no_grad()
     def predict(self, image: Tensor) -> dict:
         logits = self(image)
-        if self.task == "pose":
-            a, e, t = self.bins.decode(*(lg.argmax(-1) for lg in logits))
-            return {"azimuth": a, "elevation": e, "theta": t}
-        return {"category": [self.categories[i] for i in logits[0].argmax(-1).tolist()]}
+        out = {}
+        if self.does_pose:
+            a, e, t = self.bins.decode(*(lg.argmax(-1) for lg in logits[:3]))
+            out.update(azimuth=a, elevation=e, theta=t)
+        if self.does_class:
+            out["category"] = [self.categories[i] for i in logits[-1].argmax(-1).tolist()]
+        return out
 
 
 @deterministic()
@@ -156,12 +171,12 @@ def evaluate_feedforward(model: FeedForward, data_root: str | os.PathLike, subse
             t0 = time.perf_counter()
             pred = model.predict(item["image"][None])
             dt = time.perf_counter() - t0
-            if model.task == "pose":
+            err = correct = None
+            if model.does_pose:
                 R = pose_rotation(pred["azimuth"][0], pred["elevation"][0], pred["theta"][0]).double().numpy()
                 R_gt = pose_rotation(item["azimuth"], item["elevation"], item["theta"]).double().numpy()
                 err = float(pose_errors(R[None], R_gt[None])[0])
-                scores.append(ImageScore(item["name"], subset, item["category"], err, time_s=dt))
-            else:
-                scores.append(ImageScore(item["name"], subset, item["category"], None,
-                                         correct=pred["category"][0] == item["category"], time_s=dt))
+            if model.does_class:
+                correct = pred["category"][0] == item["category"]
+            scores.append(ImageScore(item["name"], subset, item["category"], err, correct=correct, time_s=dt))
     return scores

@@ -17,7 +17,7 @@ def register(subparsers) -> None:
     p.add_argument("runs", nargs="+", type=_run, help="METHOD=INFER_DIR (or just INFER_DIR for NTDM)")
     p.add_argument("--data", required=True, help="data root with the ground truth")
     p.add_argument("--out", required=True, help="results folder")
-    p.add_argument("--split", default="val", choices=("train", "val"))
+    p.add_argument("--split", default="val", choices=("train", "val", "test"))
     p.add_argument("--seed", type=int, default=0, help="recorded in settings.json (evaluation is deterministic)")
     p.set_defaults(func=main)
 

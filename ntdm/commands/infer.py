@@ -3,10 +3,12 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 import torch
 
-from ntdm.inference.config import CLUTTER_MODES, LATENT_INITS, LOSS_MODES, InferenceConfig, cpu_config
+from ntdm.inference.config import (CLUTTER_MODES, LATENT_INITS, LOSS_MODES, SEARCH_MODES, InferenceConfig,
+                                  cpu_config)
 from ntdm.renderer import backends
 
 
@@ -14,9 +16,18 @@ def _list(text: str) -> list[str]:
     return [t for t in text.split(",") if t]
 
 
+def _grid(text: str) -> tuple[int, int, int]:
+    try:
+        a, e, t = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--grid: expected AxExT such as 12x4x3, got {text!r}") from None
+    return a, e, t
+
+
 def add_inference_args(p: argparse.ArgumentParser) -> None:
     """The inference settings, shared by ``ntdm infer`` and ``ntdm demo``."""
-    p.add_argument("--backend", choices=backends(), default="raster", help="renderer backend")
+    p.add_argument("--backend", choices=backends(), default="mitsuba",
+                   help="renderer backend (default mitsuba; raster is the comparison)")
     p.add_argument("--paper", action="store_true", help="the paper's settings (300 steps) instead of the CPU default")
     p.add_argument("--steps", type=int, default=None, help="Adam steps (CPU default 60, paper 300)")
     p.add_argument("--lr", type=float, default=None)
@@ -31,12 +42,25 @@ def add_inference_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--starts", type=int, default=None,
                    help="optimise from the N best initial poses at least 45 degrees apart (default 1)")
     p.add_argument("--prune-top", type=int, default=None, help="fit only the N categories with the best initial loss")
+    p.add_argument("--grid", type=_grid, default=None, metavar="AxExT",
+                   help="initial pose grid: azimuths x elevations x in-plane rotations (default 12x4x3)")
+    p.add_argument("--search", choices=SEARCH_MODES, default=None,
+                   help="initial search from pre-rendered maps (cached, default) or by rendering every hypothesis "
+                        "for every image (direct, the reference)")
+    p.add_argument("--search-dtype", choices=("float16", "float32"), default=None, help="storage of the search maps")
+    p.add_argument("--converge-window", type=int, default=None,
+                   help="convergence stop: window of steps (0 = always run --steps)")
+    p.add_argument("--converge-tol", type=float, default=None,
+                   help="convergence stop: the least improvement of the window's mean loss")
 
 
 def config_from_args(args: argparse.Namespace) -> InferenceConfig:
     base = InferenceConfig() if args.paper else cpu_config()
     changes = {k: getattr(args, k) for k in ("steps", "lr", "init_batch", "latent_init", "loss_mode", "clutter",
-                                             "prune_top", "feature_stride", "starts") if getattr(args, k) is not None}
+                                             "prune_top", "feature_stride", "starts", "search", "search_dtype",
+                                             "converge_window", "converge_tol") if getattr(args, k) is not None}
+    if args.grid is not None:
+        changes.update(zip(("n_azimuth", "n_elevation", "n_theta"), args.grid))
     if args.fix_shape:
         changes["fix_shape"] = True
     if args.optimize_principal:
@@ -51,12 +75,15 @@ def register(subparsers) -> None:
     p.add_argument("--model", required=True, help="training run folder holding model.pt")
     p.add_argument("--shapes", required=True, help="shape models root ({category}/model.pt)")
     p.add_argument("--out", required=True, help="result folder (SUBSET/NAME.json + PNGs + .obj); resumed")
-    p.add_argument("--split", default="val", choices=("train", "val"))
+    p.add_argument("--split", default="val", choices=("train", "val", "test"),
+                   help="data split (tune settings on val, report on test)")
     p.add_argument("--subsets", type=_list, default=["L0"], help="comma-separated: L0,L1,L2,L3 or nuisance names")
     p.add_argument("--categories", type=_list, default=None)
     p.add_argument("--limit", type=int, default=None, help="at most N images per subset")
     p.add_argument("--shard", default=None, help="i/n: process every n-th image starting at i")
     p.add_argument("--no-mesh", action="store_true", help="skip the coloured .obj export")
+    p.add_argument("--search-maps", default=None,
+                   help="folder of the pre-rendered search maps (default MODEL/search_maps; reused across runs)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--quiet", action="store_true")
@@ -74,7 +101,8 @@ def main(args: argparse.Namespace) -> int:
     summary = infer_dataset(args.data, args.out, trained, shapes, config_from_args(args), backend=args.backend,
                             subsets=tuple(args.subsets), split=args.split, categories=args.categories,
                             shard=parse_shard(args.shard), limit=args.limit, seed=args.seed,
-                            export_mesh=not args.no_mesh, progress=not args.quiet)
+                            export_mesh=not args.no_mesh, progress=not args.quiet,
+                            search_dir=args.search_maps or Path(args.model) / "search_maps")
     print(json.dumps({k: summary[k] for k in ("images_done", "images_skipped_existing", "mean_time_s", "wall_s")}))
     if summary["failed"]:
         print(f"{len(summary['failed'])} image(s) failed; see {args.out}/summary*.json")

@@ -23,7 +23,7 @@ def register(subparsers) -> None:
     d = Settings()
     p = subparsers.add_parser("make-data", help="generate the offline PASCAL3D+-style benchmark",
                               description=__doc__)
-    p.add_argument("out", help="output folder (CAD/, train/, val/, manifest.json); an existing one is resumed")
+    p.add_argument("out", help="output folder (CAD/, train/, val/, test/, manifest.json); an existing one is resumed")
     p.add_argument("--categories", type=_list, default=d.categories, help="comma-separated PASCAL3D+ categories")
     p.add_argument("--per-category", type=int, default=d.per_category, help="training images per category")
     p.add_argument("--levels", type=_list, default=d.levels, help="validation occlusion levels, e.g. L0,L1,L2,L3")
@@ -32,6 +32,9 @@ def register(subparsers) -> None:
     p.add_argument("--nuisances", type=_list, default=d.nuisances,
                    help=f"OOD subsets among {','.join(NUISANCES)} ('' for none)")
     p.add_argument("--val-per-nuisance", type=int, default=d.val_per_nuisance)
+    p.add_argument("--test-per-level", type=int, default=d.test_per_level,
+                   help="held-out test images per category (each in every level): tune on val, report on test")
+    p.add_argument("--test-per-nuisance", type=int, default=d.test_per_nuisance)
     p.add_argument("--cad-per-category", type=int, default=d.cad_per_category)
     p.add_argument("--heldout-cad", type=int, default=d.heldout_cad, help="CAD instances kept for the 'shape' subset")
     p.add_argument("--size", type=_size, default=(d.height, d.width), help="crop size HxW")
@@ -48,7 +51,7 @@ def main(args: argparse.Namespace) -> int:
     settings = Settings(
         categories=args.categories, per_category=args.per_category, levels=args.levels,
         val_per_level=args.val_per_level, nuisances=args.nuisances, val_per_nuisance=args.val_per_nuisance,
-        cad_per_category=args.cad_per_category, heldout_cad=args.heldout_cad, height=args.size[0],
+        test_per_level=args.test_per_level, test_per_nuisance=args.test_per_nuisance, cad_per_category=args.cad_per_category, heldout_cad=args.heldout_cad, height=args.size[0],
         width=args.size[1], focal=args.focal, principal_jitter=args.principal_jitter, spp=args.spp, seed=args.seed,
     )
     manifest = generate(args.out, settings, workers=args.workers, progress=not args.quiet)

@@ -26,6 +26,7 @@ from ntdm.camera import Camera
 from ntdm.data.annotations import AnnotationError, read_annotation
 
 LEVELS = ("L0", "L1", "L2", "L3")
+SPLITS = ("train", "val", "test")  # test: held out, laid out as val
 IMAGE_EXTENSIONS = (".JPEG", ".jpg", ".jpeg", ".png", ".JPG", ".PNG")
 
 
@@ -67,7 +68,7 @@ class Pascal3DDataset(Dataset):
 
     Args:
         root: the data set root (holding ``train/`` and ``val/``; ``CAD/`` beside them).
-        split: "train" or "val".
+        split: "train", "val" or "test" (a held-out split laid out as val, see ntdm.data.generate).
         categories: list of category names; None = every category found in ``{split}/lists``.
         subset: "L0".."L3" (occlusion level) or an OOD nuisance name.
 
@@ -81,8 +82,8 @@ class Pascal3DDataset(Dataset):
 
     def __init__(self, root: str | os.PathLike, split: str = "train", categories=None, subset: str = "L0"):
         self.root = Path(root)
-        if split not in ("train", "val"):
-            raise ValueError(f"split: expected 'train' or 'val', got {split!r}")
+        if split not in SPLITS:
+            raise ValueError(f"split: expected one of {SPLITS}, got {split!r}")
         self.split, self.subset = split, subset
         base = self.root / split
         lists = base / "lists"

@@ -7,7 +7,13 @@
     out/val/{images,annotations,lists}/{category}/       L0 validation images, and the OOD
                                                          subsets (lists/{category}_{nuisance}.txt)
     out/val/{...}/{category}FGL{k}_BGL{k}/               occlusion levels L1-L3
+    out/test/{...}                                       a held-out test split laid out as val
+                                                         (``test_per_level``, ``test_per_nuisance``)
     out/manifest.json                                    settings, counts, timing
+
+Two evaluation splits are drawn the same way from independent seeds: tune settings on ``val``,
+report on ``test`` (its images chose nothing). Test images are named ``{category}_test_{i}``
+so that results of the two splits can never be matched to each other's annotations.
 
 As in Occluded PASCAL3D+, levels L1-L3 are the L0 validation images with occluders pasted on,
 so each validation render gives one image per level. OOD subsets (as OOD-CV): ``shape`` uses
@@ -34,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from ntdm.data.cad import CATEGORIES, build_cad_model, write_off
-from ntdm.data.dataset import LEVELS, subset_folder
+from ntdm.data.dataset import LEVELS, SPLITS, subset_folder
 from ntdm.data.occluders import BANDS, occlude
 from ntdm.data.ood import WEATHER
 from ntdm.export.files import atomic_write, write_json, write_text
@@ -55,6 +61,8 @@ class Settings:
     val_per_level: int = 8  # validation images per category (each appears in every level)
     nuisances: tuple[str, ...] = NUISANCES
     val_per_nuisance: int = 4
+    test_per_level: int = 0  # held-out test images per category (each in every level), drawn as val's
+    test_per_nuisance: int = 0
     cad_per_category: int = 5
     heldout_cad: int = 1  # the last indices, used only by the OOD "shape" subset
     height: int = 192
@@ -75,7 +83,8 @@ class Settings:
         bad = [x for x in self.nuisances if x not in NUISANCES]
         if bad:
             raise ValueError(f"nuisances: expected a subset of {list(NUISANCES)}, got {list(self.nuisances)}")
-        for name in ("per_category", "val_per_level", "val_per_nuisance", "heldout_cad"):
+        for name in ("per_category", "val_per_level", "val_per_nuisance", "test_per_level", "test_per_nuisance",
+                     "heldout_cad"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}: expected >= 0, got {getattr(self, name)}")
         if self.cad_per_category - self.heldout_cad < 1:
@@ -99,15 +108,16 @@ class Settings:
 class Job:
     """One render: a training image, a validation image (written in every level), or an OOD image."""
 
-    split: str  # "train" or "val"
+    split: str  # "train", "val" or "test"
     category: str
-    kind: str  # "train", "val" (levels) or a nuisance name
+    kind: str  # "train", "val" (an image of every level, in the val or the test split) or a nuisance name
     index: int
 
     @property
     def name(self) -> str:
-        stem = f"{self.category}_{self.index:05d}"
-        return stem if self.kind in ("train", "val") else f"{self.category}_{self.kind}_{self.index:05d}"
+        tag = "test_" if self.split == "test" else ""
+        stem = f"{self.category}_{tag}{self.index:05d}"
+        return stem if self.kind in ("train", "val") else f"{self.category}_{tag}{self.kind}_{self.index:05d}"
 
     def outputs(self, settings: Settings) -> list[tuple[str, str]]:
         """(folder, subset) pairs this job writes, e.g. [("car", "L0"), ("carFGL1_BGL1", "L1")]."""
@@ -135,16 +145,19 @@ def jobs(settings: Settings) -> list[Job]:
     out = []
     for cat in settings.categories:
         out += [Job("train", cat, "train", i) for i in range(settings.per_category)]
-        if settings.levels:
-            out += [Job("val", cat, "val", i) for i in range(settings.val_per_level)]
-        for n in settings.nuisances:
-            out += [Job("val", cat, n, i) for i in range(settings.val_per_nuisance)]
+        for split, per_level, per_nuisance in (("val", settings.val_per_level, settings.val_per_nuisance),
+                                               ("test", settings.test_per_level, settings.test_per_nuisance)):
+            if settings.levels:
+                out += [Job(split, cat, "val", i) for i in range(per_level)]
+            for n in settings.nuisances:
+                out += [Job(split, cat, n, i) for i in range(per_nuisance)]
     return out
 
 
 def _rng(settings: Settings, job: Job) -> np.random.Generator:
     kinds = ("train", "val") + NUISANCES
-    return np.random.default_rng([settings.seed, ("train", "val").index(job.split),
+    # SPLITS' order fixes each split's seed stream (append only): old data sets stay the same.
+    return np.random.default_rng([settings.seed, SPLITS.index(job.split),
                                   CATEGORIES.index(job.category), kinds.index(job.kind), job.index])
 
 
@@ -275,8 +288,10 @@ def _check_resume(out: Path, settings: Settings) -> None:
         raise ValueError(f"{path}: unreadable manifest ({err}); remove it or choose another OUT") from None
     new = _settings_json(settings)
     # sizes may grow on resume (more images per category); everything else must match
-    growable = {"per_category", "val_per_level", "val_per_nuisance", "categories", "levels", "nuisances"}
-    diff = [k for k in new if k not in growable and old.get(k) != new[k]]
+    growable = {"per_category", "val_per_level", "val_per_nuisance", "test_per_level", "test_per_nuisance",
+                "categories", "levels", "nuisances"}
+    defaults = _settings_json(Settings())  # a manifest older than a field holds its default
+    diff = [k for k in new if k not in growable and old.get(k, defaults[k]) != new[k]]
     if diff:
         raise ValueError(f"{path}: OUT was generated with other settings ({', '.join(f'{k}: {old.get(k)!r} -> {new[k]!r}' for k in diff)}); "
                          f"use the same settings to resume, or another OUT")
@@ -286,20 +301,25 @@ def write_lists(out: Path, settings: Settings, records: list[dict]) -> dict:
     """NeMo lists (``lists/{folder}/mesh{NN}.txt`` per CAD index, ``lists/{cat}_{nuisance}.txt``); returns counts."""
     by_list: dict[Path, list[str]] = {}
     counts: dict[str, dict[str, int]] = {"train": {}, "val": {}}
+    evaluation = ["val"] + (["test"] if settings.test_per_level or settings.test_per_nuisance else [])
+    if "test" in evaluation:
+        counts["test"] = {}
     for cat in settings.categories:
-        for split, folders in (("train", [cat]), ("val", [subset_folder(cat, lv) for lv in settings.levels])):
+        level_folders = [subset_folder(cat, lv) for lv in settings.levels]
+        for split, folders in [("train", [cat])] + [(e, level_folders) for e in evaluation]:
             for folder in folders:
                 for i in range(1, settings.cad_per_category + 1):
                     by_list.setdefault(out / split / "lists" / folder / f"mesh{i:02d}.txt", [])
         for n in settings.nuisances:
-            by_list.setdefault(out / "val" / "lists" / f"{cat}_{n}.txt", [])
+            for split in evaluation:
+                by_list.setdefault(out / split / "lists" / f"{cat}_{n}.txt", [])
     for r in sorted(records, key=lambda r: r["name"]):
         for folder in r["outputs"]:
             if r["kind"] in ("train", "val"):
                 path = out / r["split"] / "lists" / folder / f"mesh{r['cad_index']:02d}.txt"
                 key = folder
             else:
-                path = out / "val" / "lists" / f"{r['category']}_{r['kind']}.txt"
+                path = out / r["split"] / "lists" / f"{r['category']}_{r['kind']}.txt"
                 key = f"{r['category']}_{r['kind']}"
             by_list[path].append(r["name"])
             counts[r["split"]][key] = counts[r["split"]].get(key, 0) + 1

@@ -25,10 +25,14 @@ class DemoSettings:
     # size: at the same 640 steps, 64 images x 20 epochs gave a held-out correspondence accuracy of
     # 0.40, 128 x 10 gave 0.66 (256 x 5: 0.68, 256 x 10: 0.71); 64 x 40 overfits (0.33).
     per_category: int = 128
-    levels: tuple[str, ...] = ("L0", "L2")  # clean and occluded validation images
-    val_per_level: int = 4  # per category
+    levels: tuple[str, ...] = ("L0", "L1", "L2", "L3")  # clean and the three occlusion levels
+    # Evaluation splits, drawn alike: settings are chosen on `val`; the demo reports `eval_split`,
+    # the held-out `test` images, which chose nothing.
+    val_per_level: int = 8  # per category
+    test_per_level: int = 16  # per category
+    eval_split: str = "test"
     nuisances: tuple[str, ...] = ()  # OOD subsets (shape, pose, texture, context, weather): Table 2 columns
-    val_per_nuisance: int = 4  # per category
+    val_per_nuisance: int = 4  # per category (val and test alike)
     # Crop size. The stride-8 features of a 128x160 crop are 16x20 cells, on which an aeroplane
     # (5-9 % of the crop) covers a few dozen: its held-out correspondence accuracy was 0.28 and no
     # aeroplane pose was right; 192x240 gives 0.49 (car 0.80 -> 0.89), all 16 L0 images classified
@@ -45,12 +49,22 @@ class DemoSettings:
     feature_dim: int = 32  # backbone/texture channels (the paper: 128); the renderers' cost grows with it
     infer_steps: int = 30
     init_batch: int = 48
-    backend: str = "raster"
+    backend: str = "mitsuba"
+    # Feed-forward baselines trained and scored by default (ntdm.baselines tasks): one network with
+    # both heads, a CPU stand-in for Res-Pose and Res-Class (`--compare baselines` trains those two)
+    baselines: tuple[str, ...] = ("pose+class",)
     # Comparison row groups of COMPARE_ROWS to run beside NTDM (Table 3); () = none
     compare: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         check_compare_rows(self.compare)
+        if self.eval_split not in ("val", "test"):
+            raise ValueError(f"eval_split: expected 'val' or 'test', got {self.eval_split!r}")
+        bad = [t for t in self.baselines if t not in BASELINE_NAMES]
+        if bad:
+            raise ValueError(f"baselines: unknown task(s) {bad}; expected any of {sorted(BASELINE_NAMES)}")
+        if self.eval_split == "test" and self.test_per_level < 1 and not self.nuisances:
+            raise ValueError("test_per_level: expected >= 1 when eval_split is 'test'")
 
     def inference_config(self) -> "InferenceConfig":
         """The demo's inference settings: the CPU default with its steps and batch size."""
@@ -77,8 +91,9 @@ def check_compare_rows(rows: tuple[str, ...]) -> tuple[str, ...]:
         raise ValueError(f"compare: unknown row group(s) {bad}; expected any of {COMPARE_ROWS}")
     return rows
 
-# The feed-forward baselines: (task of ntdm.baselines.FeedForward, method name); trained under
-# OUT/baselines/TASK by --compare
+# The feed-forward baselines: task of ntdm.baselines.FeedForward -> method name; trained under
+# OUT/baselines/TASK. `--compare baselines` adds the two separate networks of the paper.
+BASELINE_NAMES = {"pose": "Res-Pose", "class": "Res-Class", "pose+class": "Res-Pose+Class (one network)"}
 BASELINES = (("pose", "Res-Pose"), ("class", "Res-Class"))
 
 # Table-3 ablations as inference settings (name, InferenceConfig overrides, backend or None = default)
@@ -110,6 +125,8 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
     generate(data, Settings(categories=s.categories, per_category=s.per_category, levels=s.levels,
                             val_per_level=s.val_per_level, nuisances=s.nuisances,
                             val_per_nuisance=s.val_per_nuisance if s.nuisances else 0,
+                            test_per_level=s.test_per_level,
+                            test_per_nuisance=s.val_per_nuisance if s.nuisances else 0,
                             cad_per_category=s.cad_per_category,
                             heldout_cad=1 if "shape" in s.nuisances else 0,  # the OOD "shape" subset's unseen CAD
                             height=s.height, width=s.width,
@@ -132,23 +149,25 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
     trained, shapes = load_models(train_dir, shapes_dir)
     infer_dir = out / "infer"
     icfg = s.inference_config()
-    infer_dataset(data, infer_dir, trained, shapes, icfg, backend=s.backend, subsets=s.subsets, seed=seed,
-                  progress=progress)
+    infer_dataset(data, infer_dir, trained, shapes, icfg, backend=s.backend, subsets=s.subsets,
+                  split=s.eval_split, seed=seed, progress=progress, search_dir=train_dir / "search_maps")
     times["infer"] = time.perf_counter() - t
 
     runs = {f"NTDM ({s.backend})": infer_dir}
-    extra = {}
+    t = time.perf_counter()
+    tasks = tuple(s.baselines) + (tuple(task for task, _ in BASELINES) if "baselines" in s.compare else ())
+    extra = _baselines(out, data, s, tuple(dict.fromkeys(tasks)), seed, progress)
+    times["baselines"] = time.perf_counter() - t
     if s.compare:
         t = time.perf_counter()
         runs.update(_comparison_runs(out, data, trained, shapes, icfg, s, seed, progress))
         if "single-bin" in s.compare:
             runs["single bin (b = 1)"] = _single_bin_run(out, data, shapes_dir, shapes, icfg, s, seed, progress)
-        if "baselines" in s.compare:
-            extra = _baselines(out, data, s, seed, progress)
         times["compare"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    metrics = evaluate_runs(runs, data, out, settings={"seed": seed, "demo": vars(s)}, extra=extra)
+    metrics = evaluate_runs(runs, data, out, split=s.eval_split, settings={"seed": seed, "demo": vars(s)},
+                            extra=extra)
     times["evaluate"] = time.perf_counter() - t
     paths = {"data": data, "shapes": shapes_dir, "train": train_dir, "infer": infer_dir,
              "metrics": out / "metrics.json", "tables": out / "tables.md",
@@ -197,20 +216,23 @@ def _ablation_run(d: Path, data: Path, trained, shapes: dict, icfg, backend: str
     """Inference of one comparison row on the demo's subsets into ``d`` (no meshes); returns ``d``."""
     from ntdm.inference.batch import infer_dataset
 
-    infer_dataset(data, d, trained, shapes, icfg, backend=backend, subsets=s.subsets, seed=seed,
-                  export_mesh=False, progress=progress)
+    infer_dataset(data, d, trained, shapes, icfg, backend=backend, subsets=s.subsets, split=s.eval_split,
+                  seed=seed, export_mesh=False, progress=progress)
     return d
 
 
-def _baselines(out: Path, data: Path, s: DemoSettings, seed: int, progress: bool) -> dict[str, dict]:
-    """Res-Pose and Res-Class trained with the same backbone and epochs, scored per split."""
+def _baselines(out: Path, data: Path, s: DemoSettings, tasks: tuple[str, ...], seed: int,
+               progress: bool) -> dict[str, dict]:
+    """The feed-forward baselines of ``tasks`` trained with the same backbone and epochs as
+    NTDM, scored per subset of the evaluation split."""
     from ntdm.baselines import evaluate_feedforward, train_feedforward
     from ntdm.evaluation.metrics import summarize_by_split
 
     extra = {}
-    for task, name in BASELINES:
+    for task in tasks:
         model = train_feedforward(data, out / "baselines" / task, task, epochs=s.train_epochs,
                                   categories=list(s.categories), seed=seed, feature_dim=s.feature_dim,
                                   progress=progress)
-        extra[name] = summarize_by_split(evaluate_feedforward(model, data, s.subsets))
+        extra[BASELINE_NAMES[task]] = summarize_by_split(evaluate_feedforward(model, data, s.subsets,
+                                                                              split=s.eval_split))
     return extra

@@ -34,6 +34,7 @@ JSON_FIELDS = {
     "steps_used": "{category: Adam steps run} (the convergence stop may end a fit early)",
     "skipped_steps": "{category: steps not applied because the gradient was NaN/inf}",
     "search": "{category: 'cached' (pre-rendered maps) or 'direct'}",
+    "search_time_s": "{category: initial-search seconds (a first image also renders the maps)}",
     "time_s": "wall time of the image (features, search, fits, masks)", "feature_time_s": "backbone time",
     "amodal_mask": "PNG path, relative to the JSON", "visible_mask": "PNG path", "occlusion_mask": "PNG path",
     "overlay": "PNG path", "mesh": "OBJ path (or null)", "backend": "renderer backend", "seed": "int",
@@ -79,7 +80,7 @@ def write_result(out_dir: str | os.PathLike, name: str, subset: str, image: np.n
         "latent": h.z.tolist(), "instance_scale": h.scale.tolist(), "loss": result.fit.loss,
         "init_loss": result.fit.init_loss, "losses": result.losses, "init_losses": result.init_losses,
         "pruned": result.pruned, "steps": steps, "steps_used": result.steps_used,
-        "skipped_steps": result.skipped_steps, "search": result.search,
+        "skipped_steps": result.skipped_steps, "search": result.search, "search_time_s": result.search_time_s,
         "time_s": result.time_s, "feature_time_s": result.feature_time_s,
         **files, "backend": backend, "seed": seed,
     }

@@ -46,16 +46,18 @@ def load_models(model_dir: str | os.PathLike, shapes_dir: str | os.PathLike):
 
 @deterministic()
 def infer_dataset(data_root: str | os.PathLike, out_dir: str | os.PathLike, trained, shapes: dict,
-                  cfg: InferenceConfig, backend: str = "raster", subsets: tuple[str, ...] = ("L0",),
+                  cfg: InferenceConfig, backend: str = "mitsuba", subsets: tuple[str, ...] = ("L0",),
                   split: str = "val", categories: list[str] | None = None, shard: tuple[int, int] = (0, 1),
                   limit: int | None = None, seed: int = 0, export_mesh: bool = True,
-                  progress: bool = True) -> dict:
+                  progress: bool = True, search_dir: str | os.PathLike | None = None) -> dict:
     """Run :func:`infer_image` on every image of ``split`` in each subset; write results under
     ``out_dir`` (see ntdm.export.results) and ``out_dir/summary[_i-of-n].json``; return the summary.
 
     ``categories`` restricts the images (by ground truth) and the candidates considered; the
     candidates are every category the model knows unless ``categories`` is given. ``limit``
-    caps the images per subset (the first ones, before sharding).
+    caps the images per subset (the first ones, before sharding). ``search_dir`` keeps the
+    pre-rendered search maps on disk (ntdm.inference.search_maps; e.g. ``MODEL/search_maps``),
+    so later runs with the same model and settings do not render them again.
     """
     from tqdm import tqdm
 
@@ -86,7 +88,7 @@ def infer_dataset(data_root: str | os.PathLike, out_dir: str | os.PathLike, trai
             g = torch.Generator().manual_seed(zlib.crc32(f"{seed}/{subset}/{k}".encode()))
             try:
                 res = infer_image(item["image"], item["camera"], trained, shapes, renderers, cfg,
-                                  categories=categories, generator=g)
+                                  categories=categories, generator=g, search_dir=search_dir)
             except ValueError as err:
                 failed.append({"name": item["name"], "subset": subset, "error": str(err)})
                 continue

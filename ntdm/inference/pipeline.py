@@ -70,6 +70,7 @@ class ImageResult:
     init_losses: dict[str, float]  # best initial-search loss per candidate category
     pruned: list[str] = field(default_factory=list)  # categories dropped after the first pass
     search: dict[str, str] = field(default_factory=dict)  # per category: "cached" or "direct"
+    search_time_s: dict[str, float] = field(default_factory=dict)  # initial search per category
     steps_used: dict[str, int] = field(default_factory=dict)  # Adam steps per fitted category
     skipped_steps: dict[str, int] = field(default_factory=dict)  # of those, not applied (NaN/inf gradient)
     time_s: float = 0.0
@@ -191,7 +192,7 @@ def infer_image(image: Tensor, camera: Camera, trained, shapes: dict, renderers:
     return ImageResult(
         category=best, fit=fit, camera=cam_img, R=R, T=-(R @ cam_img.center()), amodal_mask=amodal,
         visible_mask=visible, occlusion_mask=occlusion, gbuffer=gb, losses={c: f.loss for c, f in fits.items()},
-        init_losses=init_losses, pruned=[c for c in ranked if c not in kept], search=how,
+        init_losses=init_losses, pruned=[c for c in ranked if c not in kept], search=how, search_time_s=init_times,
         steps_used={c: f.steps for c, f in fits.items()}, skipped_steps={c: f.skipped_steps for c, f in fits.items()},
         time_s=time.perf_counter() - t0, feature_time_s=t_feat,
     )

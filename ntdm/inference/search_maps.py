@@ -181,8 +181,7 @@ def score_search_maps(maps: SearchMaps, feature_map: Tensor, clutter: Tensor, pr
         sl = slice(start, min(start + chunk, N))
         G, A = _chunk(maps.G, sl), _chunk(maps.A, sl)
         n = G.shape[0]
-        both = _window(torch.cat([G, A[:, None]], 1), maps, dx, dy)  # [n, C + 1, H, W]
-        G, A = both[:, :C], both[:, C]
+        G, A = _window(G, maps, dx, dy), _window(A[:, None], maps, dx, dy)[:, 0]
         dots = torch.einsum("nchw,chw->nhw", G, f)
         obj = torch.maximum(dots, A * c) if loss_mode == "max" else dots
         score = obj + (1.0 - A) * c
@@ -287,10 +286,13 @@ class SearchMapStore:
     camera: held in memory, found on disk, or rendered (and saved). Maps rendered for one
     principal point serve every image within ``margin`` feature pixels of it in both axes;
     ``renderers`` is an ntdm.inference.pipeline.Renderers (the maps need a canvas-size renderer).
+    Map sets read from disk are loaded into memory up to ``max_bytes_loaded`` bytes each, larger
+    ones (the paper's size: 2.1 GB per category) stay memory-mapped and are scored in chunks.
     """
 
     def __init__(self, renderers, directory: str | os.PathLike | None = None, margin: int = 4,
-                 dtype: str = "float16", batch: int = 48, max_in_memory: int = 16):
+                 dtype: str = "float16", batch: int = 48, max_in_memory: int = 16,
+                 max_bytes_loaded: int = 1 << 30):
         if dtype not in DTYPES:
             raise ValueError(f"search dtype: expected one of {sorted(DTYPES)}, got {dtype!r}")
         if margin < 0:
@@ -298,7 +300,8 @@ class SearchMapStore:
         self.renderers = renderers
         self.directory = Path(directory) if directory is not None else None
         self.margin, self.dtype, self.batch = int(margin), dtype, int(batch)
-        self.max_in_memory = int(max_in_memory)
+        self.max_in_memory = int(max_in_memory)  # map sets held at once
+        self.max_bytes_loaded = int(max_bytes_loaded)  # larger map sets on disk stay memory-mapped
         self._memory: list[SearchMaps] = []  # most recently used last
         self.rendered = 0  # map sets this store rendered (found neither in memory nor on disk)
 
@@ -327,8 +330,10 @@ class SearchMapStore:
                                       self.batch, self.dtype, key)
             self.rendered += 1
             if folder is not None:
-                path = save_search_maps(maps, folder / principal_tag(maps.principal))
-                maps = load_search_maps(path, key) or maps  # memory-mapped: the OS pages it in and out
+                save_search_maps(maps, folder / principal_tag(maps.principal))
+        elif not isinstance(maps.G, Tensor) and maps.G.nbytes + maps.A.nbytes <= self.max_bytes_loaded:
+            # Small enough to hold: read once (scoring memory-mapped maps copies every chunk).
+            maps.G, maps.A = torch.from_numpy(np.array(maps.G)), torch.from_numpy(np.array(maps.A))
         if maps in self._memory:
             self._memory.remove(maps)
         self._memory.append(maps)
