@@ -34,8 +34,11 @@ def test_every_stage_writes_its_output(demo):
 def test_metrics_json_layout(demo):
     out, _ = demo
     metrics = json.loads((out / "metrics.json").read_text())
-    (method, per_split), = metrics.items()
+    assert set(metrics) == {"NTDM (mitsuba)", "Res-Pose+Class (one network)"}  # the default backend and baseline
+    per_split = metrics["NTDM (mitsuba)"]
     assert set(per_split) == {"L0"}
+    base = metrics["Res-Pose+Class (one network)"]["L0"]
+    assert base["n"] == 1 and base["cls_acc"] is not None and base["acc_pi6"] is not None
     m = per_split["L0"]
     assert {"acc_pi6", "acc_pi18", "median_deg", "amodal_iou", "cls_acc", "n"} <= set(m)
     assert m["n"] == 1 and m["cls_acc"] == 1.0  # one category: the class cannot be wrong
@@ -102,6 +105,6 @@ def test_nuisance_subsets_become_table2_columns(tmp_path):
 
     run_demo(tmp_path, seed=0, settings=replace(TINY, nuisances=("pose",), val_per_nuisance=1), progress=False)
     metrics = json.loads((tmp_path / "metrics.json").read_text())
-    (per_split,) = metrics.values()
-    assert set(per_split) == {"L0", "pose"} and per_split["pose"]["n"] == 1
+    for per_split in metrics.values():  # NTDM and the baseline
+        assert set(per_split) == {"L0", "pose"} and per_split["pose"]["n"] == 1
     assert "OOD nuisances (Table 2 layout)" in (tmp_path / "tables.md").read_text()
