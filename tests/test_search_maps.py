@@ -11,7 +11,7 @@ import torch
 
 from ntdm.camera import Camera
 from ntdm.inference.config import InferenceConfig
-from ntdm.inference.fit import FitProblem, Hypothesis, converged, initial_search, optimize_many, search_from_maps
+from ntdm.inference.fit import initial_search, search_from_maps
 from ntdm.inference.init_grid import initial_latents, pose_grid
 from ntdm.inference.objective import Target, augment_texture
 from ntdm.inference.pipeline import Renderers
@@ -129,50 +129,3 @@ def test_a_damaged_map_folder_is_rendered_again(shapes, tmp_path):
     store = SearchMapStore(rs, tmp_path, 4, "float16", 48)
     direct, cached = _both(rs, shapes, tex, target, cfg, _camera(), store)
     assert store.rendered == 1 and torch.allclose(cached, direct, rtol=1e-4, atol=0)
-
-
-def test_batched_fits_equal_sequential_fits(shapes):
-    rs = Renderers("raster")
-    tex = smooth_texture(16)
-    r = rs.get(H, W)
-    target = _target(r, shapes, tex)
-    tex_aug = augment_texture(tex)
-    cfg = InferenceConfig(steps=12, converge_window=0)
-    starts = [Hypothesis(torch.tensor(a), torch.tensor(0.2), torch.tensor(0.0), torch.tensor(5.0),
-                         _camera().principal.clone(), shapes.one_hot(k), torch.ones(3))
-              for a, k in ((0.8, 1), (1.3, 2), (2.5, 1))]
-    problems = [FitProblem(r, shapes, tex_aug, target, FOCAL, s) for s in starts]
-    together = optimize_many(problems, cfg)
-    for p, joint in zip(problems, together):
-        alone = optimize_many([p], cfg)[0]
-        assert len(joint.losses) == len(alone.losses) == 12
-        assert torch.allclose(torch.tensor(joint.losses), torch.tensor(alone.losses), rtol=0, atol=1e-4)
-        # A batch sums in another order (1e-7 differences), which Adam's normalised steps carry
-        # into the parameters: after 12 steps up to 1.1e-4 in the angles (1e-3 rad is 0.06
-        # degrees) and 1.2e-3 in the latent, whose gradient is the smallest (measured).
-        for name, tol in (("azimuth", 1e-3), ("elevation", 1e-3), ("theta", 1e-3), ("distance", 1e-3),
-                          ("z", 5e-3), ("scale", 5e-3)):
-            assert torch.allclose(getattr(joint.result, name), getattr(alone.result, name), atol=tol), name
-
-
-def test_convergence_stop():
-    flat = [0.5] * 20
-    assert converged(flat, 10, 1e-3)
-    assert not converged(flat[:19], 10, 1e-3)  # fewer than two windows: keep going
-    falling = [0.5 - 0.001 * i for i in range(20)]  # 0.01 lower over one window
-    assert not converged(falling, 10, 1e-3)
-    assert converged(falling, 10, 0.02)
-    assert not converged(flat, 0, 1.0)  # window 0 never stops
-
-
-def test_a_fit_stops_at_convergence_and_records_its_steps(shapes):
-    rs = Renderers("raster")
-    tex = smooth_texture(16)
-    r = rs.get(H, W)
-    target = _target(r, shapes, tex)
-    start = Hypothesis(torch.tensor(1.0), torch.tensor(0.35), torch.tensor(0.15), torch.tensor(5.3),
-                       _camera().principal.clone(), shapes.one_hot(2), torch.ones(3))  # the true pose
-    cfg = InferenceConfig(steps=200, converge_window=5, converge_tol=1e-3)
-    (trace,) = optimize_many([FitProblem(r, shapes, augment_texture(tex), target, FOCAL, start)], cfg)
-    assert 10 <= len(trace.losses) < 200
-    assert converged(trace.losses, 5, 1e-3) and not converged(trace.losses[:-1], 5, 1e-3)

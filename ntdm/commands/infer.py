@@ -48,6 +48,8 @@ def add_inference_args(p: argparse.ArgumentParser) -> None:
                    help="initial search from pre-rendered maps (cached, default) or by rendering every hypothesis "
                         "for every image (direct, the reference)")
     p.add_argument("--search-dtype", choices=("float16", "float32"), default=None, help="storage of the search maps")
+    p.add_argument("--size-prior", type=float, default=None,
+                   help="weight of the prior log(d/5)^2 + mean(log s'^2) against swelling fits (default 0)")
     p.add_argument("--converge-window", type=int, default=None,
                    help="convergence stop: window of steps (0 = always run --steps)")
     p.add_argument("--converge-tol", type=float, default=None,
@@ -58,7 +60,7 @@ def config_from_args(args: argparse.Namespace) -> InferenceConfig:
     base = InferenceConfig() if args.paper else cpu_config()
     changes = {k: getattr(args, k) for k in ("steps", "lr", "init_batch", "latent_init", "loss_mode", "clutter",
                                              "prune_top", "feature_stride", "starts", "search", "search_dtype",
-                                             "converge_window", "converge_tol") if getattr(args, k) is not None}
+                                             "converge_window", "converge_tol", "size_prior") if getattr(args, k) is not None}
     if args.grid is not None:
         changes.update(zip(("n_azimuth", "n_elevation", "n_theta"), args.grid))
     if args.fix_shape:

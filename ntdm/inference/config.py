@@ -48,6 +48,12 @@ class InferenceConfig:
     optimize_principal: bool = False  # principal-point offset (feature-map pixels)
     fix_shape: bool = False  # the paper's "fix shape" ablation: z = average latent, not optimised
     optimize_scale: bool = True  # instance scale s' (per axis, optimised in log space)
+    # Size prior: Adam minimises loss + size_prior * (log(d / distance)^2 + mean(log s'^2)).
+    # Eq. 6 never charges a larger silhouette (an object pixel scores max(f.F', c) >= c), so
+    # distance and instance scale drift to cover occluders and background; NeMo's crops put
+    # every object at distance 5 and the shape model carries the category's size. The
+    # reported loss (classification) stays the reconstruction loss. 0 = the paper.
+    size_prior: float = 0.0
     # ---- loss ----
     loss_mode: str = "max"  # "max": FG/BG per pixel (paper Eq. 6); "plain": w/o BG
     # beta: the normalised bank mean (NeMo's inference), or per pixel the best-matching bank entry.
@@ -76,6 +82,8 @@ class InferenceConfig:
             raise ValueError(f"search: expected one of {SEARCH_MODES}, got {self.search!r}")
         if self.search_dtype not in ("float16", "float32"):
             raise ValueError(f"search_dtype: expected 'float16' or 'float32', got {self.search_dtype!r}")
+        if not self.size_prior >= 0:
+            raise ValueError(f"size_prior: expected >= 0, got {self.size_prior}")
         if self.search_margin < 0 or self.converge_window < 0:
             raise ValueError(f"search_margin and converge_window: expected >= 0, got {self.search_margin}, "
                              f"{self.converge_window}")

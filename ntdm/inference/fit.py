@@ -163,8 +163,9 @@ def _group_key(p: FitProblem) -> tuple:
     return id(p.renderer), id(p.model), id(p.texture_aug), id(p.target), float(p.focal)
 
 
-def _batched_loss(fits: list[_Adam], loss_mode: str) -> Tensor:
-    """Losses [n] of fits sharing renderer, model, texture and target, in one batched render."""
+def _batched_loss(fits: list[_Adam], loss_mode: str, size_prior: float = 0.0, distance: float = 5.0) -> Tensor:
+    """Objectives [n] of fits sharing renderer, model, texture and target, in one batched render:
+    the reconstruction loss, plus the size prior of InferenceConfig when ``size_prior > 0``."""
     p = fits[0].problem
     z = torch.stack([f.z for f in fits])
     scale = torch.stack([f.log_scale for f in fits]).exp()
@@ -172,8 +173,11 @@ def _batched_loss(fits: list[_Adam], loss_mode: str) -> Tensor:
     a, e, t, d = (torch.stack([f.angles[i] for f in fits]) for i in range(4))
     principal = torch.stack([f.problem.start.principal + f.offset for f in fits])
     cam = Camera(a, e, t, d, principal, p.target.height, p.target.width, p.focal)
-    return reconstruction(p.renderer, verts, p.model.faces, p.model.template, p.texture_aug, cam, p.target,
+    loss = reconstruction(p.renderer, verts, p.model.faces, p.model.template, p.texture_aug, cam, p.target,
                           loss_mode).loss.reshape(len(fits))
+    if size_prior > 0:
+        loss = loss + size_prior * ((d / distance).log().square() + scale.log().square().mean(-1))
+    return loss
 
 
 def optimize_many(problems: list[FitProblem], cfg: InferenceConfig) -> list[FitTrace]:
@@ -195,7 +199,7 @@ def optimize_many(problems: list[FitProblem], cfg: InferenceConfig) -> list[FitT
             active = [f for f in members if not f.done]
             if not active:
                 continue
-            loss = _batched_loss(active, cfg.loss_mode)
+            loss = _batched_loss(active, cfg.loss_mode, cfg.size_prior, cfg.distance)
             loss.sum().backward()  # each fit's leaves get their own loss's gradient
             for f, value in zip(active, loss.detach().tolist()):
                 f.step(value)

@@ -1,0 +1,94 @@
+"""Adam fits of many starts at once (ntdm.inference.fit.optimize_many): batched equals
+sequential, the convergence stop, the size prior."""
+import torch
+
+from ntdm.camera import Camera
+from ntdm.inference.config import InferenceConfig
+from ntdm.inference.fit import FitProblem, Hypothesis, _Adam, _batched_loss, converged, optimize_many
+from ntdm.inference.objective import Target, augment_texture
+from ntdm.inference.pipeline import Renderers
+
+import pytest
+
+from _inference_fixtures import EllipsoidShapes, make_scene, smooth_texture
+
+H, W, FOCAL = 32, 40, 180.0
+
+
+@pytest.fixture(scope="module")
+def shapes():
+    return EllipsoidShapes("car", (0.5, 0.35, 0.3), torch.tensor([[0.2, 0.0, -0.2], [-0.1, 0.2, 0.2]]))
+
+
+def _camera():
+    return Camera.from_pose(1.0, 0.35, 0.15, 5.3, H, W, focal=FOCAL)
+
+
+def _target(renderer, shapes, tex):
+    scene = make_scene(renderer, shapes, tex, _camera(), shapes.one_hot(2))
+    return Target(scene.feature_map, scene.bank, "mean")
+
+
+def test_batched_fits_equal_sequential_fits(shapes):
+    rs = Renderers("raster")
+    tex = smooth_texture(16)
+    r = rs.get(H, W)
+    target = _target(r, shapes, tex)
+    tex_aug = augment_texture(tex)
+    cfg = InferenceConfig(steps=12, converge_window=0)
+    starts = [Hypothesis(torch.tensor(a), torch.tensor(0.2), torch.tensor(0.0), torch.tensor(5.0),
+                         _camera().principal.clone(), shapes.one_hot(k), torch.ones(3))
+              for a, k in ((0.8, 1), (1.3, 2), (2.5, 1))]
+    problems = [FitProblem(r, shapes, tex_aug, target, FOCAL, s) for s in starts]
+    together = optimize_many(problems, cfg)
+    for p, joint in zip(problems, together):
+        alone = optimize_many([p], cfg)[0]
+        assert len(joint.losses) == len(alone.losses) == 12
+        assert torch.allclose(torch.tensor(joint.losses), torch.tensor(alone.losses), rtol=0, atol=1e-4)
+        # A batch sums in another order (1e-7 differences), which Adam's normalised steps carry
+        # into the parameters: after 12 steps up to 1.1e-4 in the angles (1e-3 rad is 0.06
+        # degrees) and 1.2e-3 in the latent, whose gradient is the smallest (measured).
+        for name, tol in (("azimuth", 1e-3), ("elevation", 1e-3), ("theta", 1e-3), ("distance", 1e-3),
+                          ("z", 5e-3), ("scale", 5e-3)):
+            assert torch.allclose(getattr(joint.result, name), getattr(alone.result, name), atol=tol), name
+
+
+def test_convergence_stop():
+    flat = [0.5] * 20
+    assert converged(flat, 10, 1e-3)
+    assert not converged(flat[:19], 10, 1e-3)  # fewer than two windows: keep going
+    falling = [0.5 - 0.001 * i for i in range(20)]  # 0.01 lower over one window
+    assert not converged(falling, 10, 1e-3)
+    assert converged(falling, 10, 0.02)
+    assert not converged(flat, 0, 1.0)  # window 0 never stops
+
+
+def test_a_fit_stops_at_convergence_and_records_its_steps(shapes):
+    rs = Renderers("raster")
+    tex = smooth_texture(16)
+    r = rs.get(H, W)
+    target = _target(r, shapes, tex)
+    start = Hypothesis(torch.tensor(1.0), torch.tensor(0.35), torch.tensor(0.15), torch.tensor(5.3),
+                       _camera().principal.clone(), shapes.one_hot(2), torch.ones(3))  # the true pose
+    cfg = InferenceConfig(steps=200, converge_window=5, converge_tol=1e-3)
+    (trace,) = optimize_many([FitProblem(r, shapes, augment_texture(tex), target, FOCAL, start)], cfg)
+    assert 10 <= len(trace.losses) < 200
+    assert converged(trace.losses, 5, 1e-3) and not converged(trace.losses[:-1], 5, 1e-3)
+
+
+def test_size_prior_adds_log_distance_and_log_scale_squares(shapes):
+    rs = Renderers("raster")
+    tex = smooth_texture(16)
+    r = rs.get(H, W)
+    target = _target(r, shapes, tex)
+    start = Hypothesis(torch.tensor(1.0), torch.tensor(0.35), torch.tensor(0.15), torch.tensor(4.0),
+                       _camera().principal.clone(), shapes.one_hot(2), torch.tensor([1.2, 0.9, 1.0]))
+    fit = _Adam(FitProblem(r, shapes, augment_texture(tex), target, FOCAL, start), InferenceConfig())
+    plain = _batched_loss([fit], "max")
+    with_prior = _batched_loss([fit], "max", size_prior=0.5, distance=5.0)
+    s = torch.tensor([1.2, 0.9, 1.0]).log()
+    expected = 0.5 * (torch.tensor(4.0 / 5.0).log() ** 2 + (s ** 2).mean())
+    assert torch.allclose(with_prior - plain, expected.reshape(1), atol=1e-6)
+    (with_prior - plain).sum().backward()
+    # d/dd of w log(d/5)^2 = 2 w log(d/5) / d: negative closer than 5, so Adam moves the camera out
+    assert abs(float(fit.angles[3].grad) - 2 * 0.5 * float(torch.tensor(0.8).log()) / 4.0) < 1e-5
