@@ -193,6 +193,48 @@ def gather_texel(sh: Shading, texel: mi.UInt32, active: mi.Bool) -> mi.ArrayXf:
     return dr.gather(mi.ArrayXf, sh.texels, texel, active, shape=(sh.channels, dr.width(texel)))
 
 
+def channel_block(channels: int) -> int:
+    """Channels per iteration of the symbolic channel loops: the largest of CHANNEL_BLOCKS that
+    divides ``channels`` (``channels`` itself, one unrolled iteration, when none does)."""
+    for k in CHANNEL_BLOCKS:
+        if channels % k == 0 and channels > k:
+            return k
+    return channels
+
+
+# Unrolled over all C channels, a pass at C = 128 traced ~13 000 operations per 28 texel gathers
+# (Python tracing and LLVM code generation every call, even on a kernel-cache hit); a symbolic loop
+# over blocks of channels traces the block once and runs it C / k times in the kernel.
+CHANNEL_BLOCKS = (8, 4)
+
+
+def _packet(source: mi.Float, index: mi.UInt32, k: int, active: mi.Bool) -> mi.ArrayXf:
+    return dr.gather(mi.ArrayXf, source, index, active, shape=(k, dr.width(index)))
+
+
+def texel_dots(sh: Shading, weights: mi.Float, pix: mi.UInt32, texels: list, active: mi.Bool) -> list:
+    """``w_p . Theta[t_j]`` for every texel index ``t_j`` (weights flat [H*W*C], pixel ``pix``),
+    as a loop over blocks of channels (see :func:`channel_block`); detached."""
+    C = sh.channels
+    k = channel_block(C)
+    blocks = C // k
+    width = dr.width(pix)
+    with dr.suspend_grad():
+        w_base = pix * blocks
+        t_base = [t * blocks for t in texels]
+
+        def body(i, *acc):
+            w = _packet(weights, w_base + i, k, active)
+            return (i + 1, *[dr.fma(1.0, dr.sum(w * _packet(sh.texels, tb + i, k, active)), a)
+                             for tb, a in zip(t_base, acc)])
+
+        state = (dr.zeros(mi.UInt32, width), *[dr.zeros(mi.Float, width) for _ in texels])
+        if blocks == 1:
+            return list(body(*state)[1:])
+        out = dr.while_loop(state, lambda i, *acc: i < blocks, body, label="ntdm_texel_dots")
+        return list(out[1:])
+
+
 # ---- The integrator ----
 
 class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
@@ -262,8 +304,7 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
         if dots is None:
             with dr.suspend_grad():
                 # The texel dot products carry no vertex derivative: evaluate them in their own kernel.
-                w = dr.gather(mi.ArrayXf, pw.weights, pix, hit, shape=(sh.channels, dr.width(pix)))
-                dots = [dr.sum(w * gather_texel(sh, t, hit)) for t in texels]
+                dots = texel_dots(sh, pw.weights, pix, texels, hit)
                 dr.schedule(dots)
         D = mi.Float(0.0)
         for a, s in zip(coeffs, dots):
@@ -287,15 +328,34 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
             uv = surface_uv(sh, si.prim_index, si.uv.x, si.uv.y, hit)
             n = surface_normal(sh, si.prim_index, si.uv.x, si.uv.y, hit)
             texels, coeffs = texel_terms(sh, uv, n, -ray.d)
-            F = None
-            for t, a in zip(texels, coeffs):
-                term = gather_texel(sh, t, hit) * a
-                F = term if F is None else F + term
-            values = [dr.select(hit, F[c], dr.gather(mi.Float, sh.background, mi.UInt32(c)))
-                      for c in range(sh.channels)]
-            values.append(dr.select(hit, 1.0, 0.0))
-            buf = self._splat(W * H, pix, values, 1.0 / spp)
-            return mi.TensorXf(buf, shape=(H, W, sh.channels + 1))
+            C = sh.channels
+            K = C + 1
+            buf = dr.zeros(mi.Float, W * H * K)
+            k = channel_block(C)
+            blocks = C // k
+            t_base = [t * blocks for t in texels]
+            scale = 1.0 / spp
+
+            # One block of k channels per iteration (see channel_block): F' of the block, or the
+            # background off the object, splatted into the pixel's channels i*k .. i*k + k-1.
+            def body(i):
+                F = None
+                for tb, a in zip(t_base, coeffs):
+                    term = _packet(sh.texels, tb + i, k, hit) * a
+                    F = term if F is None else F + term
+                bg = _packet(sh.background, dr.zeros(mi.UInt32, dr.width(pix)) + i, k, True)
+                for c in range(k):
+                    dr.scatter_reduce(dr.ReduceOp.Add, buf, dr.select(hit, F[c], bg[c]) * scale,
+                                      pix * K + i * k + c)
+                return (i + 1,)
+
+            if blocks == 1:
+                body(mi.UInt32(0))
+            else:
+                dr.while_loop((dr.zeros(mi.UInt32, dr.width(pix)),), lambda i: i < blocks, body,
+                              label="ntdm_features")
+            dr.scatter_reduce(dr.ReduceOp.Add, buf, dr.select(hit, 1.0, 0.0) * scale, pix * K + C)
+            return mi.TensorXf(buf, shape=(H, W, K))
 
     def render_weighted(self, scene: mi.Scene, sensor: mi.Sensor, pw: PixelWeights, seed: int,
                         spp: int | None = None, sppp: int | None = None,
