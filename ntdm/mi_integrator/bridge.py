@@ -6,19 +6,26 @@ camera-frame bin rotations, which carry the pose's effect on the view-bin coeffi
 - :func:`similarity_image`: the fused scalar integrand and the coverage [H, W, 2];
 - :func:`feature_image`: the feature image and the coverage [H, W, C + 1].
 
-Both forward passes are detached (no AD graph). Each backward pass is one attached Dr.Jit pass
-through ``dr.wrap`` (:func:`weighted_image`) whose per-pixel gains/weights are the incoming
-gradient, traversed at once: that is the exact vertex gradient of the rendered estimate (interior
-and silhouette terms, every channel) from one scalar channel, by linearity of the pixel average.
-Running the attached pass inside the backward also keeps each AD graph next to the scene state it
-was built from: the scene is shared between calls, and a Dr.Jit graph traversed after the mesh
-was given other vertices (e.g. the next hypothesis of a batch) returned zero gradients.
+Data crosses between torch and Dr.Jit through DLPack (``mi.Float(tensor)``, ``array.torch()``),
+never through numpy, so a CUDA tensor stays on the GPU with ``cuda_ad_rgb`` and the outputs are
+on the caller's device; a tensor on the other device than the variant's raises
+``ntdm.variant.DeviceMismatchError`` (:func:`to_float`).
+
+The forward passes render without an AD graph. When an input needs a gradient, the forward pass
+already gives the scene AD-enabled copies of the inputs (so the mesh is a silhouette shape and
+its normals are attached), and each backward pass is one attached Dr.Jit pass
+(:func:`_attached_vjp`) whose per-pixel gains/weights are the incoming gradient, traversed at once:
+that is the exact vertex gradient of the rendered estimate (interior and silhouette terms, every
+channel) from one scalar channel, by linearity of the pixel average. The scene is shared between
+calls, and a Dr.Jit graph traversed after the mesh was given other vertices (e.g. the next
+hypothesis of a batch) returned zero gradients: the backward pass therefore reuses the forward's
+scene state (BVH, normals) only while the scene still holds that forward's vertices
+(``MeshScene.state``), and otherwise sets them again.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-import numpy as np
 import torch
 from torch import Tensor
 
@@ -48,90 +55,105 @@ class RenderJob:
 
 
 def _torch(x, shape) -> Tensor:
-    """A Dr.Jit array or tensor -> torch tensor of ``shape`` (a copy)."""
-    return torch.as_tensor(np.array(x)).reshape(shape)
+    """A Dr.Jit array or tensor -> torch tensor of ``shape`` on the variant's device (DLPack, no copy)."""
+    return x.torch().reshape(shape)
 
 
 def pixel_weights(weights: Tensor, offset: Tensor, gain: Tensor, use_max: bool) -> PixelWeights:
     """Torch [H, W, C], [H, W], [H, W] -> the integrator's flat per-pixel inputs."""
-    return PixelWeights(to_float(weights), to_float(offset), to_float(gain), bool(use_max))
+    return PixelWeights(to_float(weights, "weights"), to_float(offset, "offset"), to_float(gain, "gain"),
+                        bool(use_max))
 
 
-def weighted_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor, pw: PixelWeights,
-                   sppp: int | None = None, dots: list | None = None) -> Tensor:
-    """Fused integrand (channel 0) and coverage (channel 1), [H, W, 2], attached through ``dr.wrap``.
+@dataclass
+class _Inputs:
+    """The Dr.Jit copies of one forward pass's differentiable inputs and the scene state they set."""
 
-    Call ``backward`` on it before the scene renders anything else (see the module docstring).
-    ``sppp`` overrides the job's silhouette samples (0 drops the silhouette term); ``dots`` are
-    the texel dot products of a detached pass over the same samples and weights.
+    verts: "mi.Float"
+    rotations: "mi.Float"
+    state: int
+    attached: bool
+
+
+def _setup(job: RenderJob, verts_cam: Tensor, rotations: Tensor, attach: bool) -> _Inputs:
+    """Give the scene ``verts_cam`` and the shading ``rotations``; AD-enabled when ``attach`` (the
+    mesh is then a silhouette shape with attached normals, ready for :func:`_attached_vjp`)."""
+    v, r = to_float(verts_cam, "verts"), to_float(rotations, "rotations")
+    if attach:
+        dr.enable_grad(v, r)
+    job.activate(v)
+    job.integrator.shading = replace(job.shading, rotations=r, normals=job.scene.vertex_normals)
+    return _Inputs(v, r, job.scene.state, attach)
+
+
+def _attached_vjp(job: RenderJob, inputs: _Inputs, pw: PixelWeights, g_cover: Tensor, like: tuple,
+                  dots: list | None = None):
+    """Gradients w.r.t. (verts, rotations) of ``sum(channel 0) + sum(g_cover * coverage)`` of the
+    attached fused integrand (:meth:`NTDMFeatureIntegrator.render_weighted`).
+
+    Reuses the scene as the forward pass left it when it still holds those vertices; else (another
+    render came in between, or a graph was traversed already) sets them again. ``dots`` are the
+    texel dot products of a detached pass over the same samples and weights.
     """
-
-    @dr.wrap(source="torch", target="drjit")
-    def attached(v, r):
-        job.activate(v.array)
-        job.integrator.shading = replace(job.shading, rotations=r.array, normals=job.scene.vertex_normals)
-        return job.integrator.render_weighted(job.scene.scene, job.scene.sensor, pw, job.seed, job.spp,
-                                              job.sppp if sppp is None else sppp, dots)[0]
-
-    return attached(verts_cam.float().reshape(-1), rotations.float().reshape(-1))
-
-
-def _vjp(job: RenderJob, verts_cam: Tensor, rotations: Tensor, pw: PixelWeights, g_cover: Tensor,
-         dots: list | None = None):
-    """Gradients of ``sum(channel 0) + sum(g_cover * coverage)`` of :func:`weighted_image`."""
-    with torch.enable_grad():
-        v = verts_cam.detach().requires_grad_(True)
-        r = rotations.detach().requires_grad_(True)
-        out = weighted_image(job, v, r, pw, dots=dots)
-        total = out[..., 0].sum() + (out[..., 1] * g_cover).sum()
-        gv, gr = torch.autograd.grad(total, [v, r], allow_unused=True)
-    gv = torch.zeros_like(verts_cam) if gv is None else gv.to(verts_cam.dtype)
-    gr = torch.zeros_like(rotations) if gr is None else gr.to(rotations.dtype)
+    if not inputs.attached or job.scene.state != inputs.state:
+        inputs = _Inputs(mi.Float(dr.detach(inputs.verts)), mi.Float(dr.detach(inputs.rotations)), 0, True)
+        dr.enable_grad(inputs.verts, inputs.rotations)
+        job.activate(inputs.verts)
+    job.scene.state_consumed()  # the traversal below frees this state's graph
+    job.integrator.shading = replace(job.shading, rotations=inputs.rotations, normals=job.scene.vertex_normals)
+    img = job.integrator.render_weighted(job.scene.scene, job.scene.sensor, pw, job.seed, job.spp, job.sppp, dots)[0]
+    # d/dtheta sum(img * G) with G = (1, g_cover) per pixel: one backward traversal, no reduction kernel.
+    G = torch.stack([torch.ones_like(g_cover), g_cover], -1).reshape(-1)
+    dr.backward_from(img.array * to_float(G, "grad_output"))
+    (v_like, r_like) = like
+    gv = dr.grad(inputs.verts).torch().reshape(v_like.shape).to(v_like.dtype)
+    gr = dr.grad(inputs.rotations).torch().reshape(r_like.shape).to(r_like.dtype)
     return gv, gr
 
 
-def _detached_setup(job: RenderJob, verts_cam: Tensor, rotations: Tensor) -> None:
-    job.activate(to_float(verts_cam))
-    job.integrator.shading = replace(job.shading, rotations=to_float(rotations), normals=job.scene.vertex_normals)
+def _needs_grad(ctx) -> bool:
+    return bool(ctx.needs_input_grad[0] or ctx.needs_input_grad[1])
 
 
 class _FeatureImage(torch.autograd.Function):
     @staticmethod
     def forward(ctx, verts_cam: Tensor, rotations: Tensor, job: RenderJob) -> Tensor:
-        _detached_setup(job, verts_cam, rotations)
-        img = job.integrator.render_features(job.scene.scene, job.scene.sensor, job.seed, job.spp)
-        job.gbuffer = _gbuffer(job)
-        ctx.save_for_backward(verts_cam, rotations)
+        ctx.inputs = _setup(job, verts_cam, rotations, _needs_grad(ctx))
+        with dr.suspend_grad():
+            img = job.integrator.render_features(job.scene.scene, job.scene.sensor, job.seed, job.spp)
+            job.gbuffer = _gbuffer(job)
+        ctx.like = (torch.empty_like(verts_cam), torch.empty_like(rotations))
         ctx.job = job
         return _torch(img, tuple(img.shape))
 
     @staticmethod
     def backward(ctx, grad: Tensor):
-        verts_cam, rotations = ctx.saved_tensors
         job: RenderJob = ctx.job
         C = grad.shape[-1] - 1
         g_feat, g_mask = grad[..., :C].float(), grad[..., C].float()
         # Off the object the feature is the background vector: its weighted value is g . beta.
         pw = pixel_weights(g_feat, g_feat @ job.background.float(), torch.ones_like(g_mask), use_max=False)
-        return (*_vjp(job, verts_cam, rotations, pw, g_mask), None)
+        return (*_attached_vjp(job, ctx.inputs, pw, g_mask, ctx.like), None)
 
 
 class _SimilarityImage(torch.autograd.Function):
     @staticmethod
     def forward(ctx, verts_cam: Tensor, rotations: Tensor, job: RenderJob, pw: PixelWeights, gain: Tensor) -> Tensor:
-        _detached_setup(job, verts_cam, rotations)
-        img, dots = job.integrator.render_weighted(job.scene.scene, job.scene.sensor, pw, job.seed, job.spp, 0)
-        job.gbuffer = _gbuffer(job, pw)
-        ctx.save_for_backward(verts_cam, rotations, gain)
+        ctx.inputs = _setup(job, verts_cam, rotations, _needs_grad(ctx))
+        with dr.suspend_grad():
+            img, dots = job.integrator.render_weighted(job.scene.scene, job.scene.sensor, pw, job.seed, job.spp, 0)
+            job.gbuffer = _gbuffer(job, pw)
+        ctx.save_for_backward(gain)
+        ctx.like = (torch.empty_like(verts_cam), torch.empty_like(rotations))
         ctx.job, ctx.pw, ctx.dots = job, pw, dots
         return _torch(img, tuple(img.shape))
 
     @staticmethod
     def backward(ctx, grad: Tensor):
-        verts_cam, rotations, gain = ctx.saved_tensors
+        (gain,) = ctx.saved_tensors
         # Same samples, vertices and weights as the forward pass: its texel dot products still hold.
-        pw = replace(ctx.pw, gain=to_float(gain * grad[..., 0].float()))
-        return (*_vjp(ctx.job, verts_cam, rotations, pw, grad[..., 1].float(), ctx.dots), None, None, None)
+        pw = replace(ctx.pw, gain=to_float(gain * grad[..., 0].float(), "grad_output"))
+        return (*_attached_vjp(ctx.job, ctx.inputs, pw, grad[..., 1].float(), ctx.like, ctx.dots), None, None, None)
 
 
 def similarity_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor, weights: Tensor, offset: Tensor,
@@ -154,7 +176,7 @@ def feature_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor) -> Tenso
 
 def gbuffer_arrays(job: RenderJob, verts_cam: Tensor, rotations: Tensor, pw: PixelWeights | None = None) -> dict:
     """Pixel-centre G-buffer as torch tensors (camera-frame normals), no gradients."""
-    _detached_setup(job, verts_cam.detach(), rotations.detach())
+    _setup(job, verts_cam.detach(), rotations.detach(), attach=False)
     return _gbuffer(job, pw)
 
 
@@ -164,13 +186,12 @@ def _gbuffer(job: RenderJob, pw: PixelWeights | None = None) -> dict:
     H, W = job.scene.height, job.scene.width
     # Vector arrays convert as [components, H*W] (structure of arrays).
     res = {
-        "hit": _torch(out["hit"], (H, W)).bool(),
-        "uv": _torch(out["uv"], (2, H, W)).permute(1, 2, 0).float(),
-        "normal": _torch(out["normal"], (3, H, W)).permute(1, 2, 0).float(),
-        "depth": _torch(out["depth"], (H, W)).float(),
+        "hit": _torch(out["hit"], (H, W)),
+        "uv": _torch(out["uv"], (2, H, W)).permute(1, 2, 0),
+        "normal": _torch(out["normal"], (3, H, W)).permute(1, 2, 0),
+        "depth": _torch(out["depth"], (H, W)),
         "face": _torch(out["face"], (H, W)).long(),
     }
     if "foreground" in out:
-        res["foreground"] = _torch(out["foreground"], (H, W)).bool()
+        res["foreground"] = _torch(out["foreground"], (H, W))
     return res
-

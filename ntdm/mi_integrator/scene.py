@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ntdm.variant import mitsuba
+from ntdm.variant import check_device, mitsuba
 
 mi = mitsuba()
 import drjit as dr  # noqa: E402 - after the variant is active (ntdm.variant configures libLLVM)
@@ -97,6 +97,8 @@ class MeshScene:
                           "sensor.x_fov", "sensor.principal_point_offset_x", "sensor.principal_point_offset_y"])
         self.faces = mi.UInt32(self.faces_np.astype(np.uint32).ravel())  # flat [3F], for attribute lookups
         self._intrinsics = (float(focal), float(principal[0]), float(principal[1]))
+        self._state = 0
+        self._next_state = 1
 
     def set_intrinsics(self, focal: float, principal: tuple[float, float]) -> None:
         """Point the sensor's principal point and field of view at ``focal``/``principal`` (pixels)."""
@@ -111,9 +113,21 @@ class MeshScene:
         self._intrinsics = key
 
     def set_vertices(self, verts_flat: "mi.Float") -> None:
-        """Replace the vertex positions (flat [3V], camera frame); recomputes the normals."""
+        """Replace the vertex positions (flat [3V], camera frame); recomputes the normals and the
+        acceleration structure, and gives the scene a new :attr:`state`."""
         self.params[f"{MESH_ID}.vertex_positions"] = verts_flat
         self.params.update()
+        self._state, self._next_state = self._next_state, self._next_state + 1
+
+    @property
+    def state(self) -> int:
+        """A number that changes whenever the vertices are set (or their AD graph is used up), so
+        that a pass can tell whether the scene still holds the vertices it set."""
+        return self._state
+
+    def state_consumed(self) -> None:
+        """Mark the current vertices' AD graph as about to be traversed (and freed)."""
+        self._state, self._next_state = self._next_state, self._next_state + 1
 
     @property
     def vertex_normals(self) -> "mi.Float":
@@ -125,9 +139,14 @@ class MeshScene:
                 and np.array_equal(faces.detach().cpu().numpy(), self.faces_np))
 
 
-def to_float(t: Tensor) -> "mi.Float":
-    """A detached torch tensor -> flat ``mi.Float`` (float32, C order)."""
-    return mi.Float(np.ascontiguousarray(t.detach().cpu().numpy(), dtype=np.float32).ravel())
+def to_float(t: Tensor, name: str = "tensor") -> "mi.Float":
+    """A detached torch tensor -> flat ``mi.Float`` (float32, C order), through DLPack (no numpy).
+
+    The tensor must be on the active variant's device (ntdm.variant.check_device): a CUDA tensor
+    with ``llvm_ad_rgb`` or a CPU tensor with ``cuda_ad_rgb`` raises ``DeviceMismatchError``.
+    """
+    check_device(t, name)
+    return mi.Float(t.detach().to(torch.float32).contiguous().reshape(-1))
 
 
 def canonical_camera_scene(verts_cam: Tensor, faces: Tensor, height: int, width: int, focal: float,
