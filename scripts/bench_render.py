@@ -6,9 +6,19 @@ Each config runs in its own subprocess, twice: the first process may compile ker
 first forward+backward of a new process with a warm kernel cache, then the medians of ``--iters``
 warm calls. Vertices change every call (as in an optimisation), the topology does not.
 
-    python scripts/bench_render.py --json out.json [--backend mitsuba] [--configs a,b]
-    JSON: {"configs": [{"name", "fwd_ms", "fwdbwd_ms", "first_call_s", "cold_first_call_s",
-           "spp", "sppp", "C", "H", "W", "bins", "q", "mode", "iters"}], "device": "..."}
+Besides the wall-clock medians it reports the medians of the process CPU time per call
+(``*_cpu_ms``, all threads, less disturbed by other load than wall time) and, for the Mitsuba
+backend, the Dr.Jit kernel launches of one warm forward+backward (``kernels_fwdbwd``).
+
+    python scripts/bench_render.py --json out.json [--backend mitsuba|raster] [--compare backend]
+                                   [--device auto|cpu|cuda] [--configs a,b]
+    JSON: {"configs": [{"name", "backend", "fwd_ms", "fwdbwd_ms", "fwd_cpu_ms", "fwdbwd_cpu_ms",
+           "kernels_fwdbwd", "first_call_s", "cold_first_call_s", "spp", "sppp", "C", "H", "W",
+           "bins", "q", "mode", "iters", "device"}], "device": "..."}
+
+The Mitsuba backend is the default; ``--compare backend`` adds the raster backend's row for
+every config. ``--device`` picks the torch device and with it the Mitsuba variant (cpu:
+llvm_ad_rgb, cuda: cuda_ad_rgb; default cuda when torch sees a GPU).
 """
 from __future__ import annotations
 
@@ -31,31 +41,43 @@ CONFIGS = {
 }
 
 
-def worker(name: str, backend: str, iters: int, settings: dict, seed: int = 0) -> dict:
+def worker(name: str, backend: str, iters: int, settings: dict, seed: int = 0, device: str = "auto") -> dict:
     """Time one config in this process (the first call included)."""
     import torch
     import torch.nn.functional as F
 
     from ntdm.camera import Camera
+    from ntdm.device import camera_to, resolve_device
     from ntdm.renderer import make_renderer
     from ntdm.template import icosphere
 
+    dev = resolve_device(device)
+    if backend == "mitsuba":
+        from ntdm.variant import select_variant_for_device
+
+        select_variant_for_device(dev)
     torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
     c = CONFIGS[name]
     H, W, C = c["H"], c["W"], c["C"]
     g = torch.Generator().manual_seed(seed)
     template, faces = icosphere(c["level"])
-    texture = F.normalize(torch.randn(c["bins"], c["q"], c["q"], C, generator=g), dim=-1)
-    fmap = F.normalize(torch.randn(C, H, W, generator=g), dim=0)
-    beta = F.normalize(torch.randn(C, generator=g), dim=0)
-    w = torch.randn(C, H, W, generator=g)
-    cam = Camera.from_pose(0.5, 0.2, 0.05, 5.0, H, W, focal=0.8 * H / 2 / (0.6 / 5.0))
+    texture = F.normalize(torch.randn(c["bins"], c["q"], c["q"], C, generator=g), dim=-1).to(dev)
+    fmap = F.normalize(torch.randn(C, H, W, generator=g), dim=0).to(dev)
+    beta = F.normalize(torch.randn(C, generator=g), dim=0).to(dev)
+    w = torch.randn(C, H, W, generator=g).to(dev)
+    cam = camera_to(Camera.from_pose(0.5, 0.2, 0.05, 5.0, H, W, focal=0.8 * H / 2 / (0.6 / 5.0)), dev)
     r = make_renderer(backend, H, W, **settings)
-    base = template * torch.tensor([0.6, 0.45, 0.35])
+    template, faces = template.to(dev), faces.to(dev)
+    base = template * torch.tensor([0.6, 0.45, 0.35], device=dev)
 
-    def call(i: int, backward: bool) -> float:
+    def sync() -> None:
+        if dev.type == "cuda":
+            torch.cuda.synchronize(dev)
+
+    def call(i: int, backward: bool) -> tuple[float, float]:
         v = (base * (1 + 0.01 * (i % 7))).requires_grad_(backward)
-        t0 = time.perf_counter()
+        sync()
+        t0, c0 = time.perf_counter(), time.process_time()
         if c["mode"] == "features":
             out = r.render(v, faces, template, texture, cam)
             loss = (out.features * w).sum() + out.mask.sum()
@@ -63,21 +85,37 @@ def worker(name: str, backend: str, iters: int, settings: dict, seed: int = 0) -
             loss = r.similarity(v, faces, template, texture, cam, fmap, beta).loss
         if backward:
             loss.backward()
-        return time.perf_counter() - t0
+        float(loss)  # wait for the result (asynchronous on CUDA)
+        sync()
+        return time.perf_counter() - t0, time.process_time() - c0
 
-    first = call(0, True)
+    first = call(0, True)[0]
     fwd = [call(i, False) for i in range(1, iters + 1)]
     fwdbwd = [call(i, True) for i in range(1, iters + 1)]
+    kernels = None
+    if backend == "mitsuba":
+        import drjit as dr
+
+        dr.set_flag(dr.JitFlag.KernelHistory, True)
+        dr.kernel_history()
+        call(iters + 1, True)
+        kernels = len(dr.kernel_history())
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
     s = getattr(r, "settings", None)
-    return {"name": name, "mode": c["mode"], "fwd_ms": 1000 * statistics.median(fwd),
-            "fwdbwd_ms": 1000 * statistics.median(fwdbwd), "first_call_s": first,
+
+    def med(xs, k):
+        return 1000 * statistics.median(x[k] for x in xs)
+
+    return {"name": name, "backend": backend, "mode": c["mode"], "fwd_ms": med(fwd, 0), "fwdbwd_ms": med(fwdbwd, 0),
+            "fwd_cpu_ms": med(fwd, 1), "fwdbwd_cpu_ms": med(fwdbwd, 1), "kernels_fwdbwd": kernels,
+            "first_call_s": first, "device": str(dev),
             "spp": getattr(s, "spp", None), "sppp": getattr(s, "sppp", None), "C": C, "H": H, "W": W,
             "bins": c["bins"], "q": c["q"], "vertices": int(template.shape[0]), "iters": iters}
 
 
-def run_config(name: str, backend: str, iters: int, settings: dict, seed: int = 0) -> dict:
+def run_config(name: str, backend: str, iters: int, settings: dict, seed: int = 0, device: str = "auto") -> dict:
     cmd = [sys.executable, os.path.abspath(__file__), "--worker", name, "--backend", backend,
-           "--iters", str(iters), "--settings", json.dumps(settings), "--seed", str(seed)]
+           "--iters", str(iters), "--settings", json.dumps(settings), "--seed", str(seed), "--device", device]
     results = []
     for _ in range(2):  # first process: may compile; second: warm kernel cache
         out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
@@ -87,13 +125,16 @@ def run_config(name: str, backend: str, iters: int, settings: dict, seed: int = 
     return res
 
 
-def device_name(backend: str) -> str:
-    if backend == "mitsuba":
-        from ntdm.variant import select_variant
+def device_name(backend: str, device: str = "auto") -> str:
+    import torch
 
-        variant = select_variant()
-    else:
-        variant = "torch"
+    from ntdm.device import resolve_device
+    from ntdm.variant import variant_for_device
+
+    dev = resolve_device(device)
+    variant = variant_for_device(dev) if backend == "mitsuba" else "torch"
+    if dev.type == "cuda":
+        return f"{torch.cuda.get_device_name(dev)}, {variant}"
     return f"{os.cpu_count()}-core CPU ({platform.processor() or platform.machine()}), {variant}"
 
 
@@ -101,6 +142,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--json", help="write the results here")
     ap.add_argument("--backend", default="mitsuba", choices=["mitsuba", "raster"])
+    ap.add_argument("--compare", choices=["backend"], help="backend: also time the other backend, row by row")
+    ap.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"],
+                    help="torch device / Mitsuba variant (default: cuda when torch sees a GPU)")
     ap.add_argument("--configs", default=",".join(CONFIGS), help="comma-separated subset of " + ",".join(CONFIGS))
     ap.add_argument("--iters", type=int, default=10)
     ap.add_argument("--settings", default="{}", help='backend settings as JSON, e.g. \'{"spp": 4, "sppp": 1}\'')
@@ -109,17 +153,29 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     settings = json.loads(a.settings)
     if a.worker:
-        print(json.dumps(worker(a.worker, a.backend, a.iters, settings, a.seed)))
+        print(json.dumps(worker(a.worker, a.backend, a.iters, settings, a.seed, a.device)))
         return 0
+    from ntdm.device import resolve_device
+
+    try:
+        resolve_device(a.device)
+    except ValueError as e:
+        ap.error(str(e))
+    backends = [a.backend] + ([b for b in ("mitsuba", "raster") if b != a.backend] if a.compare else [])
     configs = []
     for name in [s for s in a.configs.split(",") if s]:
         if name not in CONFIGS:
             ap.error(f"--configs: unknown {name!r}; expected some of {sorted(CONFIGS)}")
-        res = run_config(name, a.backend, a.iters, settings, a.seed)
-        print(f"{name:26s} fwd {res['fwd_ms']:7.1f} ms  fwd+bwd {res['fwdbwd_ms']:7.1f} ms  first call "
-              f"{res['first_call_s']:.2f} s (cold {res['cold_first_call_s']:.2f} s)", flush=True)
-        configs.append(res)
-    out = {"configs": configs, "device": device_name(a.backend), "backend": a.backend, "settings": settings}
+        for backend in backends:
+            # Settings are the main backend's; the comparison row runs on its own defaults.
+            res = run_config(name, backend, a.iters, settings if backend == a.backend else {}, a.seed, a.device)
+            kern = f"  {res['kernels_fwdbwd']} kernels" if res.get("kernels_fwdbwd") is not None else ""
+            print(f"{name:26s} {backend:8s} fwd {res['fwd_ms']:7.1f} ms (cpu {res['fwd_cpu_ms']:6.1f})  fwd+bwd "
+                  f"{res['fwdbwd_ms']:7.1f} ms (cpu {res['fwdbwd_cpu_ms']:6.1f}){kern}  first call "
+                  f"{res['first_call_s']:.2f} s (cold {res['cold_first_call_s']:.2f} s)", flush=True)
+            configs.append(res)
+    out = {"configs": configs, "device": device_name(a.backend, a.device), "backend": a.backend,
+           "backends": backends, "settings": settings}
     if a.json:
         from ntdm.export.files import write_json
 

@@ -157,14 +157,15 @@ class _SimilarityImage(torch.autograd.Function):
 
 
 def similarity_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor, weights: Tensor, offset: Tensor,
-                     gain: Tensor, use_max: bool) -> Tensor:
+                     gain: Tensor, use_max: bool, pw: PixelWeights | None = None) -> Tensor:
     """``g max(w.F', c)`` (or ``g w.F'``) on the object, ``g c`` off it, and the coverage: [H, W, 2]
     pixel averages, differentiable in ``verts_cam`` and ``rotations``.
 
     weights [H, W, C], offset [H, W], gain [H, W] (torch, constants). Also sets ``job.gbuffer``
-    with the foreground decision ``hit & (w.F' > c)`` at the pixel centres.
+    with the foreground decision ``hit & (w.F' > c)`` at the pixel centres. ``pw``: the same
+    inputs already converted by :func:`pixel_weights` (e.g. cached for a feature map).
     """
-    pw = pixel_weights(weights, offset, gain, use_max)
+    pw = pixel_weights(weights, offset, gain, use_max) if pw is None else pw
     return _SimilarityImage.apply(verts_cam, rotations, job, pw, gain.detach().float())
 
 

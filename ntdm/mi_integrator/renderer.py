@@ -24,6 +24,7 @@ from ntdm.mi_integrator.scene import MeshScene, canonical_camera_scene, mi, to_f
 from ntdm.renderer import (GBuffer, RenderOutput, SimilarityOutput, batch_size, check_camera, check_feature_map,
                            check_mesh, check_texture)
 from ntdm.textures import TEMPERATURE, bin_rotations
+from ntdm.variant import check_device
 
 MODES = ("max", "plain")
 
@@ -71,6 +72,8 @@ class MitsubaRenderer:
         self._scene: MeshScene | None = None
         self._texture_key = None
         self._texels: mi.Float | None = None
+        self._pw_key = None
+        self._pw = None
         self._calls = 0
 
     def __repr__(self) -> str:
@@ -85,6 +88,8 @@ class MitsubaRenderer:
 
     def _scene_for(self, verts_cam: Tensor, faces: Tensor, camera: Camera) -> MeshScene:
         principal = tuple(float(x) for x in camera.principal.detach().cpu().reshape(2))
+        check_device(verts_cam, "verts")
+        check_device(faces, "faces")
         if self._scene is None or not self._scene.same_topology(verts_cam.shape[0], faces):
             self._scene = canonical_camera_scene(verts_cam, faces, self.height, self.width, camera.focal, principal)
         else:
@@ -108,19 +113,31 @@ class MitsubaRenderer:
         # Converting a paper-size texture (7*256*256*128 floats) costs ~0.1 s: do it once per version.
         key = self._texture_id(texture)
         if key != self._texture_key:
-            self._texels = to_float(texture)
+            self._texels = to_float(texture, "texture")
             self._texture_key = key
         return self._texels
+
+    def _pixel_weights(self, feature_map: Tensor, background: Tensor, use_max: bool):
+        """(f [H, W, C], offset f.beta [H, W], gain [H, W], their PixelWeights), converted once per
+        version of the feature map and background: a search renders one image many times."""
+        key = (self._texture_id(feature_map), self._texture_id(background), bool(use_max))
+        if key != self._pw_key:
+            f = feature_map.detach().float().permute(1, 2, 0)  # [H, W, C]
+            offset = f @ background.detach().float()
+            gain = torch.ones_like(offset)
+            self._pw = (f, offset, gain, bridge.pixel_weights(f, offset, gain, use_max))
+            self._pw_key = key
+        return self._pw
 
     def _job(self, verts_cam: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
              background: Tensor, cache_texture: bool = True) -> bridge.RenderJob:
         scene = self._scene_for(verts_cam, faces, camera)
         b, q, _, C = texture.shape
         shading = Shading(
-            texels=self._texels_for(texture) if cache_texture else to_float(texture),
+            texels=self._texels_for(texture) if cache_texture else to_float(texture, "texture"),
             n_bins=int(b), size=int(q), channels=int(C),
             rotations=mi.Float(0.0), temperature=float(self.settings.temperature),
-            background=to_float(background), surface=to_float(uv), surface_dim=int(uv.shape[1]),
+            background=to_float(background, "background"), surface=to_float(uv, "uv"), surface_dim=int(uv.shape[1]),
             faces=scene.faces, normals=mi.Float(0.0),
         )
         principal = tuple(float(x) for x in camera.principal.detach().cpu().reshape(2))
@@ -165,7 +182,7 @@ class MitsubaRenderer:
         self._check_texture(texture)
         C = texture.shape[-1]
         if background is None:
-            background = torch.zeros(C)
+            background = torch.zeros(C, device=verts.device)
         if not isinstance(background, Tensor) or tuple(background.shape) != (C,):
             raise ValueError(f"background: expected shape [{C}] to match the texture, got "
                              f"{getattr(background, 'shape', type(background))}")
@@ -187,15 +204,14 @@ class MitsubaRenderer:
         check_mesh(verts, faces, uv)
         check_feature_map(feature_map, background, self.height, self.width)
         self._check_texture(texture, feature_map.shape[0])
-        f = feature_map.detach().float().permute(1, 2, 0)  # [H, W, C]
-        offset = f @ background.detach().float()
-        gain = torch.ones_like(offset)
+        check_device(feature_map, "feature_map")
+        f, offset, gain, pw = self._pixel_weights(feature_map, background, mode == "max")
         items = []
         elements, batched = self._items(verts, camera)
         for v, cam in elements:
             v_cam, rot, _ = self._camera_frame(v, cam, texture.shape[0])
             job = self._job(v_cam, faces, uv, texture, cam, background)
-            out = bridge.similarity_image(job, v_cam, rot, f, offset, gain, use_max=(mode == "max"))
+            out = bridge.similarity_image(job, v_cam, rot, f, offset, gain, use_max=(mode == "max"), pw=pw)
             fg = job.gbuffer["foreground"]
             score = out[..., 0]
             items.append((score, fg, out[..., 1], 1.0 - score.mean()))
@@ -204,13 +220,13 @@ class MitsubaRenderer:
     def gbuffer(self, verts: Tensor, faces: Tensor, uv: Tensor, camera: Camera) -> GBuffer:
         """Pixel-centre uv, object-frame normal, depth, face and hit (no gradients)."""
         check_mesh(verts, faces, uv)
-        dummy = torch.zeros(1, 1, 1, 1)
+        dummy = torch.zeros(1, 1, 1, 1, device=verts.device)
         items = []
         elements, batched = self._items(verts, camera)
         with torch.no_grad():
             for v, cam in elements:
                 v_cam, rot, R = self._camera_frame(v, cam, 1)
                 # The G-buffer reads no texture: keep the cached one for the next render.
-                job = self._job(v_cam, faces, uv, dummy, cam, torch.zeros(1), cache_texture=False)
+                job = self._job(v_cam, faces, uv, dummy, cam, dummy.reshape(1), cache_texture=False)
                 items.append(self._gbuffer_object_frame(bridge.gbuffer_arrays(job, v_cam, rot), R))
         return GBuffer(*self._stack(items, batched))

@@ -99,6 +99,8 @@ class MeshScene:
         self._intrinsics = (float(focal), float(principal[0]), float(principal[1]))
         self._state = 0
         self._next_state = 1
+        self._faces_key = None
+        self._faces_t: Tensor | None = None
 
     def set_intrinsics(self, focal: float, principal: tuple[float, float]) -> None:
         """Point the sensor's principal point and field of view at ``focal``/``principal`` (pixels)."""
@@ -135,8 +137,16 @@ class MeshScene:
         return self.params[f"{MESH_ID}.vertex_normals"]
 
     def same_topology(self, n_vertices: int, faces: Tensor) -> bool:
-        return (n_vertices == self.n_vertices and faces.shape[0] == self.n_faces
-                and np.array_equal(faces.detach().cpu().numpy(), self.faces_np))
+        if n_vertices != self.n_vertices or faces.shape[0] != self.n_faces:
+            return False
+        key = (faces.data_ptr(), faces._version, faces.device, faces.dtype)
+        if key == self._faces_key:  # the tensor compared last time, unchanged
+            return True
+        if self._faces_t is None or self._faces_t.device != faces.device:
+            self._faces_t = torch.as_tensor(self.faces_np).to(faces.device)
+        same = bool(torch.equal(faces.detach().long(), self._faces_t))
+        self._faces_key = key if same else None
+        return same
 
 
 def to_float(t: Tensor, name: str = "tensor") -> "mi.Float":

@@ -310,9 +310,9 @@ class RasterRenderer:
             _, n, t = self._surface(sc, b, f, bary)
             z = (bary * sc.depth[b.unsqueeze(1), sc.faces[f]]).sum(-1)  # depth is affine in X
             N = B * H * W
-            uv_map = torch.zeros(N, 2).index_put((pidx,), t).view(B, H, W, 2)
-            normal = torch.zeros(N, 3).index_put((pidx,), n).view(B, H, W, 3)
-            depth = torch.zeros(N).index_put((pidx,), z).view(B, H, W)
+            uv_map = torch.zeros(N, 2, dtype=t.dtype, device=t.device).index_put((pidx,), t).view(B, H, W, 2)
+            normal = torch.zeros(N, 3, dtype=n.dtype, device=n.device).index_put((pidx,), n).view(B, H, W, 3)
+            depth = torch.zeros(N, dtype=z.dtype, device=z.device).index_put((pidx,), z).view(B, H, W)
             return GBuffer(uv_map, normal, depth, frag.face, frag.hit)
 
     def _box(self, x: Tensor) -> Tensor:

@@ -50,6 +50,7 @@ from ntdm.training.sampling import random_subset, step_generator, texel_uv, uv_t
 from ntdm.training.textures import NeuralTextures
 from ntdm.training.views import View, surface_view
 from ntdm.determinism import deterministic
+from ntdm.device import resolve_device
 
 CHECKPOINT_FILE = "checkpoint.pt"
 LOG_FILE = "log.jsonl"
@@ -84,7 +85,7 @@ class TrainConfig:
     background_margin: int = 16
     max_extent: float = MAX_EXTENT
     fragment_stride: int = STRIDE  # uv fragment resolution; < 8 upsamples the features bilinearly first
-    renderer: str = "raster"
+    renderer: str = "mitsuba"  # G-buffer backend ("raster": the rasterizer)
     freeze_bn: bool = True
     checkpoint_every: int = 50  # steps; a checkpoint is also written after every epoch
     seed: int = 0
@@ -361,9 +362,10 @@ def _categories(train_set, shapes: dict, requested: list[str] | None) -> list[st
 
 
 def prepare_views(dataset, shapes: dict, backend: str, config: TrainConfig, progress: bool = False,
-                  stride: int | None = None) -> list[View]:
+                  stride: int | None = None, device: torch.device | str = "cpu") -> list[View]:
     """The cached :class:`View` of every item of ``dataset`` at ``stride`` (default the config's
-    fragment stride), from the ground-truth mesh and pose."""
+    fragment stride), from the ground-truth mesh and pose, rendered on ``device`` (the views
+    live there)."""
     stride = stride or config.fragment_stride
     from tqdm import tqdm
 
@@ -378,7 +380,7 @@ def prepare_views(dataset, shapes: dict, backend: str, config: TrainConfig, prog
         if key not in renderers:
             renderers[key] = make_renderer(backend, cam.height, cam.width)
         views.append(surface_view(renderers[key], shapes[item["category"]], item["cad_index"], cam,
-                                  config.n_bins, config.view_temperature))
+                                  config.n_bins, config.view_temperature, device=device))
     return views
 
 
@@ -474,7 +476,7 @@ def train(data: str | os.PathLike, shapes: str | os.PathLike, out: str | os.Path
 
     from ntdm.training.artifacts import save_trained
 
-    dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    dev = resolve_device(device)
     if int(os.environ.get("WORLD_SIZE", "1")) > 1 and not torch.distributed.is_initialized():
         if dev.type == "cuda":
             dev = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
@@ -504,7 +506,7 @@ def train(data: str | os.PathLike, shapes: str | os.PathLike, out: str | os.Path
     ddp.barrier()
 
     t0 = time.perf_counter()
-    views = prepare_views(train_set, shape_models, config.renderer, config, progress and main)
+    views = prepare_views(train_set, shape_models, config.renderer, config, progress and main, device=dev)
     prepare_seconds = time.perf_counter() - t0
     cat_index = {c: k for k, c in enumerate(cats)}
     item_cat = [cat_index.get(train_set[i]["category"], -1) for i in range(len(train_set))]
@@ -549,7 +551,7 @@ def train(data: str | os.PathLike, shapes: str | os.PathLike, out: str | os.Path
         save_trained(out, trainer.backbone, trainer.textures.as_dict(), trainer.background.bank,
                      config.view_temperature, STRIDE, dataclasses.asdict(config))
         # Held-out pixels are those of the stride-8 feature map, the resolution inference works at.
-        val_views = prepare_views(val_set, shape_models, config.renderer, config, progress, stride=STRIDE)
+        val_views = prepare_views(val_set, shape_models, config.renderer, config, progress, stride=STRIDE, device=dev)
         corr = evaluate_correspondence(trainer.backbone, trainer.textures, val_set, val_views, config.tau, dev)
         epoch_loss: dict[int, list[float]] = {}
         for e in trainer.log:

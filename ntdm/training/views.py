@@ -15,6 +15,7 @@ import torch
 from torch import Tensor
 
 from ntdm.camera import Camera
+from ntdm.device import camera_to
 from ntdm.textures import bin_rotations, view_coefficients
 
 
@@ -26,11 +27,14 @@ class View(NamedTuple):
 
 @torch.no_grad()
 def surface_view(renderer, model, cad_index: int, camera: Camera, n_bins: int, view_temperature: float,
-                 instance_scale: Tensor | None = None) -> View:
+                 instance_scale: Tensor | None = None, device: torch.device | str | None = None) -> View:
     """G-buffer of ``model`` at the latent of ``cad_index`` seen by ``camera`` (already at feature
-    resolution, ``renderer`` of the same size) -> :class:`View`."""
+    resolution, ``renderer`` of the same size) -> :class:`View`, rendered on ``device`` (default:
+    the model's vertices' device) and living there."""
     verts = model(model.one_hot(cad_index), instance_scale)
-    gb = renderer.gbuffer(verts, model.faces, model.template, camera)
+    dev = verts.device if device is None else torch.device(device)
+    camera = camera_to(camera, dev)
+    gb = renderer.gbuffer(verts.to(dev), model.faces.to(dev), model.template.to(dev), camera)
     to_camera = -camera.ray_directions().to(gb.normal)  # [h, w, 3], surface -> camera
     alpha = view_coefficients(gb.normal, to_camera, bin_rotations(n_bins), view_temperature)
     alpha = alpha * gb.hit[..., None].to(alpha.dtype)
