@@ -27,9 +27,11 @@ import torch
 import torch.nn.functional as F
 
 from ntdm.camera import Camera, rot_x, rot_z
+from ntdm.device import camera_to, resolve_device
 from ntdm.export.files import write_json
 from ntdm.renderer import make_renderer
 from ntdm.template import icosphere
+from ntdm.variant import select_variant_for_device
 
 PARAMS = ("translate_x", "translate_y", "scale", "rot_x", "rot_y", "rot_z", "distance", "azimuth", "vertex_bump")
 
@@ -116,7 +118,7 @@ def displaced(p: dict, name: str, eps: torch.Tensor, H: int, W: int) -> tuple[to
         raise ValueError(f"unknown parameter {name!r}; expected one of {PARAMS}")
     camera = Camera.from_pose(cam["azimuth"] if torch.is_tensor(cam["azimuth"]) else torch.tensor(cam["azimuth"]),
                               cam["elevation"], cam["theta"], cam["distance"], H, W, focal=p["focal"])
-    return v, camera
+    return v, camera_to(camera, v.device)
 
 
 def loss_value(renderer, p: dict, problem: Problem, verts: torch.Tensor, camera: Camera) -> torch.Tensor:
@@ -158,7 +160,7 @@ def check_param(backend: str, problem: Problem, p: dict, name: str, *, spp: int,
         r = make_renderer(backend, H, W, **({"spp": spp, "sppp": sppp, "seed": seed} | settings)
                           if backend == "mitsuba" else settings)
         for k in range(grad_seeds):
-            eps = torch.tensor(float(e0), requires_grad=True)
+            eps = torch.tensor(float(e0), requires_grad=True, device=p["device"])
             v, cam = displaced(p, name, eps, H, W)
             (g,) = torch.autograd.grad(loss_value(r, p, problem, v, cam), [eps])
             grads[k] += wt * float(g)
@@ -167,8 +169,8 @@ def check_param(backend: str, problem: Problem, p: dict, name: str, *, spp: int,
         rf = make_renderer(backend, H, W, **({"spp": fd_spp, "sppp": 0, "seed": 77 + k, "vary_seed": False}
                                             if backend == "mitsuba" else {}))
         with torch.no_grad():
-            lp = loss_value(rf, p, problem, *displaced(p, name, torch.tensor(step), H, W))
-            lm = loss_value(rf, p, problem, *displaced(p, name, torch.tensor(-step), H, W))
+            lp = loss_value(rf, p, problem, *displaced(p, name, torch.tensor(step, device=p["device"]), H, W))
+            lm = loss_value(rf, p, problem, *displaced(p, name, torch.tensor(-step, device=p["device"]), H, W))
         fds.append(float(lp - lm) / (2 * step))
     g = torch.tensor(grads, dtype=torch.float64)
     f = torch.tensor(fds, dtype=torch.float64)
@@ -179,9 +181,15 @@ def check_param(backend: str, problem: Problem, p: dict, name: str, *, spp: int,
 
 
 def run(backend: str, problem: Problem, params=PARAMS, *, spp=16, sppp=8, grad_seeds=8, fd_spp=256, fd_seeds=2,
-        step=2e-2, settings=None, progress=True, grad_nodes=1) -> dict:
-    p = problem.build()
-    out = {"backend": backend, "params": {}, "config": asdict(problem) | dict(
+        step=2e-2, settings=None, progress=True, grad_nodes=1, device: str = "auto") -> dict:
+    """Check every parameter of ``params``; the problem is built on the CPU and moved to ``device``
+    (auto: cuda when torch sees a GPU; the Mitsuba variant follows it)."""
+    dev = resolve_device(device)
+    if backend == "mitsuba":
+        select_variant_for_device(dev)
+    p = {k: v.to(dev) if torch.is_tensor(v) else v for k, v in problem.build().items()}
+    p["device"] = dev
+    out = {"backend": backend, "device": str(dev), "params": {}, "config": asdict(problem) | dict(
         spp=spp, sppp=sppp, grad_seeds=grad_seeds, fd_spp=fd_spp, fd_seeds=fd_seeds, step=step,
         grad_nodes=grad_nodes, settings=settings or {})}
     for name in params:
@@ -218,13 +226,16 @@ def main(argv=None) -> int:
                     help="> 1: compare the mean gradient over [-step, step] (trapezoid, this many nodes)")
     ap.add_argument("--no-silhouette", action="store_true", help="mitsuba: drop the silhouette term (sppp=0)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"],
+                    help="torch device / Mitsuba variant (default: cuda when torch sees a GPU)")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     problem = Problem(height=a.height, width=a.width, level=a.level, channels=a.channels, textured=not a.constant,
                       loss=a.loss, seed=a.seed)
     params = [s for s in a.params.split(",") if s]
     out = run(a.backend, problem, params, spp=a.spp, sppp=0 if a.no_silhouette else a.sppp,
-              grad_seeds=a.grad_seeds, fd_spp=a.fd_spp, fd_seeds=a.fd_seeds, step=a.step, grad_nodes=a.grad_nodes)
+              grad_seeds=a.grad_seeds, fd_spp=a.fd_spp, fd_seeds=a.fd_seeds, step=a.step, grad_nodes=a.grad_nodes,
+              device=a.device)
     print(f"max rel_err {100 * out['max_rel_err']:.2f} %")
     if a.json:
         write_json(a.json, out)

@@ -12,6 +12,7 @@ import json
 
 import torch
 
+from ntdm.device import add_device_argument
 from ntdm.features.backbone import BACKBONES
 from ntdm.renderer import backends
 from ntdm.training.loop import FAST, TrainConfig, train
@@ -36,7 +37,8 @@ def register(subparsers) -> None:
     p.add_argument("--weights", default=None,
                    help="torchvision ResNet checkpoint for resnet18/resnet50 (effnet_lite0 loads its shipped weights)")
     p.add_argument("--no-pretrained", action="store_true", help="random initialisation of the backbone")
-    p.add_argument("--renderer", choices=backends(), default=d.renderer, help="G-buffer backend")
+    p.add_argument("--renderer", choices=backends(), default=d.renderer,
+                   help=f"G-buffer backend (default {d.renderer}; raster: the pure-PyTorch rasterizer)")
     for name, typ in (("epochs", int), ("batch_size", int), ("lr", float), ("lr_decay", float),
                       ("texture_size", int), ("n_bins", int), ("feature_dim", int), ("tau", float),
                       ("n_positive", int), ("n_negative", int), ("n_class_negative", int),
@@ -45,7 +47,7 @@ def register(subparsers) -> None:
         p.add_argument("--" + name.replace("_", "-"), type=typ, default=None,
                        help=f"default {getattr(d, name)} ({FAST[name]} with --fast)" if name in FAST
                        else f"default {getattr(d, name)}")
-    p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
+    add_device_argument(p)
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=main)
