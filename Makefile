@@ -1,8 +1,15 @@
 # `make demo` runs the main job on built-in defaults; `make test` runs the tests.
-# Both set themselves up first (scripts/setup_env.sh: libLLVM, .venv, CPU torch, the package).
+# Both set themselves up first (scripts/setup_env.sh: libLLVM, .venv, torch, the package).
+# NTDM_TORCH=cpu (default) installs the CPU build of torch; NTDM_TORCH=cuda a CUDA build from
+# TORCH_INDEX (see scripts/setup_env.sh), for a machine with an NVIDIA GPU: make setup NTDM_TORCH=cuda
 VENV := .venv
 PY := $(VENV)/bin/python
-STAMP := $(VENV)/.ntdm-setup-stamp
+NTDM_TORCH ?= cpu
+export NTDM_TORCH
+ifdef TORCH_INDEX
+export TORCH_INDEX
+endif
+STAMP := $(VENV)/.ntdm-setup-$(NTDM_TORCH)
 DEMO_OUT ?= runs/demo
 
 .PHONY: setup demo test test-all clean

@@ -1,6 +1,10 @@
 #!/usr/bin/env bash
-# Set up ntdm on a fresh machine: libLLVM >= 16 for Dr.Jit, a .venv with the CPU build of torch
-# and the package in editable mode. Idempotent; `make setup` (and so `make test`/`make demo`) runs it.
+# Set up ntdm on a fresh machine: libLLVM >= 16 for Dr.Jit, a .venv with torch and the package in
+# editable mode. Idempotent; `make setup` (and so `make test`/`make demo`) runs it.
+#   NTDM_TORCH=cpu  (default) the pinned CPU build of torch;
+#   NTDM_TORCH=cuda the same torch version as a CUDA build, from TORCH_INDEX (default
+#                   https://download.pytorch.org/whl/cu128; pick the tag that matches the driver),
+#                   for a machine with an NVIDIA GPU: `make setup NTDM_TORCH=cuda`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
@@ -35,6 +39,23 @@ if [ ! -x .venv/bin/python ]; then
     "$PY" -m venv .venv
 fi
 # torch first and pinned: an unpinned torch in a fresh venv pulls a several-GB CUDA build.
-.venv/bin/python -m pip install -q --disable-pip-version-check torch==2.13.0
+TORCH_VERSION=2.13.0
+case "${NTDM_TORCH:-cpu}" in
+    cpu)
+        .venv/bin/python -m pip install -q --disable-pip-version-check "torch==$TORCH_VERSION"
+        ;;
+    cuda)
+        INDEX=${TORCH_INDEX:-https://download.pytorch.org/whl/cu128}
+        if ! .venv/bin/python -c 'import torch, sys; sys.exit(torch.version.cuda is None)' 2>/dev/null; then
+            echo "[setup] installing the CUDA build of torch $TORCH_VERSION from $INDEX"
+            .venv/bin/python -m pip install -q --disable-pip-version-check --force-reinstall --no-deps \
+                --index-url "$INDEX" "torch==$TORCH_VERSION"
+        fi
+        ;;
+    *)
+        echo "[setup] ERROR: NTDM_TORCH must be cpu or cuda, got '$NTDM_TORCH'" >&2
+        exit 1
+        ;;
+esac
 .venv/bin/python -m pip install -q --disable-pip-version-check -e '.[test]'
-echo "[setup] ready: $(.venv/bin/python -c 'import torch, mitsuba, drjit; print("torch", torch.__version__, "| mitsuba", mitsuba.__version__, "| drjit", drjit.__version__)')"
+echo "[setup] ready: $(.venv/bin/python -c 'import torch, mitsuba, drjit; print("torch", torch.__version__, "| GPU:", torch.cuda.get_device_name(0) if torch.cuda.is_available() else "none", "| mitsuba", mitsuba.__version__, "| drjit", drjit.__version__)')"
