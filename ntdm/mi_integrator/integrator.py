@@ -188,11 +188,6 @@ def texel_terms(sh: Shading, uv: mi.Point2f, n: mi.Vector3f, d: mi.Vector3f) -> 
     return texels, coeffs
 
 
-def gather_texel(sh: Shading, texel: mi.UInt32, active: mi.Bool) -> mi.ArrayXf:
-    """All C channels of a texel, as one packet gather."""
-    return dr.gather(mi.ArrayXf, sh.texels, texel, active, shape=(sh.channels, dr.width(texel)))
-
-
 def channel_block(channels: int) -> int:
     """Channels per iteration of the symbolic channel loops: the largest of CHANNEL_BLOCKS that
     divides ``channels`` (``channels`` itself, one unrolled iteration, when none does)."""
@@ -225,7 +220,7 @@ def texel_dots(sh: Shading, weights: mi.Float, pix: mi.UInt32, texels: list, act
 
         def body(i, *acc):
             w = _packet(weights, w_base + i, k, active)
-            return (i + 1, *[dr.fma(1.0, dr.sum(w * _packet(sh.texels, tb + i, k, active)), a)
+            return (i + 1, *[a + dr.sum(w * _packet(sh.texels, tb + i, k, active))
                              for tb, a in zip(t_base, acc)])
 
         state = (dr.zeros(mi.UInt32, width), *[dr.zeros(mi.Float, width) for _ in texels])
