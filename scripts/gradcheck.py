@@ -160,7 +160,7 @@ def check_param(backend: str, problem: Problem, p: dict, name: str, *, spp: int,
         r = make_renderer(backend, H, W, **({"spp": spp, "sppp": sppp, "seed": seed} | settings)
                           if backend == "mitsuba" else settings)
         for k in range(grad_seeds):
-            eps = torch.tensor(float(e0), requires_grad=True, device=p["device"])
+            eps = torch.tensor(float(e0), requires_grad=True, device=p["verts"].device)
             v, cam = displaced(p, name, eps, H, W)
             (g,) = torch.autograd.grad(loss_value(r, p, problem, v, cam), [eps])
             grads[k] += wt * float(g)
@@ -169,8 +169,8 @@ def check_param(backend: str, problem: Problem, p: dict, name: str, *, spp: int,
         rf = make_renderer(backend, H, W, **({"spp": fd_spp, "sppp": 0, "seed": 77 + k, "vary_seed": False}
                                             if backend == "mitsuba" else {}))
         with torch.no_grad():
-            lp = loss_value(rf, p, problem, *displaced(p, name, torch.tensor(step, device=p["device"]), H, W))
-            lm = loss_value(rf, p, problem, *displaced(p, name, torch.tensor(-step, device=p["device"]), H, W))
+            lp = loss_value(rf, p, problem, *displaced(p, name, torch.tensor(step, device=p["verts"].device), H, W))
+            lm = loss_value(rf, p, problem, *displaced(p, name, torch.tensor(-step, device=p["verts"].device), H, W))
         fds.append(float(lp - lm) / (2 * step))
     g = torch.tensor(grads, dtype=torch.float64)
     f = torch.tensor(fds, dtype=torch.float64)
@@ -188,7 +188,6 @@ def run(backend: str, problem: Problem, params=PARAMS, *, spp=16, sppp=8, grad_s
     if backend == "mitsuba":
         select_variant_for_device(dev)
     p = {k: v.to(dev) if torch.is_tensor(v) else v for k, v in problem.build().items()}
-    p["device"] = dev
     out = {"backend": backend, "device": str(dev), "params": {}, "config": asdict(problem) | dict(
         spp=spp, sppp=sppp, grad_seeds=grad_seeds, fd_spp=fd_spp, fd_seeds=fd_seeds, step=step,
         grad_nodes=grad_nodes, settings=settings or {})}

@@ -5,7 +5,7 @@ Modules, in the order data flows through them:
 - ``scene``: the Mitsuba scene: the mesh in the camera frame, a fixed pinhole sensor;
 - ``integrator``: the registered integrator ``ntdm_features`` (features + coverage, the fused
   similarity integrand with its projective silhouette term, the G-buffer);
-- ``bridge``: torch <-> Dr.Jit (``dr.wrap``), custom autograd functions for the two outputs;
+- ``bridge``: torch <-> Dr.Jit (DLPack, no numpy), custom autograd functions for the two outputs;
 - ``renderer``: ``MitsubaRenderer`` / ``MitsubaSettings``, the ntdm.renderer interface.
 
 Frame decision: vertices are transformed object -> camera frame in torch (``Camera.to_view``),
