@@ -156,9 +156,9 @@ def test_renderer_outputs_equal_the_integrators_arrays():
     verts, faces, template, texture, fmap, beta, cam = _scene()
     r = make_renderer("mitsuba", H, W, spp=4, sppp=1, vary_seed=False)
     out = r.render(verts, faces, template, texture, cam)
-    v_cam, n_cam, rot, _ = r._camera_frame(verts, faces, cam, texture.shape[0])
+    v_cam, rot, _ = r._camera_frame(verts, cam, texture.shape[0])
     job = r._job(v_cam, faces, template, texture, cam, torch.zeros(C))
-    bridge._setup(job, v_cam, n_cam, rot, attach=False)
+    bridge._setup(job, v_cam, rot, attach=False)
     img = np.array(job.integrator.render_features(job.scene.scene, job.scene.sensor, job.seed, job.spp))
     assert torch.equal(out.features, torch.as_tensor(img[..., :C]).permute(2, 0, 1))
     assert torch.equal(out.mask, torch.as_tensor(img[..., C]))
@@ -203,3 +203,14 @@ def test_gpu_check_fails_clearly_without_a_gpu(tmp_path):
     assert p.returncode == 2
     assert "torch sees no GPU" in p.stderr
     assert not (tmp_path / "x.json").exists()
+
+
+def test_mitsuba_gbuffer_is_bit_reproducible():
+    """Training caches G-buffers: they must not change between runs. Mitsuba's own smooth normals
+    are summed with atomics (their last bits vary between calls); the G-buffer's are not."""
+    verts, faces, template, texture, fmap, beta, cam = _scene()
+    r = make_renderer("mitsuba", H, W)
+    ref = r.gbuffer(verts, faces, template, cam)
+    for _ in range(8):
+        g = r.gbuffer(verts * 1.0, faces, template, cam)
+        assert all(torch.equal(a, b) for a, b in zip(ref, g))

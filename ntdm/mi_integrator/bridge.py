@@ -1,8 +1,6 @@
 """The torch <-> Dr.Jit bridge: differentiable renders of camera-frame vertices.
 
-Two entry points, both differentiable in ``verts_cam`` [V, 3], ``normals_cam`` [V, 3] (the smooth
-vertex normals, computed from the vertices in torch: deterministic, where Mitsuba's own
-recomputation sums with atomics in a thread-dependent order) and ``rotations`` [b, 3, 3] (the
+Two entry points, both differentiable in ``verts_cam`` [V, 3] and ``rotations`` [b, 3, 3] (the
 camera-frame bin rotations, which carry the pose's effect on the view-bin coefficients):
 
 - :func:`similarity_image`: the fused scalar integrand and the coverage [H, W, 2];
@@ -72,30 +70,28 @@ class _Inputs:
     """The Dr.Jit copies of one forward pass's differentiable inputs and the scene state they set."""
 
     verts: "mi.Float"
-    normals: "mi.Float"
     rotations: "mi.Float"
     state: int
     attached: bool
 
-    def arrays(self) -> tuple:
-        return self.verts, self.normals, self.rotations
 
-
-def _setup(job: RenderJob, verts_cam: Tensor, normals_cam: Tensor, rotations: Tensor, attach: bool) -> _Inputs:
-    """Give the scene ``verts_cam`` and the shading ``normals_cam``/``rotations``; AD-enabled when
-    ``attach`` (the mesh is then a silhouette shape, ready for :func:`_attached_vjp`)."""
-    v, n = to_float(verts_cam, "verts"), to_float(normals_cam, "normals")
-    r = to_float(rotations, "rotations")
+def _setup(job: RenderJob, verts_cam: Tensor, rotations: Tensor, attach: bool,
+           normals_cam: Tensor | None = None) -> _Inputs:
+    """Give the scene ``verts_cam`` and the shading ``rotations``; AD-enabled when ``attach`` (the
+    mesh is then a silhouette shape with attached normals, ready for :func:`_attached_vjp`).
+    ``normals_cam`` [V, 3] (detached passes only) replaces the mesh's smooth normals."""
+    v, r = to_float(verts_cam, "verts"), to_float(rotations, "rotations")
     if attach:
-        dr.enable_grad(v, n, r)
+        dr.enable_grad(v, r)
     job.activate(v)
-    job.integrator.shading = replace(job.shading, rotations=r, normals=n)
-    return _Inputs(v, n, r, job.scene.state, attach)
+    normals = job.scene.vertex_normals if normals_cam is None else to_float(normals_cam, "normals")
+    job.integrator.shading = replace(job.shading, rotations=r, normals=normals)
+    return _Inputs(v, r, job.scene.state, attach)
 
 
 def _attached_vjp(job: RenderJob, inputs: _Inputs, pw: PixelWeights, g_cover: Tensor, like: tuple,
                   dots: list | None = None):
-    """Gradients w.r.t. (verts, normals, rotations) of ``sum(channel 0) + sum(g_cover * coverage)`` of the
+    """Gradients w.r.t. (verts, rotations) of ``sum(channel 0) + sum(g_cover * coverage)`` of the
     attached fused integrand (:meth:`NTDMFeatureIntegrator.render_weighted`).
 
     Reuses the scene as the forward pass left it when it still holds those vertices; else (another
@@ -103,34 +99,33 @@ def _attached_vjp(job: RenderJob, inputs: _Inputs, pw: PixelWeights, g_cover: Te
     texel dot products of a detached pass over the same samples and weights.
     """
     if not inputs.attached or job.scene.state != inputs.state:
-        inputs = _Inputs(*(mi.Float(dr.detach(x)) for x in inputs.arrays()), 0, True)
-        dr.enable_grad(*inputs.arrays())
+        inputs = _Inputs(mi.Float(dr.detach(inputs.verts)), mi.Float(dr.detach(inputs.rotations)), 0, True)
+        dr.enable_grad(inputs.verts, inputs.rotations)
         job.activate(inputs.verts)
     job.scene.state_consumed()  # the traversal below frees this state's graph
-    job.integrator.shading = replace(job.shading, rotations=inputs.rotations, normals=inputs.normals)
+    job.integrator.shading = replace(job.shading, rotations=inputs.rotations, normals=job.scene.vertex_normals)
     img = job.integrator.render_weighted(job.scene.scene, job.scene.sensor, pw, job.seed, job.spp, job.sppp, dots)[0]
     # d/dtheta sum(img * G) with G = (1, g_cover) per pixel: one backward traversal, no reduction kernel.
     G = torch.stack([torch.ones_like(g_cover), g_cover], -1).reshape(-1)
     dr.backward_from(img.array * to_float(G, "grad_output"))
-    return tuple(dr.grad(x).torch().reshape(t.shape).to(t.dtype) for x, t in zip(inputs.arrays(), like))
+    (v_like, r_like) = like
+    gv = dr.grad(inputs.verts).torch().reshape(v_like.shape).to(v_like.dtype)
+    gr = dr.grad(inputs.rotations).torch().reshape(r_like.shape).to(r_like.dtype)
+    return gv, gr
 
 
 def _needs_grad(ctx) -> bool:
-    return bool(any(ctx.needs_input_grad[:3]))
-
-
-def _like(*tensors: Tensor) -> tuple:
-    return tuple(torch.empty_like(t) for t in tensors)
+    return bool(ctx.needs_input_grad[0] or ctx.needs_input_grad[1])
 
 
 class _FeatureImage(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, verts_cam: Tensor, normals_cam: Tensor, rotations: Tensor, job: RenderJob) -> Tensor:
-        ctx.inputs = _setup(job, verts_cam, normals_cam, rotations, _needs_grad(ctx))
+    def forward(ctx, verts_cam: Tensor, rotations: Tensor, job: RenderJob) -> Tensor:
+        ctx.inputs = _setup(job, verts_cam, rotations, _needs_grad(ctx))
         with dr.suspend_grad():
             img = job.integrator.render_features(job.scene.scene, job.scene.sensor, job.seed, job.spp)
             job.gbuffer = _gbuffer(job)
-        ctx.like = _like(verts_cam, normals_cam, rotations)
+        ctx.like = (torch.empty_like(verts_cam), torch.empty_like(rotations))
         ctx.job = job
         return _torch(img, tuple(img.shape))
 
@@ -146,14 +141,13 @@ class _FeatureImage(torch.autograd.Function):
 
 class _SimilarityImage(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, verts_cam: Tensor, normals_cam: Tensor, rotations: Tensor, job: RenderJob, pw: PixelWeights,
-                gain: Tensor) -> Tensor:
-        ctx.inputs = _setup(job, verts_cam, normals_cam, rotations, _needs_grad(ctx))
+    def forward(ctx, verts_cam: Tensor, rotations: Tensor, job: RenderJob, pw: PixelWeights, gain: Tensor) -> Tensor:
+        ctx.inputs = _setup(job, verts_cam, rotations, _needs_grad(ctx))
         with dr.suspend_grad():
             img, dots = job.integrator.render_weighted(job.scene.scene, job.scene.sensor, pw, job.seed, job.spp, 0)
             job.gbuffer = _gbuffer(job, pw)
         ctx.save_for_backward(gain)
-        ctx.like = _like(verts_cam, normals_cam, rotations)
+        ctx.like = (torch.empty_like(verts_cam), torch.empty_like(rotations))
         ctx.job, ctx.pw, ctx.dots = job, pw, dots
         return _torch(img, tuple(img.shape))
 
@@ -165,29 +159,31 @@ class _SimilarityImage(torch.autograd.Function):
         return (*_attached_vjp(ctx.job, ctx.inputs, pw, grad[..., 1].float(), ctx.like, ctx.dots), None, None, None)
 
 
-def similarity_image(job: RenderJob, verts_cam: Tensor, normals_cam: Tensor, rotations: Tensor, weights: Tensor,
-                     offset: Tensor, gain: Tensor, use_max: bool, pw: PixelWeights | None = None) -> Tensor:
+def similarity_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor, weights: Tensor, offset: Tensor,
+                     gain: Tensor, use_max: bool, pw: PixelWeights | None = None) -> Tensor:
     """``g max(w.F', c)`` (or ``g w.F'``) on the object, ``g c`` off it, and the coverage: [H, W, 2]
-    pixel averages, differentiable in ``verts_cam``, ``normals_cam`` and ``rotations``.
+    pixel averages, differentiable in ``verts_cam`` and ``rotations``.
 
     weights [H, W, C], offset [H, W], gain [H, W] (torch, constants). Also sets ``job.gbuffer``
     with the foreground decision ``hit & (w.F' > c)`` at the pixel centres. ``pw``: the same
     inputs already converted by :func:`pixel_weights` (e.g. cached for a feature map).
     """
     pw = pixel_weights(weights, offset, gain, use_max) if pw is None else pw
-    return _SimilarityImage.apply(verts_cam, normals_cam, rotations, job, pw, gain.detach().float())
+    return _SimilarityImage.apply(verts_cam, rotations, job, pw, gain.detach().float())
 
 
-def feature_image(job: RenderJob, verts_cam: Tensor, normals_cam: Tensor, rotations: Tensor) -> Tensor:
-    """Pixel-averaged features and coverage [H, W, C + 1], differentiable in the three tensors;
-    also sets ``job.gbuffer``."""
-    return _FeatureImage.apply(verts_cam, normals_cam, rotations, job)
+def feature_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor) -> Tensor:
+    """Pixel-averaged features and coverage [H, W, C + 1], differentiable in both tensors; also
+    sets ``job.gbuffer``."""
+    return _FeatureImage.apply(verts_cam, rotations, job)
 
 
-def gbuffer_arrays(job: RenderJob, verts_cam: Tensor, normals_cam: Tensor, rotations: Tensor,
-                   pw: PixelWeights | None = None) -> dict:
-    """Pixel-centre G-buffer as torch tensors (camera-frame normals), no gradients."""
-    _setup(job, verts_cam.detach(), normals_cam.detach(), rotations.detach(), attach=False)
+def gbuffer_arrays(job: RenderJob, verts_cam: Tensor, rotations: Tensor, pw: PixelWeights | None = None,
+                   normals_cam: Tensor | None = None) -> dict:
+    """Pixel-centre G-buffer as torch tensors (camera-frame normals), no gradients; shaded with
+    ``normals_cam`` [V, 3] when given, else with the mesh's smooth normals."""
+    _setup(job, verts_cam.detach(), rotations.detach(), attach=False,
+           normals_cam=None if normals_cam is None else normals_cam.detach())
     return _gbuffer(job, pw)
 
 

@@ -146,14 +146,11 @@ class MitsubaRenderer:
                                 int(self.settings.spp), int(self.settings.sppp), float(camera.focal), principal)
 
     @staticmethod
-    def _camera_frame(verts: Tensor, faces: Tensor, camera: Camera, n_bins: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """(camera-frame verts [V, 3], their smooth normals [V, 3], camera-frame bin rotations
-        [b, 3, 3], R [3, 3]). The normals are the corner-angle weighted ones Mitsuba computes, but
-        summed in torch in a fixed order (Mitsuba's atomics make them differ between runs)."""
+    def _camera_frame(verts: Tensor, camera: Camera, n_bins: int) -> tuple[Tensor, Tensor, Tensor]:
+        """(camera-frame verts [V, 3], camera-frame bin rotations [b, 3, 3], R [3, 3])."""
         R = camera.rotation().to(verts.dtype)
         Rb = bin_rotations(n_bins).to(verts)
-        v_cam = camera.to_view(verts)
-        return v_cam, vertex_normals(v_cam[None], faces)[0], R @ Rb @ R.transpose(-1, -2), R
+        return camera.to_view(verts), R @ Rb @ R.transpose(-1, -2), R
 
     def _items(self, verts: Tensor, camera: Camera) -> tuple[list, bool]:
         """([(verts [V, 3], camera []) per batch element], whether the call is batched)."""
@@ -193,9 +190,9 @@ class MitsubaRenderer:
         items = []
         elements, batched = self._items(verts, camera)
         for v, cam in elements:
-            v_cam, n_cam, rot, R = self._camera_frame(v, faces, cam, texture.shape[0])
+            v_cam, rot, R = self._camera_frame(v, cam, texture.shape[0])
             job = self._job(v_cam, faces, uv, texture, cam, background)
-            img = bridge.feature_image(job, v_cam, n_cam, rot)
+            img = bridge.feature_image(job, v_cam, rot)
             g_uv, g_n, g_d, g_f, _ = self._gbuffer_object_frame(job.gbuffer, R)
             items.append((img[..., :C].permute(2, 0, 1), img[..., C], g_uv, g_n, g_d, g_f))
         return RenderOutput(*self._stack(items, batched))
@@ -213,9 +210,9 @@ class MitsubaRenderer:
         items = []
         elements, batched = self._items(verts, camera)
         for v, cam in elements:
-            v_cam, n_cam, rot, _ = self._camera_frame(v, faces, cam, texture.shape[0])
+            v_cam, rot, _ = self._camera_frame(v, cam, texture.shape[0])
             job = self._job(v_cam, faces, uv, texture, cam, background)
-            out = bridge.similarity_image(job, v_cam, n_cam, rot, f, offset, gain, use_max=(mode == "max"), pw=pw)
+            out = bridge.similarity_image(job, v_cam, rot, f, offset, gain, use_max=(mode == "max"), pw=pw)
             fg = job.gbuffer["foreground"]
             score = out[..., 0]
             items.append((score, fg, out[..., 1], 1.0 - score.mean()))
@@ -229,8 +226,12 @@ class MitsubaRenderer:
         elements, batched = self._items(verts, camera)
         with torch.no_grad():
             for v, cam in elements:
-                v_cam, n_cam, rot, R = self._camera_frame(v, faces, cam, 1)
+                v_cam, rot, R = self._camera_frame(v, cam, 1)
+                # Normals summed in torch in a fixed order: Mitsuba recomputes them with atomic
+                # additions, whose thread-dependent order changes their last bits between runs
+                # (and so a training run's G-buffers); same corner-angle weights.
+                n_cam = vertex_normals(v_cam[None], faces)[0]
                 # The G-buffer reads no texture: keep the cached one for the next render.
                 job = self._job(v_cam, faces, uv, dummy, cam, dummy.reshape(1), cache_texture=False)
-                items.append(self._gbuffer_object_frame(bridge.gbuffer_arrays(job, v_cam, n_cam, rot), R))
+                items.append(self._gbuffer_object_frame(bridge.gbuffer_arrays(job, v_cam, rot, normals_cam=n_cam), R))
         return GBuffer(*self._stack(items, batched))
