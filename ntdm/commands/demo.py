@@ -6,6 +6,7 @@ from dataclasses import fields, replace
 
 
 def register(subparsers) -> None:
+    from ntdm.device import add_device_argument
     from ntdm.evaluation.demo import COMPARE_ROWS, DemoSettings
 
     p = subparsers.add_parser("demo", description=__doc__,
@@ -13,12 +14,13 @@ def register(subparsers) -> None:
     p.add_argument("--out", default="runs/demo", help="output folder (resumed when it exists)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true")
+    add_device_argument(p)
     for f in fields(DemoSettings):
         if f.name == "compare":
             continue  # its own flag below: bare --compare means every row group
-        if f.type in ("int", "float", "str"):
-            p.add_argument("--" + f.name.replace("_", "-"), type={"int": int, "float": float, "str": str}[f.type],
-                           default=None, help=f"default {f.default}")
+        if f.type in ("int", "float", "str", "int | None"):
+            kind = {"int": int, "float": float, "str": str, "int | None": int}[f.type]
+            p.add_argument("--" + f.name.replace("_", "-"), type=kind, default=None, help=f"default {f.default}")
         elif f.type == "tuple[str, ...]":
             p.add_argument("--" + f.name.replace("_", "-"), type=_names, default=None,
                            help=f"comma-separated, default {','.join(f.default) or 'none'}")
@@ -57,7 +59,8 @@ def main(args: argparse.Namespace) -> int:
     changes = {f.name: getattr(args, f.name) for f in fields(DemoSettings) if getattr(args, f.name, None) is not None}
     if args.compare is not None:
         changes["compare"] = args.compare
-    res = run_demo(args.out, args.seed, replace(DemoSettings(), **changes), progress=not args.quiet)
+    res = run_demo(args.out, args.seed, replace(DemoSettings(), **changes), progress=not args.quiet,
+                   device=args.device)
     print(occlusion_table(res["metrics"]))
     print("stage times (s): " + ", ".join(f"{k} {v:.0f}" for k, v in res["times_s"].items()))
     for k, v in res["paths"].items():

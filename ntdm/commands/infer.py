@@ -9,7 +9,19 @@ import torch
 
 from ntdm.inference.config import (CLUTTER_MODES, LATENT_INITS, LOSS_MODES, SEARCH_MODES, InferenceConfig,
                                   cpu_config)
+from ntdm.device import add_device_argument, resolve_device
 from ntdm.renderer import backends
+
+
+def use_device(name: str, backend: str) -> torch.device:
+    """Resolve ``--device`` and, for the Mitsuba backend, activate its variant before anything
+    imports the integrator (one device per process: ntdm.device)."""
+    device = resolve_device(name)
+    if backend == "mitsuba":
+        from ntdm.variant import select_variant_for_device
+
+        select_variant_for_device(device)
+    return device
 
 
 def _list(text: str) -> list[str]:
@@ -89,6 +101,7 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--quiet", action="store_true")
+    add_device_argument(p)
     add_inference_args(p)
     p.set_defaults(func=main)
 
@@ -99,7 +112,8 @@ def main(args: argparse.Namespace) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
-    trained, shapes = load_models(args.model, args.shapes)
+    device = use_device(args.device, args.backend)
+    trained, shapes = load_models(args.model, args.shapes, device)
     summary = infer_dataset(args.data, args.out, trained, shapes, config_from_args(args), backend=args.backend,
                             subsets=tuple(args.subsets), split=args.split, categories=args.categories,
                             shard=parse_shard(args.shard), limit=args.limit, seed=args.seed,

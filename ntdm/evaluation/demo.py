@@ -49,6 +49,13 @@ class DemoSettings:
     feature_dim: int = 32  # backbone/texture channels (the paper: 128); the renderers' cost grows with it
     infer_steps: int = 30
     init_batch: int = 48
+    # The search from pre-rendered maps costs next to nothing per image, the Adam steps dominate:
+    # a finer grid (24 azimuths: 15 instead of 30 degrees apart) and fitting only the category
+    # with the best initial loss. On the 64 val images of L0 + L3 (32 each), Acc pi/6 L0 / L3:
+    # 12 azimuths, both fitted 53.1 / 28.1; 24 azimuths 59.4 / 31.2; 24 and only the best
+    # 62.5 / 31.2 (classification 96.9 / 78.1 against 93.8 / 78.1), at 42 % of the time.
+    n_azimuth: int = 24
+    prune_top: int | None = 1  # 0 or None: fit every category
     backend: str = "mitsuba"
     # Feed-forward baselines trained and scored by default (ntdm.baselines tasks): one network with
     # both heads, a CPU stand-in for Res-Pose and Res-Class (`--compare baselines` trains those two)
@@ -67,10 +74,11 @@ class DemoSettings:
             raise ValueError("test_per_level: expected >= 1 when eval_split is 'test'")
 
     def inference_config(self) -> "InferenceConfig":
-        """The demo's inference settings: the CPU default with its steps and batch size."""
+        """The demo's inference settings: the CPU default with its steps, batch size, grid and pruning."""
         from ntdm.inference.config import cpu_config
 
-        return cpu_config(steps=self.infer_steps, init_batch=self.init_batch)
+        return cpu_config(steps=self.infer_steps, init_batch=self.init_batch, n_azimuth=self.n_azimuth,
+                          prune_top=self.prune_top or None)
 
     @property
     def subsets(self) -> tuple[str, ...]:
@@ -106,16 +114,20 @@ ABLATIONS = (
 
 
 def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | None = None,
-             progress: bool = True) -> dict:
+             progress: bool = True, device: str = "auto") -> dict:
     """Run every stage into ``out`` (data/, shapes/, train/, infer/, metrics.json, tables.md);
-    returns {"metrics": ..., "paths": ..., "times_s": ...}."""
+    returns {"metrics": ..., "paths": ..., "times_s": ...}. Training and inference run on
+    ``device`` (ntdm.device; the baselines and data generation on the CPU)."""
     from ntdm.data.generate import Settings, generate
     from ntdm.evaluation.run import evaluate_runs
     from ntdm.geometry import FitConfig, fit_shapes
     from ntdm.inference.batch import infer_dataset, load_models
     from ntdm.training.loop import train
 
+    from ntdm.commands.infer import use_device
+
     s = settings or DemoSettings()
+    dev = use_device(device, s.backend)
     out = Path(out)
     torch.manual_seed(seed)
     times = {}
@@ -142,11 +154,12 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
     t = time.perf_counter()
     train_dir = out / "train"
     if not (train_dir / "model.pt").exists():
-        train(data, shapes_dir, train_dir, _train_config(s, seed), categories=list(s.categories), progress=progress)
+        train(data, shapes_dir, train_dir, _train_config(s, seed), categories=list(s.categories), progress=progress,
+              device=dev)
     times["train"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    trained, shapes = load_models(train_dir, shapes_dir)
+    trained, shapes = load_models(train_dir, shapes_dir, dev)
     infer_dir = out / "infer"
     icfg = s.inference_config()
     infer_dataset(data, infer_dir, trained, shapes, icfg, backend=s.backend, subsets=s.subsets,

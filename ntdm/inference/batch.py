@@ -30,15 +30,16 @@ def parse_shard(text: str | None) -> tuple[int, int]:
     return i, n
 
 
-def load_models(model_dir: str | os.PathLike, shapes_dir: str | os.PathLike):
-    """(TrainedModel, {category: DeformableMesh}) from a training run and a shapes root."""
+def load_models(model_dir: str | os.PathLike, shapes_dir: str | os.PathLike, device: str | torch.device = "cpu"):
+    """(TrainedModel, {category: DeformableMesh}) from a training run and a shapes root, on
+    ``device`` (inference then runs there: see ntdm.device)."""
     from ntdm.geometry import load_shape_models
     from ntdm.training.artifacts import load_trained
 
-    trained = load_trained(model_dir)
-    shapes = load_shape_models(shapes_dir)
+    trained = load_trained(model_dir, map_location=device)
+    shapes = load_shape_models(shapes_dir, map_location=device)
     for m in shapes.values():
-        m.eval()
+        m.to(device).eval()
         for p in m.parameters():
             p.requires_grad_(False)  # inference optimises z and s', never the shape network
     return trained, shapes

@@ -67,11 +67,12 @@ def initial_search(renderer: Renderer, model, texture_aug: Tensor, target: Targe
     ``camera0`` supplies the principal point, focal and size of the feature map (its angles are
     ignored). Hypotheses go through the renderer ``cfg.init_batch`` at a time as a batch.
     """
-    az, el, th = pose_grid(cfg)
-    latents = initial_latents(model, "average" if cfg.fix_shape else cfg.latent_init, generator)
+    dev = camera0.principal.device
+    az, el, th = (x.to(dev) for x in pose_grid(cfg))
+    latents = initial_latents(model, "average" if cfg.fix_shape else cfg.latent_init, generator).to(dev)
     P, k = az.shape[0], latents.shape[0]
     with torch.no_grad():
-        verts_k = model(latents, torch.ones(k, 3))  # [k, V, 3]
+        verts_k = model(latents, torch.ones(k, 3, device=dev))  # [k, V, 3]
         pose_idx = torch.arange(P).repeat_interleave(k)
         lat_idx = torch.arange(k).repeat(P)
         losses = torch.empty(P * k)
@@ -79,11 +80,11 @@ def initial_search(renderer: Renderer, model, texture_aug: Tensor, target: Targe
             sl = slice(start, min(start + cfg.init_batch, P * k))
             pi, li = pose_idx[sl], lat_idx[sl]
             n = pi.shape[0]
-            cam = Camera(az[pi], el[pi], th[pi], torch.full((n,), cfg.distance),
+            cam = Camera(az[pi], el[pi], th[pi], torch.full((n,), cfg.distance, device=dev),
                          camera0.principal.expand(n, 2), camera0.height, camera0.width, camera0.focal)
             out = reconstruction(renderer, verts_k[li], model.faces, model.template, texture_aug, cam,
                                  target, cfg.loss_mode)
-            losses[sl] = out.loss.reshape(n)
+            losses[sl] = out.loss.reshape(n).cpu()
     return losses.reshape(P, k), torch.stack([az, el, th], -1), latents
 
 
@@ -127,7 +128,7 @@ class _Adam:
         st = problem.start
         self.problem = problem
         self.angles = [t.clone().requires_grad_(True) for t in (st.azimuth, st.elevation, st.theta, st.distance)]
-        self.offset = torch.zeros(2, requires_grad=cfg.optimize_principal)
+        self.offset = torch.zeros(2, device=st.principal.device, requires_grad=cfg.optimize_principal)
         self.z = st.z.clone().requires_grad_(not cfg.fix_shape)
         self.log_scale = st.scale.log().clone().requires_grad_(cfg.optimize_scale)
         self.params = self.angles + [t for t in (self.offset, self.z, self.log_scale) if t.requires_grad]
@@ -249,11 +250,12 @@ def fit_categories(renderer: Renderer, models: dict, textures: dict[str, Tensor]
     t0 = time.perf_counter()
     problems, owner = [], []
     augmented = {c: augment_texture(textures[c]) for c in searches}
+    dev = camera0.principal.device
     for c, (losses, poses, latents) in searches.items():
-        for pi, li in starting_points(losses, poses, cfg.starts):
-            a, e, t = poses[pi]
-            start = Hypothesis(a.clone(), e.clone(), t.clone(), torch.tensor(cfg.distance),
-                               camera0.principal.clone(), latents[li].clone(), torch.ones(3))
+        for pi, li in starting_points(losses, poses.cpu(), cfg.starts):
+            a, e, t = poses[pi].to(dev)
+            start = Hypothesis(a.clone(), e.clone(), t.clone(), torch.tensor(cfg.distance, device=dev),
+                               camera0.principal.clone(), latents[li].to(dev).clone(), torch.ones(3, device=dev))
             problems.append(FitProblem(renderer, models[c], augmented[c], target, camera0.focal, start))
             owner.append((c, pi, li))
     traces = optimize_many(problems, cfg)

@@ -45,7 +45,7 @@ class Target:
         self.feature_map = feature_map
         self.clutter = clutter_scores(feature_map, bank.to(feature_map), clutter)  # [H, W]
         self.augmented = torch.cat([feature_map, self.clutter[None]], 0)  # [C + 1, H, W]
-        self.background = torch.zeros(feature_map.shape[0] + 1, dtype=feature_map.dtype)
+        self.background = torch.zeros(feature_map.shape[0] + 1, dtype=feature_map.dtype, device=feature_map.device)
         self.background[-1] = 1.0
 
     @property

@@ -17,6 +17,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from ntdm.camera import Camera, pose_rotation
+from ntdm.device import camera_to
 from ntdm.features.backbone import upsample_features
 from ntdm.inference.config import InferenceConfig
 from ntdm.inference.fit import CategoryFit, fit_categories, initial_search, search_from_maps
@@ -157,6 +158,10 @@ def infer_image(image: Tensor, camera: Camera, trained, shapes: dict, renderers:
     ``search_dir`` when given, e.g. beside the trained model).
     """
     t0 = time.perf_counter()
+    # Everything runs on the trained model's device (ntdm.device: one device per process).
+    device = trained.background.device
+    image = image.to(device) if isinstance(image, Tensor) else image  # check_image names a non-tensor
+    camera = camera_to(camera, device)
     stride = inference_stride(trained, cfg)
     fmap = extract_features(trained.backbone, image, int(trained.stride), int(trained.stride) // stride)
     t_feat = time.perf_counter() - t0

@@ -112,25 +112,27 @@ def render_search_maps(renderer: Renderer, model, texture: Tensor, camera: Camer
                          f"got {renderer.height}x{renderer.width}")
     P, k = poses.shape[0], latents.shape[0]
     C = texture.shape[-1]
-    principal = camera.principal.detach().reshape(2) + margin
-    zero = torch.zeros(C, dtype=texture.dtype)
+    dev = texture.device
+    principal = camera.principal.detach().reshape(2).to(dev) + margin
+    poses, latents = poses.to(dev), latents.to(dev)
+    zero = torch.zeros(C, dtype=texture.dtype, device=dev)
     G = torch.empty(P * k, C, H, W, dtype=DTYPES[dtype])
     A = torch.empty(P * k, H, W, dtype=DTYPES[dtype])
     with torch.no_grad():
-        verts_k = model(latents, torch.ones(k, 3))  # [k, V, 3]
+        verts_k = model(latents, torch.ones(k, 3, device=dev))  # [k, V, 3]
         pose_idx = torch.arange(P).repeat_interleave(k)
         lat_idx = torch.arange(k).repeat(P)
         for start in range(0, P * k, batch):
             sl = slice(start, min(start + batch, P * k))
             pi, li = pose_idx[sl], lat_idx[sl]
             n = pi.shape[0]
-            cam = Camera(poses[pi, 0], poses[pi, 1], poses[pi, 2], torch.full((n,), float(distance)),
+            cam = Camera(poses[pi, 0], poses[pi, 1], poses[pi, 2], torch.full((n,), float(distance), device=dev),
                          principal.expand(n, 2), H, W, camera.focal)
             out = renderer.render(verts_k[li], model.faces, model.template, texture, cam, zero)
-            G[sl] = out.features.reshape(n, C, H, W).to(G.dtype)
-            A[sl] = out.mask.reshape(n, H, W).to(A.dtype)
+            G[sl] = out.features.reshape(n, C, H, W).to("cpu", G.dtype)  # maps live in host memory / on disk
+            A[sl] = out.mask.reshape(n, H, W).to("cpu", A.dtype)
     p = tuple(float(x) for x in camera.principal.detach().cpu().reshape(2))
-    return SearchMaps(G, A, poses.clone(), latents.clone(), camera.height, camera.width, float(camera.focal),
+    return SearchMaps(G, A, poses.cpu(), latents.cpu(), camera.height, camera.width, float(camera.focal),
                       p, int(margin), key)
 
 
@@ -146,8 +148,8 @@ def _window(x: Tensor, maps: SearchMaps, dx: float, dy: float) -> Tensor:
         return x[..., m - iy: m - iy + H, m - ix: m - ix + W]
     Hc, Wc = x.shape[-2:]
     # grid_sample (align_corners=False) addresses pixel centres at (2 j + 1) / Wc - 1.
-    cols = (torch.arange(W, dtype=torch.float32) + m - dx + 0.5) * (2.0 / Wc) - 1.0
-    rows = (torch.arange(H, dtype=torch.float32) + m - dy + 0.5) * (2.0 / Hc) - 1.0
+    cols = (torch.arange(W, dtype=torch.float32, device=x.device) + m - dx + 0.5) * (2.0 / Wc) - 1.0
+    rows = (torch.arange(H, dtype=torch.float32, device=x.device) + m - dy + 0.5) * (2.0 / Hc) - 1.0
     gy, gx = torch.meshgrid(rows, cols, indexing="ij")
     grid = torch.stack([gx, gy], -1).expand(x.shape[0], H, W, 2)
     return F.grid_sample(x, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
@@ -173,19 +175,19 @@ def score_search_maps(maps: SearchMaps, feature_map: Tensor, clutter: Tensor, pr
     if abs(dx) > maps.margin or abs(dy) > maps.margin:
         raise ValueError(f"principal: {float(dx):.2f}, {float(dy):.2f} px from the search maps' exceeds their "
                          f"margin of {maps.margin} px")
-    f = feature_map.detach().float().cpu()
-    c = clutter.detach().float().cpu()
+    f = feature_map.detach().float()  # scored on the feature map's device, chunk by chunk
+    c = clutter.detach().float().to(f.device)
     N = maps.n_hypotheses
     losses = torch.empty(N)
     for start in range(0, N, chunk):
         sl = slice(start, min(start + chunk, N))
-        G, A = _chunk(maps.G, sl), _chunk(maps.A, sl)
+        G, A = _chunk(maps.G, sl).to(f.device), _chunk(maps.A, sl).to(f.device)
         n = G.shape[0]
         G, A = _window(G, maps, dx, dy), _window(A[:, None], maps, dx, dy)[:, 0]
         dots = torch.einsum("nchw,chw->nhw", G, f)
         obj = torch.maximum(dots, A * c) if loss_mode == "max" else dots
         score = obj + (1.0 - A) * c
-        losses[sl] = 1.0 - score.reshape(n, -1).mean(1)
+        losses[sl] = (1.0 - score.reshape(n, -1).mean(1)).cpu()
     return losses.reshape(maps.poses.shape[0], maps.latents.shape[0])
 
 
@@ -217,7 +219,8 @@ def maps_key(backend: str, settings: dict, model, texture: Tensor, camera: Camer
     from ntdm import __version__
 
     with torch.no_grad():
-        verts_k = model(latents, torch.ones(latents.shape[0], 3))
+        dev = model.template.device
+        verts_k = model(latents.to(dev), torch.ones(latents.shape[0], 3, device=dev))
     parts = {
         "format": FORMAT_VERSION, "ntdm": __version__, "backend": backend,
         "settings": json.dumps(settings, sort_keys=True, default=str),
