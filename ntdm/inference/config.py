@@ -2,7 +2,8 @@
 
 ``InferenceConfig()`` is the paper/NeMo recipe (144 initial poses, Adam lr 0.05, 300 steps,
 NeMo's betas (0.4, 0.6) and x0.2 learning-rate decay at every third of the steps);
-:func:`cpu_config` is the smaller CPU default of the demo (fewer steps, the same grid).
+:func:`cpu_config` is the smaller CPU default of ``ntdm infer`` and the demo (fewer steps, the
+same grid, the size prior on).
 """
 from __future__ import annotations
 
@@ -112,5 +113,9 @@ class InferenceConfig:
 
 
 def cpu_config(**overrides) -> InferenceConfig:
-    """The CPU default: the paper's 144-pose grid, 60 Adam steps instead of 300."""
-    return replace(InferenceConfig(steps=60, init_batch=36), **overrides)
+    """The CPU default: the paper's 144-pose grid, 60 Adam steps instead of 300, and the size
+    prior at 0.2. On the demo model's 64 val images of L0 + L3 (30 steps) the prior left Acc
+    pi/6 as it was (53.1 / 28.1) and raised amodal IoU from 66.6 / 49.8 to 70.6 / 57.7; the
+    median amodal area over the true one at L3 fell from 1.66 to 1.31 (twice the true area or
+    more: 13 -> 7 of 32 images)."""
+    return replace(InferenceConfig(steps=60, init_batch=36, size_prior=0.2), **overrides)
