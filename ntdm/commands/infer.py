@@ -61,7 +61,8 @@ def add_inference_args(p: argparse.ArgumentParser) -> None:
                         "for every image (direct, the reference)")
     p.add_argument("--search-dtype", choices=("float16", "float32"), default=None, help="storage of the search maps")
     p.add_argument("--size-prior", type=float, default=None,
-                   help="weight of the prior log(d/5)^2 + mean(log s'^2) against swelling fits (CPU default 0.2, --paper 0)")
+                   help="weight of the prior log(d/5)^2 + mean(log s'^2) against swelling fits "
+                        "(CPU default 0.2, --paper 0)")
     p.add_argument("--converge-window", type=int, default=None,
                    help="convergence stop: window of steps (0 = always run --steps)")
     p.add_argument("--converge-tol", type=float, default=None,
