@@ -117,7 +117,7 @@ class FitTrace:
     """What :func:`optimize_many` returns per problem."""
 
     result: Hypothesis
-    losses: list[float]  # one per step run
+    losses: list[float]  # the objective (loss + size prior) of each step run
     skipped_steps: int  # steps whose gradient was NaN/inf and so not applied
 
 
@@ -187,9 +187,9 @@ def optimize_many(problems: list[FitProblem], cfg: InferenceConfig) -> list[FitT
 
     Each fit keeps its own Adam state and schedule, so the result is that of running the
     problems one after the other (with a deterministic renderer up to the batch's summation
-    order: Adam carries its 1e-7 differences to 1e-4 in the angles after 12 steps; the Mitsuba backend's samples differ). A fit
-    stops after ``cfg.steps`` steps or at the convergence stop (:func:`converged` with
-    ``cfg.converge_window``, ``cfg.converge_tol``).
+    order: Adam carries its 1e-7 differences to 1e-4 in the angles after 12 steps; the Mitsuba
+    backend's samples differ). A fit stops after ``cfg.steps`` steps or at the convergence stop
+    (:func:`converged` with ``cfg.converge_window``, ``cfg.converge_tol``).
     """
     fits = [_Adam(p, cfg) for p in problems]
     groups: dict[tuple, list[_Adam]] = {}
