@@ -4,7 +4,10 @@ fits one after the other, all steps) against the new path (pre-rendered search m
 batched, the convergence stop), at the demo's and the paper's settings, for each backend, in
 one run; prints a Markdown table and writes JSON (``--json``).
 
-Both paths run the real ``ntdm.inference.pipeline.infer_image`` on a synthetic but sized-alike
+The direct path is inference as it was: every hypothesis rendered per image, every candidate
+category fitted for all steps. The new path is today's: at the demo's settings the demo's own
+inference config (see :func:`configs`), at the paper's InferenceConfig() with the cached search
+and the convergence stop. Both paths run the real ``ntdm.inference.pipeline.infer_image`` on a synthetic but sized-alike
 problem: ``--categories`` untrained DeformableMesh models (their cost does not depend on the
 MLP's weights), smooth random unit textures [7, q, q, C], and an image whose feature map is the
 first category's rendering at a known pose over clutter drawn near a background bank, so the fits
@@ -94,15 +97,29 @@ def _timed_steps(fn, n: int) -> float:
     return statistics.median(times)
 
 
-def bench(setting: str, backend: str, images: int, n_cat: int, direct_steps: int, seed: int) -> dict:
+def configs(setting: str):
+    """(new, direct) InferenceConfig of a setting. demo: the demo's own settings (cached search on
+    the 24-azimuth grid, only the best category fitted, convergence stop) against the path before
+    (direct search on the 12-azimuth grid, every category fitted, all steps); paper: InferenceConfig()
+    against the same with the direct search and no convergence stop."""
+    from ntdm.evaluation.demo import DemoSettings
     from ntdm.inference.config import InferenceConfig
+
+    if setting == "demo":
+        new = DemoSettings().inference_config()
+        return new, replace(new, search="direct", converge_window=0, n_azimuth=12, prune_top=None)
+    new = InferenceConfig(steps=SETTINGS[setting]["steps"])
+    return new, replace(new, search="direct", converge_window=0)
+
+
+def bench(setting: str, backend: str, images: int, n_cat: int, direct_steps: int, seed: int) -> dict:
     from ntdm.inference.fit import FitProblem, Hypothesis, optimize_many
     from ntdm.inference.objective import Target, augment_texture
     from ntdm.inference.pipeline import Renderers, infer_image
 
     s = SETTINGS[setting]
-    new_cfg = InferenceConfig(steps=s["steps"])
-    direct_cfg = replace(new_cfg, search="direct", converge_window=0, steps=min(direct_steps, s["steps"]))
+    new_cfg, direct_cfg = configs(setting)
+    direct_cfg = replace(direct_cfg, steps=min(direct_steps, s["steps"]))
     renderers = Renderers(backend)
     rows = {"setting": setting, "backend": backend, "categories": n_cat, **s}
 
@@ -127,9 +144,10 @@ def bench(setting: str, backend: str, images: int, n_cat: int, direct_steps: int
         trained, shapes, image, cam = _problem(s, backend, n_cat, POSES[i % len(POSES)], seed)
         res = infer_image(image, cam, trained, shapes, renderers, new_cfg)
         new.append({"total_s": res.time_s, "search_s": statistics.mean(res.search_time_s.values()),
-                    "steps_used": statistics.mean(res.steps_used.values())})
+                    "steps_used": statistics.mean(res.steps_used.values()), "fitted": len(res.steps_used)})
         res_d = infer_image(image, cam, trained, shapes, renderers, direct_cfg)
-        rest = (s["steps"] - direct_cfg.steps) * n_cat * rows["step_s"]
+        fitted = n_cat if direct_cfg.prune_top is None else min(n_cat, direct_cfg.prune_top)
+        rest = (s["steps"] - direct_cfg.steps) * fitted * rows["step_s"]
         direct.append({"total_s": res_d.time_s + rest, "search_s": statistics.mean(res_d.search_time_s.values()),
                        "steps_used": s["steps"]})
         # Same start? The initial searches must pick the same best hypothesis per category.
@@ -140,6 +158,8 @@ def bench(setting: str, backend: str, images: int, n_cat: int, direct_steps: int
     rows["speedup"] = rows["direct_total_s"] / rows["new_total_s"]
     rows["same_best_initial_loss"] = sum(x["same_start"] for x in new)
     rows["images"] = images
+    rows["new_fitted_categories"] = statistics.median(x["fitted"] for x in new)
+    rows["config_new"], rows["config_direct"] = new_cfg.to_dict(), replace(direct_cfg, steps=s["steps"]).to_dict()
     return rows
 
 
