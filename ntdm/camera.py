@@ -16,6 +16,7 @@ so gradients of a rendering reach the angles and the distance.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -116,6 +117,29 @@ class Camera:
     height: int
     width: int
     focal: float = FOCAL
+
+    def __post_init__(self) -> None:
+        """Refuse a camera that cannot render: every message names the field, what was expected
+        and what came (a handful of ``isfinite`` reductions, no copies: cheap on hot paths)."""
+        for name in ("azimuth", "elevation", "theta", "distance", "principal"):
+            value = getattr(self, name)
+            if not isinstance(value, Tensor):
+                raise ValueError(f"camera.{name}: expected a torch.Tensor, got {type(value).__name__}")
+            if not value.is_floating_point():
+                raise ValueError(f"camera.{name}: expected a floating-point tensor, got {value.dtype}")
+            if not bool(torch.isfinite(value.detach()).all()):
+                raise ValueError(f"camera.{name}: expected finite values, got {value.detach().tolist()}")
+        if bool((self.distance.detach() <= 0).any()):
+            raise ValueError(f"camera.distance: expected positive values, got {self.distance.detach().tolist()}")
+        if self.principal.dim() < 1 or self.principal.shape[-1] != 2:
+            raise ValueError(f"camera.principal: expected shape [2] or [B, 2] (px, py), got {tuple(self.principal.shape)}")
+        focal = self.focal
+        if isinstance(focal, bool) or not isinstance(focal, numbers.Real) or not math.isfinite(focal) or focal <= 0:
+            raise ValueError(f"camera.focal: expected a positive finite number of pixels, got {focal!r}")
+        for name in ("height", "width"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+                raise ValueError(f"camera.{name}: expected a positive int (pixels), got {value!r}")
 
     @staticmethod
     def from_pose(

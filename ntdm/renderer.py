@@ -26,6 +26,7 @@ Outputs gain a leading batch dimension B when verts or camera are batched.
 from __future__ import annotations
 
 import importlib
+import weakref
 from typing import NamedTuple, Protocol
 
 import torch
@@ -102,8 +103,65 @@ def _fail(name: str, expected: str, got) -> None:
     raise ValueError(f"{name}: expected {expected}, got {got}")
 
 
-def check_mesh(verts: Tensor, faces: Tensor, uv: Tensor) -> None:
-    """Raise ValueError naming the argument when the mesh inputs are malformed."""
+ZERO_AREA = 1e-12  # a face is degenerate when its area is <= ZERO_AREA * the mean face area
+
+# id(faces) -> (weak reference to faces, its _version, closed) when its topology was last found
+# valid: the same faces tensor is rendered every optimisation step; an in-place change bumps
+# _version, and the weak reference tells a reused id from the same tensor.
+_TOPOLOGY_OK: dict[int, tuple[weakref.ref, int, bool]] = {}
+
+
+def boundary_edges(faces: Tensor) -> int:
+    """How many undirected edges of ``faces`` [F, 3] belong to exactly one face (0: closed mesh)."""
+    f = faces.long()
+    e = torch.cat([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    e = torch.stack([e.min(1).values, e.max(1).values], 1)
+    _, counts = torch.unique(e, dim=0, return_counts=True)
+    return int((counts == 1).sum())
+
+
+def check_topology(faces: Tensor, closed: bool = True) -> None:
+    """Faces with a repeated index are refused; with ``closed``, so is an open mesh (an edge of
+    only one face). Cached per faces tensor and version (weak reference, see ``_TOPOLOGY_OK``)."""
+    seen = _TOPOLOGY_OK.get(id(faces))
+    if seen is not None and seen[0]() is faces and seen[1] == faces._version and (seen[2] or not closed):
+        return
+    f = faces.long()
+    repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])
+    if bool(repeated.any()):
+        i = int(repeated.nonzero()[0, 0])
+        _fail("faces", "three distinct vertex indices per face",
+              f"{int(repeated.sum())} face(s) with a repeated index, e.g. face {i} = {f[i].tolist()}")
+    if closed:
+        n = boundary_edges(f)
+        if n:
+            _fail("faces", "a closed mesh (every edge shared by two faces)", f"{n} boundary edge(s)")
+    if len(_TOPOLOGY_OK) > 64:  # forget tensors that are gone
+        for k in [k for k, (ref, _, _) in _TOPOLOGY_OK.items() if ref() is None]:
+            del _TOPOLOGY_OK[k]
+    _TOPOLOGY_OK[id(faces)] = (weakref.ref(faces), faces._version, bool(closed))
+
+
+def check_face_areas(verts: Tensor, faces: Tensor) -> None:
+    """Refuse zero-area faces: area <= ZERO_AREA * mean face area (per mesh of a batch)."""
+    with torch.no_grad():
+        v = verts.detach()
+        v = v if v.dim() == 3 else v[None]
+        f = faces.long()
+        a, b, c = v[:, f[:, 0]], v[:, f[:, 1]], v[:, f[:, 2]]
+        area = torch.linalg.cross(b - a, c - a, dim=-1).norm(dim=-1)  # 2x the area, [B, F]
+        bad = area <= ZERO_AREA * area.mean(-1, keepdim=True)
+        if bool(bad.any()):
+            i = int(bad.nonzero()[0, 1])
+            _fail("faces", f"faces of non-zero area (> {ZERO_AREA:g} x the mean face area)",
+                  f"{int(bad.sum())} zero-area face(s), e.g. face {i} = {f[i].tolist()}")
+
+
+def check_mesh(verts: Tensor, faces: Tensor, uv: Tensor, closed: bool = True) -> None:
+    """Raise ValueError naming the argument when the mesh inputs are malformed.
+
+    Besides shapes, dtypes, finiteness and index ranges: faces must have three distinct indices
+    and non-zero area, and (``closed``, the default) form a closed mesh."""
     for name, t in (("verts", verts), ("faces", faces), ("uv", uv)):
         if not isinstance(t, Tensor):
             _fail(name, "a torch.Tensor", type(t).__name__)
@@ -130,6 +188,8 @@ def check_mesh(verts: Tensor, faces: Tensor, uv: Tensor) -> None:
         _fail("uv", "values in [0, 1]", f"range [{float(uv.min()):.4g}, {float(uv.max()):.4g}]")
     if uv.shape[1] == 3 and bool((uv.norm(dim=-1) < 1e-8).any()):
         _fail("uv", "non-zero template positions (their direction gives the polar uv)", "a zero row")
+    check_topology(faces, closed)
+    check_face_areas(verts, faces)
 
 
 def check_texture(texture: Tensor, n_channels: int | None = None) -> None:
@@ -137,6 +197,9 @@ def check_texture(texture: Tensor, n_channels: int | None = None) -> None:
         _fail("texture", "a torch.Tensor", type(texture).__name__)
     if texture.dim() != 4 or texture.shape[1] != texture.shape[2]:
         _fail("texture", "shape [b, q, q, C]", tuple(texture.shape))
+    if texture.shape[0] < 1 or texture.shape[1] < 1:
+        _fail("texture", "shape [b, q, q, C] with b >= 1 view bins and q >= 1 texels per side",
+              tuple(texture.shape))
     C = texture.shape[-1]
     if not 1 <= C <= MAX_CHANNELS:
         _fail("texture", f"1..{MAX_CHANNELS} channels", C)
@@ -157,9 +220,40 @@ def check_feature_map(feature_map: Tensor, background: Tensor, height: int, widt
         _fail("feature_map", f"spatial size {(height, width)} of the renderer", tuple(feature_map.shape[1:]))
     if not isinstance(background, Tensor) or tuple(background.shape) != (feature_map.shape[0],):
         _fail("background", f"shape [{feature_map.shape[0]}]", getattr(background, "shape", type(background)))
+    for name, t in (("feature_map", feature_map), ("background", background)):
+        if not t.is_floating_point():
+            _fail(name, "a floating-point tensor", t.dtype)
+        if not bool(torch.isfinite(t).all()):
+            _fail(name, "finite values", f"{int((~torch.isfinite(t)).sum())} NaN or inf value(s)")
 
 
-def check_camera(camera: Camera, height: int, width: int, batch: int | None) -> None:
+def check_background(background: Tensor, n_channels: int) -> None:
+    """``render``'s optional background vector: [C] finite floats."""
+    if not isinstance(background, Tensor) or tuple(background.shape) != (n_channels,):
+        _fail("background", f"shape [{n_channels}] to match the texture", getattr(background, "shape", type(background)))
+    if not background.is_floating_point() or not bool(torch.isfinite(background).all()):
+        _fail("background", "finite floating-point values", background)
+
+
+def check_camera_outside(camera: Camera, verts: Tensor) -> None:
+    """Refuse a camera centre strictly inside the axis-aligned bounding box of the vertices
+    (object frame, per mesh of a batch): it sees the object from inside."""
+    with torch.no_grad():
+        v = verts.detach()
+        v = v if v.dim() == 3 else v[None]  # [B or 1, V, 3]
+        c = camera.center().detach().to(v.dtype).reshape(-1, 1, 3)  # [B or 1, 1, 3]
+        lo, hi = v.min(1, keepdim=True).values, v.max(1, keepdim=True).values
+        inside = ((c > lo) & (c < hi)).all(-1).reshape(-1)
+        if bool(inside.any()):
+            i = int(inside.nonzero()[0, 0])
+            d = camera.distance.detach().reshape(-1)
+            _fail("camera.distance", "a camera centre outside the object (its vertices' bounding box "
+                  f"[{lo[min(i, lo.shape[0] - 1), 0].tolist()}, {hi[min(i, hi.shape[0] - 1), 0].tolist()}])",
+                  f"distance {float(d[min(i, d.numel() - 1)]):.4g}, centre {c[min(i, c.shape[0] - 1), 0].tolist()}")
+
+
+def check_camera(camera: Camera, height: int, width: int, batch: int | None, verts: Tensor | None = None) -> None:
+    """The camera's type, size and batch; with ``verts``, also that it is outside the object."""
     if not isinstance(camera, Camera):
         _fail("camera", "an ntdm.camera.Camera", type(camera).__name__)
     if (camera.height, camera.width) != (height, width):
@@ -169,6 +263,8 @@ def check_camera(camera: Camera, height: int, width: int, batch: int | None) -> 
         _fail("camera", f"batch shape [] or [{batch}]", tuple(shape))
     if not bool(torch.isfinite(camera.distance).all()) or bool((camera.distance <= 0).any()):
         _fail("camera.distance", "positive finite values", camera.distance)
+    if verts is not None:
+        check_camera_outside(camera, verts)
 
 
 def batch_size(verts: Tensor, camera: Camera) -> int | None:

@@ -145,7 +145,7 @@ def test_supersampled_hard_coverage_is_the_projected_area():
     pix, _ = cam.project(verts)
     perimeter = float((pix - pix.roll(-1, 0)).norm(dim=-1).sum())
     s = 8
-    out = make_renderer("raster", H, W, soft=False, supersample=s).render(
+    out = make_renderer("raster", H, W, soft=False, supersample=s, closed=False).render(
         verts, faces, polar_uv(verts), torch.zeros(1, 4, 4, 1), cam)
     # Each edge pixel's sample coverage is off by at most ~1/s of the pixel along the edge.
     assert abs(float(out.mask.sum()) - area) < perimeter / s
@@ -170,7 +170,7 @@ def test_soft_coverage_of_one_triangle_keeps_its_area(sigma):
     # sigmoid(+-d^2/sigma) is odd about the edge, so along straight edges the soft mask gains outside
     # what it loses inside; only the three corners (within the blur radius r) deviate, by O(r^2).
     cam, verts, faces, area = _triangle()
-    out = make_renderer("raster", H, W, soft=True, sigma=sigma).render(
+    out = make_renderer("raster", H, W, soft=True, sigma=sigma, closed=False).render(
         verts, faces, polar_uv(verts), torch.zeros(1, 4, 4, 1), cam)
     r2 = sigma * math.log(1e4)  # squared blur radius
     assert abs(float(out.mask.sum()) - area) < 3 * r2
@@ -228,7 +228,7 @@ def test_culled_soft_mask_is_the_mask_of_the_front_faces_alone(scene):
     assert 0 < len(front) < len(scene["f"])
     culled = make_renderer("raster", H, W, cull_backfaces=True).render(
         scene["v"], scene["f"], scene["t"], tex, scene["cam"]).mask
-    alone = make_renderer("raster", H, W).render(scene["v"], front, scene["t"], tex, scene["cam"]).mask
+    alone = make_renderer("raster", H, W, closed=False).render(scene["v"], front, scene["t"], tex, scene["cam"]).mask
     assert torch.allclose(culled, alone, atol=1e-6)
     full = make_renderer("raster", H, W).render(scene["v"], scene["f"], scene["t"], tex, scene["cam"]).mask
     assert float(full.sum()) > float(culled.sum())  # the back layer adds coverage (the rim twice)

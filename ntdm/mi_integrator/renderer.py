@@ -21,8 +21,8 @@ from ntdm.camera import Camera
 from ntdm.mi_integrator import bridge
 from ntdm.mi_integrator.integrator import NTDMFeatureIntegrator, Shading
 from ntdm.mi_integrator.scene import MeshScene, canonical_camera_scene, mi, to_float
-from ntdm.renderer import (GBuffer, RenderOutput, SimilarityOutput, batch_size, check_camera, check_feature_map,
-                           check_mesh, check_texture)
+from ntdm.renderer import (GBuffer, RenderOutput, SimilarityOutput, batch_size, check_background, check_camera,
+                           check_feature_map, check_mesh, check_texture)
 from ntdm.textures import TEMPERATURE, bin_rotations
 
 MODES = ("max", "plain")
@@ -137,7 +137,7 @@ class MitsubaRenderer:
     def _items(self, verts: Tensor, camera: Camera) -> tuple[list, bool]:
         """([(verts [V, 3], camera []) per batch element], whether the call is batched)."""
         B = batch_size(verts, camera)
-        check_camera(camera, self.height, self.width, B)
+        check_camera(camera, self.height, self.width, B, verts)
         items = []
         for i in range(B or 1):
             v = verts[i if verts.shape[0] > 1 else 0] if verts.dim() == 3 else verts
@@ -169,6 +169,7 @@ class MitsubaRenderer:
         if not isinstance(background, Tensor) or tuple(background.shape) != (C,):
             raise ValueError(f"background: expected shape [{C}] to match the texture, got "
                              f"{getattr(background, 'shape', type(background))}")
+        check_background(background, C)
         items = []
         elements, batched = self._items(verts, camera)
         for v, cam in elements:

@@ -15,6 +15,8 @@ supersample        1          s x s samples per pixel, box-filtered (s = 8 is th
                               reference of the finite-difference comparisons)
 temperature        5.0        view-bin softmax temperature T (ntdm.textures)
 chunk              2**21      face-pixel pairs processed at once (bounds the working memory)
+closed             True       refuse open meshes (an edge of one face); False renders open
+                              surfaces such as a single triangle (tests of the coverage)
 =================  =========  ==================================================================
 
 What comes out and how the soft mask enters it (per pixel; ``beta`` the background vector):
@@ -49,7 +51,7 @@ from torch import Tensor
 from ntdm.camera import Camera
 from ntdm.raster import soft as soft_ops
 from ntdm.raster.rasterize import DEFAULT_CHUNK, barycentrics, interpolate, pixel_centres, rasterize
-from ntdm.renderer import (GBuffer, RenderOutput, SimilarityOutput, batch_size, check_camera,
+from ntdm.renderer import (GBuffer, RenderOutput, SimilarityOutput, batch_size, check_background, check_camera,
                            check_feature_map, check_mesh, check_texture)
 from ntdm.raster.texels import shade
 from ntdm.template import polar_uv
@@ -70,9 +72,10 @@ class RasterSettings:
     supersample: int = 1
     temperature: float = TEMPERATURE
     chunk: int = DEFAULT_CHUNK
+    closed: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("soft", "cull_backfaces"):
+        for name in ("soft", "cull_backfaces", "closed"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"raster setting {name}: expected a bool, got {getattr(self, name)!r}")
         if not 0 < self.z_near < self.z_far:
@@ -180,9 +183,8 @@ class RasterRenderer:
         C = texture.shape[-1]
         if background is None:
             background = torch.zeros(C, dtype=texture.dtype, device=texture.device)
-        elif not isinstance(background, Tensor) or tuple(background.shape) != (C,):
-            raise ValueError(f"background: expected shape [{C}] to match the texture, "
-                             f"got {getattr(background, 'shape', type(background))}")
+        else:
+            check_background(background, C)
         scene = self._scene(verts, faces, uv, camera)
         alpha, pidx, f_obj = self._coverage_and_colour(scene, texture)
         obj = torch.zeros(scene.n_samples, C, dtype=f_obj.dtype, device=f_obj.device).index_put((pidx,), f_obj)
@@ -236,9 +238,9 @@ class RasterRenderer:
     # ---- Internals ----
 
     def _check(self, verts: Tensor, faces: Tensor, uv: Tensor, camera: Camera) -> int | None:
-        check_mesh(verts, faces, uv)
+        check_mesh(verts, faces, uv, closed=self.settings.closed)
         B = batch_size(verts, camera)
-        check_camera(camera, self.height, self.width, B)
+        check_camera(camera, self.height, self.width, B, verts)
         return B
 
     def _scene(self, verts: Tensor, faces: Tensor, uv: Tensor, camera: Camera, scale: int | None = None) -> _Scene:
