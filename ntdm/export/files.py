@@ -90,3 +90,47 @@ def read_mask_png(path: str | os.PathLike) -> np.ndarray:
     if img is None:
         raise ValueError(f"{path}: not a readable PNG mask")
     return img > 127
+
+
+class CorruptFileError(ValueError):
+    """A file that exists but cannot be read (truncated, half-written or not what it claims to
+    be); the message names the path and what to do."""
+
+
+def load_torch_file(path: str | os.PathLike, what: str, fix: str, map_location="cpu"):
+    """``torch.load(path, weights_only=True)``; a truncated or corrupt file raises
+    :class:`CorruptFileError` naming the path, ``what`` it should be and ``fix`` (what to do),
+    instead of torch's ``PytorchStreamReader failed ...`` / ``UnpicklingError`` without the path."""
+    import pickle
+    import zipfile
+
+    import torch
+
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except (RuntimeError, EOFError, OSError, pickle.UnpicklingError, zipfile.BadZipFile, ValueError,
+            KeyError, AttributeError, IndexError) as err:
+        if isinstance(err, FileNotFoundError):
+            raise
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise CorruptFileError(f"{path}: not a readable {what} (truncated or corrupt: {first}); {fix}") from None
+
+
+def load_state(module, state_dict, path, field: str, fix: str) -> None:
+    """``module.load_state_dict(state_dict)``; a mismatch raises ValueError naming the file, the
+    field and the missing / unexpected / mis-shaped keys (not torch's raw RuntimeError)."""
+    if not isinstance(state_dict, dict):
+        raise ValueError(f"{path}: field '{field}': expected a state dict, got {type(state_dict).__name__}; {fix}")
+    own = module.state_dict()
+    missing = [k for k in own if k not in state_dict]
+    unexpected = [k for k in state_dict if k not in own]
+    shapes = [f"{k}: {tuple(getattr(v, 'shape', ()))} vs {tuple(own[k].shape)}" for k, v in state_dict.items()
+              if k in own and tuple(getattr(v, "shape", ())) != tuple(own[k].shape)]
+    if missing or unexpected or shapes:
+        def few(keys):
+            return f"{keys[:5]}{' ...' if len(keys) > 5 else ''} ({len(keys)})"
+
+        raise ValueError(f"{path}: field '{field}' does not match the model it should load into: missing keys "
+                         f"{few(missing)}, unexpected keys {few(unexpected)}, shapes (file vs model) {few(shapes)}; "
+                         f"{fix}")
+    module.load_state_dict(state_dict)

@@ -18,7 +18,7 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from ntdm.export.files import atomic_write, write_json
+from ntdm.export.files import atomic_write, load_state, load_torch_file, write_json
 from ntdm.template import DEFAULT_LEVEL, icosphere
 
 FORMAT_VERSION = 1
@@ -134,7 +134,8 @@ class DeformableMesh(nn.Module):
         path = Path(directory) / MODEL_FILE
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no deformable mesh model here (expected model.pt + config.json)")
-        payload = torch.load(path, map_location=map_location, weights_only=True)
+        fix = f"delete {directory} and refit it (`ntdm fit-shapes`)"
+        payload = load_torch_file(path, "deformable mesh model (model.pt of `ntdm fit-shapes`)", fix, map_location)
         version = payload.get("format_version") if isinstance(payload, dict) else None
         if version != FORMAT_VERSION:
             raise ValueError(f"{path}: format_version {version!r}, this ntdm reads {FORMAT_VERSION}")
@@ -147,7 +148,11 @@ class DeformableMesh(nn.Module):
                         cfg["n_freqs"], cfg["hidden"], cfg["layers"])
         except KeyError as err:
             raise ValueError(f"{path}: config lacks field {err}") from None
-        model.load_state_dict(payload["state_dict"])
+        load_state(model, payload["state_dict"], path, "state_dict", fix)
+        bad = [k for k, v in payload["state_dict"].items()
+               if isinstance(v, Tensor) and v.is_floating_point() and not bool(torch.isfinite(v).all())]
+        if bad:
+            raise ValueError(f"{path}: field 'state_dict': expected finite values, got NaN or inf in {bad}; {fix}")
         return model
 
 

@@ -24,6 +24,7 @@ from ntdm.inference.objective import Target, augment_texture
 from ntdm.renderer import GBuffer, Renderer, make_renderer
 
 MIN_FEATURE_SIZE = 4  # feature-map pixels per side below which render-and-compare is meaningless
+PIXEL_TOLERANCE = 1e-3  # how far outside [0, 1] a float pixel may stray (resampling overshoot)
 
 
 class Renderers:
@@ -67,6 +68,13 @@ def check_image(image, stride: int, name: str = "image") -> None:
         raise ValueError(f"{name}: expected a float tensor [3, H, W], got {getattr(image, 'shape', type(image))}")
     if not image.is_floating_point():
         raise ValueError(f"{name}: expected floating-point pixels in [0, 1], got {image.dtype}")
+    if not bool(torch.isfinite(image).all()):
+        raise ValueError(f"{name}: expected finite pixel values in [0, 1], "
+                         f"got {int((~torch.isfinite(image)).sum())} NaN or inf pixel value(s)")
+    lo, hi = float(image.min()), float(image.max())
+    if lo < -PIXEL_TOLERANCE or hi > 1.0 + PIXEL_TOLERANCE:
+        raise ValueError(f"{name}: expected pixel values in [0, 1], got range [{lo:.4g}, {hi:.4g}]"
+                         + (" (0-255 values? divide by 255)" if hi > 1.5 else ""))
     H, W = image.shape[1:]
     need = MIN_FEATURE_SIZE * stride
     if H < need or W < need:
@@ -126,6 +134,12 @@ def infer_image(image: Tensor, camera: Camera, trained, shapes: dict, renderers:
     category that has both a texture and a shape model). The camera's angles are ignored; its
     principal point, focal and size define the projection.
     """
+    if not isinstance(camera, Camera):
+        raise ValueError(f"camera: expected an ntdm.camera.Camera, got {type(camera).__name__}")
+    check_image(image, int(trained.stride))
+    if (camera.height, camera.width) != tuple(image.shape[1:]):
+        raise ValueError(f"camera: expected the image's size {tuple(image.shape[1:])} (height, width), "
+                         f"got {(camera.height, camera.width)}")
     t0 = time.perf_counter()
     stride = inference_stride(trained, cfg)
     fmap = extract_features(trained.backbone, image, int(trained.stride), int(trained.stride) // stride)

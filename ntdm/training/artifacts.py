@@ -20,6 +20,7 @@ against.
 """
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,7 +28,7 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from ntdm.export.files import atomic_write
+from ntdm.export.files import atomic_write, load_state, load_torch_file
 from ntdm.features.backbone import make_backbone
 
 FORMAT_VERSION = 1
@@ -71,7 +72,8 @@ def load_trained(run_dir: str | os.PathLike, map_location: str | torch.device = 
     path = Path(run_dir) / MODEL_FILE
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no trained model here (run `ntdm train --out {run_dir}`)")
-    payload = torch.load(path, map_location=map_location, weights_only=True)
+    fix = f"delete it and retrain (`ntdm train --out {run_dir}`)"
+    payload = load_torch_file(path, "trained model (model.pt of `ntdm train`)", fix, map_location)
     if not isinstance(payload, dict) or payload.get("format_version") != FORMAT_VERSION:
         got = payload.get("format_version") if isinstance(payload, dict) else type(payload).__name__
         raise ValueError(f"{path}: format_version {got!r}, this ntdm reads {FORMAT_VERSION}")
@@ -82,8 +84,12 @@ def load_trained(run_dir: str | os.PathLike, map_location: str | torch.device = 
     for key in ("name", "feature_dim", "state_dict"):
         if key not in bb:
             raise ValueError(f"{path}: field 'backbone' lacks '{key}'")
-    backbone = make_backbone(bb["name"], bb["feature_dim"], pretrained=False)
-    backbone.load_state_dict(bb["state_dict"])
+    try:
+        backbone = make_backbone(bb["name"], bb["feature_dim"], pretrained=False)
+    except (ValueError, KeyError, TypeError) as err:
+        raise ValueError(f"{path}: field 'backbone': cannot build {bb['name']!r} with feature_dim "
+                         f"{bb['feature_dim']!r} ({err}); {fix}") from None
+    load_state(backbone, bb["state_dict"], path, "backbone.state_dict", fix)
     backbone.to(map_location).eval()
     textures = payload["textures"]
     if list(textures) != list(payload["categories"]):
@@ -93,7 +99,20 @@ def load_trained(run_dir: str | os.PathLike, map_location: str | torch.device = 
     for c, t in textures.items():
         if t.dim() != 4 or t.shape[1] != t.shape[2] or t.shape[-1] != d:
             raise ValueError(f"{path}: texture '{c}' has shape {tuple(t.shape)}, expected [b, q, q, {d}]")
+        if not bool(torch.isfinite(t).all()):
+            raise ValueError(f"{path}: texture '{c}': expected finite values, got "
+                             f"{int((~torch.isfinite(t)).sum())} NaN or inf value(s); {fix}")
+        if t.shape[0] < 1 or t.shape[1] < 1:
+            raise ValueError(f"{path}: texture '{c}' has shape {tuple(t.shape)}, expected b >= 1 bins, q >= 1")
     if payload["background"].dim() != 2 or payload["background"].shape[1] != d:
         raise ValueError(f"{path}: field 'background' has shape {tuple(payload['background'].shape)}, expected [K, {d}]")
+    if not bool(torch.isfinite(payload["background"]).all()):
+        raise ValueError(f"{path}: field 'background': expected finite values, got NaN or inf; {fix}")
+    temperature, stride = payload["temperature"], payload["stride"]
+    if isinstance(temperature, bool) or not isinstance(temperature, (int, float)) or not math.isfinite(temperature) \
+            or temperature <= 0:
+        raise ValueError(f"{path}: field 'temperature': expected a finite number > 0, got {temperature!r}; {fix}")
+    if isinstance(stride, bool) or not isinstance(stride, int) or stride < 1:
+        raise ValueError(f"{path}: field 'stride': expected a positive int, got {stride!r}; {fix}")
     return TrainedModel(backbone, dict(textures), payload["background"], list(payload["categories"]),
                         float(payload["temperature"]), int(payload["stride"]), dict(payload["config"]))

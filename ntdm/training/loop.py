@@ -373,6 +373,11 @@ def prepare_views(dataset, shapes: dict, backend: str, config: TrainConfig, prog
     views = []
     for i in tqdm(range(len(dataset)), desc="G-buffers", disable=not progress, leave=False):
         item = dataset[i]
+        n_cad = shapes[item["category"]].latent_dim
+        if not 1 <= int(item["cad_index"]) <= n_cad:
+            where = dataset.annotation_path(i) if hasattr(dataset, "annotation_path") else f"item {i}"
+            raise ValueError(f"{where}: field 'cad_index': expected 1..{n_cad} (the CAD models of the "
+                             f"'{item['category']}' shape model), got {item['cad_index']}")
         cam = item["camera"].scaled(1.0 / stride)
         key = (cam.height, cam.width)
         if key not in renderers:
