@@ -182,6 +182,8 @@ def check_mesh(verts: Tensor, faces: Tensor, uv: Tensor, closed: bool = True) ->
         _fail("faces", f"indices in [0, {V})", f"range [{int(faces.min())}, {int(faces.max())}]")
     if uv.dim() != 2 or uv.shape[0] != V or uv.shape[1] not in (2, 3):
         _fail("uv", f"shape [{V}, 2] (uv) or [{V}, 3] (template positions)", tuple(uv.shape))
+    if not uv.is_floating_point():
+        _fail("uv", "a floating-point tensor", uv.dtype)
     if not bool(torch.isfinite(uv).all()):
         _fail("uv", "finite values", "NaN or inf")
     if uv.shape[1] == 2 and (float(uv.min()) < 0.0 or float(uv.max()) > 1.0):

@@ -20,7 +20,9 @@ whole image (``principal == (px, py)``, ``resize_rate = 1``, no padding), ``foca
 from __future__ import annotations
 
 import os
+import pickle
 import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -73,7 +75,10 @@ def _vector(path: Path, npz, key: str, n: int) -> np.ndarray:
     v = np.asarray(npz[key])
     if v.dtype == object or not np.issubdtype(v.dtype, np.number) or v.size != n:
         raise AnnotationError(f"{path}: field {key!r}: expected {n} numbers, got dtype {v.dtype} with shape {v.shape}")
-    return v.astype(np.float64).reshape(n)
+    v = v.astype(np.float64).reshape(n)
+    if not np.isfinite(v).all():
+        raise AnnotationError(f"{path}: field {key!r}: expected {n} finite numbers, got {v.tolist()}")
+    return v
 
 
 def _mask(path: Path, npz, keys: tuple[str, ...], hw: tuple[int, int] | None) -> np.ndarray | None:
@@ -105,40 +110,60 @@ def read_annotation(path: str | os.PathLike, image_size: tuple[int, int] | None 
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: annotation file not found")
+    with open(path, "rb") as fh:
+        magic = fh.read(4)
+    if magic != b"PK\x03\x04":  # np.load would unpickle anything else (allow_pickle: NeMo's None masks)
+        raise AnnotationError(f"{path}: not a readable .npz file (expected a zip archive, "
+                              f"got a file starting with {magic!r})")
     try:
         npz = np.load(path, allow_pickle=True)
         keys = set(npz.files)
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, AttributeError) as err:
         raise AnnotationError(f"{path}: not a readable .npz file ({err})") from None
-    with npz:
-        missing = [k for k in REQUIRED if k not in keys]
-        if missing:
-            raise AnnotationError(f"{path}: missing field(s) {missing} (required: {list(REQUIRED)})")
-        az, el, th = (_scalar(path, npz, k, float) for k in ("azimuth", "elevation", "theta"))
-        distance = _scalar(path, npz, "distance", float)
-        focal = _scalar(path, npz, "focal", float) * _scalar(path, npz, "viewport", float)
-        cad_index = _scalar(path, npz, "cad_index", int)
-        if cad_index < 1:
-            raise AnnotationError(f"{path}: field 'cad_index': expected >= 1 (1-based), got {cad_index}")
-        if distance <= 0 or focal <= 0:
-            raise AnnotationError(f"{path}: fields 'distance', 'focal' * 'viewport': expected > 0, got {distance}, {focal}")
-        if "px" in keys and "py" in keys:
-            flavour = "crop"
-            principal = np.array([_scalar(path, npz, "px", float), _scalar(path, npz, "py", float)])
-        elif "principal" in keys and "box" in keys:
-            flavour = "original"
-            box = _vector(path, npz, "box", 6)  # BboxTools [y0, y1, x0, x1, H, W] in the resized image
-            rate = distance / DISTANCE
-            principal = _vector(path, npz, "principal", 2) * rate - np.array([box[2], box[0]])
-            distance = DISTANCE
-        else:
-            raise AnnotationError(f"{path}: missing field(s): expected 'px' and 'py' (crop flavour) "
-                                  f"or 'principal' and 'box' (original flavour)")
-        amodal = _mask(path, npz, ("amodal_mask",), image_size)
-        occluder = _mask(path, npz, ("occluder_mask", "occ_mask"), image_size)
-        occlusion = _scalar(path, npz, "occlusion", float) if "occlusion" in keys else None
-        return Annotation(az, el, th, distance, focal, principal, cad_index, flavour, amodal, occluder,
-                          _text(path, npz, "category"), _text(path, npz, "nuisance"), occlusion)
+    try:
+        return _read_fields(path, npz, keys, image_size)
+    except AnnotationError:
+        raise
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, zlib.error, pickle.UnpicklingError, KeyError,
+            UnicodeDecodeError, TypeError, AttributeError) as err:  # a member that is truncated or corrupt
+        raise AnnotationError(f"{path}: not a readable .npz file (a field is corrupt: "
+                              f"{type(err).__name__}: {err})") from None
+    finally:
+        npz.close()
+
+
+def _read_fields(path: Path, npz, keys: set, image_size: tuple[int, int] | None) -> Annotation:
+    missing = [k for k in REQUIRED if k not in keys]
+    if missing:
+        raise AnnotationError(f"{path}: missing field(s) {missing} (required: {list(REQUIRED)})")
+    az, el, th = (_scalar(path, npz, k, float) for k in ("azimuth", "elevation", "theta"))
+    distance = _scalar(path, npz, "distance", float)
+    focal = _scalar(path, npz, "focal", float) * _scalar(path, npz, "viewport", float)
+    cad_index = _scalar(path, npz, "cad_index", int)
+    if cad_index < 1:
+        raise AnnotationError(f"{path}: field 'cad_index': expected >= 1 (1-based), got {cad_index}")
+    if distance <= 0 or not 0 < focal < np.inf:
+        raise AnnotationError(f"{path}: fields 'distance', 'focal' * 'viewport': expected > 0, got {distance}, {focal}")
+    if "px" in keys and "py" in keys:
+        flavour = "crop"
+        principal = np.array([_scalar(path, npz, "px", float), _scalar(path, npz, "py", float)])
+    elif "principal" in keys and "box" in keys:
+        flavour = "original"
+        box = _vector(path, npz, "box", 6)  # BboxTools [y0, y1, x0, x1, H, W] in the resized image
+        rate = distance / DISTANCE
+        principal = _vector(path, npz, "principal", 2) * rate - np.array([box[2], box[0]])
+        distance = DISTANCE
+        if not np.isfinite(principal).all():
+            raise AnnotationError(f"{path}: fields 'principal', 'box': expected a finite principal point, "
+                                  f"got {principal.tolist()}")
+    else:
+        raise AnnotationError(f"{path}: missing field(s): expected 'px' and 'py' (crop flavour) "
+                              f"or 'principal' and 'box' (original flavour)")
+    amodal = _mask(path, npz, ("amodal_mask",), image_size)
+    occluder = _mask(path, npz, ("occluder_mask", "occ_mask"), image_size)
+    occlusion = _scalar(path, npz, "occlusion", float) if "occlusion" in keys else None
+    return Annotation(az, el, th, distance, focal, principal, cad_index, flavour, amodal, occluder,
+                      _text(path, npz, "category"), _text(path, npz, "nuisance"), occlusion)
 
 
 def bbox_tools(y0: float, y1: float, x0: float, x1: float, height: int, width: int) -> np.ndarray:
