@@ -47,6 +47,12 @@ def _read_list(path: Path) -> list[str]:
     return names
 
 
+def _lists(folder: Path) -> list[Path]:
+    """The list files of a folder, skipping hidden ones: ``.name.txt.XXXX.txt`` is the temporary of
+    an atomic write (ntdm.export.files) that a kill left behind, never a finished list."""
+    return sorted(f for f in folder.glob("*.txt") if not f.name.startswith("."))
+
+
 def read_image(path: str | os.PathLike) -> np.ndarray:
     """HxWx3 uint8 RGB; raises a clear error for a missing, truncated or undecodable file."""
     from PIL import Image, UnidentifiedImageError
@@ -106,11 +112,11 @@ class Pascal3DDataset(Dataset):
             if flat.is_file():
                 return _read_list(flat)
             if sub.is_dir():
-                return sorted({n for f in sorted(sub.glob("*.txt")) for n in _read_list(f)})
+                return sorted({n for f in _lists(sub) for n in _read_list(f)})
         d = lists / folder
         if not d.is_dir():
             raise FileNotFoundError(f"{d}: list folder of category {cat!r}, subset {self.subset!r} not found")
-        names = sorted({n for f in sorted(d.glob("*.txt")) for n in _read_list(f)})
+        names = sorted({n for f in _lists(d) for n in _read_list(f)})
         if self.subset not in LEVELS:  # OOD-CV prepared by NeMo: the nuisance is an annotation field
             ann = self.root / self.split / "annotations" / folder
             names = [n for n in names if read_annotation(ann / f"{n}.npz").nuisance == self.subset]

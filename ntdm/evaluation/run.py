@@ -16,7 +16,8 @@ from ntdm.export.results import read_result
 
 def load_results(infer_dir: str | os.PathLike) -> list[dict]:
     """Every result JSON under ``infer_dir/SUBSET/`` (summary files are skipped)."""
-    paths = sorted(p for p in Path(infer_dir).glob("*/*.json"))
+    # Hidden ``.NAME.json.XXXX.json`` files are temporaries a killed atomic write left behind.
+    paths = sorted(p for p in Path(infer_dir).glob("*/*.json") if not p.name.startswith("."))
     if not paths:
         raise FileNotFoundError(f"{infer_dir}: no result JSONs (expected SUBSET/NAME.json from `ntdm infer`)")
     return [read_result(p) for p in paths]

@@ -81,13 +81,28 @@ def write_result(out_dir: str | os.PathLike, name: str, subset: str, image: np.n
     return write_json(json_path, record)
 
 
+def result_done(path: str | os.PathLike) -> bool:
+    """Whether a resumed run may skip this image: its JSON exists and reads back (a truncated or
+    otherwise unreadable one, which atomic writes never leave but a damaged disk may, is redone)."""
+    path = Path(path)
+    if not path.is_file():
+        return False
+    try:
+        read_result(path)
+    except ValueError:
+        return False
+    return True
+
+
 def read_result(path: str | os.PathLike) -> dict:
     """Load a result JSON, checking its format version; mask paths become absolute."""
     path = Path(path)
     try:
         rec = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as err:
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
         raise ValueError(f"{path}: not a readable result JSON ({err})") from err
+    if not isinstance(rec, dict):
+        raise ValueError(f"{path}: not a readable result JSON (expected an object, got {type(rec).__name__})")
     if rec.get("format_version") != FORMAT_VERSION:
         raise ValueError(f"{path}: format_version {rec.get('format_version')!r}, expected {FORMAT_VERSION}")
     missing = [k for k in ("name", "subset", "category", "R", "amodal_mask") if k not in rec]

@@ -38,7 +38,7 @@ from tqdm import tqdm
 
 from ntdm.geometry.deformable import DeformableMesh
 from ntdm.geometry.distance import TriangleIndex, point_triangle_sqdist
-from ntdm.export.files import atomic_write, write_json
+from ntdm.export.files import atomic_write, load_torch_file, write_json
 from ntdm.geometry.meshio import find_cad_categories, load_mesh, save_mesh
 from ntdm.geometry.quality import (centroid_facing_faces, chamfer_distance, collapsed_faces, flipped_faces,
                                    sample_surface)
@@ -274,7 +274,13 @@ def _finished_report(cat_dir: Path, config: FitConfig, seed: int, digests: list[
     path = cat_dir / REPORT_FILE
     if not (path.is_file() and (cat_dir / "model.pt").is_file()):
         return None
-    report = json.loads(path.read_text())
+    try:  # an unreadable report or model (damaged, never half-written: atomic writes) is refitted
+        report = json.loads(path.read_text())
+        DeformableMesh.load(cat_dir)
+    except (OSError, UnicodeDecodeError, ValueError):
+        return None
+    if not isinstance(report, dict):
+        return None
     same = report.get("config") == asdict(config) and report.get("seed") == seed
     return report if same and report.get("cad_sha1") == digests else None
 
@@ -289,8 +295,8 @@ def _save_checkpoint(path, identity, step, elapsed, model, optimizer, schedule) 
 def _resume(path, identity, model, optimizer, schedule) -> tuple[int, float]:
     if path is None or not Path(path).is_file():
         return 0, 0.0
-    state = torch.load(path, map_location="cpu", weights_only=True)
-    if state.get("identity") != identity:
+    state = load_torch_file(path, "shape fitting checkpoint", f"delete {path} to fit this category afresh")
+    if not isinstance(state, dict) or state.get("identity") != identity:
         return 0, 0.0  # a checkpoint of other settings or CAD files: start afresh
     model.load_state_dict(state["model"])
     optimizer.load_state_dict(state["optimizer"])

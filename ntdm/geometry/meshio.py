@@ -50,7 +50,9 @@ def save_mesh(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray) 
 
 def list_mesh_files(folder: str | os.PathLike) -> list[Path]:
     """Mesh files directly inside ``folder``, sorted by name."""
-    return sorted(p for p in Path(folder).iterdir() if p.is_file() and p.suffix.lower() in MESH_SUFFIXES)
+    # Hidden files are skipped: ``.NN.off.XXXX.off`` is a killed atomic write's temporary.
+    return sorted(p for p in Path(folder).iterdir()
+                  if p.is_file() and p.suffix.lower() in MESH_SUFFIXES and not p.name.startswith("."))
 
 
 def find_cad_categories(cad_dir: str | os.PathLike) -> dict[str, list[Path]]:

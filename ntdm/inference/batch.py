@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from ntdm.export.files import write_json
-from ntdm.export.results import result_path, write_result
+from ntdm.export.results import result_done, result_path, write_result
 from ntdm.inference.config import InferenceConfig
 from ntdm.inference.pipeline import Renderers, infer_image
 from ntdm.determinism import deterministic
@@ -78,7 +78,7 @@ def infer_dataset(data_root: str | os.PathLike, out_dir: str | os.PathLike, trai
             except (OSError, ValueError) as err:  # unreadable image or annotation: say which, go on
                 failed.append({"index": k, "subset": subset, "error": str(err)})
                 continue
-            if result_path(out, subset, item["name"]).exists():
+            if result_done(result_path(out, subset, item["name"])):
                 skipped += 1
                 continue
             # One generator per image, seeded by (seed, subset, index): resumed and sharded runs

@@ -31,6 +31,7 @@ import dataclasses
 import json
 import math
 import os
+import pickle
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -451,7 +452,12 @@ def _resume(out: Path, trainer: Trainer) -> bool:
     path = out / CHECKPOINT_FILE
     if not path.is_file():
         return False
-    state = torch.load(path, map_location=trainer.device, weights_only=False)
+    try:  # a damaged checkpoint (atomic writes never leave a half-written one) is named, not unpickled raw
+        state = torch.load(path, map_location=trainer.device, weights_only=False)
+    except (RuntimeError, EOFError, OSError, ValueError, pickle.UnpicklingError) as err:
+        raise ValueError(f"{path}: not a readable training checkpoint (truncated or corrupt: "
+                         f"{str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__}); "
+                         f"delete it to train afresh") from None
     saved = dict(state.get("config", {}))
     now = dataclasses.asdict(trainer.config)
     # Settings that change the model or the data order must match; epochs and checkpointing may grow.
