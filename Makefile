@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.ntdm-setup-stamp
 DEMO_OUT ?= runs/demo
 
-.PHONY: setup demo test test-all clean
+.PHONY: setup demo test test-kill test-all clean
 
 $(STAMP): pyproject.toml scripts/setup_env.sh
 	bash scripts/setup_env.sh
@@ -18,6 +18,10 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q
+
+# SIGKILL-and-resume tests of the CLI stages (tests/test_kill_resume.py, about 2-3 minutes).
+test-kill: $(STAMP)
+	$(PY) -m pytest -q -m kill
 
 test-all: $(STAMP)
 	$(PY) -m pytest -q -m ""

@@ -28,6 +28,7 @@ import math
 import multiprocessing as mp
 import os
 import time
+import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -174,8 +175,23 @@ def _paths(out: Path, job: Job, folder: str) -> tuple[Path, Path]:
     return base / "images" / folder / f"{job.name}.JPEG", base / "annotations" / folder / f"{job.name}.npz"
 
 
+def _complete(path: Path) -> bool:
+    """A cheap check that a finished output is whole: a JPEG ends with its EOI marker, an .npz has
+    its zip directory. Atomic writes never leave a truncated file; a damaged disk may, and such an
+    image is rendered again on resume rather than trusted."""
+    if not path.is_file():
+        return False
+    if path.suffix == ".npz":
+        return zipfile.is_zipfile(path)
+    with open(path, "rb") as fh:
+        if fh.read(2) != b"\xff\xd8":
+            return False
+        fh.seek(-2, os.SEEK_END)
+        return fh.read(2) == b"\xff\xd9"
+
+
 def is_done(out: Path, settings: Settings, job: Job) -> bool:
-    return all(all(p.is_file() for p in _paths(out, job, folder)) for folder, _ in job.outputs(settings))
+    return all(all(_complete(p) for p in _paths(out, job, folder)) for folder, _ in job.outputs(settings))
 
 
 def _write_jpeg(path: Path, image: np.ndarray, quality: int) -> None:

@@ -146,6 +146,7 @@ def fit_category(meshes: list[trimesh.Trimesh], names: list[str], category: str,
     bar = tqdm(range(start, config.steps), desc=f"fit {category}", disable=not progress,
                initial=start, total=config.steps)
     nearest = NearestFaceCache()
+    due = False  # a checkpoint is due (checkpoint_every steps have passed)
     for step in bar:
         optimizer.zero_grad(set_to_none=True)
         nearest.stale = step % config.refresh_every == 0 or step == start  # resumed runs search first
@@ -155,9 +156,14 @@ def fit_category(meshes: list[trimesh.Trimesh], names: list[str], category: str,
         schedule.step()
         bar.set_postfix(dist=f"{parts['distance']:.4f}", lap=f"{parts['laplacian']:.4f}")
         done = step + 1
-        if checkpoint is not None and (done % config.checkpoint_every == 0 or done == config.steps):
+        due = due or done % config.checkpoint_every == 0
+        # A checkpoint waits for a step after which the nearest faces are searched anew: the cache
+        # is not saved, so resuming anywhere else would search where the uninterrupted run did not
+        # and the two would differ (issue 17's kill tests). At most refresh_every - 1 steps late.
+        if checkpoint is not None and ((due and done % config.refresh_every == 0) or done == config.steps):
             _save_checkpoint(checkpoint, identity, done, elapsed + time.perf_counter() - t0,
                              model, optimizer, schedule)
+            due = False
     model.eval()
     report = {"category": category, "meshes": evaluate_fit(model, targets, config.eval_samples, seed),
               "time_s": elapsed + time.perf_counter() - t0, "cpu_s": time.process_time() - cpu0,
