@@ -14,12 +14,13 @@ pose, shape latent, scale):
 
 Inputs (object frame, see ntdm.camera for the convention):
     verts    [V, 3] or [B, V, 3] float32 vertex positions
-    faces    [F, 3] int64, counter-clockwise seen from outside
+    faces    [F, 3] int64, counter-clockwise seen from outside; a closed mesh (the raster setting
+             ``closed=False`` lifts that) without repeated indices or zero-area faces
     uv       [V, 2] per-vertex texture coordinates in [0, 1], interpolated linearly; or
              [V, 3] template positions whose polar (u, v) is computed per sample (seam-free,
              see ntdm.template)
     texture  [b, q, q, C] neural texture, b view bins (ntdm.textures)
-    camera   ntdm.camera.Camera, batch shape [] or [B]
+    camera   ntdm.camera.Camera, batch shape [] or [B]; its centre outside the vertices' bounding box
     feature_map [C, H, W] unit image features; background [C] the background vector beta
 Outputs gain a leading batch dimension B when verts or camera are batched.
 """
