@@ -198,8 +198,10 @@ def test_infer_image_refuses_0_255_floats_and_nan_or_inf_pixels():
     img[0, 5, 5] = float("nan")
     with pytest.raises(ValueError, match=r"^image: expected finite pixel values in \[0, 1\], got 1 NaN or inf"):
         _infer(img, cam)
-    with pytest.raises(ValueError, match=r"^image: expected pixel values in \[0, 1\], got range \[-0\.5"):
-        _infer(torch.rand(3, 64, 80) - 0.5, cam)
+    img = torch.full((3, 64, 80), 0.5)
+    img[1, 2, 3] = -0.5
+    with pytest.raises(ValueError, match=r"^image: expected pixel values in \[0, 1\], got range \[-0\.5, 0\.5\]$"):
+        _infer(img, cam)
 
 
 # ---- Checkpoints ----
