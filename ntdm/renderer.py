@@ -104,6 +104,14 @@ def _fail(name: str, expected: str, got) -> None:
     raise ValueError(f"{name}: expected {expected}, got {got}")
 
 
+FLOATS = (torch.float16, torch.float32, torch.float64)  # what both backends convert (not bfloat16)
+
+
+def _check_float(name: str, t: Tensor) -> None:
+    if t.dtype not in FLOATS:
+        _fail(name, "a float16, float32 or float64 tensor", t.dtype)
+
+
 ZERO_AREA = 1e-12  # a face is degenerate when its area is <= ZERO_AREA * the mean face area
 
 # id(faces) -> (weak reference to faces, its _version, closed) when its topology was last found
@@ -168,8 +176,8 @@ def check_mesh(verts: Tensor, faces: Tensor, uv: Tensor, closed: bool = True) ->
             _fail(name, "a torch.Tensor", type(t).__name__)
     if verts.dim() not in (2, 3) or verts.shape[-1] != 3:
         _fail("verts", "shape [V, 3] or [B, V, 3]", tuple(verts.shape))
-    if not verts.is_floating_point():
-        _fail("verts", "a floating-point tensor", verts.dtype)
+    if verts.dtype != torch.float32:
+        _fail("verts", "a floating-point tensor of float32 positions (cast with .float())", verts.dtype)
     if not bool(torch.isfinite(verts).all()):
         _fail("verts", "finite values", "NaN or inf")
     if faces.dim() != 2 or faces.shape[-1] != 3:
@@ -183,8 +191,7 @@ def check_mesh(verts: Tensor, faces: Tensor, uv: Tensor, closed: bool = True) ->
         _fail("faces", f"indices in [0, {V})", f"range [{int(faces.min())}, {int(faces.max())}]")
     if uv.dim() != 2 or uv.shape[0] != V or uv.shape[1] not in (2, 3):
         _fail("uv", f"shape [{V}, 2] (uv) or [{V}, 3] (template positions)", tuple(uv.shape))
-    if not uv.is_floating_point():
-        _fail("uv", "a floating-point tensor", uv.dtype)
+    _check_float("uv", uv)
     if not bool(torch.isfinite(uv).all()):
         _fail("uv", "finite values", "NaN or inf")
     if uv.shape[1] == 2 and (float(uv.min()) < 0.0 or float(uv.max()) > 1.0):
@@ -208,8 +215,7 @@ def check_texture(texture: Tensor, n_channels: int | None = None) -> None:
         _fail("texture", f"1..{MAX_CHANNELS} channels", C)
     if n_channels is not None and C != n_channels:
         _fail("texture", f"{n_channels} channels to match the feature map", C)
-    if not texture.is_floating_point():
-        _fail("texture", "a floating-point tensor", texture.dtype)
+    _check_float("texture", texture)
     # The sum is finite for every finite texture short of overflow and costs no temporary the
     # size of a paper texture (58 M values); only then the exact element-wise check.
     if not bool(torch.isfinite(texture.sum())) and not bool(torch.isfinite(texture).all()):
@@ -224,8 +230,7 @@ def check_feature_map(feature_map: Tensor, background: Tensor, height: int, widt
     if not isinstance(background, Tensor) or tuple(background.shape) != (feature_map.shape[0],):
         _fail("background", f"shape [{feature_map.shape[0]}]", getattr(background, "shape", type(background)))
     for name, t in (("feature_map", feature_map), ("background", background)):
-        if not t.is_floating_point():
-            _fail(name, "a floating-point tensor", t.dtype)
+        _check_float(name, t)
         if not bool(torch.isfinite(t).all()):
             _fail(name, "finite values", f"{int((~torch.isfinite(t)).sum())} NaN or inf value(s)")
 
@@ -234,7 +239,8 @@ def check_background(background: Tensor, n_channels: int) -> None:
     """``render``'s optional background vector: [C] finite floats."""
     if not isinstance(background, Tensor) or tuple(background.shape) != (n_channels,):
         _fail("background", f"shape [{n_channels}] to match the texture", getattr(background, "shape", type(background)))
-    if not background.is_floating_point() or not bool(torch.isfinite(background).all()):
+    _check_float("background", background)
+    if not bool(torch.isfinite(background).all()):
         _fail("background", "finite floating-point values", background)
 
 
@@ -261,6 +267,9 @@ def check_camera(camera: Camera, height: int, width: int, batch: int | None, ver
         _fail("camera", "an ntdm.camera.Camera", type(camera).__name__)
     if (camera.height, camera.width) != (height, width):
         _fail("camera", f"image size {(height, width)} of the renderer", (camera.height, camera.width))
+    for name in ("azimuth", "elevation", "theta", "distance", "principal"):
+        if getattr(camera, name).dtype != torch.float32:
+            _fail(f"camera.{name}", "a float32 tensor (Camera.from_pose makes them)", getattr(camera, name).dtype)
     shape = camera.batch_shape
     if len(shape) > 1 or (batch is not None and len(shape) == 1 and shape[0] not in (1, batch)):
         _fail("camera", f"batch shape [] or [{batch}]", tuple(shape))

@@ -366,3 +366,27 @@ def test_cli_prints_bad_input_by_name_without_a_traceback(tmp_path, capsys):
     assert rc == 2
     assert err.startswith("ntdm infer: error: ") and "model.pt" in err and "Traceback" not in err
     assert math.isfinite(rc)
+
+
+# ---- Dtypes (found by hand after the hypothesis run: double verts or cameras crashed) ----
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("name", ["verts", "uv", "texture", "feature_map", "background", "camera", "faces"])
+@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16, torch.float64, torch.int32, torch.int64])
+def test_every_dtype_renders_or_is_refused_by_name(backend, name, dtype, good):
+    r = make_renderer(backend, H, W)
+    a = dict(good)
+    if name == "camera":
+        if not dtype.is_floating_point:
+            pytest.skip("Camera refuses integer fields itself (test_camera_*)")
+        a["camera"] = Camera.from_pose(torch.tensor(0.2, dtype=dtype), 0.1, 0.0, 5.0, H, W, focal=100.0)
+    else:
+        a[name] = a[name].to(dtype)
+    for call in (lambda: _render(r, a, bg=a["background"]), lambda: _similarity(r, a),
+                 lambda: r.gbuffer(a["verts"], a["faces"], a["uv"], a["camera"])):
+        try:
+            out = call()
+        except ValueError as err:
+            assert str(err).split(":")[0] in (name, f"camera.azimuth"), str(err)
+            continue
+        assert all(bool(torch.isfinite(v).all()) for v in out if v.is_floating_point())
