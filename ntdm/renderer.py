@@ -27,6 +27,7 @@ Outputs gain a leading batch dimension B when verts or camera are batched.
 from __future__ import annotations
 
 import importlib
+import math
 import weakref
 from typing import NamedTuple, Protocol
 
@@ -36,6 +37,7 @@ from torch import Tensor
 from ntdm.camera import Camera
 
 MAX_CHANNELS = 256
+MAX_FEATURE = 1e6  # |texture|, |feature map|, |background| bound: products of 256 channels stay finite
 
 
 class GBuffer(NamedTuple):
@@ -216,10 +218,13 @@ def check_texture(texture: Tensor, n_channels: int | None = None) -> None:
     if n_channels is not None and C != n_channels:
         _fail("texture", f"{n_channels} channels to match the feature map", C)
     _check_float("texture", texture)
-    # The sum is finite for every finite texture short of overflow and costs no temporary the
-    # size of a paper texture (58 M values); only then the exact element-wise check.
-    if not bool(torch.isfinite(texture.sum())) and not bool(torch.isfinite(texture).all()):
+    # One reduction without a temporary the size of a paper texture (58 M values): NaN propagates
+    # through aminmax, and the bound keeps every product of features finite in float32.
+    lo, hi = (float(x) for x in torch.aminmax(texture.detach()))
+    if not (math.isfinite(lo) and math.isfinite(hi)):
         _fail("texture", "finite values", "NaN or inf")
+    if max(-lo, hi) > MAX_FEATURE:
+        _fail("texture", f"values of magnitude <= {MAX_FEATURE:g} (unit features)", f"range [{lo:.4g}, {hi:.4g}]")
 
 
 def check_feature_map(feature_map: Tensor, background: Tensor, height: int, width: int) -> None:
@@ -229,10 +234,15 @@ def check_feature_map(feature_map: Tensor, background: Tensor, height: int, widt
         _fail("feature_map", f"spatial size {(height, width)} of the renderer", tuple(feature_map.shape[1:]))
     if not isinstance(background, Tensor) or tuple(background.shape) != (feature_map.shape[0],):
         _fail("background", f"shape [{feature_map.shape[0]}]", getattr(background, "shape", type(background)))
+    if feature_map.shape[0] < 1:
+        _fail("feature_map", "at least 1 channel", tuple(feature_map.shape))
     for name, t in (("feature_map", feature_map), ("background", background)):
         _check_float(name, t)
         if not bool(torch.isfinite(t).all()):
             _fail(name, "finite values", f"{int((~torch.isfinite(t)).sum())} NaN or inf value(s)")
+        if float(t.detach().abs().max()) > MAX_FEATURE:
+            _fail(name, f"values of magnitude <= {MAX_FEATURE:g} (unit features)",
+                  f"max |value| {float(t.detach().abs().max()):.4g}")
 
 
 def check_background(background: Tensor, n_channels: int) -> None:
@@ -240,8 +250,9 @@ def check_background(background: Tensor, n_channels: int) -> None:
     if not isinstance(background, Tensor) or tuple(background.shape) != (n_channels,):
         _fail("background", f"shape [{n_channels}] to match the texture", getattr(background, "shape", type(background)))
     _check_float("background", background)
-    if not bool(torch.isfinite(background).all()):
-        _fail("background", "finite floating-point values", background)
+    if background.numel() and (not bool(torch.isfinite(background).all())
+                               or float(background.detach().abs().max()) > MAX_FEATURE):
+        _fail("background", f"finite floating-point values of magnitude <= {MAX_FEATURE:g}", background)
 
 
 def check_camera_outside(camera: Camera, verts: Tensor) -> None:

@@ -390,3 +390,18 @@ def test_every_dtype_renders_or_is_refused_by_name(backend, name, dtype, good):
             assert str(err).split(":")[0] in (name, f"camera.azimuth"), str(err)
             continue
         assert all(bool(torch.isfinite(v).all()) for v in out if v.is_floating_point())
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_feature_values_too_large_for_float32_products_are_refused(backend, good):
+    # Found by the hypothesis run: a finite background of 1e38 made f . beta overflow to inf.
+    r = make_renderer(backend, H, W)
+    with pytest.raises(ValueError, match=r"^background: expected values of magnitude <= 1e\+06 \(unit features\), "
+                                         r"got max \|value\| 1e\+38"):
+        _similarity(r, good, background=torch.full((3,), 1e38))
+    with pytest.raises(ValueError, match=r"^feature_map: expected values of magnitude <= 1e\+06"):
+        _similarity(r, good, feature_map=good["feature_map"] * 1e30)
+    with pytest.raises(ValueError, match=r"^texture: expected values of magnitude <= 1e\+06 \(unit features\), got range"):
+        _render(r, good, texture=good["texture"] * 1e20)
+    with pytest.raises(ValueError, match=r"^(feature_map: expected at least 1 channel|texture: expected 0 channels)"):
+        _similarity(r, good, feature_map=torch.zeros(0, H, W), background=torch.zeros(0))

@@ -79,7 +79,8 @@ def _special_tensor(draw, t: torch.Tensor) -> torch.Tensor:
         shape = list(t.shape)
         axis = draw(st.integers(0, len(shape) - 1))
         shape[axis] = draw(st.integers(0, 9))
-        t = torch.randn(shape) if t.is_floating_point() else torch.randint(0, 50, shape)
+        g = torch.Generator().manual_seed(draw(st.integers(0, 2 ** 16)))  # reproducible from the example
+        t = torch.randn(shape, generator=g) if t.is_floating_point() else torch.randint(0, 50, shape, generator=g)
     return t
 
 
@@ -150,11 +151,12 @@ def test_renderers_give_finite_outputs_or_a_documented_error(renderer, a):
 @settings(max_examples=80, **SETTINGS)
 @given(shape=st.lists(st.integers(0, 40), min_size=1, max_size=4),
        dtype=st.sampled_from([torch.float32, torch.float64, torch.float16, torch.uint8, torch.int64, torch.bool]),
-       scale=st.sampled_from([1.0, 255.0, -1.0, 1e30]), special=st.sampled_from([None] + SPECIAL))
-def test_check_image_accepts_only_finite_unit_range_float_images(shape, dtype, scale, special):
+       scale=st.sampled_from([1.0, 255.0, -1.0, 1e30]), special=st.sampled_from([None] + SPECIAL),
+       seed=st.integers(0, 2 ** 16))
+def test_check_image_accepts_only_finite_unit_range_float_images(shape, dtype, scale, special, seed):
     from ntdm.inference.pipeline import check_image
 
-    img = (torch.rand(shape, dtype=torch.float64) * scale).to(dtype)
+    img = (torch.rand(shape, dtype=torch.float64, generator=torch.Generator().manual_seed(seed)) * scale).to(dtype)
     if special is not None and img.numel() and img.is_floating_point():
         img.view(-1)[0] = special
     try:
