@@ -38,7 +38,7 @@ from tqdm import tqdm
 
 from ntdm.geometry.deformable import DeformableMesh
 from ntdm.geometry.distance import TriangleIndex, point_triangle_sqdist
-from ntdm.export.files import atomic_write, write_json
+from ntdm.export.files import atomic_write, load_torch_file, write_json
 from ntdm.geometry.meshio import find_cad_categories, load_mesh, save_mesh
 from ntdm.geometry.quality import (centroid_facing_faces, chamfer_distance, collapsed_faces, flipped_faces,
                                    sample_surface)
@@ -146,6 +146,7 @@ def fit_category(meshes: list[trimesh.Trimesh], names: list[str], category: str,
     bar = tqdm(range(start, config.steps), desc=f"fit {category}", disable=not progress,
                initial=start, total=config.steps)
     nearest = NearestFaceCache()
+    due = False  # a checkpoint is due (checkpoint_every steps have passed)
     for step in bar:
         optimizer.zero_grad(set_to_none=True)
         nearest.stale = step % config.refresh_every == 0 or step == start  # resumed runs search first
@@ -155,9 +156,14 @@ def fit_category(meshes: list[trimesh.Trimesh], names: list[str], category: str,
         schedule.step()
         bar.set_postfix(dist=f"{parts['distance']:.4f}", lap=f"{parts['laplacian']:.4f}")
         done = step + 1
-        if checkpoint is not None and (done % config.checkpoint_every == 0 or done == config.steps):
+        due = due or done % config.checkpoint_every == 0
+        # A checkpoint waits for a step after which the nearest faces are searched anew: the cache
+        # is not saved, so resuming anywhere else would search where the uninterrupted run did not
+        # and the two would differ (issue 17's kill tests). At most refresh_every - 1 steps late.
+        if checkpoint is not None and ((due and done % config.refresh_every == 0) or done == config.steps):
             _save_checkpoint(checkpoint, identity, done, elapsed + time.perf_counter() - t0,
                              model, optimizer, schedule)
+            due = False
     model.eval()
     report = {"category": category, "meshes": evaluate_fit(model, targets, config.eval_samples, seed),
               "time_s": elapsed + time.perf_counter() - t0, "cpu_s": time.process_time() - cpu0,
@@ -274,7 +280,13 @@ def _finished_report(cat_dir: Path, config: FitConfig, seed: int, digests: list[
     path = cat_dir / REPORT_FILE
     if not (path.is_file() and (cat_dir / "model.pt").is_file()):
         return None
-    report = json.loads(path.read_text())
+    try:  # an unreadable report or model (damaged, never half-written: atomic writes) is refitted
+        report = json.loads(path.read_text())
+        DeformableMesh.load(cat_dir)
+    except (OSError, UnicodeDecodeError, ValueError):
+        return None
+    if not isinstance(report, dict):
+        return None
     same = report.get("config") == asdict(config) and report.get("seed") == seed
     return report if same and report.get("cad_sha1") == digests else None
 
@@ -289,8 +301,8 @@ def _save_checkpoint(path, identity, step, elapsed, model, optimizer, schedule) 
 def _resume(path, identity, model, optimizer, schedule) -> tuple[int, float]:
     if path is None or not Path(path).is_file():
         return 0, 0.0
-    state = torch.load(path, map_location="cpu", weights_only=True)
-    if state.get("identity") != identity:
+    state = load_torch_file(path, "shape fitting checkpoint", f"delete {path} to fit this category afresh")
+    if not isinstance(state, dict) or state.get("identity") != identity:
         return 0, 0.0  # a checkpoint of other settings or CAD files: start afresh
     model.load_state_dict(state["model"])
     optimizer.load_state_dict(state["optimizer"])

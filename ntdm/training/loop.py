@@ -31,6 +31,7 @@ import dataclasses
 import json
 import math
 import os
+import pickle
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -375,6 +376,11 @@ def prepare_views(dataset, shapes: dict, backend: str, config: TrainConfig, prog
     views = []
     for i in tqdm(range(len(dataset)), desc="G-buffers", disable=not progress, leave=False):
         item = dataset[i]
+        n_cad = shapes[item["category"]].latent_dim
+        if not 1 <= int(item["cad_index"]) <= n_cad:
+            where = dataset.annotation_path(i) if hasattr(dataset, "annotation_path") else f"item {i}"
+            raise ValueError(f"{where}: field 'cad_index': expected 1..{n_cad} (the CAD models of the "
+                             f"'{item['category']}' shape model), got {item['cad_index']}")
         cam = item["camera"].scaled(1.0 / stride)
         key = (cam.height, cam.width)
         if key not in renderers:
@@ -448,7 +454,12 @@ def _resume(out: Path, trainer: Trainer) -> bool:
     path = out / CHECKPOINT_FILE
     if not path.is_file():
         return False
-    state = torch.load(path, map_location=trainer.device, weights_only=False)
+    try:  # a damaged checkpoint (atomic writes never leave a half-written one) is named, not unpickled raw
+        state = torch.load(path, map_location=trainer.device, weights_only=False)
+    except (RuntimeError, EOFError, OSError, ValueError, pickle.UnpicklingError) as err:
+        raise ValueError(f"{path}: not a readable training checkpoint (truncated or corrupt: "
+                         f"{str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__}); "
+                         f"delete it to train afresh") from None
     saved = dict(state.get("config", {}))
     now = dataclasses.asdict(trainer.config)
     # Settings that change the model or the data order must match; epochs and checkpointing may grow.
