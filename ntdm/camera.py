@@ -127,9 +127,11 @@ class Camera:
                 raise ValueError(f"camera.{name}: expected a torch.Tensor, got {type(value).__name__}")
             if not value.is_floating_point():
                 raise ValueError(f"camera.{name}: expected a floating-point tensor, got {value.dtype}")
-            if not bool(torch.isfinite(value.detach()).all()):
+            if not value.is_meta and not bool(torch.isfinite(value.detach()).all()):
                 raise ValueError(f"camera.{name}: expected finite values, got {value.detach().tolist()}")
-        if bool((self.distance.detach() <= 0).any()):
+        # Meta tensors (shapes without values, e.g. a device move checked without a device) have
+        # no values to check.
+        if not self.distance.is_meta and bool((self.distance.detach() <= 0).any()):
             raise ValueError(f"camera.distance: expected positive values, got {self.distance.detach().tolist()}")
         if self.principal.dim() < 1 or self.principal.shape[-1] != 2:
             raise ValueError(f"camera.principal: expected shape [2] or [B, 2] (px, py), got {tuple(self.principal.shape)}")

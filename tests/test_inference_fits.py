@@ -30,27 +30,37 @@ def _target(renderer, shapes, tex):
 
 
 def test_batched_fits_equal_sequential_fits(shapes):
+    """One batched render gives every fit the loss and gradient it gets alone (up to float
+    rounding), so Adam takes the same step; over many steps the fits follow the same path."""
     rs = Renderers("raster")
     tex = smooth_texture(16)
     r = rs.get(H, W)
     target = _target(r, shapes, tex)
     tex_aug = augment_texture(tex)
-    cfg = InferenceConfig(steps=12, converge_window=0)
     starts = [Hypothesis(torch.tensor(a), torch.tensor(0.2), torch.tensor(0.0), torch.tensor(5.0),
                          _camera().principal.clone(), shapes.one_hot(k), torch.ones(3))
               for a, k in ((0.8, 1), (1.3, 2), (2.5, 1))]
     problems = [FitProblem(r, shapes, tex_aug, target, FOCAL, s) for s in starts]
-    together = optimize_many(problems, cfg)
-    for p, joint in zip(problems, together):
+    cfg = InferenceConfig(steps=12, converge_window=0)
+    together = [_Adam(p, cfg) for p in problems]
+    loss = _batched_loss(together, "max")
+    loss.sum().backward()
+    for p, joint, value in zip(problems, together, loss.detach()):
+        alone = _Adam(p, cfg)
+        single = _batched_loss([alone], "max")
+        single.sum().backward()
+        assert abs(float(single) - float(value)) < 1e-6
+        for a, b in zip(joint.params, alone.params):
+            assert torch.allclose(a.grad, b.grad, rtol=1e-4, atol=1e-6)
+    # Twelve steps: a batch sums in another order (and torch's threads in another order every
+    # run), 1e-7 differences that Adam's normalised steps carry into the parameters, measured
+    # up to 1.6e-3 rad in azimuth and 1.2e-3 in the latent on 2 threads: 1e-2 is 0.6 degrees.
+    for p, joint in zip(problems, optimize_many(problems, cfg)):
         alone = optimize_many([p], cfg)[0]
         assert len(joint.losses) == len(alone.losses) == 12
-        assert torch.allclose(torch.tensor(joint.losses), torch.tensor(alone.losses), rtol=0, atol=1e-4)
-        # A batch sums in another order (1e-7 differences), which Adam's normalised steps carry
-        # into the parameters: after 12 steps up to 1.1e-4 in the angles (1e-3 rad is 0.06
-        # degrees) and 1.2e-3 in the latent, whose gradient is the smallest (measured).
-        for name, tol in (("azimuth", 1e-3), ("elevation", 1e-3), ("theta", 1e-3), ("distance", 1e-3),
-                          ("z", 5e-3), ("scale", 5e-3)):
-            assert torch.allclose(getattr(joint.result, name), getattr(alone.result, name), atol=tol), name
+        assert torch.allclose(torch.tensor(joint.losses), torch.tensor(alone.losses), rtol=0, atol=1e-3)
+        for name in ("azimuth", "elevation", "theta", "distance", "z", "scale"):
+            assert torch.allclose(getattr(joint.result, name), getattr(alone.result, name), atol=1e-2), name
 
 
 def test_convergence_stop():

@@ -185,10 +185,10 @@ def optimize_many(problems: list[FitProblem], cfg: InferenceConfig) -> list[FitT
     """Adam on every problem at once: each step renders the active fits of a group (same
     renderer, model, texture and image, e.g. the ``--starts`` of one category) as one batch.
 
-    Each fit keeps its own Adam state and schedule, so the result is that of running the
-    problems one after the other (with a deterministic renderer up to the batch's summation
-    order: Adam carries its 1e-7 differences to 1e-4 in the angles after 12 steps; the Mitsuba
-    backend's samples differ). A fit stops after ``cfg.steps`` steps or at the convergence stop
+    Each fit keeps its own Adam state and schedule and gets the loss and gradient it would get
+    alone (up to float rounding), so the result is that of running the problems one after the
+    other (with the raster backend within 2e-3 rad after 12 steps, Adam carrying the rounding
+    of another summation order; the Mitsuba backend's samples differ). A fit stops after ``cfg.steps`` steps or at the convergence stop
     (:func:`converged` with ``cfg.converge_window``, ``cfg.converge_tol``).
     """
     fits = [_Adam(p, cfg) for p in problems]
