@@ -102,3 +102,15 @@ def test_size_prior_adds_log_distance_and_log_scale_squares(shapes):
     (with_prior - plain).sum().backward()
     # d/dd of w log(d/5)^2 = 2 w log(d/5) / d: negative closer than 5, so Adam moves the camera out
     assert abs(float(fit.angles[3].grad) - 2 * 0.5 * float(torch.tensor(0.8).log()) / 4.0) < 1e-5
+
+
+def test_each_image_restarts_the_mitsuba_sample_sequence():
+    """infer_dataset reseeds the renderers per image, so an image gets the samples it would get
+    in a fresh process: a resumed or sharded run renders it alike."""
+    rs = Renderers("mitsuba", seed=5)
+    early = rs.get(8, 10)
+    [early._next_seed() for _ in range(3)]  # another image's renders
+    rs.reseed(1234)
+    late = rs.get(12, 16)  # built after the reseed: starts there too
+    assert [early._next_seed() for _ in range(3)] == [1234, 1235, 1236]
+    assert [late._next_seed() for _ in range(2)] == [1234, 1235]

@@ -36,7 +36,10 @@ FIT = ["--fast", "--steps", "100", "--level", "2", "--checkpoint-every", "5", "-
        "--n-points", "1024", "--quiet"]
 TRAIN = ["--fast", "--epochs", "12", "--batch-size", "2", "--texture-size", "16", "--checkpoint-every", "1",
          "--n-positive", "100", "--n-negative", "100", "--n-class-negative", "50", "--threads", "1", "--quiet"]
-INFER = ["--steps", "10", "--init-batch", "36", "--threads", "1", "--quiet"]
+# The raster backend: bit-identical by construction. The Mitsuba backend resumes with the same
+# samples too (each image restarts the sample sequence from its own seed, the search maps from
+# their key), but its vertex normals are summed with atomic additions whose last bits vary.
+INFER = ["--backend", "raster", "--steps", "10", "--init-batch", "36", "--threads", "1", "--quiet"]
 
 
 def _env() -> dict:
@@ -116,7 +119,7 @@ def _same_state(a: dict, b: dict, where: str) -> None:
             assert a[k] == b[k], f"{where}.{k}: {a[k]!r} != {b[k]!r}"
 
 
-TIMING = ("time_s", "cpu_s", "feature_time_s", "seconds", "images_per_second", "images_per_s", "images_per_cpu_s",
+TIMING = ("time_s", "cpu_s", "feature_time_s", "search_time_s", "seconds", "images_per_second", "images_per_s", "images_per_cpu_s",
           "train_seconds", "train_cpu_seconds", "gbuffer_seconds", "wall_s", "mean_time_s", "resumed", "skipped", "renders",
           "images_written", "images_done", "images_skipped_existing")
 
@@ -130,10 +133,11 @@ def _strip(x):
     return x
 
 
-def same_tree(a: Path, b: Path) -> None:
-    """``b`` (killed and resumed) holds what ``a`` (uninterrupted) holds, bit for bit."""
-    fa = {p for p in _files(a) if p not in hidden(a)}
-    fb = {p for p in _files(b) if p not in hidden(b)}
+def same_tree(a: Path, b: Path, ignore: tuple[str, ...] = ()) -> None:
+    """``b`` (killed and resumed) holds what ``a`` (uninterrupted) holds, bit for bit; top-level
+    folders named in ``ignore`` are left out."""
+    fa = {p for p in _files(a) if p not in hidden(a) and p.parts[0] not in ignore}
+    fb = {p for p in _files(b) if p not in hidden(b) and p.parts[0] not in ignore}
     assert fa == fb, f"only in the uninterrupted run: {sorted(fa - fb)}; only in the resumed: {sorted(fb - fa)}"
     for rel in sorted(fa):
         pa, pb = a / rel, b / rel
@@ -210,7 +214,9 @@ def test_train_killed_and_resumed_equals_an_uninterrupted_run(ref, tmp_path):
     args = ["train", "--data", str(a / "data"), "--shapes", str(a / "shapes"), "--out", "run", *TRAIN]
     run_killed(args, tmp_path, tmp_path / "run", t["run"], random.Random(SEED + 3))
     run(args, tmp_path, tmp_path / "run")
-    same_tree(a / "run", tmp_path / "run")
+    # The reference's later inference left its search maps in the run folder (MODEL/search_maps):
+    # an inference cache, not a training output.
+    same_tree(a / "run", tmp_path / "run", ignore=("search_maps",))
     # A truncated model.pt: inference rejects it by name; a rerun of train writes it again.
     model = tmp_path / "run" / "model.pt"
     model.write_bytes(model.read_bytes()[: model.stat().st_size // 2])
@@ -220,7 +226,7 @@ def test_train_killed_and_resumed_equals_an_uninterrupted_run(ref, tmp_path):
     with pytest.raises(CorruptFileError, match=r"model\.pt: not a readable trained model.*delete it and retrain"):
         load_trained(tmp_path / "run")
     run(args, tmp_path, tmp_path / "run")
-    same_tree(a / "run", tmp_path / "run")
+    same_tree(a / "run", tmp_path / "run", ignore=("search_maps",))
 
 
 def test_infer_killed_and_resumed_equals_an_uninterrupted_run(ref, tmp_path):

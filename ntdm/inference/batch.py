@@ -86,7 +86,9 @@ def infer_dataset(data_root: str | os.PathLike, out_dir: str | os.PathLike, trai
                 continue
             # One generator per image, seeded by (seed, subset, index): resumed and sharded runs
             # give the same result for an image as a single uninterrupted run.
-            g = torch.Generator().manual_seed(zlib.crc32(f"{seed}/{subset}/{k}".encode()))
+            image_seed = zlib.crc32(f"{seed}/{subset}/{k}".encode())
+            g = torch.Generator().manual_seed(image_seed)
+            renderers.reseed(image_seed & 0x7FFFFFFF)  # Mitsuba's samples too
             try:
                 res = infer_image(item["image"], item["camera"], trained, shapes, renderers, cfg,
                                   categories=categories, generator=g, search_dir=search_dir)

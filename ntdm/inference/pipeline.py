@@ -37,12 +37,23 @@ class Renderers:
         self.settings = settings
         self._cache: dict[tuple[int, int], Renderer] = {}
         self._stores: dict[tuple, object] = {}
+        self._seed: int | None = None
 
     def get(self, height: int, width: int) -> Renderer:
         key = (int(height), int(width))
         if key not in self._cache:
             self._cache[key] = make_renderer(self.backend, *key, **self.settings)
+            if self._seed is not None and hasattr(self._cache[key], "reseed"):
+                self._cache[key].reseed(self._seed)
         return self._cache[key]
+
+    def reseed(self, seed: int) -> None:
+        """Restart the sample sequence of every renderer that has one (Mitsuba) from ``seed``,
+        and start renderers built later from it too."""
+        self._seed = int(seed)
+        for r in self._cache.values():
+            if hasattr(r, "reseed"):
+                r.reseed(seed)
 
     def search_store(self, cfg: InferenceConfig, directory=None):
         """The SearchMapStore (ntdm.inference.search_maps) of these renderers for ``cfg``'s map

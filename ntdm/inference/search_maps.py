@@ -288,7 +288,7 @@ class SearchMapStore:
     :meth:`get` returns maps of a (category model, texture, feature-map camera) that serve the
     camera: held in memory, found on disk, or rendered (and saved). Maps rendered for one
     principal point serve every image within ``margin`` feature pixels of it in both axes;
-    ``renderers`` is an ntdm.inference.pipeline.Renderers (the maps need a canvas-size renderer).
+    ``renderers`` is an ntdm.inference.pipeline.Renderers (its backend and settings render the maps).
     Map sets read from disk are loaded into memory up to ``max_bytes_loaded`` bytes each, larger
     ones (the paper's size: 2.1 GB per category) stay memory-mapped and are scored in chunks.
     """
@@ -307,6 +307,17 @@ class SearchMapStore:
         self.max_bytes_loaded = int(max_bytes_loaded)  # larger map sets on disk stay memory-mapped
         self._memory: list[SearchMaps] = []  # most recently used last
         self.rendered = 0  # map sets this store rendered (found neither in memory nor on disk)
+        self._renderer_cache: dict[tuple[int, int], Renderer] = {}
+
+    def _renderer(self, height: int, width: int) -> Renderer:
+        """The store's own renderer of the canvas size: rendering maps never advances the sample
+        sequence of the renderers the fits use (a resumed run loads the maps instead)."""
+        from ntdm.renderer import make_renderer
+
+        key = (height, width)
+        if key not in self._renderer_cache:
+            self._renderer_cache[key] = make_renderer(self.renderers.backend, height, width, **self.renderers.settings)
+        return self._renderer_cache[key]
 
     @staticmethod
     def _nearest(candidates: list[SearchMaps], camera: Camera) -> SearchMaps | None:
@@ -328,7 +339,9 @@ class SearchMapStore:
         if maps is None and folder is not None:
             maps = self._nearest(self._on_disk(folder, key), camera)
         if maps is None:
-            r = self.renderers.get(camera.height + 2 * self.margin, camera.width + 2 * self.margin)
+            r = self._renderer(camera.height + 2 * self.margin, camera.width + 2 * self.margin)
+            if hasattr(r, "reseed"):  # the maps' samples follow from their key, not from what ran before
+                r.reseed(int(key[:8], 16) & 0x7FFFFFFF)
             maps = render_search_maps(r, model, texture, camera, poses, latents, distance, self.margin,
                                       self.batch, self.dtype, key)
             self.rendered += 1

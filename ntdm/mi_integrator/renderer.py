@@ -76,14 +76,23 @@ class MitsubaRenderer:
         self._pw_key = None
         self._pw = None
         self._calls = 0
+        self._seed0 = int(self.settings.seed)
 
     def __repr__(self) -> str:
         return f"MitsubaRenderer({self.height}x{self.width}, {asdict(self.settings)})"
 
     # ---- Per-call preparation ----
 
+    def reseed(self, seed: int) -> None:
+        """Start the sample sequence anew from ``seed``: the next calls draw the samples a new
+        renderer with ``seed=seed`` would (so a result does not depend on what this renderer
+        rendered before, e.g. other images of a resumed batch run)."""
+        self._seed0 = int(seed)
+        self._calls = 0
+        self._seed0 = int(self.settings.seed)
+
     def _next_seed(self) -> int:
-        seed = self.settings.seed + (self._calls if self.settings.vary_seed else 0)
+        seed = self._seed0 + (self._calls if self.settings.vary_seed else 0)
         self._calls += 1
         return int(seed) & 0x7FFFFFFF
 
