@@ -29,13 +29,18 @@ def _target(renderer, shapes, tex):
     return Target(scene.feature_map, scene.bank, "mean")
 
 
-def test_batched_fits_equal_sequential_fits(shapes):
+@pytest.fixture(scope="module")
+def scene(shapes):
+    """(raster renderer, texture, target): the image is the mesh at the true pose over clutter."""
+    r = Renderers("raster").get(H, W)
+    tex = smooth_texture(16)
+    return r, tex, _target(r, shapes, tex)
+
+
+def test_batched_fits_equal_sequential_fits(shapes, scene):
     """One batched render gives every fit the loss and gradient it gets alone (up to float
     rounding), so Adam takes the same step; over many steps the fits follow the same path."""
-    rs = Renderers("raster")
-    tex = smooth_texture(16)
-    r = rs.get(H, W)
-    target = _target(r, shapes, tex)
+    r, tex, target = scene
     tex_aug = augment_texture(tex)
     starts = [Hypothesis(torch.tensor(a), torch.tensor(0.2), torch.tensor(0.0), torch.tensor(5.0),
                          _camera().principal.clone(), shapes.one_hot(k), torch.ones(3))
@@ -73,11 +78,8 @@ def test_convergence_stop():
     assert not converged(flat, 0, 1.0)  # window 0 never stops
 
 
-def test_a_fit_stops_at_convergence_and_records_its_steps(shapes):
-    rs = Renderers("raster")
-    tex = smooth_texture(16)
-    r = rs.get(H, W)
-    target = _target(r, shapes, tex)
+def test_a_fit_stops_at_convergence_and_records_its_steps(shapes, scene):
+    r, tex, target = scene
     start = Hypothesis(torch.tensor(1.0), torch.tensor(0.35), torch.tensor(0.15), torch.tensor(5.3),
                        _camera().principal.clone(), shapes.one_hot(2), torch.ones(3))  # the true pose
     cfg = InferenceConfig(steps=200, converge_window=5, converge_tol=1e-3)
@@ -86,11 +88,8 @@ def test_a_fit_stops_at_convergence_and_records_its_steps(shapes):
     assert converged(trace.losses, 5, 1e-3) and not converged(trace.losses[:-1], 5, 1e-3)
 
 
-def test_size_prior_adds_log_distance_and_log_scale_squares(shapes):
-    rs = Renderers("raster")
-    tex = smooth_texture(16)
-    r = rs.get(H, W)
-    target = _target(r, shapes, tex)
+def test_size_prior_adds_log_distance_and_log_scale_squares(shapes, scene):
+    r, tex, target = scene
     start = Hypothesis(torch.tensor(1.0), torch.tensor(0.35), torch.tensor(0.15), torch.tensor(4.0),
                        _camera().principal.clone(), shapes.one_hot(2), torch.tensor([1.2, 0.9, 1.0]))
     fit = _Adam(FitProblem(r, shapes, augment_texture(tex), target, FOCAL, start), InferenceConfig())

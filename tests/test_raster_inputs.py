@@ -1,5 +1,4 @@
 """Bad input: the raster backend raises the same clear ValueErrors as the Mitsuba backend."""
-import importlib
 
 import pytest
 import torch
@@ -8,17 +7,9 @@ from ntdm.camera import Camera
 from ntdm.renderer import make_renderer
 from ntdm.template import icosphere
 
+from _backends import available_backends
+
 H, W = 12, 16
-
-
-def _backends():
-    yield "raster"
-    try:
-        importlib.import_module("ntdm.mi_integrator.renderer")
-    except Exception as exc:  # noqa: BLE001 - the other backend may be missing or unbuildable here
-        yield pytest.param("mitsuba", marks=pytest.mark.skip(reason=f"Mitsuba backend unavailable: {exc}"))
-    else:
-        yield "mitsuba"
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +48,7 @@ BAD = [
 ]
 
 
-@pytest.mark.parametrize("backend", list(_backends()))
+@pytest.mark.parametrize("backend", available_backends())
 @pytest.mark.parametrize("name,change", BAD, ids=[f"{n}-{i}" for i, (n, _) in enumerate(BAD)])
 def test_bad_render_input_names_the_argument(backend, name, change, good):
     r = make_renderer(backend, H, W)
@@ -65,7 +56,7 @@ def test_bad_render_input_names_the_argument(backend, name, change, good):
         _render(r, _with(good, **change(good)))
 
 
-@pytest.mark.parametrize("backend", list(_backends()))
+@pytest.mark.parametrize("backend", available_backends())
 def test_bad_similarity_input_names_the_argument(backend, good):
     r = make_renderer(backend, H, W)
     with pytest.raises(ValueError, match="^feature_map"):

@@ -1,6 +1,5 @@
 """Issue 17: every input of the list gets a ValueError naming the argument (or the file and the
 field), what was expected and what came. One test (or parameter) per row of docs/robustness.md."""
-import importlib
 import math
 from types import SimpleNamespace
 
@@ -11,20 +10,12 @@ from ntdm.camera import Camera
 from ntdm.renderer import make_renderer
 from ntdm.template import icosphere
 
+from _backends import available_backends
+
 H, W = 12, 16
 
 
-def _backends():
-    yield "raster"
-    try:
-        importlib.import_module("ntdm.mi_integrator.renderer")
-    except Exception as exc:  # noqa: BLE001 - the other backend may be missing or unbuildable here
-        yield pytest.param("mitsuba", marks=pytest.mark.skip(reason=f"Mitsuba backend unavailable: {exc}"))
-    else:
-        yield "mitsuba"
-
-
-BACKENDS = list(_backends())
+BACKENDS = available_backends()
 
 
 @pytest.fixture(scope="module")

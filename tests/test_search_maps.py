@@ -15,7 +15,7 @@ from ntdm.inference.fit import initial_search, search_from_maps
 from ntdm.inference.init_grid import initial_latents, pose_grid
 from ntdm.inference.objective import Target, augment_texture
 from ntdm.inference.pipeline import Renderers
-from ntdm.inference.search_maps import SearchMapStore
+from ntdm.inference.search_maps import SearchMapStore, maps_seed
 
 import pytest
 
@@ -40,12 +40,14 @@ def _target(renderer, shapes, tex):
 
 
 def _both(renderers, shapes, tex, target, cfg, camera, store=None):
-    """(direct losses, cached losses) [P, k] of the same grid."""
-    direct, _, _ = initial_search(renderers.get(H, W), shapes, augment_texture(tex), target, camera, cfg)
+    """(direct losses, cached losses) [P, k] of the same grid; a Mitsuba direct search draws the
+    samples the maps were rendered with."""
     store = store or renderers.search_store(cfg)
     maps = store.get("car", shapes, tex, camera, torch.stack(pose_grid(cfg), -1), initial_latents(shapes, "onehot"),
                      cfg.distance)
     cached, _, _ = search_from_maps(maps, target, camera, cfg)
+    renderers.reseed(maps_seed(maps.key))
+    direct, _, _ = initial_search(renderers.get(H, W), shapes, augment_texture(tex), target, camera, cfg)
     return direct, cached
 
 

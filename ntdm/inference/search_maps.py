@@ -233,6 +233,11 @@ def maps_key(backend: str, settings: dict, model, texture: Tensor, camera: Camer
     return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:20]
 
 
+def maps_seed(key: str) -> int:
+    """The sample seed the maps of ``key`` are rendered with (Mitsuba)."""
+    return int(key[:8], 16) & 0x7FFFFFFF
+
+
 def principal_tag(principal: tuple[float, float]) -> str:
     """Folder name of the maps rendered for one principal point."""
     return f"p{principal[0]:.4f}_{principal[1]:.4f}"
@@ -341,7 +346,7 @@ class SearchMapStore:
         if maps is None:
             r = self._renderer(camera.height + 2 * self.margin, camera.width + 2 * self.margin)
             if hasattr(r, "reseed"):  # the maps' samples follow from their key, not from what ran before
-                r.reseed(int(key[:8], 16) & 0x7FFFFFFF)
+                r.reseed(maps_seed(key))
             maps = render_search_maps(r, model, texture, camera, poses, latents, distance, self.margin,
                                       self.batch, self.dtype, key)
             self.rendered += 1
