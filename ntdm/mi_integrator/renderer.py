@@ -89,7 +89,6 @@ class MitsubaRenderer:
         rendered before, e.g. other images of a resumed batch run)."""
         self._seed0 = int(seed)
         self._calls = 0
-        self._seed0 = int(self.settings.seed)
 
     def _next_seed(self) -> int:
         seed = self._seed0 + (self._calls if self.settings.vary_seed else 0)
