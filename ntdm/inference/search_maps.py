@@ -17,8 +17,8 @@ image feature ``f`` and clutter score ``c`` the renderers' similarity is
     score = max(f.G, A c) + (1 - A) c      (max)        score = f.G + (1 - A) c      (plain)
     loss  = 1 - mean over the H*W pixels of score
 
-and all hypotheses are scored at once by ``einsum("nchw,chw->nhw")``. This equals the direct
-search exactly for the raster backend (whose similarity is that composite per sample). The
+and all hypotheses are scored at once (a product and a sum over the channels). This equals the
+direct search exactly for the raster backend (whose similarity is that composite per sample). The
 Mitsuba backend's similarity averages ``max(f.F'_s, c)`` over the samples ``s`` of a pixel, which
 is at least ``max`` of the average: the two agree wherever a pixel's samples agree on the
 FG/BG decision and differ at the few pixels where they do not (the tests bound the difference
@@ -138,14 +138,17 @@ def render_search_maps(renderer: Renderer, model, texture: Tensor, camera: Camer
 
 # ---- Scoring ----
 
-def _window(x: Tensor, maps: SearchMaps, dx: float, dy: float) -> Tensor:
-    """The H x W window of canvas maps x [n, c, H + 2m, W + 2m] seen by an image whose principal
-    point is (dx, dy) pixels from the maps': pixel (i, j) of the image reads canvas
-    (i + m - dy, j + m - dx); bilinear between canvas pixels, zero outside."""
+def _window(x, maps: SearchMaps, dx: float, dy: float) -> Tensor:
+    """The H x W window of canvas maps x [n, c, H + 2m, W + 2m] (a tensor of any float dtype, or
+    a numpy array / memory map) seen by an image whose principal point is (dx, dy) pixels from
+    the maps': pixel (i, j) of the image reads canvas (i + m - dy, j + m - dx); bilinear between
+    canvas pixels, zero outside. Returns float32; an integer shift slices before it converts,
+    so only the window is read."""
     m, H, W = maps.margin, maps.height, maps.width
     ix, iy = round(dx), round(dy)
     if abs(dx - ix) < 1e-6 and abs(dy - iy) < 1e-6:
-        return x[..., m - iy: m - iy + H, m - ix: m - ix + W]
+        return _float(x[..., m - iy: m - iy + H, m - ix: m - ix + W])
+    x = _float(x)
     Hc, Wc = x.shape[-2:]
     # grid_sample (align_corners=False) addresses pixel centres at (2 j + 1) / Wc - 1.
     cols = (torch.arange(W, dtype=torch.float32, device=x.device) + m - dx + 0.5) * (2.0 / Wc) - 1.0
@@ -155,9 +158,9 @@ def _window(x: Tensor, maps: SearchMaps, dx: float, dy: float) -> Tensor:
     return F.grid_sample(x, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
 
 
-def _chunk(x, sl: slice) -> Tensor:
-    """Rows ``sl`` of a tensor or a (read-only, memory-mapped) numpy array, as float32."""
-    return x[sl].float() if isinstance(x, Tensor) else torch.from_numpy(np.array(x[sl])).float()
+def _float(x) -> Tensor:
+    """A float32 tensor of a tensor or a (read-only, memory-mapped) numpy array."""
+    return x.float() if isinstance(x, Tensor) else torch.from_numpy(np.array(x, dtype=np.float32))
 
 
 def score_search_maps(maps: SearchMaps, feature_map: Tensor, clutter: Tensor, principal: Tensor,
@@ -181,10 +184,13 @@ def score_search_maps(maps: SearchMaps, feature_map: Tensor, clutter: Tensor, pr
     losses = torch.empty(N)
     for start in range(0, N, chunk):
         sl = slice(start, min(start + chunk, N))
-        G, A = _chunk(maps.G, sl).to(f.device), _chunk(maps.A, sl).to(f.device)
+        G = _window(maps.G[sl], maps, dx, dy).to(f.device)  # [n, C, H, W]
+        A = _window(maps.A[sl][:, None], maps, dx, dy)[:, 0].to(f.device)  # [n, H, W]
         n = G.shape[0]
-        G, A = _window(G, maps, dx, dy), _window(A[:, None], maps, dx, dy)[:, 0]
-        dots = torch.einsum("nchw,chw->nhw", G, f)
+        # A product and a reduction over C: 6x faster than einsum("nchw,chw->nhw"), which turns
+        # the chunk into per-pixel matrix-vector products (paper size, 64 hypotheses: 0.16-0.19 s
+        # against 1.1-1.2 s on this 2-core CPU)
+        dots = (G * f).sum(1)
         obj = torch.maximum(dots, A * c) if loss_mode == "max" else dots
         score = obj + (1.0 - A) * c
         losses[sl] = (1.0 - score.reshape(n, -1).mean(1)).cpu()
