@@ -1,4 +1,4 @@
-"""Pinhole camera and pose in the PASCAL3D+ / NeMo convention (shared/DESIGN.md).
+"""Pinhole camera and pose in the PASCAL3D+ / NeMo convention.
 
 Object frame: z up, the front faces -y. A pose is (azimuth a, elevation e, in-plane theta,
 distance d), radians and object units. The camera centre is

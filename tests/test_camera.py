@@ -1,4 +1,4 @@
-"""The PASCAL3D+/NeMo camera convention (shared/DESIGN.md), checked against its formulas."""
+"""The PASCAL3D+/NeMo camera convention (ntdm.camera), checked against its formulas."""
 import math
 
 import numpy as np

@@ -1,6 +1,6 @@
 """NeMo ``.npz`` annotations: reading and validating both flavours, and writing ours.
 
-Two preparations of PASCAL3D+ / Occluded PASCAL3D+ / OOD-CV exist (shared/DESIGN.md):
+Two preparations of PASCAL3D+ / Occluded PASCAL3D+ / OOD-CV exist:
 
 - "crop" (wufeim/NeMo ``nemo/utils/data_preparation.py``): ``px, py`` are the principal point
   in the crop and ``distance`` the normalised distance (5); ``principal`` keeps the original

@@ -3,7 +3,7 @@
 Every model is built from trimesh primitives (or, for the bicycle's instance 1, assembled from
 the real bicycle that pybullet ships) with random proportions per instance, fused into
 one watertight solid (manifold3d boolean union), and put in the PASCAL3D+ object frame
-(shared/DESIGN.md): z up, the front facing -y (azimuth 0 looks at the front), centred on its
+(ntdm.camera): z up, the front facing -y (azimuth 0 looks at the front), centred on its
 bounding box and scaled so that its longest extent is 1. The parts are kept beside the fused
 solid with a material role ("body", "trim", "glass", "metal") so that the image synthesis can
 give wheels, windows and screens their own materials; the silhouette of the parts equals that of

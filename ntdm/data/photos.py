@@ -1,6 +1,6 @@
 """Real photos and textures that installed packages ship, and backgrounds made from them.
 
-Sources (no download; see shared/DESIGN.md): scikit-image's ``skimage.data`` photos and
+Sources (no download): scikit-image's ``skimage.data`` photos and
 grey-level textures, scikit-learn's sample images (china, flower), matplotlib's grace_hopper.jpg.
 The photos are split into two disjoint pools so that the OOD "context" subset shows backgrounds
 never seen in training; the textures (plus procedural noise) give surface and occluder textures.
