@@ -19,7 +19,7 @@ from torch import Tensor
 
 from ntdm.camera import Camera, pose_rotation, rotation_error
 from ntdm.inference.config import InferenceConfig
-from ntdm.inference.init_grid import initial_latents, pose_grid
+from ntdm.inference.init_grid import pose_grid, search_latents
 from ntdm.inference.objective import Target, augment_texture, reconstruction
 from ntdm.renderer import Renderer
 
@@ -69,7 +69,7 @@ def initial_search(renderer: Renderer, model, texture_aug: Tensor, target: Targe
     """
     dev = camera0.principal.device
     az, el, th = (x.to(dev) for x in pose_grid(cfg))
-    latents = initial_latents(model, "average" if cfg.fix_shape else cfg.latent_init, generator).to(dev)
+    latents = search_latents(model, cfg, generator).to(dev)
     P, k = az.shape[0], latents.shape[0]
     with torch.no_grad():
         verts_k = model(latents, torch.ones(k, 3, device=dev))  # [k, V, 3]

@@ -30,6 +30,12 @@ def pose_grid(cfg: InferenceConfig) -> tuple[Tensor, Tensor, Tensor]:
     return A.reshape(-1), E.reshape(-1), T.reshape(-1)
 
 
+def search_latents(model, cfg: InferenceConfig, generator: torch.Generator | None = None) -> Tensor:
+    """The start latents [k, K] of a search under ``cfg``: the average one for the fix-shape
+    ablation, else those of ``cfg.latent_init``."""
+    return initial_latents(model, "average" if cfg.fix_shape else cfg.latent_init, generator)
+
+
 def initial_latents(model, mode: str, generator: torch.Generator | None = None) -> Tensor:
     """Shape latents [k, K] to start from.
 

@@ -21,7 +21,7 @@ from ntdm.device import camera_to
 from ntdm.features.backbone import upsample_features
 from ntdm.inference.config import InferenceConfig
 from ntdm.inference.fit import CategoryFit, fit_categories, initial_search, search_from_maps
-from ntdm.inference.init_grid import initial_latents, pose_grid
+from ntdm.inference.init_grid import pose_grid, search_latents
 from ntdm.inference.objective import Target, augment_texture
 from ntdm.renderer import GBuffer, Renderer, make_renderer
 
@@ -145,7 +145,7 @@ def _search(renderers: Renderers, renderer: Renderer, model, texture: Tensor, ta
     if cfg.search == "direct" or (cfg.latent_init == "random" and not cfg.fix_shape):
         return initial_search(renderer, model, augment_texture(texture), target, cam_f, cfg, generator), "direct"
     poses = torch.stack(pose_grid(cfg), -1)
-    latents = initial_latents(model, "average" if cfg.fix_shape else cfg.latent_init, generator)
+    latents = search_latents(model, cfg, generator)
     maps = renderers.search_store(cfg, search_dir).get(category, model, texture, cam_f, poses, latents,
                                                        cfg.distance)
     return search_from_maps(maps, target, cam_f, cfg), "cached"
