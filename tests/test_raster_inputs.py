@@ -5,19 +5,15 @@ import torch
 
 from ntdm.camera import Camera
 from ntdm.renderer import make_renderer
-from ntdm.template import icosphere
 
-from _backends import available_backends
+from _backends import INPUT_H, INPUT_W, available_backends, good_inputs
 
-H, W = 12, 16
+H, W = INPUT_H, INPUT_W
 
 
 @pytest.fixture(scope="module")
 def good():
-    t, f = icosphere(1)
-    return dict(verts=t * 0.3, faces=f, uv=t, texture=torch.randn(7, 4, 4, 3),
-                camera=Camera.from_pose(0.2, 0.1, 0.0, 5.0, H, W, focal=100.0),
-                feature_map=torch.randn(3, H, W), background=torch.randn(3))
+    return good_inputs()
 
 
 def _with(good, **change):
