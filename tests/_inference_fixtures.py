@@ -48,6 +48,17 @@ class EllipsoidShapes(nn.Module):
         return torch.full((self.latent_dim,), 1.0 / self.latent_dim)
 
 
+class FixedFeatures(nn.Module):
+    """A backbone stand-in returning a prepared feature map (the test controls the features)."""
+
+    def __init__(self, fmap: Tensor):
+        super().__init__()
+        self.fmap = fmap
+
+    def forward(self, image: Tensor) -> Tensor:
+        return self.fmap[None].expand(image.shape[0], -1, -1, -1)
+
+
 def smooth_texture(C: int, q: int = 32, bins: int = 7, seed: int = 0) -> Tensor:
     """Unit-norm texture [bins, q, q, C] varying smoothly over the surface."""
     g = torch.Generator().manual_seed(seed)

@@ -16,7 +16,7 @@ from ntdm.inference.init_grid import initial_latents, pose_grid
 from ntdm.inference.objective import Target, augment_texture, clutter_scores
 from ntdm.renderer import make_renderer
 
-from _inference_fixtures import EllipsoidShapes, make_scene, pose_error, smooth_texture
+from _inference_fixtures import EllipsoidShapes, FixedFeatures, make_scene, pose_error, smooth_texture
 
 H, W, FOCAL = 32, 40, 180.0
 TRUE = dict(azimuth=1.0, elevation=0.35, theta=0.15, distance=5.3)
@@ -109,17 +109,6 @@ def test_fit_recovers_pose_and_mask(shapes, backend, occluded):
         assert fg_in_occ < 0.2
 
 
-class _FixedFeatures(torch.nn.Module):
-    """A backbone stand-in returning a prepared feature map (the test controls the features)."""
-
-    def __init__(self, fmap):
-        super().__init__()
-        self.fmap = fmap
-
-    def forward(self, image):
-        return self.fmap[None].expand(image.shape[0], -1, -1, -1)
-
-
 def test_class_is_right_when_two_categories_compete(shapes):
     """Image of the 'car' model; the 'bus' model has another texture and shape: infer_image must
     pick car, with masks at image resolution that are consistent."""
@@ -131,7 +120,7 @@ def test_class_is_right_when_two_categories_compete(shapes):
     r = make_renderer("raster", H, W)
     pose = dict(azimuth=math.pi / 3, elevation=0.0, theta=0.0, distance=5.0)  # a point of the coarse grid
     scene = make_scene(r, shapes, tex["car"], _camera(**pose), shapes.one_hot(1))
-    trained = TrainedModel(_FixedFeatures(scene.feature_map), tex, scene.bank, ["car", "bus"], 5.0, 8)
+    trained = TrainedModel(FixedFeatures(scene.feature_map), tex, scene.bank, ["car", "bus"], 5.0, 8)
     cfg = InferenceConfig(n_azimuth=6, n_elevation=1, elevation_range=(0.0, 0.0), n_theta=1, steps=10)
     cam_img = Camera.from_pose(0.0, 0.0, 0.0, 5.0, 8 * H, 8 * W, focal=8 * FOCAL)
     res = infer_image(torch.rand(3, 8 * H, 8 * W), cam_img, trained, {"car": shapes, "bus": bus},

@@ -5,7 +5,7 @@ import torch
 from ntdm.camera import Camera
 from ntdm.inference.config import InferenceConfig
 from ntdm.inference.fit import FitProblem, Hypothesis, _Adam, _batched_loss, converged, optimize_many
-from ntdm.inference.objective import Target, augment_texture
+from ntdm.inference.objective import Objective, Target, augment_texture
 from ntdm.inference.pipeline import Renderers
 
 import pytest
@@ -48,11 +48,11 @@ def test_batched_fits_equal_sequential_fits(shapes, scene):
     problems = [FitProblem(r, shapes, tex_aug, target, FOCAL, s) for s in starts]
     cfg = InferenceConfig(steps=12, converge_window=0)
     together = [_Adam(p, cfg) for p in problems]
-    loss = _batched_loss(together, "max")
+    loss = _batched_loss(together, Objective(target, "max")).total
     loss.sum().backward()
     for p, joint, value in zip(problems, together, loss.detach()):
         alone = _Adam(p, cfg)
-        single = _batched_loss([alone], "max")
+        single = _batched_loss([alone], Objective(target, "max")).total
         single.sum().backward()
         assert abs(float(single) - float(value)) < 1e-6
         for a, b in zip(joint.params, alone.params):
@@ -93,8 +93,10 @@ def test_size_prior_adds_log_distance_and_log_scale_squares(shapes, scene):
     start = Hypothesis(torch.tensor(1.0), torch.tensor(0.35), torch.tensor(0.15), torch.tensor(4.0),
                        _camera().principal.clone(), shapes.one_hot(2), torch.tensor([1.2, 0.9, 1.0]))
     fit = _Adam(FitProblem(r, shapes, augment_texture(tex), target, FOCAL, start), InferenceConfig())
-    plain = _batched_loss([fit], "max")
-    with_prior = _batched_loss([fit], "max", size_prior=0.5, distance=5.0)
+    plain = _batched_loss([fit], Objective(target, "max")).total
+    parts = _batched_loss([fit], Objective(target, "max", size_prior=0.5, distance=5.0))
+    with_prior = parts.total
+    assert torch.equal(parts.reconstruction, plain) and set(parts.terms) == {"size_prior"}
     s = torch.tensor([1.2, 0.9, 1.0]).log()
     expected = 0.5 * (torch.tensor(4.0 / 5.0).log() ** 2 + (s ** 2).mean())
     assert torch.allclose(with_prior - plain, expected.reshape(1), atol=1e-6)

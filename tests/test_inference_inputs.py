@@ -26,10 +26,12 @@ def test_config_rejects_unknown_modes():
         InferenceConfig(latent_init="zeros")
     with pytest.raises(ValueError, match="prune_top"):
         InferenceConfig(prune_top=0)
+    with pytest.raises(ValueError, match="classify"):
+        InferenceConfig(classify="joint")
 
 
 def test_config_round_trip():
-    cfg = InferenceConfig(steps=7, betas=(0.3, 0.5))
+    cfg = InferenceConfig(steps=7, betas=(0.3, 0.5), loss_mode="fg-only", classify="shared-pose")
     assert InferenceConfig.from_dict(cfg.to_dict()) == cfg
 
 

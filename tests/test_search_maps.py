@@ -3,7 +3,7 @@
 For the raster backend the cached losses are the direct ones by algebra (``alpha max(f.F', c) =
 max(f.alpha F', alpha c)``): equal to float rounding (measured 1e-7) in float32, 3e-6 in float16,
 so the bound is 1e-4 relative. For Mitsuba with the same samples (one seed, no margin) the
-``plain`` loss is linear in the pixel average, hence equal; ``max`` averages the per-sample max,
+``plain`` and ``fg-only`` losses are linear in the pixel average, hence equal; ``max`` averages the per-sample max,
 which is at least the max of the average: the cached loss can only be higher, and only at pixels
 whose samples disagree on FG/BG (measured 5e-4 mean, 2e-3 max on this scene).
 """
@@ -51,7 +51,7 @@ def _both(renderers, shapes, tex, target, cfg, camera, store=None):
     return direct, cached
 
 
-@pytest.mark.parametrize("mode", ["max", "plain"])
+@pytest.mark.parametrize("mode", ["max", "plain", "fg-only"])
 @pytest.mark.parametrize("dtype", ["float32", "float16"])
 def test_raster_cached_search_equals_direct(shapes, mode, dtype):
     rs = Renderers("raster")
@@ -81,7 +81,7 @@ def test_integer_principal_shift_is_exact_and_fractional_is_close(shapes):
     assert store.rendered == 2  # past the margin: rendered anew for that principal point
 
 
-@pytest.mark.parametrize("mode", ["max", "plain"])
+@pytest.mark.parametrize("mode", ["max", "plain", "fg-only"])
 def test_mitsuba_cached_search_matches_direct(shapes, mode):
     rs = Renderers("mitsuba", vary_seed=False, seed=3)  # the same samples in both paths
     tex = smooth_texture(16)
@@ -89,7 +89,7 @@ def test_mitsuba_cached_search_matches_direct(shapes, mode):
     cfg = InferenceConfig(**GRID, loss_mode=mode, search_dtype="float32", search_margin=0)
     direct, cached = _both(rs, shapes, tex, target, cfg, _camera())
     assert int(cached.argmin()) == int(direct.argmin())
-    if mode == "plain":
+    if mode in ("plain", "fg-only"):
         assert torch.allclose(cached, direct, rtol=1e-4, atol=0)
     else:  # max of the pixel average <= average of the per-sample max
         assert bool((cached >= direct - 1e-5).all())

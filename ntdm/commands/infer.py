@@ -7,8 +7,8 @@ from pathlib import Path
 
 import torch
 
-from ntdm.inference.config import (CLUTTER_MODES, LATENT_INITS, LOSS_MODES, SEARCH_MODES, InferenceConfig,
-                                  cpu_config)
+from ntdm.inference.config import (CLASSIFY_MODES, CLUTTER_MODES, LATENT_INITS, LOSS_MODES, SEARCH_MODES,
+                                  InferenceConfig, cpu_config)
 from ntdm.device import add_device_argument, resolve_device
 from ntdm.renderer import backends
 
@@ -45,7 +45,13 @@ def add_inference_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lr", type=float, default=None)
     p.add_argument("--init-batch", type=int, default=None, help="hypotheses per batched render of the search")
     p.add_argument("--latent-init", choices=LATENT_INITS, default=None)
-    p.add_argument("--loss-mode", choices=LOSS_MODES, default=None, help="'plain' = the w/o-BG ablation")
+    p.add_argument("--loss-mode", choices=LOSS_MODES, default=None,
+                   help="per-pixel rule: 'max' FG/BG (paper Eq. 6, default); 'fg-only' the paper's w/o-BG ablation "
+                        "(only object pixels score, f.F'); 'plain' every object pixel FG, clutter kept off the object")
+    p.add_argument("--classify", choices=CLASSIFY_MODES, default=None,
+                   help="the reported class: 'separate' (default) the class whose own fit ends lowest; "
+                        "'shared-pose' every class's mesh scored under the best fit's camera (the paper's rule); "
+                        "both are in the result JSON")
     p.add_argument("--clutter", choices=CLUTTER_MODES, default=None, help="background score: bank mean (default) or best entry")
     p.add_argument("--feature-stride", type=int, choices=(2, 4, 8), default=None,
                    help="compare features at this stride (upsampled from the backbone's 8)")
@@ -72,7 +78,7 @@ def add_inference_args(p: argparse.ArgumentParser) -> None:
 def config_from_args(args: argparse.Namespace) -> InferenceConfig:
     base = InferenceConfig() if args.paper else cpu_config()
     changes = {k: getattr(args, k) for k in ("steps", "lr", "init_batch", "latent_init", "loss_mode", "clutter",
-                                             "prune_top", "feature_stride", "starts", "search", "search_dtype",
+                                             "classify", "prune_top", "feature_stride", "starts", "search", "search_dtype",
                                              "converge_window", "converge_tol", "size_prior") if getattr(args, k) is not None}
     if args.grid is not None:
         changes.update(zip(("n_azimuth", "n_elevation", "n_theta"), args.grid))

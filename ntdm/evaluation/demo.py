@@ -106,7 +106,7 @@ BASELINES = (("pose", "Res-Pose"), ("class", "Res-Class"))
 
 # Table-3 ablations as inference settings (name, InferenceConfig overrides, backend or None = default)
 ABLATIONS = (
-    ("w/o BG", {"loss_mode": "plain"}, None),
+    ("w/o BG", {"loss_mode": "fg-only"}, None),  # the paper's: only object (FG) pixels score
     ("fix shape", {"fix_shape": True}, None),
     ("random latent init", {"latent_init": "random"}, None),
     ("average latent init", {"latent_init": "average"}, None),

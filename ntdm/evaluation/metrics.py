@@ -5,6 +5,13 @@ a missing, NaN or non-finite prediction counts as error pi (DESIGN.md). Accuraci
 fractions of images with error below pi/6 and pi/18; the median error is in degrees. Amodal IoU
 is the mean over images of ``|P & G| / |P | G|``. Averages over categories are weighted by image
 count, i.e. pooled over images, as in the paper.
+
+A misclassified image keeps the pose of the fit it was given (for NTDM: the best fit, whose class
+was the wrong one): that is the method's output for the image, so Acc and the median error
+include it. ``acc_pi6_correct_cls`` is Acc pi/6 over the correctly classified images only
+(``n_correct_cls`` of them), which separates pose from classification errors;
+``cls_acc_shared_pose`` is the accuracy of NTDM's second classification rule (every class under
+the best fit's camera, ntdm.inference.pipeline) where the results carry it.
 """
 from __future__ import annotations
 
@@ -19,7 +26,8 @@ from ntdm.camera import rotation_error_np
 
 SPLITS_OCCLUSION = ("L0", "L1", "L2", "L3")
 SPLITS_NUISANCE = ("shape", "pose", "texture", "context", "weather")
-METRIC_KEYS = ("acc_pi6", "acc_pi18", "median_deg", "amodal_iou", "visible_iou", "cls_acc", "n", "s_per_image")
+METRIC_KEYS = ("acc_pi6", "acc_pi18", "median_deg", "amodal_iou", "visible_iou", "cls_acc", "n", "s_per_image",
+               "acc_pi6_correct_cls", "n_correct_cls", "cls_acc_shared_pose")
 
 
 @dataclass(frozen=True)
@@ -28,7 +36,8 @@ class ImageScore:
 
     ``pose_error`` in radians (pi for a failed prediction); ``amodal_iou`` / ``visible_iou`` None
     where the method predicts no such mask or the ground truth has none; ``correct`` None where
-    the method does not classify; ``time_s`` the method's wall time for the image (None: not timed).
+    the method does not classify; ``time_s`` the method's wall time for the image (None: not timed);
+    ``correct_shared_pose`` the shared-pose rule's verdict (None where the result has none).
     """
 
     name: str
@@ -39,6 +48,7 @@ class ImageScore:
     visible_iou: float | None = None
     correct: bool | None = None
     time_s: float | None = None
+    correct_shared_pose: bool | None = None
 
 
 def pose_errors(R_pred: np.ndarray, R_gt: np.ndarray) -> np.ndarray:
@@ -77,7 +87,10 @@ def _median(values: Iterable[float | None]) -> float | None:
 def summarize(scores: Sequence[ImageScore]) -> dict:
     """Pooled metrics of a set of images: ``acc_pi6, acc_pi18`` (fractions in [0, 1]),
     ``median_deg``, ``amodal_iou``, ``visible_iou``, ``cls_acc`` (None where not applicable), ``n``,
-    ``s_per_image`` (median wall time per image in seconds, None where not timed).
+    ``s_per_image`` (median wall time per image in seconds, None where not timed);
+    ``acc_pi6_correct_cls`` / ``n_correct_cls`` (Acc pi/6 over the correctly classified images and
+    their count; None where the method does not classify or does not estimate pose, the accuracy
+    also None when no image is correct), ``cls_acc_shared_pose`` (None where absent).
 
     Images with ``pose_error=None`` (a method without pose output) are left out of the pose
     numbers; a NaN error counts as pi.
@@ -93,8 +106,21 @@ def summarize(scores: Sequence[ImageScore]) -> dict:
         "cls_acc": _mean(None if s.correct is None else float(s.correct) for s in scores),
         "n": len(scores),
         "s_per_image": _median(s.time_s for s in scores),
+        **_correct_class_pose(pose_scored),
+        "cls_acc_shared_pose": _mean(None if s.correct_shared_pose is None else float(s.correct_shared_pose)
+                                     for s in scores),
     }
     return out
+
+
+def _correct_class_pose(pose_scored: Sequence[ImageScore]) -> dict:
+    """Acc pi/6 over the correctly classified images among those with a pose, and their count."""
+    classified = [s for s in pose_scored if s.correct is not None]
+    if not classified:
+        return {"acc_pi6_correct_cls": None, "n_correct_cls": None}
+    errs = np.array([s.pose_error if math.isfinite(s.pose_error) else math.pi for s in classified if s.correct])
+    return {"acc_pi6_correct_cls": float(np.mean(errs < math.pi / 6)) if errs.size else None,
+            "n_correct_cls": int(errs.size)}
 
 
 def summarize_by_split(scores: Sequence[ImageScore]) -> dict[str, dict]:

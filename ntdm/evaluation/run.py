@@ -55,7 +55,9 @@ def score_results(results: list[dict], data_root: str | os.PathLike, split: str 
                     gt_vis = gt_amodal & ~occ.numpy().astype(bool) if occ is not None else gt_amodal
                     v_iou = mask_iou(read_mask_png(r["visible_mask"]), gt_vis)
             scores.append(ImageScore(r["name"], subset, item["category"], err, a_iou, v_iou,
-                                     r["category"] == item["category"], r.get("time_s")))
+                                     r["category"] == item["category"], r.get("time_s"),
+                                     r["category_shared_pose"] == item["category"] if "category_shared_pose" in r
+                                     else None))
     return scores
 
 

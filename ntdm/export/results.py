@@ -23,7 +23,11 @@ FORMAT_VERSION = 1
 JSON_FIELDS = {
     "format_version": "int, this file's layout version",
     "name": "image name in the data set", "subset": "L0..L3 or a nuisance name",
-    "category": "predicted class (lowest reconstruction loss)",
+    "category": "predicted class, by the rule in 'classify'",
+    "classify": "'separate' (the best fit's class) or 'shared-pose' (every class under the best fit's camera)",
+    "category_separate": "the class whose own fit has the lowest final loss (pose, shape, masks are its fit's)",
+    "category_shared_pose": "the class with the lowest loss under the best fit's camera (average latent, scale 1)",
+    "shared_pose_losses": "{category: reconstruction loss under the best fit's camera}",
     "azimuth": "rad", "elevation": "rad", "theta": "rad (in-plane)", "distance": "object units",
     "principal": "[px, py] in image pixels", "focal": "pixels",
     "R": "3x3 object-to-camera rotation Rz(theta) Rx(e - pi/2) Rz(-a)", "T": "[3] object origin in camera space",
@@ -82,7 +86,7 @@ def write_result(out_dir: str | os.PathLike, name: str, subset: str, image: np.n
         "pruned": result.pruned, "steps": steps, "steps_used": result.steps_used,
         "skipped_steps": result.skipped_steps, "search": result.search, "search_time_s": result.search_time_s,
         "time_s": result.time_s, "feature_time_s": result.feature_time_s,
-        **files, "backend": backend, "seed": seed,
+        **result.classification_record(), **files, "backend": backend, "seed": seed,
     }
     return write_json(json_path, record)
 

@@ -96,7 +96,7 @@ def infer_dataset(data_root: str | os.PathLike, out_dir: str | os.PathLike, trai
                 failed.append({"name": item["name"], "subset": subset, "error": str(err)})
                 continue
             img = (item["image"].permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
-            write_result(out, item["name"], subset, img, res, shapes[res.category], backend, seed, cfg.steps,
+            write_result(out, item["name"], subset, img, res, shapes[res.fit.category], backend, seed, cfg.steps,
                          export_mesh=export_mesh)
             done += 1
             times.append(res.time_s)

@@ -10,10 +10,12 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field, replace
 
+from ntdm.inference.objective import LOSS_MODES  # "max", "plain", "fg-only": the per-pixel rules there
+
 LATENT_INITS = ("onehot", "average", "random")
-LOSS_MODES = ("max", "plain")  # "plain": the paper's w/o-BG ablation (every object pixel is FG)
 CLUTTER_MODES = ("max", "mean")
 SEARCH_MODES = ("cached", "direct")
+CLASSIFY_MODES = ("separate", "shared-pose")
 
 
 @dataclass(frozen=True)
@@ -56,7 +58,10 @@ class InferenceConfig:
     # reported loss (classification) stays the reconstruction loss. 0 = the paper.
     size_prior: float = 0.0
     # ---- loss ----
-    loss_mode: str = "max"  # "max": FG/BG per pixel (paper Eq. 6); "plain": w/o BG
+    # "max": FG/BG per pixel (paper Eq. 6); "fg-only": the paper's w/o-BG ablation (object pixels
+    # score f.F', nothing else scores); "plain": object pixels all FG, the clutter term kept off
+    # the object (ntdm.inference.objective)
+    loss_mode: str = "max"
     # beta: the normalised bank mean (NeMo's inference), or per pixel the best-matching bank entry.
     # "mean" is the default: with "max" the best of ~500 background features beats the texture on
     # most object pixels even at the true pose (demo model: 0-40 % of them counted as object), which
@@ -64,6 +69,11 @@ class InferenceConfig:
     clutter: str = "mean"
     # ---- classification ----
     prune_top: int | None = None  # fit only the categories with the best initial losses
+    # "separate": the class whose own fit (pose and shape) ends with the lowest reconstruction
+    # loss; "shared-pose": the paper's rule, every class's mesh (average latent, scale 1) scored
+    # under the best fit's camera, lowest loss wins. Both are computed and reported; this picks
+    # the result's `category` (ntdm.inference.pipeline.infer_image).
+    classify: str = "separate"
     # ---- features ----
     # Stride of the compared feature map: None = the backbone's (8), or 4 / 2 by upsampling its
     # features bilinearly (4x / 16x the pixels to render; on the demo's 128x160 crops 1.6x the
@@ -79,6 +89,8 @@ class InferenceConfig:
             raise ValueError(f"loss_mode: expected one of {LOSS_MODES}, got {self.loss_mode!r}")
         if self.clutter not in CLUTTER_MODES:
             raise ValueError(f"clutter: expected one of {CLUTTER_MODES}, got {self.clutter!r}")
+        if self.classify not in CLASSIFY_MODES:
+            raise ValueError(f"classify: expected one of {CLASSIFY_MODES}, got {self.classify!r}")
         if self.search not in SEARCH_MODES:
             raise ValueError(f"search: expected one of {SEARCH_MODES}, got {self.search!r}")
         if self.search_dtype not in ("float16", "float32"):

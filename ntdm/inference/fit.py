@@ -6,7 +6,9 @@
 (ntdm.inference.search_maps). :func:`optimize_many` runs Adam on azimuth, elevation, theta,
 distance, (principal offset), shape latent z and log instance scale for many starts at once,
 with a convergence stop; :func:`fit_categories` fits the best starts of every candidate
-category together and reports one fit per category.
+category together and reports one fit per category; :func:`shared_pose_losses` scores every
+category's mesh under one fitted camera (the paper's classification rule). Every loss here is
+one :class:`~ntdm.inference.objective.Objective` built from the image's target and the config.
 """
 from __future__ import annotations
 
@@ -19,8 +21,8 @@ from torch import Tensor
 
 from ntdm.camera import Camera, pose_rotation, rotation_error
 from ntdm.inference.config import InferenceConfig
-from ntdm.inference.init_grid import pose_grid, search_latents
-from ntdm.inference.objective import Target, augment_texture, reconstruction
+from ntdm.inference.init_grid import initial_latents, pose_grid, search_latents
+from ntdm.inference.objective import LossParts, Objective, Target, augment_texture
 from ntdm.renderer import Renderer
 
 
@@ -51,6 +53,7 @@ class CategoryFit:
     init_loss: float  # loss of the best initial hypothesis
     loss: float  # final reconstruction loss
     losses: list[float] = field(default_factory=list)  # per optimisation step
+    loss_parts: dict[str, float] = field(default_factory=dict)  # final total, reconstruction and terms
     verts: Tensor | None = None  # [V, 3] fitted mesh, object frame
     foreground: Tensor | None = None  # [h, w] bool FG (visible object) at the fit
     coverage: Tensor | None = None  # [h, w] float amodal coverage at the fit
@@ -62,11 +65,13 @@ class CategoryFit:
 
 def initial_search(renderer: Renderer, model, texture_aug: Tensor, target: Target, camera0: Camera,
                    cfg: InferenceConfig, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor, Tensor]:
-    """Losses of all hypotheses: returns (losses [P, k], poses (a, e, t) [P, 3], latents [k, K]).
+    """Objectives (``Objective.total``) of all hypotheses: returns (losses [P, k], poses
+    (a, e, t) [P, 3], latents [k, K]).
 
     ``camera0`` supplies the principal point, focal and size of the feature map (its angles are
     ignored). Hypotheses go through the renderer ``cfg.init_batch`` at a time as a batch.
     """
+    objective = Objective.from_config(target, cfg)
     dev = camera0.principal.device
     az, el, th = (x.to(dev) for x in pose_grid(cfg))
     latents = search_latents(model, cfg, generator).to(dev)
@@ -82,9 +87,9 @@ def initial_search(renderer: Renderer, model, texture_aug: Tensor, target: Targe
             n = pi.shape[0]
             cam = Camera(az[pi], el[pi], th[pi], torch.full((n,), cfg.distance, device=dev),
                          camera0.principal.expand(n, 2), camera0.height, camera0.width, camera0.focal)
-            out = reconstruction(renderer, verts_k[li], model.faces, model.template, texture_aug, cam,
-                                 target, cfg.loss_mode)
-            losses[sl] = out.loss.reshape(n).cpu()
+            out = objective(renderer, verts_k[li], model.faces, model.template, texture_aug, cam,
+                            torch.ones(n, 3, device=dev), latents[li])
+            losses[sl] = out.total.reshape(n).cpu()
     return losses.reshape(P, k), torch.stack([az, el, th], -1), latents
 
 
@@ -164,9 +169,9 @@ def _group_key(p: FitProblem) -> tuple:
     return id(p.renderer), id(p.model), id(p.texture_aug), id(p.target), float(p.focal)
 
 
-def _batched_loss(fits: list[_Adam], loss_mode: str, size_prior: float = 0.0, distance: float = 5.0) -> Tensor:
-    """Objectives [n] of fits sharing renderer, model, texture and target, in one batched render:
-    the reconstruction loss, plus the size prior of InferenceConfig when ``size_prior > 0``."""
+def _batched_loss(fits: list[_Adam], objective: Objective) -> LossParts:
+    """The objective's parts ([n] each) of fits sharing renderer, model, texture and target, in
+    one batched render; Adam minimises ``total``."""
     p = fits[0].problem
     z = torch.stack([f.z for f in fits])
     scale = torch.stack([f.log_scale for f in fits]).exp()
@@ -174,11 +179,7 @@ def _batched_loss(fits: list[_Adam], loss_mode: str, size_prior: float = 0.0, di
     a, e, t, d = (torch.stack([f.angles[i] for f in fits]) for i in range(4))
     principal = torch.stack([f.problem.start.principal + f.offset for f in fits])
     cam = Camera(a, e, t, d, principal, p.target.height, p.target.width, p.focal)
-    loss = reconstruction(p.renderer, verts, p.model.faces, p.model.template, p.texture_aug, cam, p.target,
-                          loss_mode).loss.reshape(len(fits))
-    if size_prior > 0:
-        loss = loss + size_prior * ((d / distance).log().square() + scale.log().square().mean(-1))
-    return loss
+    return objective(p.renderer, verts, p.model.faces, p.model.template, p.texture_aug, cam, scale, z)
 
 
 def optimize_many(problems: list[FitProblem], cfg: InferenceConfig) -> list[FitTrace]:
@@ -195,12 +196,13 @@ def optimize_many(problems: list[FitProblem], cfg: InferenceConfig) -> list[FitT
     groups: dict[tuple, list[_Adam]] = {}
     for f in fits:
         groups.setdefault(_group_key(f.problem), []).append(f)
+    objectives = {key: Objective.from_config(members[0].problem.target, cfg) for key, members in groups.items()}
     while any(not f.done for f in fits):
-        for members in groups.values():
+        for key, members in groups.items():
             active = [f for f in members if not f.done]
             if not active:
                 continue
-            loss = _batched_loss(active, cfg.loss_mode, cfg.size_prior, cfg.distance)
+            loss = _batched_loss(active, objectives[key]).total.reshape(len(active))
             loss.sum().backward()  # each fit's leaves get their own loss's gradient
             for f, value in zip(active, loss.detach().tolist()):
                 f.step(value)
@@ -232,11 +234,8 @@ def starting_points(losses: Tensor, poses: Tensor, n: int, min_separation: float
 
 def search_from_maps(maps, target: Target, camera0: Camera, cfg: InferenceConfig) -> tuple[Tensor, Tensor, Tensor]:
     """:func:`initial_search`'s (losses [P, k], poses [P, 3], latents [k, K]) from pre-rendered
-    maps (ntdm.inference.search_maps) that serve ``camera0``."""
-    from ntdm.inference.search_maps import score_search_maps
-
-    losses = score_search_maps(maps, target.feature_map, target.clutter, camera0.principal, cfg.loss_mode,
-                               cfg.search_chunk)
+    maps (ntdm.inference.search_maps) that serve ``camera0``: the same Objective, scored on the maps."""
+    losses = Objective.from_config(target, cfg).score_maps(maps, camera0.principal, cfg.search_chunk).total
     return losses, maps.poses, maps.latents
 
 
@@ -259,19 +258,23 @@ def fit_categories(renderer: Renderer, models: dict, textures: dict[str, Tensor]
             problems.append(FitProblem(renderer, models[c], augmented[c], target, camera0.focal, start))
             owner.append((c, pi, li))
     traces = optimize_many(problems, cfg)
+    objective = Objective.from_config(target, cfg)
     fits: dict[str, CategoryFit] = {}
     with torch.no_grad():
         for (c, pi, li), prob, tr in zip(owner, problems, traces):
             model, h = models[c], tr.result
             verts = model(h.z, h.scale)
-            out = reconstruction(renderer, verts, model.faces, model.template, augmented[c],
-                                 h.camera(target.height, target.width, camera0.focal), target, cfg.loss_mode)
-            if c in fits and float(out.loss) >= fits[c].loss:
+            out = objective(renderer, verts, model.faces, model.template, augmented[c],
+                            h.camera(target.height, target.width, camera0.focal), h.scale, h.z)
+            if c in fits and float(out.reconstruction) >= fits[c].loss:
                 continue
+            parts = {"total": float(out.total), "reconstruction": float(out.reconstruction),
+                     **{name: float(t) for name, t in out.terms.items()}}
             fits[c] = CategoryFit(
                 category=c, start=prob.start, result=h, init_loss=float(searches[c][0][pi, li]),
-                loss=float(out.loss), losses=tr.losses, verts=verts.detach(), foreground=out.foreground.detach(),
-                coverage=out.mask.detach(), steps=len(tr.losses), skipped_steps=tr.skipped_steps,
+                loss=float(out.reconstruction), losses=tr.losses, loss_parts=parts, verts=verts.detach(),
+                foreground=out.foreground.detach(), coverage=out.coverage.detach(), steps=len(tr.losses),
+                skipped_steps=tr.skipped_steps,
             )
     fit_time = (time.perf_counter() - t0) / max(1, len(fits))  # the joint loop's time, shared out
     for c, f in fits.items():
@@ -292,3 +295,28 @@ def fit_category(renderer: Renderer, model, texture: Tensor, target: Target, cam
     c = getattr(model, "category", "")
     return fit_categories(renderer, {c: model}, {c: texture}, target, camera0, cfg, {c: search},
                           {c: time.perf_counter() - t0})[c]
+
+
+def shared_pose_losses(renderer: Renderer, models: dict, textures: dict[str, Tensor], target: Target,
+                       camera: Camera, cfg: InferenceConfig) -> dict[str, float]:
+    """The paper's classification rule: the reconstruction loss of every category's mesh under
+    one camera (the best fit's, at feature-map resolution), {category: loss}.
+
+    Each category's mesh is its own shape model at its average latent and instance scale 1: the
+    latent spaces of two categories are not comparable (nor, in general, of one size), so the
+    fitted z cannot be shared, and giving every category (the fitted one included) the same
+    kind of shape keeps the comparison about the class, not about which class was fitted.
+    ``textures`` are the plain [b, q, q, C] textures. The objective's terms are left out, as in
+    every reported loss (the size prior would be the same for all: it depends on the camera
+    distance and the scale only).
+    """
+    objective = Objective.from_config(target, cfg)
+    dev = camera.principal.device
+    out = {}
+    with torch.no_grad():
+        for c, model in models.items():
+            z = initial_latents(model, "average")[0].to(dev)
+            verts = model(z, torch.ones(3, device=dev))
+            parts = objective(renderer, verts, model.faces, model.template, augment_texture(textures[c]), camera)
+            out[c] = float(parts.reconstruction)
+    return out

@@ -1,25 +1,49 @@
-"""The reconstruction loss of render-and-compare (paper Eq. 6) on top of ``Renderer.similarity``.
+"""The objective of render-and-compare inference: the reconstruction loss of paper Eq. 6 and the
+terms added to it, in one place.
 
-For every pixel i with unit image feature f_i the background model gives a clutter score
-``c_i = f_i . beta_i``; ``beta_i`` is the normalised bank mean (``clutter="mean"``, NeMo's
-inference and our default) or the best-matching entry of the unit background bank (``clutter="max"``). On the
-projected object a pixel is foreground when the rendered feature matches better,
-``f_i . F'_i > c_i``; the loss is ``1 - (sum_FG f.F' + sum_BG c) / N`` over all N pixels
-(``loss_mode="plain"``, the w/o-BG ablation, counts every object pixel as foreground).
+Per-pixel rule. For every pixel i with unit image feature f_i the background model gives a
+clutter score ``c_i = f_i . beta_i``; ``beta_i`` is the normalised bank mean (``clutter="mean"``,
+NeMo's inference and our default) or the best-matching entry of the unit background bank
+(``clutter="max"``). With ``alpha_i`` the fraction of the pixel the projected object covers and
+``F'_i`` the rendered feature there, a loss mode (:data:`PIXEL_RULES`) scores a pixel
 
-The renderers take one background vector for the whole image. A per-pixel clutter score is
-passed exactly by one extra channel: image features ``[f_i, c_i]``, texture ``[Theta, 0]`` and
-background ``[0, ..., 0, 1]`` give ``f.F'`` on the object and ``c_i`` as the background score,
-whatever the backend.
+- ``"max"`` (paper Eq. 6): ``alpha max(f.F', c) + (1 - alpha) c``. An object pixel is foreground
+  (FG) when the rendered feature matches better, ``f.F' > c``, and scores ``f.F'``; otherwise it
+  is background (BG) and scores ``c``, as do the pixels off the object.
+- ``"plain"``: ``alpha f.F' + (1 - alpha) c``. Every object pixel counts as FG; the pixels off
+  the object keep the clutter score. (Not the paper's w/o-BG ablation: a background term remains.)
+- ``"fg-only"`` (the paper's w/o-BG ablation as written, "only pixels in FG in the
+  reconstruction loss"): ``alpha f.F'``. Every object pixel is FG and scores ``f.F'``; there is no
+  background model, so pixels off the object score 0. The FG mask this mode reports is the
+  object pixels whose feature matches the texture better than that zero score (``f.F' > 0``).
+
+``loss = 1 - sum_i score_i / N`` over all N pixels of the feature map, so the modes share one
+scale (``fg-only``: ``1 - sum over covered pixels of alpha f.F' / N``).
+
+The renderers take one background vector for the whole image. The per-pixel clutter score of a
+rule (``c``, or 0 for ``fg-only``) is passed exactly by one extra channel: image features
+``[f_i, c_i]``, texture ``[Theta, 0]`` and background ``[0, ..., 0, 1]`` give ``f.F'`` on the
+object and ``c_i`` as the background score, whatever the backend. The search from pre-rendered
+maps (ntdm.inference.search_maps) applies the same :class:`PixelRule` to ``G = alpha F'`` and
+``A = alpha`` (:meth:`PixelRule.score`), with the same per-pixel clutter.
+
+Terms. :class:`Objective` adds the terms of :meth:`Objective.terms` (today the size prior of
+``InferenceConfig.size_prior``) to the reconstruction loss: ``total`` is what the search ranks and
+Adam minimises, ``reconstruction`` what a fit reports and classification compares. A new term is
+one entry in :meth:`Objective.terms`; the direct search, the search from maps, the Adam stage
+and the final re-score all call the Objective, so they all see it.
 """
 from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor
 
 from ntdm.camera import Camera
-from ntdm.renderer import Renderer, SimilarityOutput
+from ntdm.renderer import Renderer
 
 
 def clutter_scores(feature_map: Tensor, bank: Tensor, mode: str = "max") -> Tensor:
@@ -36,6 +60,50 @@ def clutter_scores(feature_map: Tensor, bank: Tensor, mode: str = "max") -> Tens
     raise ValueError(f"clutter: expected 'max' or 'mean', got {mode!r}")
 
 
+@dataclass(frozen=True)
+class PixelRule:
+    """How a pixel scores under one loss mode (see the module docstring).
+
+    ``compete``: an object pixel scores ``max(f.F', c)`` (the FG/BG decision) instead of ``f.F'``;
+    ``background``: the uncovered part of a pixel scores the clutter ``c`` instead of 0.
+    """
+
+    compete: bool
+    background: bool
+
+    @property
+    def renderer_mode(self) -> str:
+        """The ``Renderer.similarity`` mode that composes this rule from the augmented target."""
+        return "max" if self.compete else "plain"
+
+    def clutter(self, clutter: Tensor) -> Tensor:
+        """The per-pixel background score [H, W] this rule uses: ``c``, or 0 without a background."""
+        return clutter if self.background else torch.zeros_like(clutter)
+
+    def score(self, dots: Tensor, coverage: Tensor, clutter: Tensor) -> Tensor:
+        """Pixel scores from pre-rendered maps: ``dots = f.G`` [..., H, W] with ``G = alpha F'``,
+        ``coverage = A = alpha`` [..., H, W], ``clutter`` the image's ``c`` [H, W]. Since
+        ``alpha >= 0``, ``alpha max(f.F', c) = max(f.G, A c)``: this is the renderers' composite."""
+        c = self.clutter(clutter)
+        obj = torch.maximum(dots, coverage * c) if self.compete else dots
+        return obj + (1.0 - coverage) * c
+
+
+PIXEL_RULES = {
+    "max": PixelRule(compete=True, background=True),  # paper Eq. 6
+    "plain": PixelRule(compete=False, background=True),  # every object pixel FG, clutter off the object
+    "fg-only": PixelRule(compete=False, background=False),  # paper's w/o BG: only FG pixels score
+}
+LOSS_MODES = tuple(PIXEL_RULES)
+
+
+def pixel_rule(loss_mode: str) -> PixelRule:
+    """The :class:`PixelRule` of a loss mode; a ValueError naming the modes otherwise."""
+    if loss_mode not in PIXEL_RULES:
+        raise ValueError(f"loss_mode: expected one of {LOSS_MODES}, got {loss_mode!r}")
+    return PIXEL_RULES[loss_mode]
+
+
 class Target:
     """An image's features prepared for the renderer: ``[f, c]`` and the background ``[0, 1]``."""
 
@@ -47,6 +115,17 @@ class Target:
         self.augmented = torch.cat([feature_map, self.clutter[None]], 0)  # [C + 1, H, W]
         self.background = torch.zeros(feature_map.shape[0] + 1, dtype=feature_map.dtype, device=feature_map.device)
         self.background[-1] = 1.0
+        self._by_rule: dict[PixelRule, Tensor] = {}
+
+    def augmented_for(self, rule: PixelRule) -> Tensor:
+        """``[f, c_rule]`` [C + 1, H, W] with the rule's per-pixel clutter (:meth:`PixelRule.clutter`);
+        one tensor per rule, so a backend that converts the feature map once per tensor (Mitsuba)
+        converts it once per image."""
+        if rule.background:
+            return self.augmented
+        if rule not in self._by_rule:
+            self._by_rule[rule] = torch.cat([self.feature_map, rule.clutter(self.clutter)[None]], 0)
+        return self._by_rule[rule]
 
     @property
     def height(self) -> int:
@@ -62,8 +141,82 @@ def augment_texture(texture: Tensor) -> Tensor:
     return torch.cat([texture, texture.new_zeros(*texture.shape[:-1], 1)], -1)
 
 
-def reconstruction(renderer: Renderer, verts: Tensor, faces: Tensor, template: Tensor, texture_aug: Tensor,
-                   camera: Camera, target: Target, loss_mode: str = "max") -> SimilarityOutput:
-    """Per-pixel score, FG mask, coverage and the loss [B] or [] of a mesh under a camera."""
-    return renderer.similarity(verts, faces, template, texture_aug, camera, target.augmented,
-                               target.background, mode=loss_mode)
+class LossParts(NamedTuple):
+    """What the objective says about a batch of hypotheses; ``[...]`` is the batch shape ([] or [B])."""
+
+    total: Tensor  # [...] reconstruction + every term: what the search ranks and Adam minimises
+    reconstruction: Tensor  # [...] 1 - mean(score): what a fit reports and classification compares
+    terms: dict[str, Tensor]  # name -> [...] each added term, weight included (only the active ones)
+    score: Tensor | None  # [..., H, W] per-pixel score (None from pre-rendered maps)
+    foreground: Tensor | None  # [..., H, W] bool FG (visible object) decision
+    coverage: Tensor | None  # [..., H, W] float amodal coverage alpha
+
+
+class Objective:
+    """The inference objective of one image: reconstruction loss under ``loss_mode`` plus terms.
+
+    ``size_prior`` (weight w) adds ``w (log(d / distance)^2 + mean(log s'^2))`` per hypothesis,
+    d the camera distance and s' [3] the instance scale (see ``InferenceConfig.size_prior``); it is
+    0 at the search's hypotheses (distance ``distance``, scale 1).
+    """
+
+    def __init__(self, target: Target, loss_mode: str = "max", size_prior: float = 0.0, distance: float = 5.0):
+        if not size_prior >= 0:
+            raise ValueError(f"size_prior: expected >= 0, got {size_prior}")
+        self.target = target
+        self.loss_mode = loss_mode
+        self.rule = pixel_rule(loss_mode)
+        self.size_prior = float(size_prior)
+        self.distance = float(distance)
+
+    @staticmethod
+    def from_config(target: Target, cfg) -> "Objective":
+        """The objective an ``InferenceConfig`` asks for."""
+        return Objective(target, cfg.loss_mode, cfg.size_prior, cfg.distance)
+
+    def terms(self, camera: Camera, scale: Tensor | None = None, z: Tensor | None = None) -> dict[str, Tensor]:
+        """The terms added to the reconstruction loss, [...] each, for hypotheses with cameras
+        ``camera`` (batch [...]), instance scales [..., 3] (None: 1) and latents [..., K] (None:
+        not used by any term today). Only active terms (non-zero weight) appear."""
+        out = {}
+        if self.size_prior > 0:
+            d = camera.distance
+            prior = (d / self.distance).log().square()
+            if scale is not None:
+                prior = prior + scale.log().square().mean(-1)
+            out["size_prior"] = self.size_prior * prior
+        return out
+
+    def _parts(self, reconstruction: Tensor, terms: dict[str, Tensor], score=None, foreground=None,
+               coverage=None) -> LossParts:
+        total = reconstruction
+        for value in terms.values():
+            total = total + value.reshape(total.shape)
+        return LossParts(total, reconstruction, terms, score, foreground, coverage)
+
+    def __call__(self, renderer: Renderer, verts: Tensor, faces: Tensor, uv: Tensor, texture_aug: Tensor,
+                 camera: Camera, scale: Tensor | None = None, z: Tensor | None = None) -> LossParts:
+        """Render and score meshes ``verts`` [V, 3] or [B, V, 3] with the augmented texture
+        ``[Theta, 0]`` (:func:`augment_texture`) under ``camera``; ``scale`` / ``z`` the
+        hypotheses' instance scales and latents for the terms. Differentiable in verts and camera."""
+        out = renderer.similarity(verts, faces, uv, texture_aug, camera, self.target.augmented_for(self.rule),
+                                  self.target.background, mode=self.rule.renderer_mode)
+        return self._parts(out.loss, self.terms(camera, scale, z), out.score, out.foreground, out.mask)
+
+    def score_maps(self, maps, principal: Tensor, chunk: int = 64) -> LossParts:
+        """The same objective for every hypothesis of pre-rendered search maps
+        (ntdm.inference.search_maps.SearchMaps, rendered at distance ``self.distance``, scale 1)
+        for this image with feature-map principal point ``principal`` [2]: ``total`` and
+        ``reconstruction`` [P, k] (no per-pixel outputs)."""
+        from ntdm.inference.search_maps import score_search_maps
+
+        rec = score_search_maps(maps, self.target.feature_map, self.rule.clutter(self.target.clutter), principal,
+                                self.rule, chunk)
+        P, k = rec.shape
+        n = P * k
+        poses = maps.poses.repeat_interleave(k, 0)  # hypothesis pose * k + latent, as the maps
+        camera = Camera(poses[:, 0], poses[:, 1], poses[:, 2], torch.full((n,), self.distance),
+                        principal.detach().cpu().reshape(1, 2).expand(n, 2), maps.height, maps.width, maps.focal)
+        terms = {name: t.reshape(P, k) for name, t in
+                 self.terms(camera, torch.ones(n, 3), maps.latents.repeat(P, 1)).items()}
+        return self._parts(rec, terms)

@@ -1,11 +1,17 @@
 """One image in, everything out: features -> per-category fits -> class, pose, shape, masks.
 
 :func:`infer_image` runs the initial search of every candidate category, optionally prunes to
-the ``cfg.prune_top`` categories with the best initial loss (the fast first pass), fits the rest,
-and takes the category with the lowest final reconstruction loss (paper Sec. 3.4). Masks come
-from the winning fit: the amodal mask is the projected mesh at full image resolution (pixel
-centre coverage), the visible mask its foreground pixels (FG at feature resolution, upsampled
-bilinearly), the occlusion mask ``amodal & ~visible``.
+the ``cfg.prune_top`` categories with the best initial loss (the fast first pass) and fits the
+rest. The best fit is the one with the lowest final reconstruction loss; its pose, shape and
+masks are the image's prediction. Two classification rules are computed (``cfg.classify``
+picks the reported ``category``): ``separate``, the best fit's category (each category scored
+at its own fitted pose and shape), and ``shared-pose`` (paper Sec. 3.4: "the reconstruction
+loss with the neural textured meshes of all classes under the predicted parameters"), every
+candidate category's mesh at its average latent and scale 1 under the best fit's camera
+(:func:`~ntdm.inference.fit.shared_pose_losses`). The pose, shape and masks stay the best fit's
+whichever rule names the class. Masks: the amodal mask is the projected mesh at full image
+resolution (pixel centre coverage), the visible mask its foreground pixels (FG at feature
+resolution, upsampled bilinearly), the occlusion mask ``amodal & ~visible``.
 """
 from __future__ import annotations
 
@@ -20,7 +26,7 @@ from ntdm.camera import Camera, pose_rotation
 from ntdm.device import camera_to
 from ntdm.features.backbone import upsample_features
 from ntdm.inference.config import InferenceConfig
-from ntdm.inference.fit import CategoryFit, fit_categories, initial_search, search_from_maps
+from ntdm.inference.fit import CategoryFit, fit_categories, initial_search, search_from_maps, shared_pose_losses
 from ntdm.inference.init_grid import pose_grid, search_latents
 from ntdm.inference.objective import Target, augment_texture
 from ntdm.renderer import GBuffer, Renderer, make_renderer
@@ -70,8 +76,8 @@ class Renderers:
 class ImageResult:
     """Everything inference says about one image; masks [H, W] bool at image resolution."""
 
-    category: str
-    fit: CategoryFit  # the winning category's fit
+    category: str  # the predicted class by ``cfg.classify`` (category_separate or category_shared_pose)
+    fit: CategoryFit  # the best fit (lowest final loss; its category is category_separate)
     camera: Camera  # the fitted camera at image resolution
     R: Tensor  # [3, 3] object-to-camera rotation Rz(theta) Rx(-(pi/2 - e)) Rz(-a)
     T: Tensor  # [3] the object origin in camera space, -R C
@@ -88,6 +94,15 @@ class ImageResult:
     skipped_steps: dict[str, int] = field(default_factory=dict)  # of those, not applied (NaN/inf gradient)
     time_s: float = 0.0
     feature_time_s: float = 0.0
+    classify: str = "separate"  # the rule that gave ``category``
+    category_separate: str = ""  # the best fit's category
+    category_shared_pose: str = ""  # lowest loss under the best fit's camera
+    shared_pose_losses: dict[str, float] = field(default_factory=dict)  # every candidate under that camera
+
+    def classification_record(self) -> dict:
+        """The classification fields of the result JSON (ntdm.export.results)."""
+        return {"classify": self.classify, "category_separate": self.category_separate,
+                "category_shared_pose": self.category_shared_pose, "shared_pose_losses": self.shared_pose_losses}
 
 
 def check_image(image, stride: int, name: str = "image") -> None:
@@ -217,11 +232,17 @@ def infer_image(image: Tensor, camera: Camera, trained, shapes: dict, renderers:
                      camera.width, cam_f.focal * stride)
     amodal, visible, occlusion, gb = image_masks(renderers.get(camera.height, camera.width), fit, shapes[best],
                                              cam_img, stride)
+    # After every fit and mask: these renders never move the samples the fits drew (Mitsuba).
+    shared = shared_pose_losses(renderer, {c: shapes[c] for c in cats}, {c: trained.textures[c].float() for c in cats},
+                                target, h.camera(cam_f.height, cam_f.width, cam_f.focal), cfg)
+    best_shared = min(shared, key=shared.get)
     R = pose_rotation(h.azimuth, h.elevation, h.theta)
     return ImageResult(
-        category=best, fit=fit, camera=cam_img, R=R, T=-(R @ cam_img.center()), amodal_mask=amodal,
+        category=best if cfg.classify == "separate" else best_shared, fit=fit, camera=cam_img, R=R,
+        T=-(R @ cam_img.center()), amodal_mask=amodal,
         visible_mask=visible, occlusion_mask=occlusion, gbuffer=gb, losses={c: f.loss for c, f in fits.items()},
         init_losses=init_losses, pruned=[c for c in ranked if c not in kept], search=how, search_time_s=init_times,
         steps_used={c: f.steps for c, f in fits.items()}, skipped_steps={c: f.skipped_steps for c, f in fits.items()},
-        time_s=time.perf_counter() - t0, feature_time_s=t_feat,
+        time_s=time.perf_counter() - t0, feature_time_s=t_feat, classify=cfg.classify, category_separate=best,
+        category_shared_pose=best_shared, shared_pose_losses=shared,
     )

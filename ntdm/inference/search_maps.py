@@ -9,15 +9,18 @@ every hypothesis ``h`` with the plain texture ``Theta`` and a zero background:
     G_h = alpha_h * F'_h   [C, H, W]   (pixel-averaged features, zero off the object)
     A_h = alpha_h          [H, W]      (coverage)
 
-and :func:`score_search_maps` turns them into the losses of the direct search. For a pixel with
-image feature ``f`` and clutter score ``c`` the renderers' similarity is
-``alpha * max(f.F', c) + (1 - alpha) * c`` (mode ``max``) or ``alpha * f.F' + (1 - alpha) * c``
-(mode ``plain``). Since ``alpha >= 0``, ``alpha * max(f.F', c) = max(f.G, alpha * c)``, so
+and :func:`score_search_maps` turns them into the losses of the direct search, by the per-pixel
+rule of the loss mode (ntdm.inference.objective.PixelRule, the one the renderers compose in the
+direct search). For a pixel with image feature ``f`` and clutter score ``c`` the renderers'
+similarity is ``alpha * max(f.F', c) + (1 - alpha) * c`` (mode ``max``),
+``alpha * f.F' + (1 - alpha) * c`` (``plain``) or ``alpha * f.F'`` (``fg-only``: ``c = 0``).
+Since ``alpha >= 0``, ``alpha * max(f.F', c) = max(f.G, alpha * c)``, so
 
-    score = max(f.G, A c) + (1 - A) c      (max)        score = f.G + (1 - A) c      (plain)
+    score = max(f.G, A c) + (1 - A) c   (max)    f.G + (1 - A) c   (plain)    f.G   (fg-only)
     loss  = 1 - mean over the H*W pixels of score
 
-and all hypotheses are scored at once (a product and a sum over the channels). This equals the
+and all hypotheses are scored at once (a product and a sum over the channels). The objective's
+other terms are added by ntdm.inference.objective.Objective.score_maps. This equals the
 direct search exactly for the raster backend (whose similarity is that composite per sample). The
 Mitsuba backend's similarity averages ``max(f.F'_s, c)`` over the samples ``s`` of a pixel, which
 is at least ``max`` of the average: the two agree wherever a pixel's samples agree on the
@@ -53,6 +56,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from ntdm.camera import Camera
+from ntdm.inference.objective import PixelRule, pixel_rule
 from ntdm.renderer import Renderer
 
 FORMAT_VERSION = 1
@@ -164,12 +168,12 @@ def _float(x) -> Tensor:
 
 
 def score_search_maps(maps: SearchMaps, feature_map: Tensor, clutter: Tensor, principal: Tensor,
-                      loss_mode: str = "max", chunk: int = 64) -> Tensor:
-    """Losses [P, k] of every hypothesis for an image: feature_map [C, H, W] (unit features),
-    clutter [H, W] (its per-pixel background score), principal [2] its feature-map principal
-    point (within ``maps.margin`` of the maps'). See the module docstring for the formula."""
-    if loss_mode not in ("max", "plain"):
-        raise ValueError(f"loss_mode: expected 'max' or 'plain', got {loss_mode!r}")
+                      loss_mode: str | PixelRule = "max", chunk: int = 64) -> Tensor:
+    """Reconstruction losses [P, k] of every hypothesis for an image: feature_map [C, H, W] (unit
+    features), clutter [H, W] (its per-pixel background score), principal [2] its feature-map
+    principal point (within ``maps.margin`` of the maps'); ``loss_mode`` a mode name of
+    ntdm.inference.objective.PIXEL_RULES or its PixelRule. See the module docstring."""
+    rule = loss_mode if isinstance(loss_mode, PixelRule) else pixel_rule(loss_mode)
     C = int(maps.G.shape[1])
     if tuple(feature_map.shape) != (C, maps.height, maps.width):
         raise ValueError(f"feature_map: expected shape {(C, maps.height, maps.width)} of the search maps, "
@@ -191,8 +195,7 @@ def score_search_maps(maps: SearchMaps, feature_map: Tensor, clutter: Tensor, pr
         # the chunk into per-pixel matrix-vector products (paper size, 64 hypotheses: 0.16-0.19 s
         # against 1.1-1.2 s on this 2-core CPU)
         dots = (G * f).sum(1)
-        obj = torch.maximum(dots, A * c) if loss_mode == "max" else dots
-        score = obj + (1.0 - A) * c
+        score = rule.score(dots, A, c)
         losses[sl] = (1.0 - score.reshape(n, -1).mean(1)).cpu()
     return losses.reshape(maps.poses.shape[0], maps.latents.shape[0])
 
