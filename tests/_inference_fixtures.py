@@ -8,7 +8,6 @@ of random unit features.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
