@@ -8,7 +8,6 @@ of random unit features.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
@@ -46,6 +45,17 @@ class EllipsoidShapes(nn.Module):
 
     def average_latent(self) -> Tensor:
         return torch.full((self.latent_dim,), 1.0 / self.latent_dim)
+
+
+class FixedFeatures(nn.Module):
+    """A backbone stand-in returning a prepared feature map (the test controls the features)."""
+
+    def __init__(self, fmap: Tensor):
+        super().__init__()
+        self.fmap = fmap
+
+    def forward(self, image: Tensor) -> Tensor:
+        return self.fmap[None].expand(image.shape[0], -1, -1, -1)
 
 
 def smooth_texture(C: int, q: int = 32, bins: int = 7, seed: int = 0) -> Tensor:
