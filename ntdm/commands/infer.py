@@ -1,8 +1,14 @@
-"""``ntdm infer``: render-and-compare inference over a data folder (see ntdm.inference.batch)."""
+"""``ntdm infer``: render-and-compare inference over a data folder (see ntdm.inference.batch).
+
+Exit status 0 when every image has a result; 3 when any image failed (its SUBSET/NAME.json says
+``status: "failed"`` with the error; the other images are finished and summary.json written;
+a rerun on the same --out tries the failed images again); 2 for bad input.
+"""
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import torch
@@ -85,7 +91,7 @@ def config_from_args(args: argparse.Namespace) -> InferenceConfig:
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("infer", help="pose, shape, masks and class of every image of a data folder",
-                              description=__doc__)
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", required=True, help="data root in NeMo layout (from `ntdm make-data`)")
     p.add_argument("--model", required=True, help="training run folder holding model.pt")
     p.add_argument("--shapes", required=True, help="shape models root ({category}/model.pt)")
@@ -108,7 +114,7 @@ def register(subparsers) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from ntdm.inference.batch import infer_dataset, load_models, parse_shard
+    from ntdm.inference.batch import EXIT_IMAGES_FAILED, infer_dataset, load_models, parse_shard
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -120,7 +126,12 @@ def main(args: argparse.Namespace) -> int:
                             shard=parse_shard(args.shard), limit=args.limit, seed=args.seed,
                             export_mesh=not args.no_mesh, progress=not args.quiet,
                             search_dir=args.search_maps or Path(args.model) / "search_maps")
-    print(json.dumps({k: summary[k] for k in ("images_done", "images_skipped_existing", "mean_time_s", "wall_s")}))
+    print(json.dumps({k: summary[k] for k in ("images_done", "images_skipped_existing", "images_failed",
+                                              "mean_time_s", "wall_s")}))
     if summary["failed"]:
-        print(f"{len(summary['failed'])} image(s) failed; see {args.out}/summary*.json")
+        for f in summary["failed"]:
+            print(f"failed: {f['subset']}/{f['name']}: {f['error_type']}: {f['error']}", file=sys.stderr)
+        print(f"{len(summary['failed'])} image(s) failed (status \"failed\" in their JSON, counted as wrong by "
+              f"`ntdm evaluate`; a rerun tries them again); see {args.out}/summary*.json", file=sys.stderr)
+        return EXIT_IMAGES_FAILED
     return 0

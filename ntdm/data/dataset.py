@@ -126,6 +126,12 @@ class Pascal3DDataset(Dataset):
     def __len__(self) -> int:
         return len(self.items)
 
+    def name(self, index: int) -> str:
+        """The item's ``name`` (``folder/name``), without reading its image or annotation: an
+        unreadable image can still be named."""
+        _, folder, name = self.items[index]
+        return f"{folder}/{name}"
+
     def image_path(self, index: int) -> Path:
         cat, folder, name = self.items[index]
         d = self.root / self.split / "images" / folder
@@ -161,7 +167,7 @@ class Pascal3DDataset(Dataset):
             "camera": camera,
             "amodal_mask": as_mask(ann.amodal_mask),
             "occluder_mask": as_mask(ann.occluder_mask),
-            "name": f"{folder}/{name}",
+            "name": self.name(index),
             "subset": self.subset,
         }
 

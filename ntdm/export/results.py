@@ -5,6 +5,11 @@ last, so its presence marks the image done for resumed runs) and beside it
 ``NAME_amodal.png``, ``NAME_visible.png``, ``NAME_occlusion.png`` (0/255 masks at image
 resolution), ``NAME_overlay.png`` and ``NAME_mesh.obj`` (+ ``.mtl``, ``_texture.png``).
 The JSON fields are listed in :data:`JSON_FIELDS` and in the README.
+
+An image whose inference failed gets a JSON too, ``status: "failed"`` with the error
+(:data:`FAILURE_FIELDS`, :func:`write_failure`), and no other file: evaluation counts it as a
+wrong prediction, and a resumed run tries it again (only ``status: "ok"`` marks an image done).
+A JSON without ``status`` (written before the field existed) is a successful result.
 """
 from __future__ import annotations
 
@@ -20,8 +25,9 @@ from ntdm.export.mesh_obj import surface_labels, write_textured_obj
 from ntdm.export.overlay import overlay_image
 
 FORMAT_VERSION = 1
+STATUS_OK, STATUS_FAILED = "ok", "failed"
 JSON_FIELDS = {
-    "format_version": "int, this file's layout version",
+    "format_version": "int, this file's layout version", "status": "'ok'",
     "name": "image name in the data set", "subset": "L0..L3 or a nuisance name",
     "category": "predicted class (lowest reconstruction loss)",
     "azimuth": "rad", "elevation": "rad", "theta": "rad (in-plane)", "distance": "object units",
@@ -38,6 +44,12 @@ JSON_FIELDS = {
     "time_s": "wall time of the image (features, search, fits, masks)", "feature_time_s": "backbone time",
     "amodal_mask": "PNG path, relative to the JSON", "visible_mask": "PNG path", "occlusion_mask": "PNG path",
     "overlay": "PNG path", "mesh": "OBJ path (or null)", "backend": "renderer backend", "seed": "int",
+}
+FAILURE_FIELDS = {
+    "format_version": "int", "status": "'failed'", "name": "image name in the data set",
+    "subset": "L0..L3 or a nuisance",
+    "error": "the error message", "error_type": "the exception's class name (e.g. ValueError)",
+    "backend": "renderer backend", "seed": "int",
 }
 
 
@@ -73,7 +85,8 @@ def write_result(out_dir: str | os.PathLike, name: str, subset: str, image: np.n
                                            model.template, tex).name
     h = result.fit.result
     record = {
-        "format_version": FORMAT_VERSION, "name": name, "subset": subset, "category": result.category,
+        "format_version": FORMAT_VERSION, "status": STATUS_OK, "name": name, "subset": subset,
+        "category": result.category,
         "azimuth": float(h.azimuth), "elevation": float(h.elevation), "theta": float(h.theta),
         "distance": float(h.distance), "principal": result.camera.principal.tolist(),
         "focal": float(result.camera.focal), "R": result.R.tolist(), "T": result.T.tolist(),
@@ -87,21 +100,31 @@ def write_result(out_dir: str | os.PathLike, name: str, subset: str, image: np.n
     return write_json(json_path, record)
 
 
+def write_failure(out_dir: str | os.PathLike, name: str, subset: str, error: BaseException, backend: str,
+                  seed: int) -> Path:
+    """Write the JSON of an image whose inference failed (fields: :data:`FAILURE_FIELDS`); returns its path."""
+    record = {"format_version": FORMAT_VERSION, "status": STATUS_FAILED, "name": name, "subset": subset,
+              "error": str(error) or type(error).__name__, "error_type": type(error).__name__,
+              "backend": backend, "seed": seed}
+    return write_json(result_path(out_dir, subset, name), record)
+
+
 def result_done(path: str | os.PathLike) -> bool:
-    """Whether a resumed run may skip this image: its JSON exists and reads back (a truncated or
-    otherwise unreadable one, which atomic writes never leave but a damaged disk may, is redone)."""
+    """Whether a resumed run may skip this image: its JSON exists, reads back and says
+    ``status: "ok"``. A failed image is tried again; a truncated or otherwise unreadable JSON,
+    which atomic writes never leave but a damaged disk may, is redone."""
     path = Path(path)
     if not path.is_file():
         return False
     try:
-        read_result(path)
+        return read_result(path)["status"] == STATUS_OK
     except ValueError:
         return False
-    return True
 
 
 def read_result(path: str | os.PathLike) -> dict:
-    """Load a result JSON, checking its format version; mask paths become absolute."""
+    """Load a result JSON, checking its format version and fields; ``status`` is filled in
+    ("ok" where an older file has none); mask paths become absolute."""
     path = Path(path)
     try:
         rec = json.loads(path.read_text())
@@ -111,9 +134,14 @@ def read_result(path: str | os.PathLike) -> dict:
         raise ValueError(f"{path}: not a readable result JSON (expected an object, got {type(rec).__name__})")
     if rec.get("format_version") != FORMAT_VERSION:
         raise ValueError(f"{path}: format_version {rec.get('format_version')!r}, expected {FORMAT_VERSION}")
-    missing = [k for k in ("name", "subset", "category", "R", "amodal_mask") if k not in rec]
+    rec.setdefault("status", STATUS_OK)
+    if rec["status"] not in (STATUS_OK, STATUS_FAILED):
+        raise ValueError(f"{path}: field 'status': expected {STATUS_OK!r} or {STATUS_FAILED!r}, got {rec['status']!r}")
+    required = ("name", "subset", "category", "R", "amodal_mask") if rec["status"] == STATUS_OK else (
+        "name", "subset", "error")
+    missing = [k for k in required if k not in rec]
     if missing:
-        raise ValueError(f"{path}: missing fields {missing}")
+        raise ValueError(f"{path}: missing fields {missing} (a {rec['status']!r} result needs {list(required)})")
     for key in ("amodal_mask", "visible_mask", "occlusion_mask", "overlay", "mesh"):
         if rec.get(key):
             rec[key] = str(path.parent / rec[key])

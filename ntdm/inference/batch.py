@@ -1,5 +1,11 @@
-"""Batch inference over a data folder: progress bar, resume (skips images whose JSON exists),
-``shard=(i, n)`` (image k goes to shard ``k mod n``), a summary at the end."""
+"""Batch inference over a data folder: progress bar, resume (skips images whose result JSON says
+``status: "ok"``), ``shard=(i, n)`` (image k goes to shard ``k mod n``), a summary at the end.
+
+An image that cannot be read (image or annotation), whose inference raises a ValueError or a
+RuntimeError, or whose result is not finite, gets a ``status: "failed"`` JSON naming the error
+(ntdm.export.results.write_failure) and the run goes on with the next image; evaluation counts
+it as a wrong prediction, a resumed run tries it again.
+"""
 from __future__ import annotations
 
 import os
@@ -11,7 +17,7 @@ import numpy as np
 import torch
 
 from ntdm.export.files import write_json
-from ntdm.export.results import result_done, result_path, write_result
+from ntdm.export.results import result_done, result_path, write_failure, write_result
 from ntdm.inference.config import InferenceConfig
 from ntdm.inference.pipeline import Renderers, infer_image
 from ntdm.determinism import deterministic
@@ -45,6 +51,24 @@ def load_models(model_dir: str | os.PathLike, shapes_dir: str | os.PathLike, dev
     return trained, shapes
 
 
+# `ntdm infer` and `ntdm demo` exit with this status when any image failed (after the others)
+EXIT_IMAGES_FAILED = 3
+
+
+class NonFiniteResultError(ValueError):
+    """Inference returned NaN/inf in the pose, the loss or the mesh."""
+
+
+def check_finite(res) -> None:
+    """Raise :class:`NonFiniteResultError` naming the fields of an ImageResult that are not finite."""
+    h = res.fit.result
+    values = {"R": res.R, "T": res.T, "loss": res.fit.loss, "azimuth": h.azimuth, "elevation": h.elevation,
+              "theta": h.theta, "distance": h.distance, "verts": res.fit.verts}
+    bad = [k for k, v in values.items() if v is not None and not torch.isfinite(torch.as_tensor(v)).all()]
+    if bad:
+        raise NonFiniteResultError(f"non-finite {', '.join(bad)} in the fit of category {res.category!r}")
+
+
 @deterministic()
 def infer_dataset(data_root: str | os.PathLike, out_dir: str | os.PathLike, trained, shapes: dict,
                   cfg: InferenceConfig, backend: str = "mitsuba", subsets: tuple[str, ...] = ("L0",),
@@ -52,7 +76,9 @@ def infer_dataset(data_root: str | os.PathLike, out_dir: str | os.PathLike, trai
                   limit: int | None = None, seed: int = 0, export_mesh: bool = True,
                   progress: bool = True, search_dir: str | os.PathLike | None = None) -> dict:
     """Run :func:`infer_image` on every image of ``split`` in each subset; write results under
-    ``out_dir`` (see ntdm.export.results) and ``out_dir/summary[_i-of-n].json``; return the summary.
+    ``out_dir`` (see ntdm.export.results) and ``out_dir/summary[_i-of-n].json``; return the summary
+    (``images_done``, ``images_skipped_existing``, ``images_failed`` and ``failed``: a list of
+    ``{name, subset, error, error_type}``, ...).
 
     ``categories`` restricts the images (by ground truth) and the candidates considered; the
     candidates are every category the model knows unless ``categories`` is given. ``limit``
@@ -76,12 +102,8 @@ def infer_dataset(data_root: str | os.PathLike, out_dir: str | os.PathLike, trai
         n = len(ds) if limit is None else min(limit, len(ds))
         todo = [k for k in range(n) if k % n_shard == i_shard]
         for k in tqdm(todo, desc=f"infer {subset}", disable=not progress):
-            try:
-                item = ds[k]
-            except (OSError, ValueError) as err:  # unreadable image or annotation: say which, go on
-                failed.append({"index": k, "subset": subset, "error": str(err)})
-                continue
-            if result_done(result_path(out, subset, item["name"])):
+            name = ds.name(k)  # known even when the image or its annotation cannot be read
+            if result_done(result_path(out, subset, name)):
                 skipped += 1
                 continue
             # One generator per image, seeded by (seed, subset, index): resumed and sharded runs
@@ -90,10 +112,13 @@ def infer_dataset(data_root: str | os.PathLike, out_dir: str | os.PathLike, trai
             g = torch.Generator().manual_seed(image_seed)
             renderers.reseed(image_seed & 0x7FFFFFFF)  # Mitsuba's samples too
             try:
+                item = ds[k]  # OSError / ValueError: an unreadable image or annotation (the message names it)
                 res = infer_image(item["image"], item["camera"], trained, shapes, renderers, cfg,
                                   categories=categories, generator=g, search_dir=search_dir)
-            except ValueError as err:
-                failed.append({"name": item["name"], "subset": subset, "error": str(err)})
+                check_finite(res)
+            except (OSError, ValueError, RuntimeError) as err:  # this image only: record it, go on
+                write_failure(out, name, subset, err, backend, seed)
+                failed.append({"name": name, "subset": subset, "error": str(err), "error_type": type(err).__name__})
                 continue
             img = (item["image"].permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
             write_result(out, item["name"], subset, img, res, shapes[res.category], backend, seed, cfg.steps,
@@ -101,7 +126,7 @@ def infer_dataset(data_root: str | os.PathLike, out_dir: str | os.PathLike, trai
             done += 1
             times.append(res.time_s)
     summary = {
-        "images_done": done, "images_skipped_existing": skipped, "failed": failed,
+        "images_done": done, "images_skipped_existing": skipped, "images_failed": len(failed), "failed": failed,
         "mean_time_s": float(np.mean(times)) if times else None, "wall_s": time.perf_counter() - t0,
         "backend": backend, "subsets": list(subsets), "shard": f"{i_shard}/{n_shard}", "seed": seed,
         "config": cfg.to_dict(),
