@@ -53,7 +53,6 @@ def main(argv: list[str] | None = None) -> int:
 
     from ntdm.baselines import evaluate_feedforward, load_feedforward
     from ntdm.evaluation.demo import BASELINES, COMPARE_ROWS, DemoSettings
-    from ntdm.evaluation.metrics import summarize_by_split
     from ntdm.evaluation.run import evaluate_runs
     from ntdm.evaluation.tables import ablation_table, occlusion_table
     from ntdm.inference.batch import infer_dataset, load_models
@@ -87,10 +86,10 @@ def main(argv: list[str] | None = None) -> int:
     for task, name in BASELINES:  # scored again (fast), so that they are timed on this machine too
         if (demo / "baselines" / task / "baseline.pt").is_file():
             model = load_feedforward(demo / "baselines" / task)
-            extra[name] = summarize_by_split(evaluate_feedforward(model, data, s.subsets))
+            extra[name] = evaluate_feedforward(model, data, s.subsets)  # per image: paired with NTDM's
     metrics = evaluate_runs(runs, data, demo / "variants", settings={"seed": args.seed, "demo": saved,
                                                                      "variants": {n: VARIANTS[n] for n in names}},
-                            extra=extra)
+                            extra=extra, seed=args.seed)
     print(occlusion_table(metrics))
     for lv in s.levels:
         print(ablation_table(metrics, lv))

@@ -1,15 +1,34 @@
-"""A miniature end-to-end run of the demo pipeline (tiny data, few steps): every stage's output
-exists, metrics.json has the documented layout, and a resumed run does no work again."""
+"""A miniature end-to-end run of the demo pipeline (tiny data, few steps, two categories, so a
+class can be wrong): every stage's output exists, metrics.json agrees with the per-image results
+it is computed from, a resumed run does no work again, and a failed image is counted (exit
+status 3, pose error pi, misclassified, IoU 0, in the table) and retried by the next run."""
 import json
+import math
+import shutil
+from dataclasses import fields
 
+import numpy as np
 import pytest
 
 from ntdm.evaluation.demo import DemoSettings, run_demo
 
-TINY = DemoSettings(categories=("car",), per_category=2, levels=("L0",), val_per_level=1, test_per_level=1,
-                    height=48, width=64,
+TINY = DemoSettings(categories=("car", "aeroplane"), per_category=2, levels=("L0",), val_per_level=1,
+                    test_per_level=2, height=48, width=64,
                     focal=210.0, spp=1, cad_per_category=2, shape_steps=3, shape_level=2, train_epochs=1,
                     infer_steps=2, init_batch=144)
+# the compare and nuisance tests run many more rows: one category keeps them short
+TINY1 = DemoSettings(**{**vars(TINY), "categories": ("car",), "test_per_level": 1})
+NTDM, BASE = "NTDM (mitsuba)", "Res-Pose+Class (one network)"  # the default backend and baseline
+
+
+def cli_args(s: DemoSettings) -> list[str]:
+    """``ntdm demo`` flags for the settings of ``s`` that differ from the defaults."""
+    out, default = [], DemoSettings()
+    for f in fields(DemoSettings):
+        v = getattr(s, f.name)
+        if v != getattr(default, f.name):
+            out += ["--" + f.name.replace("_", "-"), ",".join(v) if isinstance(v, tuple) else str(v)]
+    return out
 
 
 @pytest.fixture(scope="module")
@@ -21,29 +40,79 @@ def demo(tmp_path_factory):
 def test_every_stage_writes_its_output(demo):
     out, res = demo
     assert (out / "data" / "manifest.json").exists()
-    assert (out / "shapes" / "car" / "model.pt").exists()
+    assert (out / "shapes" / "car" / "model.pt").exists() and (out / "shapes" / "aeroplane" / "model.pt").exists()
     assert (out / "train" / "model.pt").exists()
     jsons = sorted((out / "infer" / "L0").glob("*.json"))
-    assert len(jsons) == 1
-    rec = json.loads(jsons[0].read_text())
-    for key in ("amodal_mask", "visible_mask", "occlusion_mask", "overlay", "mesh"):
-        assert (jsons[0].parent / rec[key]).exists(), key
-    assert rec["category"] == "car" and len(rec["R"]) == 3
+    assert len(jsons) == 4  # 2 test images per category
+    for j in jsons:
+        rec = json.loads(j.read_text())
+        assert rec["status"] == "ok" and rec["category"] in ("car", "aeroplane") and len(rec["R"]) == 3
+        for key in ("amodal_mask", "visible_mask", "occlusion_mask", "overlay", "mesh"):
+            assert (j.parent / rec[key]).exists(), key
+    assert res["failed"] == {}
 
 
-def test_metrics_json_layout(demo):
+def _geodesic_deg(R_pred, R_gt) -> float:
+    """The rotation angle of R_pred^T R_gt from its trace (not the logm the package uses)."""
+    c = (np.trace(np.asarray(R_pred).T @ np.asarray(R_gt)) - 1.0) / 2.0
+    return math.degrees(math.acos(min(1.0, max(-1.0, c))))
+
+
+def _ground_truth(data, split="test", subset="L0") -> dict:
+    from ntdm.data import Pascal3DDataset
+
+    ds = Pascal3DDataset(data, split=split, subset=subset)
+    return {ds[k]["name"]: ds[k] for k in range(len(ds))}
+
+
+def test_metrics_agree_with_the_per_image_results(demo):
+    """Every pooled number of NTDM's cell, recomputed here from the per-image JSONs, the mask PNGs
+    and the ground truth; the baseline's from its per-image scores; both paired by image."""
+    from ntdm.camera import pose_rotation
+    from ntdm.evaluation.intervals import wilson
+    from ntdm.export.files import read_mask_png
+
     out, _ = demo
     metrics = json.loads((out / "metrics.json").read_text())
-    assert set(metrics) == {"NTDM (mitsuba)", "Res-Pose+Class (one network)"}  # the default backend and baseline
-    per_split = metrics["NTDM (mitsuba)"]
-    assert set(per_split) == {"L0"}
-    base = metrics["Res-Pose+Class (one network)"]["L0"]
-    assert base["n"] == 1 and base["cls_acc"] is not None and base["acc_pi6"] is not None
-    m = per_split["L0"]
-    assert {"acc_pi6", "acc_pi18", "median_deg", "amodal_iou", "cls_acc", "n"} <= set(m)
-    assert m["n"] == 1 and m["cls_acc"] == 1.0  # one category: the class cannot be wrong
-    assert 0.0 <= m["amodal_iou"] <= 1.0
-    assert (out / "tables.md").read_text().startswith("# Results")
+    assert set(metrics) == {NTDM, BASE} and set(metrics[NTDM]) == {"L0"}
+    gt = _ground_truth(out / "data")
+    errs, correct, ious = [], [], []
+    for j in sorted((out / "infer" / "L0").glob("*.json")):
+        rec = json.loads(j.read_text())
+        item = gt[rec["name"]]
+        R_gt = pose_rotation(item["azimuth"], item["elevation"], item["theta"]).double().numpy()
+        errs.append(_geodesic_deg(rec["R"], R_gt))
+        correct.append(rec["category"] == item["category"])
+        pred, true = read_mask_png(j.parent / rec["amodal_mask"]), item["amodal_mask"].numpy()
+        ious.append((pred & true).sum() / (pred | true).sum())
+    m = metrics[NTDM]["L0"]
+    assert m["n"] == 4 and m["n_failed"] == 0
+    k6, k18, kc = sum(e < 30 for e in errs), sum(e < 10 for e in errs), sum(correct)
+    assert m["acc_pi6"] == k6 / 4 and m["acc_pi18"] == k18 / 4 and m["cls_acc"] == kc / 4
+    assert m["acc_pi6_ci"] == pytest.approx(list(wilson(k6, 4)))
+    assert m["cls_acc_ci"] == pytest.approx(list(wilson(kc, 4)))
+    assert m["median_deg"] == pytest.approx(float(np.median(errs)), abs=1e-3)
+    assert m["amodal_iou"] == pytest.approx(float(np.mean(ious)), abs=1e-6)
+    lo, hi = m["amodal_iou_ci"]
+    assert min(ious) - 1e-9 <= lo <= m["amodal_iou"] <= hi <= max(ious) + 1e-9
+    assert m["skipped_steps"] == 0  # recorded per fit; none on these images
+
+    per_image = json.loads((out / "per_image.json").read_text())
+    base = per_image[BASE]
+    assert sorted(s["name"] for s in base) == sorted(gt)  # keyed like NTDM's: pairable
+    b = metrics[BASE]["L0"]
+    assert b["cls_acc"] == sum(s["correct"] for s in base) / 4
+    assert b["acc_pi6"] == sum(s["pose_error"] < math.pi / 6 for s in base) / 4
+    paired = b["paired"]
+    assert paired["reference"] == NTDM
+    ntdm_right = {s["name"]: s["correct"] for s in per_image[NTDM]}
+    better = sum(ntdm_right[s["name"]] and not s["correct"] for s in base)
+    worse = sum(s["correct"] and not ntdm_right[s["name"]] for s in base)
+    assert (paired["cls_acc"]["better"], paired["cls_acc"]["worse"]) == (better, worse)
+    assert paired["cls_acc"]["diff"] == pytest.approx((better - worse) / 4)
+    tables = (out / "tables.md").read_text()
+    assert tables.startswith("# Results") and "Paired differences on the same images" in tables
+    assert f"| {NTDM} | {100 * m['acc_pi6']:.1f} [{100 * m['acc_pi6_ci'][0]:.1f}, " in tables
 
 
 def test_masks_are_consistent(demo):
@@ -61,24 +130,125 @@ def test_resume_skips_finished_images(demo):
     out, _ = demo
     res = run_demo(out, seed=0, settings=TINY, progress=False)
     summary = json.loads((out / "infer" / "summary.json").read_text())
-    assert summary["images_done"] == 0 and summary["images_skipped_existing"] == 1
+    assert summary["images_done"] == 0 and summary["images_skipped_existing"] == 4
     assert res["times_s"]["train"] < 5.0  # the trained model was reused
+
+
+def test_an_unreadable_image_is_counted_exits_3_and_is_retried(demo, tmp_path, monkeypatch):
+    """``ntdm demo`` on a copy of the finished run with one test image unreadable (its result
+    removed, so that inference meets it again): the others stay, the exit status is 3, the image
+    gets a failed JSON, both methods score it as pose error pi and misclassified (NTDM: IoU 0),
+    and the tables say so. The next run, the image readable again, tries it again and exits 0."""
+    from ntdm.cli import build_parser, main
+    from ntdm.data import dataset as dataset_module
+
+    src, _ = demo
+    out = tmp_path / "demo"
+    shutil.copytree(src, out)
+    args = ["demo", "--out", str(out), "--quiet", *cli_args(TINY)]
+    cli = build_parser().parse_args(args)
+    assert DemoSettings(**{f.name: getattr(cli, f.name) if getattr(cli, f.name) is not None else getattr(TINY, f.name)
+                           for f in fields(DemoSettings)}) == TINY  # the same settings as the fixture's run
+    target = "aeroplane/aeroplane_test_00000"
+    stem = target.replace("/", "_")
+    assert (out / "infer" / "L0" / f"{stem}.json").exists()
+    for f in (out / "infer" / "L0").glob(f"{stem}*"):
+        f.unlink()
+    original = dataset_module.Pascal3DDataset.__getitem__
+
+    def unreadable(self, index):
+        if self.split == "test" and self.name(index) == target:
+            raise ValueError(f"{self.image_path(index)}: cannot decode the image (truncated or corrupt: test)")
+        return original(self, index)
+
+    monkeypatch.setattr(dataset_module.Pascal3DDataset, "__getitem__", unreadable)
+    assert main(args) == 3
+    rec = json.loads((out / "infer" / "L0" / f"{stem}.json").read_text())
+    assert rec["status"] == "failed" and rec["name"] == target and rec["error_type"] == "ValueError"
+    assert "cannot decode the image" in rec["error"] and rec["backend"] == "mitsuba" and rec["seed"] == 0
+    ok = [json.loads(p.read_text()) for p in (out / "infer" / "L0").glob("*.json") if p.stem != stem]
+    assert len(ok) == 3 and all(r["status"] == "ok" for r in ok)  # the others were finished
+    summary = json.loads((out / "infer" / "summary.json").read_text())
+    assert summary["images_failed"] == 1 and summary["failed"][0]["name"] == target
+
+    metrics = json.loads((out / "metrics.json").read_text())
+    per_image = json.loads((out / "per_image.json").read_text())
+    for method in (NTDM, BASE):
+        m = metrics[method]["L0"]
+        assert m["n"] == 4 and m["n_failed"] == 1, method
+        failed = next(s for s in per_image[method] if s["name"] == target)
+        assert failed["failed"] and failed["pose_error"] == pytest.approx(math.pi) and failed["correct"] is False
+        others = [s for s in per_image[method] if s["name"] != target]
+        assert m["acc_pi6"] == sum(s["pose_error"] < math.pi / 6 for s in others) / 4  # the failure in the 4
+        assert m["cls_acc"] == sum(s["correct"] for s in others) / 4
+    ntdm_failed = next(s for s in per_image[NTDM] if s["name"] == target)
+    assert ntdm_failed["amodal_iou"] == 0.0 and ntdm_failed["visible_iou"] == 0.0
+    ious = [s["amodal_iou"] for s in per_image[NTDM]]
+    assert metrics[NTDM]["L0"]["amodal_iou"] == pytest.approx(sum(ious) / 4)
+    tables = (out / "tables.md").read_text()
+    assert f"| {NTDM} |" in tables and "| 4 (1 failed) |" in tables
+
+    monkeypatch.setattr(dataset_module.Pascal3DDataset, "__getitem__", original)
+    assert main(args) == 0  # retried: a failed JSON does not mark the image done
+    summary = json.loads((out / "infer" / "summary.json").read_text())
+    assert summary["images_done"] == 1 and summary["images_skipped_existing"] == 3 and summary["images_failed"] == 0
+    assert json.loads((out / "infer" / "L0" / f"{stem}.json").read_text())["status"] == "ok"
+    assert json.loads((out / "metrics.json").read_text())[NTDM]["L0"]["n_failed"] == 0
+
+
+def test_infer_with_a_corrupt_image_file_finishes_the_rest_exits_3_and_evaluate_counts_it(demo, tmp_path):
+    """The issue's case through the CLI: a corrupt image file in the data set. ``ntdm infer``
+    finishes the other images and exits 3; ``ntdm evaluate`` counts the image as wrong (pi,
+    misclassified, IoU 0) and its table says 1 failed."""
+    from ntdm.cli import main
+
+    src, _ = demo
+    data = tmp_path / "data"
+    shutil.copytree(src / "data", data)
+    bad = data / "test" / "images" / "car" / "car_test_00001.JPEG"
+    assert bad.is_file()
+    bad.write_bytes(bad.read_bytes()[:200])  # truncated
+    infer = tmp_path / "infer"
+    status = main(["infer", "--data", str(data), "--model", str(src / "train"), "--shapes", str(src / "shapes"),
+                   "--out", str(infer), "--split", "test", "--backend", "raster", "--steps", "2", "--init-batch",
+                   "144", "--search-maps", str(tmp_path / "maps"), "--no-mesh", "--quiet"])
+    assert status == 3
+    recs = {p.stem: json.loads(p.read_text()) for p in (infer / "L0").glob("*.json")}
+    assert sorted(recs) == ["aeroplane_aeroplane_test_00000", "aeroplane_aeroplane_test_00001", "car_car_test_00000",
+                           "car_car_test_00001"]
+    assert recs["car_car_test_00001"]["status"] == "failed"
+    assert "car_test_00001.JPEG" in recs["car_car_test_00001"]["error"]
+    assert all(r["status"] == "ok" for k, r in recs.items() if k != "car_car_test_00001")
+
+    assert main(["evaluate", f"NTDM={infer}", "--data", str(data), "--out", str(tmp_path / "eval"),
+                 "--split", "test"]) == 0
+    m = json.loads((tmp_path / "eval" / "metrics.json").read_text())["NTDM"]["L0"]
+    per_image = {s["name"]: s for s in json.loads((tmp_path / "eval" / "per_image.json").read_text())["NTDM"]}
+    assert m["n"] == 4 and m["n_failed"] == 1
+    failed = per_image["car/car_test_00001"]
+    assert (failed["pose_error"], failed["correct"], failed["amodal_iou"]) == (pytest.approx(math.pi), False, 0.0)
+    assert m["acc_pi6"] == sum(s["pose_error"] < math.pi / 6 for s in per_image.values()) / 4
+    assert m["amodal_iou"] == pytest.approx(sum(s["amodal_iou"] for s in per_image.values()) / 4)
+    assert "| 4 (1 failed) |" in (tmp_path / "eval" / "tables.md").read_text()
 
 
 def test_compare_adds_every_table3_row_and_the_baselines(tmp_path):
     """``--compare``: the ablations, the other backend, the single-bin model and both feed-forward
-    baselines end up in metrics.json and in the Table-3 Markdown."""
+    baselines end up in metrics.json and in the Table-3 Markdown, each paired with NTDM."""
     from dataclasses import replace
 
     from ntdm.evaluation.demo import COMPARE_ROWS
 
-    run_demo(tmp_path, seed=0, settings=replace(TINY, compare=COMPARE_ROWS), progress=False)
+    run_demo(tmp_path, seed=0, settings=replace(TINY1, compare=COMPARE_ROWS), progress=False)
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     expected = {"NTDM (raster)", "NTDM (mitsuba)", "w/o BG", "fix shape", "random latent init",
                 "average latent init", "single bin (b = 1)", "Res-Pose", "Res-Class"}
     assert expected <= set(metrics), sorted(metrics)
     for name in expected:
         assert metrics[name]["L0"]["n"] == 1, name
+        if name != NTDM:
+            assert metrics[name]["L0"]["paired"]["reference"] == NTDM, name
+    assert "acc_pi6" not in metrics["Res-Class"]["L0"]["paired"]  # a classifier has no pose to pair
     tables = (tmp_path / "tables.md").read_text()
     for name in ("w/o BG", "single bin (b = 1)", "Res-Pose"):
         assert name in tables
@@ -103,7 +273,7 @@ def test_compare_row_groups_are_checked_on_the_command_line_and_in_the_settings(
 def test_nuisance_subsets_become_table2_columns(tmp_path):
     from dataclasses import replace
 
-    run_demo(tmp_path, seed=0, settings=replace(TINY, nuisances=("pose",), val_per_nuisance=1), progress=False)
+    run_demo(tmp_path, seed=0, settings=replace(TINY1, nuisances=("pose",), val_per_nuisance=1), progress=False)
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     for per_split in metrics.values():  # NTDM and the baseline
         assert set(per_split) == {"L0", "pose"} and per_split["pose"]["n"] == 1

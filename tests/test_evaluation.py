@@ -71,11 +71,16 @@ def test_tables_layout_and_missing_cells(tmp_path):
     t1 = occlusion_table(metrics)
     header, _, ntdm, res = t1.splitlines()[:4]
     assert header.startswith("| Method | Pose Acc π/6 L0 | Pose Acc π/6 L2 |")
-    assert ntdm.split(" | ")[1:3] == ["100.0", "0.0"]
+    assert header.endswith("| n L0 | n L2 |")
+    # 1 of 1 and 0 of 1 with their Wilson intervals: (1 + z^2/2 -+ z^2/2) / (1 + z^2) = [0.207, 1]
+    assert ntdm.split(" | ")[1:3] == ["100.0 [20.7, 100.0]", "0.0 [0.0, 79.3]"]
+    assert ntdm.endswith("| 1 | 1 |")
     assert res.count(MISSING) == 6  # no L2 at all, no IoU and no class on L0
+    assert res.endswith("| 1 | 0 |")  # no L2 image
     assert nuisance_table(metrics) == ""
     t3 = ablation_table(metrics, "L0")
-    assert "| Res-Pose | 100.0 | 0.0 |" in t3
+    # error 0.2 rad = 11.5 degrees: within pi/6, not pi/18; the median of one image is itself
+    assert "| Res-Pose | 100.0 [20.7, 100.0] | 0.0 [0.0, 79.3] | ✗ | ✗ | 11.5 [11.5, 11.5] |" in t3
     paths = write_metrics(tmp_path, metrics, {"seed": 0})
     back = json.loads(paths["metrics"].read_text())
     assert set(back["NTDM"]["L0"]) >= {"acc_pi6", "acc_pi18", "median_deg", "amodal_iou", "cls_acc", "n"}
@@ -87,15 +92,16 @@ def test_nuisance_table_blocks_and_mean():
                                            ImageScore("b", "weather", "car", 1.0, amodal_iou=0.4, correct=False)]),
                "Res-Class": summarize_by_split([ImageScore("a", "pose", "car", float("nan"), correct=True),
                                                 ImageScore("b", "weather", "car", float("nan"), correct=True)])}
-    blocks = nuisance_table(metrics).split("\n\n")
+    blocks = nuisance_table(metrics).split("\n\n")[:-1]  # the last one: the note
     assert [b.splitlines()[0].split(" | ")[0] for b in blocks] == ["| Pose Acc π/6", "| Pose Acc π/18",
-                                                                 "| Amodal IoU", "| Cls Acc"]
+                                                                 "| Amodal IoU", "| Cls Acc", "| n"]
     # columns in Table 2's order (pose before weather), then the mean of the two
     assert blocks[0].splitlines()[0] == "| Pose Acc π/6 | pose | weather | mean |"
-    assert "| NTDM | 100.0 | 0.0 | 50.0 |" in blocks[0]
-    assert "| NTDM | 80.0 | 40.0 | 60.0 |" in blocks[2]
+    assert "| NTDM | 100.0 [20.7, 100.0] | 0.0 [0.0, 79.3] | 50.0 |" in blocks[0]
+    assert "| NTDM | 80.0 [80.0, 80.0] | 40.0 [40.0, 40.0] | 60.0 |" in blocks[2]  # one image: a point
     assert "| Res-Class | ✗ | ✗ | ✗ |" in blocks[2]  # no masks: no cell and no mean
-    assert "| Res-Class | 100.0 | 100.0 | 100.0 |" in blocks[3]
+    assert "| Res-Class | 100.0 [20.7, 100.0] | 100.0 [20.7, 100.0] | 100.0 |" in blocks[3]
+    assert "| NTDM | 1 | 1 |" in blocks[4]
 
 
 def test_plots_are_written(tmp_path):
@@ -117,5 +123,115 @@ def test_time_per_image_is_the_median_and_reaches_the_table3_layout():
     assert m["s_per_image"] == 2.0
     assert summarize([ImageScore("a", "L0", "car", 0.0)])["s_per_image"] is None
     table = ablation_table({"NTDM": {"L0": m}, "untimed": {"L0": summarize([ImageScore("a", "L0", "car", 0.0)])}})
-    assert "| NTDM | 100.0 | 100.0 | ✗ | ✗ | 0.0 | 2.00 | 3 |" in table
-    assert "| untimed | 100.0 | 100.0 | ✗ | ✗ | 0.0 | ✗ | 1 |" in table
+    assert "| NTDM | 100.0 [43.9, 100.0] | 100.0 [43.9, 100.0] | ✗ | ✗ | 0.0 [0.0, 0.0] | 2.00 | 3 |" in table
+    assert "| untimed | 100.0 [20.7, 100.0] | 100.0 [20.7, 100.0] | ✗ | ✗ | 0.0 [0.0, 0.0] | ✗ | 1 |" in table
+
+
+def test_a_failed_image_counts_as_pi_misclassified_and_iou_zero():
+    ok = ImageScore("a", "L0", "car", 0.0, amodal_iou=1.0, visible_iou=1.0, correct=True, skipped_steps=2)
+    bad = ImageScore.failure("b", "L0", "car")
+    assert (bad.pose_error, bad.amodal_iou, bad.visible_iou, bad.correct) == (math.pi, 0.0, 0.0, False) and bad.failed
+    m = summarize([ok, bad])
+    assert (m["acc_pi6"], m["acc_pi18"], m["cls_acc"], m["amodal_iou"], m["visible_iou"]) == (0.5, 0.5, 0.5, 0.5, 0.5)
+    assert m["median_deg"] == pytest.approx(90.0)  # the median of 0 and 180 degrees
+    assert m["n"] == 2 and m["n_failed"] == 1 and m["skipped_steps"] == 2
+    # a method without masks or classes fails only in what it predicts
+    pose_only = ImageScore.failure("b", "L0", "car", classifies=False, amodal=False, visible=False)
+    assert pose_only.correct is None and pose_only.amodal_iou is None and pose_only.pose_error == math.pi
+
+
+def _rotated(deg: float, R_gt: np.ndarray) -> np.ndarray:
+    return (rot_x(torch.tensor(math.radians(deg), dtype=torch.float64)).numpy() @ R_gt)
+
+
+def test_evaluate_hand_built_results_against_hand_computed_metrics(tmp_path):
+    """Five images of two categories with known predictions: two right classes, one wrong, two
+    failed images (one with a corrupt image file, one with a corrupt annotation), an old JSON
+    without ``status``. Every metric, interval, count and table cell is computed by hand."""
+    from _tiny_data import TinyImage, write_tiny_dataset
+
+    from ntdm.evaluation.intervals import wilson
+    from ntdm.evaluation.run import evaluate_runs
+    from ntdm.export.files import write_json, write_png
+    from ntdm.export.results import result_path, write_failure
+
+    H, W = 8, 8
+    cols = np.arange(W)[None].repeat(H, 0)
+    left_half, left_quarter, everything = cols < 4, cols < 2, np.ones((H, W), bool)
+    occ = np.zeros((H, W), bool)
+    occ[:4] = True  # covers the top half of c0's object
+    images = [TinyImage("car", "c0", occluder=occ), TinyImage("car", "c1", azimuth=2.0), TinyImage("car", "c2"),
+              TinyImage("aeroplane", "a0", azimuth=4.0, elevation=-0.3), TinyImage("aeroplane", "a1")]
+    data = write_tiny_dataset(tmp_path / "data", "val", images, (H, W))
+    infer = tmp_path / "infer"
+    # (image, pose error in degrees, predicted class, predicted amodal = visible mask, skipped steps)
+    predictions = [(images[0], 5.0, "car", left_half, {"car": 2, "aeroplane": 1}),
+                   (images[1], 20.0, "aeroplane", left_quarter, {"car": 0}),
+                   (images[3], 100.0, "aeroplane", everything, None)]
+    for k, (im, deg, cat, amodal, skipped) in enumerate(predictions):
+        path = result_path(infer, "L0", im.name)
+        stem = path.with_suffix("").name
+        write_png(path.parent / f"{stem}_amodal.png", amodal)
+        visible = amodal & ~occ if im.occluder is not None else amodal
+        write_png(path.parent / f"{stem}_visible.png", visible)
+        R_gt = pose_rotation(*torch.tensor([im.azimuth, im.elevation, im.theta], dtype=torch.float64)).numpy()
+        rec = {"format_version": 1, "status": "ok", "name": im.name, "subset": "L0", "category": cat,
+               "R": _rotated(deg, R_gt).tolist(), "amodal_mask": f"{stem}_amodal.png",
+               "visible_mask": f"{stem}_visible.png", "time_s": 1.0 + k}
+        if skipped is not None:
+            rec["skipped_steps"] = skipped
+        if k == 1:
+            del rec["status"]  # written before the field existed: a successful result
+        write_json(path, rec)
+    (data / "val" / "images" / "car" / "c2.png").write_bytes(b"\x89PNG\r\n\x1a\n broken")
+    write_failure(infer, "car/c2", "L0", ValueError("cannot decode the image"), "raster", 0)
+    (data / "val" / "annotations" / "aeroplane" / "a1.npz").write_bytes(b"not a zip")
+    write_failure(infer, "aeroplane/a1", "L0", RuntimeError("boom"), "raster", 0)
+
+    res_class = [ImageScore(im.name, "L0", im.category, None, correct=True) for im in images]
+    metrics = evaluate_runs({"NTDM": infer, "NTDM again": infer}, data, tmp_path / "eval", split="val",
+                            extra={"Res-Class": res_class})
+    m = metrics["NTDM"]["L0"]
+    # errors 5, 20, 100, 180, 180 degrees; classes right, wrong, right, wrong, wrong; amodal IoU
+    # 1 (= GT), 2/4 (left quarter of the left half), 4/8 (everything vs the left half), 0, 0;
+    # visible IoU the same (c0's visible prediction is the GT visible region)
+    assert (m["n"], m["n_failed"], m["skipped_steps"]) == (5, 2, 3)
+    assert m["acc_pi18"] == pytest.approx(1 / 5) and m["acc_pi6"] == pytest.approx(2 / 5)
+    assert m["median_deg"] == pytest.approx(100.0, abs=1e-4)  # the ground truth reads back as float32
+    assert m["cls_acc"] == pytest.approx(2 / 5)
+    assert m["amodal_iou"] == pytest.approx(2.0 / 5) and m["visible_iou"] == pytest.approx(2.0 / 5)
+    assert m["acc_pi6_ci"] == pytest.approx(list(wilson(2, 5)))
+    assert m["acc_pi18_ci"] == pytest.approx(list(wilson(1, 5)))
+    assert m["cls_acc_ci"] == pytest.approx(list(wilson(2, 5)))
+    lo, hi = m["amodal_iou_ci"]
+    assert 0.0 <= lo < 0.4 < hi <= 1.0
+    assert m["s_per_image"] == 2.0  # the failed images are not timed
+    per_cat = json.loads((tmp_path / "eval" / "metrics_per_category.json").read_text())["NTDM"]["L0"]
+    assert per_cat["car"]["acc_pi6"] == pytest.approx(2 / 3) and per_cat["car"]["n_failed"] == 1
+    assert per_cat["aeroplane"]["acc_pi6"] == 0.0 and per_cat["aeroplane"]["cls_acc"] == 0.5
+
+    # paired: a method against itself differs by exactly 0 on every image
+    same = metrics["NTDM again"]["L0"]["paired"]
+    assert same["reference"] == "NTDM"
+    for key in ("acc_pi6", "acc_pi18", "cls_acc", "amodal_iou"):
+        assert same[key]["n"] == 5 and same[key]["diff"] == 0.0 and same[key]["ci"] == [0.0, 0.0], key
+    assert same["cls_acc"]["better"] == same["cls_acc"]["worse"] == 0 and same["cls_acc"]["p_mcnemar"] == 1.0
+    # against a classifier right on all five: NTDM is worse on 3 images, better on none
+    cls = metrics["Res-Class"]["L0"]["paired"]
+    assert set(cls) == {"reference", "cls_acc"}  # Res-Class has no pose and no masks
+    assert cls["cls_acc"]["diff"] == pytest.approx(-0.6)
+    assert (cls["cls_acc"]["better"], cls["cls_acc"]["worse"]) == (0, 3)
+    assert cls["cls_acc"]["p_mcnemar"] == pytest.approx(0.25)  # 2 * (1/2)^3
+
+    tables = (tmp_path / "eval" / "tables.md").read_text()
+    row = next(line for line in tables.splitlines() if line.startswith("| NTDM |"))
+    assert row.startswith("| NTDM | 40.0 [11.8, 76.9] | 20.0 [3.6, 62.4] | 40.0 [")
+    assert row.endswith("| 5 (2 failed, 3 NaN steps skipped) |")
+    # every resample's difference is <= 0; one with none of the 3 discordant images has
+    # probability (2/5)^5 = 1 % < 2.5 %, so the upper end is below 0 too
+    lo, hi = cls["cls_acc"]["ci"]
+    assert -1.0 <= lo <= -0.6 <= hi < 0.0
+    assert f"| Res-Class | -60.0 [{100 * lo:+.1f}, {100 * hi:+.1f}] (0/3, p=0.250) |" in tables
+    per_image = json.loads((tmp_path / "eval" / "per_image.json").read_text())
+    assert sorted((r["name"], r["failed"]) for r in per_image["NTDM"]) == [
+        ("aeroplane/a0", False), ("aeroplane/a1", True), ("car/c0", False), ("car/c1", False), ("car/c2", True)]

@@ -34,8 +34,52 @@ def test_heads_and_loss():
     loss = net.loss(batch)
     # untrained heads: each cross entropy near log(n_bins)
     assert abs(float(loss.detach()) - (math.log(24) + 2 * math.log(12))) < 1.5
-    cls = FeedForward("class", ["car", "bus"], pretrained=False)
-    assert cls.predict(img)["category"][0] in ("car", "bus")
+
+
+RED, BLUE = (0.8, 0.2, 0.2), (0.2, 0.2, 0.8)
+SIZE = (32, 32)
+
+
+def _colour_data(root, label_by_colour: bool, n_train: int = 4):
+    """Train: ``n_train`` images per category, val: 4. With ``label_by_colour`` every car is red
+    and every aeroplane blue; otherwise each category is half red, half blue (in both splits), so
+    the colour says nothing about the class."""
+    from _tiny_data import TinyImage, write_tiny_dataset
+
+    def colour(cat, k):
+        if label_by_colour:
+            return RED if cat == "car" else BLUE
+        return RED if k % 2 else BLUE
+
+    def images(n, seed):
+        return [TinyImage(cat, f"{cat[0]}{k}", rgb=colour(cat, k), noise_seed=seed + 10 * k + i)
+                for i, cat in enumerate(("car", "aeroplane")) for k in range(n)]
+
+    train, val = images(n_train, 0), images(4, 100)
+    write_tiny_dataset(root, "train", train, SIZE)
+    return write_tiny_dataset(root, "val", val, SIZE)
+
+
+def test_classifier_learns_separable_images_and_not_uninformative_labels(tmp_path):
+    """Res-Class trained and scored by the demo's own functions: on images whose colour gives the
+    class (red cars, blue aeroplanes) it classifies held-out images right, and the per-image
+    scores carry the images' names; the control, where the colour says nothing about the class,
+    is at chance on held-out images (any rule by colour scores exactly 4 of 8)."""
+    from ntdm.baselines import evaluate_feedforward, train_feedforward
+    from ntdm.evaluation.metrics import summarize
+
+    acc = {}
+    for informative in (True, False):
+        data = _colour_data(tmp_path / f"data_{informative}", informative)
+        model = train_feedforward(data, tmp_path / f"run_{informative}", "class", epochs=8, lr=3e-3,
+                                  categories=["car", "aeroplane"], feature_dim=16, progress=False)
+        scores = evaluate_feedforward(model, data, ("L0",), split="val")
+        assert sorted(s.name for s in scores) == sorted([f"car/c{k}" for k in range(4)]
+                                                        + [f"aeroplane/a{k}" for k in range(4)])
+        assert all(s.pose_error is None and s.correct is not None for s in scores)  # a classifier only
+        acc[informative] = summarize(scores)["cls_acc"]
+    assert acc[True] == 1.0
+    assert acc[False] <= 0.75
 
 
 def test_one_network_with_both_heads_learns_each_task_like_the_separate_ones():

@@ -158,16 +158,24 @@ def load_feedforward(run_dir: str | os.PathLike) -> FeedForward:
 @deterministic()
 def evaluate_feedforward(model: FeedForward, data_root: str | os.PathLike, subsets: tuple[str, ...],
                          split: str = "val") -> list:
-    """Per-image :class:`ntdm.evaluation.ImageScore` of a baseline (pose error or correctness)."""
+    """Per-image :class:`ntdm.evaluation.ImageScore` of a baseline (pose error or correctness),
+    keyed like NTDM's by subset and image name, so the two can be compared image by image. An
+    image that cannot be read scores as a failure (ntdm.evaluation.run.failure_score), as it
+    does for NTDM."""
     from ntdm.camera import pose_rotation
     from ntdm.data import Pascal3DDataset
     from ntdm.evaluation.metrics import ImageScore, pose_errors
+    from ntdm.evaluation.run import failure_score
 
     scores = []
     for subset in subsets:
         ds = Pascal3DDataset(data_root, split=split, subset=subset)
         for k in range(len(ds)):
-            item = ds[k]
+            try:
+                item = ds[k]
+            except (OSError, ValueError):  # an unreadable image or annotation: wrong, as NTDM's failures
+                scores.append(failure_score(ds, k, masks=False, pose=model.does_pose, classifies=model.does_class))
+                continue
             t0 = time.perf_counter()
             pred = model.predict(item["image"][None])
             dt = time.perf_counter() - t0

@@ -1,7 +1,13 @@
-"""``ntdm demo``: the whole pipeline on a small generated benchmark (see ntdm.evaluation.demo)."""
+"""``ntdm demo``: the whole pipeline on a small generated benchmark (see ntdm.evaluation.demo).
+
+Exit status 0; 3 when any method failed on any image (the run finishes the other images and
+writes metrics.json and tables.md, where a failed image counts as wrong and the tables say how
+many failed per cell; a rerun on the same --out tries the failed images again); 2 for bad input.
+"""
 from __future__ import annotations
 
 import argparse
+import sys
 from dataclasses import fields, replace
 
 
@@ -9,7 +15,7 @@ def register(subparsers) -> None:
     from ntdm.device import add_device_argument
     from ntdm.evaluation.demo import COMPARE_ROWS, DemoSettings
 
-    p = subparsers.add_parser("demo", description=__doc__,
+    p = subparsers.add_parser("demo", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
                               help="make data, fit shapes, train, infer, evaluate (about 11 min on a 2-core CPU)")
     p.add_argument("--out", default="runs/demo", help="output folder (resumed when it exists)")
     p.add_argument("--seed", type=int, default=0)
@@ -65,4 +71,10 @@ def main(args: argparse.Namespace) -> int:
     print("stage times (s): " + ", ".join(f"{k} {v:.0f}" for k, v in res["times_s"].items()))
     for k, v in res["paths"].items():
         print(f"{k:>8}: {v}")
+    if res["failed"]:
+        from ntdm.inference.batch import EXIT_IMAGES_FAILED
+
+        print("images failed (counted as wrong in the metrics): "
+              + ", ".join(f"{m}: {n}" for m, n in res["failed"].items()), file=sys.stderr)
+        return EXIT_IMAGES_FAILED
     return 0

@@ -18,15 +18,19 @@ def register(subparsers) -> None:
     p.add_argument("--data", required=True, help="data root with the ground truth")
     p.add_argument("--out", required=True, help="results folder")
     p.add_argument("--split", default="val", choices=("train", "val", "test"))
-    p.add_argument("--seed", type=int, default=0, help="recorded in settings.json (evaluation is deterministic)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the bootstrap intervals (recorded in settings.json; the same seed, the same numbers)")
     p.set_defaults(func=main)
 
 
 def main(args: argparse.Namespace) -> int:
-    from ntdm.evaluation.run import evaluate_runs
+    from ntdm.evaluation.run import evaluate_runs, failed_images
     from ntdm.evaluation.tables import occlusion_table
 
-    metrics = evaluate_runs(dict(args.runs), args.data, args.out, args.split, {"seed": args.seed})
+    metrics = evaluate_runs(dict(args.runs), args.data, args.out, args.split, {"seed": args.seed}, seed=args.seed)
     print(occlusion_table(metrics))
-    print(f"written: {args.out}/metrics.json, tables.md, plots")
+    failed = failed_images(metrics)
+    if failed:
+        print("images whose inference failed (scored as wrong): " + ", ".join(f"{m}: {n}" for m, n in failed.items()))
+    print(f"written: {args.out}/metrics.json, tables.md, per_image.json, plots")
     return 0

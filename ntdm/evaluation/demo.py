@@ -116,10 +116,12 @@ ABLATIONS = (
 def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | None = None,
              progress: bool = True, device: str = "auto") -> dict:
     """Run every stage into ``out`` (data/, shapes/, train/, infer/, metrics.json, tables.md);
-    returns {"metrics": ..., "paths": ..., "times_s": ...}. Training and inference run on
-    ``device`` (ntdm.device; the baselines and data generation on the CPU)."""
+    returns {"metrics": ..., "paths": ..., "times_s": ..., "failed": {method: images it failed
+    on}} (only methods with failures; a failed image counts as wrong in the metrics and is tried
+    again by the next run). Training and inference run on ``device`` (ntdm.device; the
+    baselines and data generation on the CPU)."""
     from ntdm.data.generate import Settings, generate
-    from ntdm.evaluation.run import evaluate_runs
+    from ntdm.evaluation.run import evaluate_runs, failed_images
     from ntdm.geometry import FitConfig, fit_shapes
     from ntdm.inference.batch import infer_dataset, load_models
     from ntdm.training.loop import train
@@ -180,12 +182,12 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
 
     t = time.perf_counter()
     metrics = evaluate_runs(runs, data, out, split=s.eval_split, settings={"seed": seed, "demo": vars(s)},
-                            extra=extra)
+                            extra=extra, seed=seed)
     times["evaluate"] = time.perf_counter() - t
     paths = {"data": data, "shapes": shapes_dir, "train": train_dir, "infer": infer_dir,
              "metrics": out / "metrics.json", "tables": out / "tables.md",
              "plot": out / "accuracy_vs_occlusion.png"}
-    return {"metrics": metrics, "paths": paths, "times_s": times}
+    return {"metrics": metrics, "paths": paths, "times_s": times, "failed": failed_images(metrics)}
 
 
 def _train_config(s: DemoSettings, seed: int, **changes):
@@ -235,17 +237,16 @@ def _ablation_run(d: Path, data: Path, trained, shapes: dict, icfg, backend: str
 
 
 def _baselines(out: Path, data: Path, s: DemoSettings, tasks: tuple[str, ...], seed: int,
-               progress: bool) -> dict[str, dict]:
+               progress: bool) -> dict[str, list]:
     """The feed-forward baselines of ``tasks`` trained with the same backbone and epochs as
-    NTDM, scored per subset of the evaluation split."""
+    NTDM: ``{method: per-image ImageScores}`` on the subsets of the evaluation split (per image,
+    so that evaluation pairs them with NTDM's image by image)."""
     from ntdm.baselines import evaluate_feedforward, train_feedforward
-    from ntdm.evaluation.metrics import summarize_by_split
 
     extra = {}
     for task in tasks:
         model = train_feedforward(data, out / "baselines" / task, task, epochs=s.train_epochs,
                                   categories=list(s.categories), seed=seed, feature_dim=s.feature_dim,
                                   progress=progress)
-        extra[BASELINE_NAMES[task]] = summarize_by_split(evaluate_feedforward(model, data, s.subsets,
-                                                                              split=s.eval_split))
+        extra[BASELINE_NAMES[task]] = evaluate_feedforward(model, data, s.subsets, split=s.eval_split)
     return extra

@@ -1,10 +1,15 @@
 """Metrics of the paper's evaluation (Sec. 5): pose error and accuracies, IoU, top-1 accuracy.
 
 Pose error is the geodesic distance ``||logm(R_pred^T R_gt)||_F / sqrt(2)`` (ntdm.camera);
-a missing, NaN or non-finite prediction counts as error pi (DESIGN.md). Accuracies are the
-fractions of images with error below pi/6 and pi/18; the median error is in degrees. Amodal IoU
-is the mean over images of ``|P & G| / |P | G|``. Averages over categories are weighted by image
-count, i.e. pooled over images, as in the paper.
+a missing, NaN or non-finite prediction counts as error pi. Accuracies are the fractions of
+images with error below pi/6 and pi/18; the median error is in degrees. Amodal IoU is the mean
+over images of ``|P & G| / |P | G|``. Averages over categories are weighted by image count, i.e.
+pooled over images, as in the paper.
+
+An image whose inference failed (its result JSON says ``status: "failed"``) stays in every
+number: pose error pi, misclassified, IoU 0 (:meth:`ImageScore.failure`); ``n_failed`` counts
+them. Every number has a 95 % interval beside it (``KEY_ci``, see :mod:`ntdm.evaluation.intervals`):
+Wilson for the proportions, a seeded bootstrap over images for the median error and the IoUs.
 """
 from __future__ import annotations
 
@@ -16,10 +21,14 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from ntdm.camera import rotation_error_np
+from ntdm.evaluation.intervals import bootstrap, paired_difference, wilson
 
 SPLITS_OCCLUSION = ("L0", "L1", "L2", "L3")
 SPLITS_NUISANCE = ("shape", "pose", "texture", "context", "weather")
-METRIC_KEYS = ("acc_pi6", "acc_pi18", "median_deg", "amodal_iou", "visible_iou", "cls_acc", "n", "s_per_image")
+METRIC_KEYS = ("acc_pi6", "acc_pi18", "median_deg", "amodal_iou", "visible_iou", "cls_acc", "n", "n_failed",
+               "skipped_steps", "s_per_image")
+# the metrics with a 95 % interval, stored as KEY_ci = [lo, hi] (None where the metric is None)
+INTERVAL_KEYS = ("acc_pi6", "acc_pi18", "median_deg", "amodal_iou", "visible_iou", "cls_acc")
 
 
 @dataclass(frozen=True)
@@ -28,7 +37,10 @@ class ImageScore:
 
     ``pose_error`` in radians (pi for a failed prediction); ``amodal_iou`` / ``visible_iou`` None
     where the method predicts no such mask or the ground truth has none; ``correct`` None where
-    the method does not classify; ``time_s`` the method's wall time for the image (None: not timed).
+    the method does not classify; ``time_s`` the method's wall time for the image (None: not timed);
+    ``failed`` whether the method gave no prediction (its numbers are then the worst ones, see
+    :meth:`failure`); ``skipped_steps`` the optimiser steps not applied because of a NaN/inf
+    gradient, summed over the image's fits (None: not an optimising method).
     """
 
     name: str
@@ -39,6 +51,16 @@ class ImageScore:
     visible_iou: float | None = None
     correct: bool | None = None
     time_s: float | None = None
+    failed: bool = False
+    skipped_steps: int | None = None
+
+    @classmethod
+    def failure(cls, name: str, split: str, category: str, pose: bool = True, classifies: bool = True,
+                amodal: bool = True, visible: bool = True) -> "ImageScore":
+        """An image the method failed on: pose error pi, misclassified, IoU 0, for each output the
+        method has (``pose``, ``classifies``) and the ground truth scores (``amodal``, ``visible``)."""
+        return cls(name, split, category, math.pi if pose else None, 0.0 if amodal else None,
+                   0.0 if visible else None, False if classifies else None, None, failed=True)
 
 
 def pose_errors(R_pred: np.ndarray, R_gt: np.ndarray) -> np.ndarray:
@@ -64,48 +86,66 @@ def mask_iou(pred: np.ndarray, gt: np.ndarray) -> float:
     return float(np.logical_and(pred, gt).sum() / union)
 
 
-def _mean(values: Iterable[float | None]) -> float | None:
-    vals = [v for v in values if v is not None]
-    return float(np.mean(vals)) if vals else None
-
-
 def _median(values: Iterable[float | None]) -> float | None:
     vals = [v for v in values if v is not None]
     return float(np.median(vals)) if vals else None
 
 
-def summarize(scores: Sequence[ImageScore]) -> dict:
+def _pose_error(s: ImageScore) -> float:
+    """The image's pose error in radians, NaN/inf as pi (a prediction that is no rotation)."""
+    return s.pose_error if math.isfinite(s.pose_error) else math.pi
+
+
+def _proportion(hits: np.ndarray) -> tuple[float | None, list[float] | None]:
+    """Fraction of True in ``hits`` [n] and its Wilson interval (None, None for n = 0)."""
+    if not hits.size:
+        return None, None
+    return float(np.mean(hits)), list(wilson(int(hits.sum()), int(hits.size)))
+
+
+def _with_bootstrap(values: list[float], statistic, seed: int) -> tuple[float | None, list[float] | None]:
+    if not values:
+        return None, None
+    return float(statistic(values)), list(bootstrap(values, statistic, seed=seed))
+
+
+def summarize(scores: Sequence[ImageScore], seed: int = 0) -> dict:
     """Pooled metrics of a set of images: ``acc_pi6, acc_pi18`` (fractions in [0, 1]),
-    ``median_deg``, ``amodal_iou``, ``visible_iou``, ``cls_acc`` (None where not applicable), ``n``,
-    ``s_per_image`` (median wall time per image in seconds, None where not timed).
+    ``median_deg``, ``amodal_iou``, ``visible_iou``, ``cls_acc`` (None where not applicable), each
+    with ``KEY_ci`` = [lo, hi], its 95 % interval (Wilson for the fractions, a bootstrap over the
+    images seeded by ``seed`` for the median and the IoUs); ``n`` (images), ``n_failed`` (of
+    those, images the method failed on), ``skipped_steps`` (NaN/inf steps summed over the images;
+    None where no image reports them), ``s_per_image`` (median wall time per image in seconds,
+    None where not timed).
 
     Images with ``pose_error=None`` (a method without pose output) are left out of the pose
     numbers; a NaN error counts as pi.
     """
-    pose_scored = [s for s in scores if s.pose_error is not None]
-    errs = np.array([s.pose_error if math.isfinite(s.pose_error) else math.pi for s in pose_scored])
-    out: dict = {
-        "acc_pi6": float(np.mean(errs < math.pi / 6)) if errs.size else None,
-        "acc_pi18": float(np.mean(errs < math.pi / 18)) if errs.size else None,
-        "median_deg": float(np.degrees(np.median(errs))) if errs.size else None,
-        "amodal_iou": _mean(s.amodal_iou for s in scores),
-        "visible_iou": _mean(s.visible_iou for s in scores),
-        "cls_acc": _mean(None if s.correct is None else float(s.correct) for s in scores),
-        "n": len(scores),
-        "s_per_image": _median(s.time_s for s in scores),
-    }
+    errs = np.array([_pose_error(s) for s in scores if s.pose_error is not None])
+    out: dict = {}
+    out["acc_pi6"], out["acc_pi6_ci"] = _proportion(errs < math.pi / 6)
+    out["acc_pi18"], out["acc_pi18_ci"] = _proportion(errs < math.pi / 18)
+    out["median_deg"], out["median_deg_ci"] = _with_bootstrap(np.degrees(errs).tolist(), np.median, seed)
+    for key in ("amodal_iou", "visible_iou"):
+        out[key], out[f"{key}_ci"] = _with_bootstrap([getattr(s, key) for s in scores if getattr(s, key) is not None],
+                                                     np.mean, seed)
+    out["cls_acc"], out["cls_acc_ci"] = _proportion(np.array([s.correct for s in scores if s.correct is not None],
+                                                             dtype=bool))
+    skipped = [s.skipped_steps for s in scores if s.skipped_steps is not None]
+    out.update(n=len(scores), n_failed=sum(s.failed for s in scores), skipped_steps=sum(skipped) if skipped else None,
+               s_per_image=_median(s.time_s for s in scores))
     return out
 
 
-def summarize_by_split(scores: Sequence[ImageScore]) -> dict[str, dict]:
+def summarize_by_split(scores: Sequence[ImageScore], seed: int = 0) -> dict[str, dict]:
     """``{split: summarize(images of that split)}``, splits in first-seen order."""
     groups: dict[str, list[ImageScore]] = defaultdict(list)
     for s in scores:
         groups[s.split].append(s)
-    return {split: summarize(group) for split, group in groups.items()}
+    return {split: summarize(group, seed) for split, group in groups.items()}
 
 
-def summarize_by_category(scores: Sequence[ImageScore]) -> dict[str, dict[str, dict]]:
+def summarize_by_category(scores: Sequence[ImageScore], seed: int = 0) -> dict[str, dict[str, dict]]:
     """``{split: {category: metrics, ..., "mean": pooled metrics}}``."""
     out: dict[str, dict[str, dict]] = {}
     by_split: dict[str, list[ImageScore]] = defaultdict(list)
@@ -115,6 +155,38 @@ def summarize_by_category(scores: Sequence[ImageScore]) -> dict[str, dict[str, d
         cats: dict[str, list[ImageScore]] = defaultdict(list)
         for s in group:
             cats[s.category].append(s)
-        out[split] = {c: summarize(g) for c, g in sorted(cats.items())}
-        out[split]["mean"] = summarize(group)
+        out[split] = {c: summarize(g, seed) for c, g in sorted(cats.items())}
+        out[split]["mean"] = summarize(group, seed)
+    return out
+
+
+# The per-image values behind the metrics that pair image by image: metric -> (score -> value,
+# None where the image has no such number)
+PAIRED_VALUES = {
+    "acc_pi6": lambda s: None if s.pose_error is None else bool(_pose_error(s) < math.pi / 6),
+    "acc_pi18": lambda s: None if s.pose_error is None else bool(_pose_error(s) < math.pi / 18),
+    "amodal_iou": lambda s: s.amodal_iou,
+    "cls_acc": lambda s: None if s.correct is None else bool(s.correct),
+}
+
+
+def paired_by_split(reference: Sequence[ImageScore], other: Sequence[ImageScore], seed: int = 0) -> dict[str, dict]:
+    """Image-by-image differences, reference minus other, per split of ``other``: ``{split:
+    {metric: paired_difference(...)}}`` for the metrics of :data:`PAIRED_VALUES` both methods
+    have, over the images (matched by split and name) both scored; see
+    :func:`ntdm.evaluation.intervals.paired_difference` (``n``, ``diff``, ``ci`` from a paired
+    bootstrap seeded by ``seed``; ``better``, ``worse``, ``p_mcnemar`` for the accuracies)."""
+    ref = {(s.split, s.name): s for s in reference}
+    out: dict[str, dict] = {}
+    for split in dict.fromkeys(s.split for s in other):
+        mine = {(s.split, s.name): s for s in other if s.split == split}
+        theirs = {k: ref[k] for k in mine if k in ref}
+        entry = {}
+        for metric, value in PAIRED_VALUES.items():
+            d = paired_difference({k: value(s) for k, s in theirs.items()}, {k: value(s) for k, s in mine.items()},
+                                  seed=seed)
+            if d is not None:
+                entry[metric] = d
+        if entry:
+            out[split] = entry
     return out

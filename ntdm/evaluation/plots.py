@@ -20,7 +20,8 @@ def _figure():
 
 
 def plot_occlusion(metrics: dict[str, dict[str, dict]], path: str | os.PathLike) -> Path | None:
-    """Acc@pi/6, Acc@pi/18 and amodal IoU (percent) against the occlusion level, a line per method."""
+    """Acc@pi/6, Acc@pi/18 and amodal IoU (percent) against the occlusion level, a line per method,
+    each point with its 95 % interval."""
     levels = [lv for lv in SPLITS_OCCLUSION if any(lv in m for m in metrics.values())]
     if not levels:
         return None
@@ -31,7 +32,13 @@ def plot_occlusion(metrics: dict[str, dict[str, dict]], path: str | os.PathLike)
             ys = [per_split.get(lv, {}).get(key) for lv in levels]
             if all(y is None for y in ys):
                 continue
-            ax.plot(levels, [np.nan if y is None else 100 * y for y in ys], marker="o", label=method)
+            # the 95 % interval of each point as an error bar (Wilson / bootstrap, see metrics)
+            cis = [per_split.get(lv, {}).get(f"{key}_ci") for lv in levels]
+            y = np.array([np.nan if v is None else 100 * v for v in ys])
+            lo = np.array([np.nan if c is None else 100 * c[0] for c in cis])
+            hi = np.array([np.nan if c is None else 100 * c[1] for c in cis])
+            ax.errorbar(levels, y, yerr=np.nan_to_num(np.stack([y - lo, hi - y])), marker="o", capsize=3,
+                        label=method)
         ax.set_title(title)
         ax.set_xlabel("occlusion level")
         ax.set_ylim(0, 100)
@@ -48,7 +55,8 @@ def plot_occlusion(metrics: dict[str, dict[str, dict]], path: str | os.PathLike)
 
 
 def plot_nuisances(metrics: dict[str, dict[str, dict]], path: str | os.PathLike) -> Path | None:
-    """Grouped bars of Acc@pi/6 per OOD nuisance, a bar per method; None when no nuisance split."""
+    """Grouped bars of Acc@pi/6 per OOD nuisance, a bar per method with its 95 % interval; None
+    when no nuisance split."""
     splits = [s for s in SPLITS_NUISANCE if any(s in m for m in metrics.values())]
     if not splits:
         return None
@@ -58,7 +66,11 @@ def plot_nuisances(metrics: dict[str, dict[str, dict]], path: str | os.PathLike)
     x = np.arange(len(splits))
     for i, (method, per_split) in enumerate(metrics.items()):
         ys = [per_split.get(s, {}).get("acc_pi6") for s in splits]
-        ax.bar(x + i * width, [0 if y is None else 100 * y for y in ys], width, label=method)
+        cis = [per_split.get(s, {}).get("acc_pi6_ci") for s in splits]
+        y = np.array([0.0 if v is None else 100 * v for v in ys])
+        err = np.array([[0.0, 0.0] if c is None else [y[j] - 100 * c[0], 100 * c[1] - y[j]]
+                        for j, c in enumerate(cis)]).T
+        ax.bar(x + i * width, y, width, yerr=err, capsize=2, label=method)
     ax.set_xticks(x + 0.4 - width / 2, splits)
     ax.set_ylabel("Acc@π/6 (percent)")
     ax.set_ylim(0, 100)

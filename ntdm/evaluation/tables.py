@@ -1,11 +1,16 @@
 """The paper's result tables from ``{method: {split: metrics}}`` (see :mod:`ntdm.evaluation.metrics`).
 
 - :func:`occlusion_table`: Table 1 — Acc@pi/6 and Acc@pi/18 over L0-L3, amodal IoU, top-1
-  classification accuracy (percent).
+  classification accuracy (percent), and the images per cell.
 - :func:`nuisance_table`: Table 2 — the OOD-CV nuisances (shape, pose, texture, context,
   weather) and their mean, one block per metric (the paper's pose and amodal IoU, and top-1
   classification, which the paper's Table 2 leaves out but every method here reports).
 - :func:`ablation_table`: Table 3 — one row per setup: Acc@pi/6, Acc@pi/18, seg IoU.
+- :func:`paired_table`: Table 3's rows as paired differences to the reference method per split.
+
+Every number is printed as ``value [lo, hi]``, its 95 % interval; a count cell reads ``n`` or
+``n (k failed)`` where the method failed on k of the n images (they count as wrong), and names
+the optimiser steps skipped for NaN/inf gradients where there were any.
 A method without a number for a cell (no such output, or no images) shows ``✗``.
 """
 from __future__ import annotations
@@ -13,15 +18,41 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from ntdm.evaluation.intervals import N_RESAMPLES
 from ntdm.evaluation.metrics import SPLITS_NUISANCE, SPLITS_OCCLUSION
 from ntdm.export.files import write_json, write_text
 
 MISSING = "✗"
+BLOCKS = (("acc_pi6", "Pose Acc π/6"), ("acc_pi18", "Pose Acc π/18"), ("amodal_iou", "Amodal IoU"),
+          ("cls_acc", "Cls Acc"))
+INTERVALS_NOTE = ("95 % intervals in brackets: Wilson for the accuracies, a bootstrap over the images "
+                  f"({N_RESAMPLES} resamples, seeded) for the IoU and the median error. n: images per cell; "
+                  "\"k failed\": images whose inference failed, counted as wrong (pose error π, misclassified, "
+                  "IoU 0).")
 
 
-def _pct(metrics: dict | None, key: str) -> str:
+def _value(metrics: dict | None, key: str, scale: float = 100.0, digits: int = 1) -> str:
+    """``value [lo, hi]`` of ``metrics[key]`` and ``metrics[key + "_ci"]``, times ``scale``."""
     value = None if metrics is None else metrics.get(key)
-    return MISSING if value is None else f"{100.0 * value:.1f}"
+    if value is None:
+        return MISSING
+    text = f"{scale * value:.{digits}f}"
+    ci = metrics.get(f"{key}_ci")
+    if ci is not None:
+        text += f" [{scale * ci[0]:.{digits}f}, {scale * ci[1]:.{digits}f}]"
+    return text
+
+
+def _count(metrics: dict | None) -> str:
+    """``n``, with ``(k failed, s skipped steps)`` where there are any."""
+    if metrics is None:
+        return "0"
+    notes = []
+    if metrics.get("n_failed"):
+        notes.append(f"{metrics['n_failed']} failed")
+    if metrics.get("skipped_steps"):
+        notes.append(f"{metrics['skipped_steps']} NaN steps skipped")
+    return str(metrics.get("n", 0)) + (f" ({', '.join(notes)})" if notes else "")
 
 
 def _row(cells: list[str]) -> str:
@@ -34,34 +65,36 @@ def _present(metrics: dict, splits: tuple[str, ...]) -> list[str]:
 
 
 def occlusion_table(metrics: dict[str, dict[str, dict]], splits: tuple[str, ...] = SPLITS_OCCLUSION) -> str:
-    """Markdown of Table 1 over the occlusion levels present in ``metrics``."""
+    """Markdown of Table 1 over the occlusion levels present in ``metrics``, then the images per cell."""
     levels = _present(metrics, splits)
-    blocks = (("acc_pi6", "Pose Acc π/6"), ("acc_pi18", "Pose Acc π/18"),
-              ("amodal_iou", "Amodal IoU"), ("cls_acc", "Cls Acc"))
-    head = ["Method"] + [f"{title} {lv}" for _, title in blocks for lv in levels]
+    head = ["Method"] + [f"{title} {lv}" for _, title in BLOCKS for lv in levels] + [f"n {lv}" for lv in levels]
     lines = [_row(head), _row(["---"] * len(head))]
     for method, per_split in metrics.items():
-        lines.append(_row([method] + [_pct(per_split.get(lv), key) for key, _ in blocks for lv in levels]))
-    n = [f"{lv}: {max((m.get(lv, {}).get('n', 0) for m in metrics.values()), default=0)}" for lv in levels]
-    return "\n".join(lines) + f"\n\nImages per level: {', '.join(n)}. Numbers in percent.\n"
+        lines.append(_row([method] + [_value(per_split.get(lv), key) for key, _ in BLOCKS for lv in levels]
+                          + [_count(per_split.get(lv)) for lv in levels]))
+    return "\n".join(lines) + f"\n\nNumbers in percent. {INTERVALS_NOTE}\n"
 
 
 def nuisance_table(metrics: dict[str, dict[str, dict]], splits: tuple[str, ...] = SPLITS_NUISANCE) -> str:
-    """Markdown of Table 2: one block per metric, a column per nuisance and their mean."""
+    """Markdown of Table 2: one block per metric, a column per nuisance and their mean (no
+    interval: a mean of proportions over different images), then the images per cell."""
     present = _present(metrics, splits)
     if not present:
         return ""
     out = []
-    for key, title in (("acc_pi6", "Pose Acc π/6"), ("acc_pi18", "Pose Acc π/18"), ("amodal_iou", "Amodal IoU"),
-                       ("cls_acc", "Cls Acc")):
+    for key, title in BLOCKS:
         head = [title] + present + ["mean"]
         lines = [_row(head), _row(["---"] * len(head))]
         for method, per_split in metrics.items():
             vals = [per_split.get(s, {}).get(key) for s in present]
             mean = None if any(v is None for v in vals) else sum(vals) / len(vals)
-            lines.append(_row([method] + [_pct(per_split.get(s), key) for s in present] + [_pct({"m": mean}, "m")]))
+            lines.append(_row([method] + [_value(per_split.get(s), key) for s in present] + [_value({"m": mean}, "m")]))
         out.append("\n".join(lines))
-    return "\n\n".join(out) + "\n"
+    head = ["n"] + present
+    out.append("\n".join([_row(head), _row(["---"] * len(head))]
+                         + [_row([method] + [_count(per_split.get(s)) for s in present])
+                            for method, per_split in metrics.items()]))
+    return "\n\n".join(out) + f"\n\nNumbers in percent. {INTERVALS_NOTE}\n"
 
 
 def ablation_table(metrics: dict[str, dict[str, dict]], split: str = "L0") -> str:
@@ -70,13 +103,51 @@ def ablation_table(metrics: dict[str, dict[str, dict]], split: str = "L0") -> st
     lines = [_row(head), _row(["---"] * len(head))]
     for method, per_split in metrics.items():
         m = per_split.get(split)
-        med = MISSING if m is None or m.get("median_deg") is None else f"{m['median_deg']:.1f}"
-        n = "0" if m is None else str(m.get("n", 0))
         sec = MISSING if m is None or m.get("s_per_image") is None else f"{m['s_per_image']:.2f}"
-        lines.append(_row([method, _pct(m, "acc_pi6"), _pct(m, "acc_pi18"), _pct(m, "amodal_iou"),
-                           _pct(m, "cls_acc"), med, sec, n]))
+        lines.append(_row([method, _value(m, "acc_pi6"), _value(m, "acc_pi18"), _value(m, "amodal_iou"),
+                           _value(m, "cls_acc"), _value(m, "median_deg", scale=1.0), sec, _count(m)]))
     return "\n".join(lines) + (f"\n\nSplit {split}; numbers in percent except the median error (degrees) and the "
-                               "median wall time per image (seconds).\n")
+                               f"median wall time per image (seconds). {INTERVALS_NOTE}\n")
+
+
+def _difference(d: dict | None) -> str:
+    """``+diff [lo, hi]`` in percent points, with ``(better/worse, p=...)`` for the accuracies."""
+    if d is None:
+        return MISSING
+    text = f"{100 * d['diff']:+.1f} [{100 * d['ci'][0]:+.1f}, {100 * d['ci'][1]:+.1f}]"
+    if "better" in d:
+        p = d["p_mcnemar"]
+        text += f" ({d['better']}/{d['worse']}, p={'<0.001' if p < 0.001 else f'{p:.3f}'})"
+    return text
+
+
+def paired_table(metrics: dict[str, dict[str, dict]],
+                 splits: tuple[str, ...] = SPLITS_OCCLUSION + SPLITS_NUISANCE) -> str:
+    """Markdown of the paired differences (``metrics[method][split]["paired"]``, see
+    ntdm.evaluation.run.evaluate_runs): one block per metric, a row per method, a column per
+    split; "" when no method has any."""
+    present = [s for s in _present(metrics, splits)
+               if any("paired" in per_split.get(s, {}) for per_split in metrics.values())]
+    if not present:
+        return ""
+    reference = next(per_split[s]["paired"]["reference"] for per_split in metrics.values() for s in present
+                     if "paired" in per_split.get(s, {}))
+    out = []
+    for key, title in BLOCKS:
+        rows = [(method, [per_split.get(s, {}).get("paired", {}).get(key) for s in present])
+                for method, per_split in metrics.items()]
+        rows = [(method, cells) for method, cells in rows if any(c is not None for c in cells)]
+        if not rows:
+            continue
+        head = [f"{title}: {reference} − row"] + present
+        out.append("\n".join([_row(head), _row(["---"] * len(head))]
+                             + [_row([method] + [_difference(c) for c in cells]) for method, cells in rows]))
+    note = (f"Differences in percent points, {reference} minus the row, on the images both scored (a failed "
+            "image counts as wrong for the method that failed); 95 % paired bootstrap interval (images resampled, "
+            f"both methods' scores of an image together; {N_RESAMPLES} resamples, seeded); for the accuracies "
+            "(a/b, p=...): a images only the reference gets right, b only the row, p the exact two-sided McNemar "
+            "test on them.")
+    return "\n\n".join(out) + f"\n\n{note}\n"
 
 
 def write_metrics(out_dir: str | os.PathLike, metrics: dict[str, dict[str, dict]], settings: dict,
@@ -90,6 +161,9 @@ def write_metrics(out_dir: str | os.PathLike, metrics: dict[str, dict[str, dict]
         md += ["## OOD nuisances (Table 2 layout)", "", nuis]
     if len(metrics) > 1:
         md += ["## Methods and ablations side by side (Table 3 layout, L0)", "", ablation_table(metrics, "L0")]
+    paired = paired_table(metrics)
+    if paired:
+        md += ["## Paired differences on the same images (Table 3 rows, per split)", "", paired]
     paths = {
         "metrics": write_json(out / "metrics.json", metrics),
         "tables": write_text(out / "tables.md", "\n".join(md)),
