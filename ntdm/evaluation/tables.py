@@ -152,8 +152,9 @@ def paired_table(metrics: dict[str, dict[str, dict]],
 
 def write_metrics(out_dir: str | os.PathLike, metrics: dict[str, dict[str, dict]], settings: dict,
                   per_category: dict | None = None) -> dict[str, Path]:
-    """Write ``metrics.json`` (``{METHOD: {SPLIT: {...}}}``), ``tables.md``, ``settings.json``
-    (and ``metrics_per_category.json``) into ``out_dir``; returns the paths by name."""
+    """Write ``metrics.json`` (``{METHOD: {SPLIT: {...}}}``), ``tables.md`` (Tables 1-3 and the
+    paired differences where ``metrics`` has them), ``settings.json`` (and
+    ``metrics_per_category.json``) into ``out_dir``; returns the paths by name."""
     out = Path(out_dir)
     md = ["# Results", "", "## Occlusion (Table 1 layout)", "", occlusion_table(metrics)]
     nuis = nuisance_table(metrics)
