@@ -19,7 +19,7 @@ whose value is unchanged and whose derivative is the implicit-function-theorem d
 ``-J^-1 dP/d(uv)``. (Coverage itself is piecewise constant in uv, so the gradient is that of the
 blend at fixed coverage, as in the paper.)
 
-Texture addressing as ntdm.textures: ``Theta[bin, row, col]``, u along columns, v along rows,
+Texture addressing as ntdm.shading (docs/conventions.md): ``Theta[bin, row, col]``, u along columns, v along rows,
 texel ``(row r, col c)`` centred at ``((c + 0.5) / q, (r + 0.5) / q)``.
 """
 from __future__ import annotations

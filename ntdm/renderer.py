@@ -1,35 +1,50 @@
-"""The renderer interface shared by the Mitsuba and the rasterization backends.
+"""The renderer contract: what every backend takes and returns, and the machinery they share.
 
-``make_renderer(backend, height, width, **settings)`` returns an object with three verbs, all
+``make_renderer(backend, height, width, settings=None, **settings_fields)`` builds a backend
+(:data:`_BACKENDS`: "mitsuba", the default of the commands, and "raster") with three verbs, all
 torch-in / torch-out and differentiable in the vertex positions (and so in anything upstream:
 pose, shape latent, scale):
 
 - ``render(verts, faces, uv, texture, camera, background=None) -> RenderOutput``: the feature
-  image ``F'`` of the textured mesh, its coverage (amodal mask) and a G-buffer;
+  image ``F`` of the textured mesh composited over the background vector, its coverage ``alpha``
+  (amodal mask) and a G-buffer;
 - ``similarity(verts, faces, uv, texture, camera, feature_map, background, mode="max")
   -> SimilarityOutput``: the per-pixel render-and-compare score of the paper's reconstruction
-  loss, ``max(f.F', f.beta)`` on the object (``mode="plain"``: ``f.F'``) and ``f.beta`` off it;
-- ``gbuffer(verts, faces, uv, camera) -> GBuffer``: uv, normal, depth, face and hit mask
-  (no gradients), for training.
+  loss, ``alpha * max(f.F_obj, f.beta) + (1 - alpha) * f.beta`` (``mode="plain"``: ``f.F_obj``
+  for the max) with ``F_obj`` the object's feature, the foreground ``hit & (f.F_obj > f.beta)``
+  and the loss ``1 - mean(score)``;
+- ``gbuffer(verts, faces, uv, camera) -> GBuffer``: uv, normal, depth, face and hit mask at the
+  pixel centres (no gradients), for training and the masks.
 
-Inputs (object frame, see ntdm.camera for the convention):
+Inputs (object frame; docs/conventions.md has the camera, frame and texture conventions):
     verts    [V, 3] or [B, V, 3] float32 vertex positions
     faces    [F, 3] int64, counter-clockwise seen from outside; a closed mesh (the raster setting
              ``closed=False`` lifts that) without repeated indices or zero-area faces
     uv       [V, 2] per-vertex texture coordinates in [0, 1], interpolated linearly; or
              [V, 3] template positions whose polar (u, v) is computed per sample (seam-free,
-             see ntdm.template)
-    texture  [b, q, q, C] neural texture, b view bins (ntdm.textures)
+             ntdm.shading.polar_uv)
+    texture  [b, q, q, C] neural texture, b view bins (ntdm.shading)
     camera   ntdm.camera.Camera, batch shape [] or [B]; its centre outside the vertices' bounding box
     feature_map [C, H, W] unit image features; background [C] the background vector beta
 Outputs gain a leading batch dimension B when verts or camera are batched.
+
+**Adding a backend** is one new file and one line in :data:`_BACKENDS` (or a call of
+:func:`register_backend`): a subclass of :class:`BackendRenderer` that names itself
+(``backend``), declares its settings (a :class:`BackendSettings` dataclass whose fields carry their
+checks, :func:`setting`) and implements ``render``. ``similarity`` then comes from the default
+composition (:func:`compose_similarity`) and ``gbuffer`` from ``render``; a backend overrides
+them with fused passes where it has them (both built-in backends do). The base class gives the
+shared checks (:meth:`BackendRenderer.check_inputs`, a texture check cached per tensor version)
+and the batching helpers (:func:`split_batch`, :func:`join_batch`).
 """
 from __future__ import annotations
 
 import importlib
 import math
+import numbers
 import weakref
-from typing import NamedTuple, Protocol
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any, Callable, ClassVar, NamedTuple, Protocol
 
 import torch
 from torch import Tensor
@@ -38,6 +53,7 @@ from ntdm.camera import Camera
 
 MAX_CHANNELS = 256
 MAX_FEATURE = 1e6  # |texture|, |feature map|, |background| bound: products of 256 channels stay finite
+MODES = ("max", "plain")
 
 
 class GBuffer(NamedTuple):
@@ -51,7 +67,7 @@ class GBuffer(NamedTuple):
 
 
 class RenderOutput(NamedTuple):
-    features: Tensor  # [..., C, H, W] pixel-averaged F' (background vector off-object)
+    features: Tensor  # [..., C, H, W] pixel-averaged F (background vector off-object)
     mask: Tensor  # [..., H, W] float coverage in [0, 1] (amodal mask), differentiable
     uv: Tensor  # [..., H, W, 2]
     normal: Tensor  # [..., H, W, 3]
@@ -80,27 +96,323 @@ class Renderer(Protocol):
     def gbuffer(self, verts: Tensor, faces: Tensor, uv: Tensor, camera: Camera) -> GBuffer: ...
 
 
-_BACKENDS = {
+# ---- The registry ----
+
+# name -> backend class, or "module:Class" imported on first use (so that importing ntdm does not
+# import Mitsuba).
+_BACKENDS: dict[str, type | str] = {
     "mitsuba": "ntdm.mi_integrator.renderer:MitsubaRenderer",
     "raster": "ntdm.raster.renderer:RasterRenderer",
 }
 
 
 def backends() -> tuple[str, ...]:
+    """The registered backend names."""
     return tuple(_BACKENDS)
 
 
-def make_renderer(backend: str, height: int, width: int, **settings) -> Renderer:
-    """Build a renderer of ``height x width`` pixels; ``settings`` go to the backend's settings."""
+def register_backend(name: str, backend: type | str) -> None:
+    """Register a backend class (or its ``"module:Class"`` path) under ``name`` for
+    :func:`make_renderer` and everything built on it (``ntdm.inference.pipeline.Renderers``)."""
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"backend name: expected a non-empty str, got {name!r}")
+    if not (isinstance(backend, type) or (isinstance(backend, str) and backend.count(":") == 1)):
+        raise ValueError(f"backend {name!r}: expected a class or a 'module:Class' path, got {backend!r}")
+    _BACKENDS[name] = backend
+
+
+def backend_class(backend: str) -> type:
+    """The class registered as ``backend`` (importing its module on first use)."""
     if backend not in _BACKENDS:
         raise ValueError(f"unknown renderer backend {backend!r}; expected one of {sorted(_BACKENDS)}")
-    if int(height) < 1 or int(width) < 1:
-        raise ValueError(f"image size must be positive, got height={height}, width={width}")
-    module, cls = _BACKENDS[backend].split(":")
-    return getattr(importlib.import_module(module), cls)(int(height), int(width), **settings)
+    target = _BACKENDS[backend]
+    if isinstance(target, str):
+        module, cls = target.split(":")
+        target = getattr(importlib.import_module(module), cls)
+    return target
 
 
-# ---- Input validation, shared by both backends ----
+def make_renderer(backend: str, height: int, width: int, settings: BackendSettings | None = None,
+                  **settings_fields) -> Renderer:
+    """Build a ``backend`` renderer of ``height x width`` pixels; its settings are ``settings``
+    (the backend's :class:`BackendSettings` subclass) with ``settings_fields`` replaced, or the
+    defaults with ``settings_fields`` replaced."""
+    return backend_class(backend)(height, width, settings, **settings_fields)
+
+
+# ---- Settings ----
+
+class Check(NamedTuple):
+    """A setting's validity test and what the error says was expected."""
+
+    ok: Callable[[Any], bool]
+    expected: str
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
+
+
+def _is_positive(v) -> bool:
+    return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v) and v > 0
+
+
+def _is_positive_scalar(v) -> bool:
+    if isinstance(v, Tensor):
+        return v.is_floating_point() and v.numel() == 1 and _is_positive(float(v.detach()))
+    return _is_positive(v)
+
+
+BOOL = Check(lambda v: isinstance(v, bool), "a bool")
+INT = Check(_is_int, "an int")
+POSITIVE_INT = Check(lambda v: _is_int(v) and v >= 1, "a positive int")
+NON_NEGATIVE_INT = Check(lambda v: _is_int(v) and v >= 0, "an int >= 0")
+OPTIONAL_POSITIVE_INT = Check(lambda v: v is None or (_is_int(v) and v >= 1), "a positive int or None")
+POSITIVE_NUMBER = Check(_is_positive, "a positive finite number")
+POSITIVE_SCALAR = Check(_is_positive_scalar, "a positive finite number, or a one-element floating-point tensor holding one")
+
+
+def setting(default, check: Check):
+    """A settings field with its default and the :class:`Check` its value must pass."""
+    return field(default=default, metadata={"check": check})
+
+
+@dataclass(frozen=True)
+class BackendSettings:
+    """Base of a backend's settings dataclass (frozen; fields made with :func:`setting`).
+
+    Every field is validated on construction (``"<backend> setting <field>: expected ..., got
+    ..."``); :meth:`validate` adds checks across fields. A backend without settings uses this class.
+    """
+
+    backend: ClassVar[str] = "renderer"
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            check, value = f.metadata.get("check"), getattr(self, f.name)
+            if check is not None and not check.ok(value):
+                raise ValueError(f"{self.backend} setting {f.name}: expected {check.expected}, got {value!r}")
+        self.validate()
+
+    def validate(self) -> None:
+        """Checks across fields (raise ValueError naming them); none by default."""
+
+    @classmethod
+    def from_kwargs(cls, **kwargs) -> BackendSettings:
+        """The settings with ``kwargs`` replacing defaults; an unknown name is refused."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(kwargs) - known)
+        if unknown:
+            raise ValueError(f"{cls.backend} renderer: unknown settings {unknown}; expected some of {sorted(known)}")
+        return cls(**kwargs)
+
+    def replaced(self, **kwargs) -> BackendSettings:
+        """These settings with ``kwargs`` replaced (validated as :meth:`from_kwargs`)."""
+        return self.from_kwargs(**{**{f.name: getattr(self, f.name) for f in fields(self)}, **kwargs})
+
+
+# ---- Caches keyed by tensor identity and version ----
+
+class TensorStamp:
+    """What tells that a tensor is still the one seen before, without reading its values: the
+    tensor itself (a weak reference, so that a new tensor at a reused address or ``id`` is not
+    taken for it), its in-place version counter (``_version``), storage address, shape and dtype."""
+
+    __slots__ = ("_ref", "_key")
+
+    def __init__(self, t: Tensor) -> None:
+        self._ref = weakref.ref(t)
+        self._key = self._state(t)
+
+    @staticmethod
+    def _state(t: Tensor) -> tuple:
+        return t._version, t.data_ptr(), t.shape, t.dtype, t.device
+
+    def matches(self, t) -> bool:
+        return isinstance(t, Tensor) and self._ref() is t and self._state(t) == self._key
+
+    @property
+    def gone(self) -> bool:
+        """The tensor no longer exists."""
+        return self._ref() is None
+
+
+class TensorMemo:
+    """One value derived from some tensors (and a plain ``extra`` key), held while they are the
+    same, unchanged tensors (:class:`TensorStamp`): e.g. a texture's validity or its conversion."""
+
+    __slots__ = ("_stamps", "_extra", "value")
+
+    def __init__(self) -> None:
+        self._stamps: tuple[TensorStamp, ...] = ()
+        self._extra = None
+        self.value = None
+
+    def holds(self, tensors: tuple, extra=None) -> bool:
+        return (len(self._stamps) == len(tensors) > 0 and self._extra == extra
+                and all(s.matches(t) for s, t in zip(self._stamps, tensors)))
+
+    def store(self, tensors: tuple, value, extra=None):
+        self._stamps, self._extra, self.value = tuple(TensorStamp(t) for t in tensors), extra, value
+        return value
+
+
+class TextureCheck:
+    """:func:`check_texture`, remembering the last texture found valid.
+
+    The finiteness scan of a paper-size texture (7 x 256 x 256 x 128 values) costs more than a
+    render, and inference renders one texture hundreds of times: a texture is checked again only
+    when it is another tensor or was changed in place.
+    """
+
+    def __init__(self) -> None:
+        self._valid = TensorMemo()
+
+    def __call__(self, texture: Tensor, n_channels: int | None = None) -> None:
+        if self._valid.holds((texture,)):
+            if n_channels is not None and texture.shape[-1] != n_channels:
+                check_texture(texture, n_channels)  # raises the shared message
+            return
+        check_texture(texture, n_channels)
+        self._valid.store((texture,), True)
+
+
+# ---- The base class of the backends ----
+
+class BackendRenderer:
+    """What a backend inherits: settings, the shared checks and the default verbs.
+
+    A subclass sets ``backend`` and ``Settings`` and implements :meth:`render`; it may override
+    :meth:`similarity` and :meth:`gbuffer` with passes of its own (they must agree with the
+    defaults: tests/test_renderer_contract.py).
+    """
+
+    backend: ClassVar[str] = ""
+    Settings: ClassVar[type[BackendSettings]] = BackendSettings
+
+    def __init__(self, height: int, width: int, settings: BackendSettings | None = None, **settings_fields) -> None:
+        if int(height) < 1 or int(width) < 1:
+            raise ValueError(f"image size must be positive, got height={height}, width={width}")
+        self.height, self.width = int(height), int(width)
+        if settings is None:
+            settings = self.Settings.from_kwargs(**settings_fields)
+        elif not isinstance(settings, self.Settings):
+            raise ValueError(f"settings: expected a {self.Settings.__name__}, got {type(settings).__name__}")
+        elif settings_fields:
+            settings = settings.replaced(**settings_fields)
+        self.settings = settings
+        self.check_texture = TextureCheck()
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.height}, {self.width}, {asdict(self.settings)})"
+
+    @property
+    def closed_meshes(self) -> bool:
+        """Whether open meshes are refused (the silhouette of an open edge is not handled)."""
+        return True
+
+    def check_inputs(self, verts: Tensor, faces: Tensor, uv: Tensor, camera: Camera) -> int | None:
+        """The mesh and camera checks of every verb; returns the batch size B (None: unbatched)."""
+        check_mesh(verts, faces, uv, closed=self.closed_meshes)
+        B = batch_size(verts, camera)
+        check_camera(camera, self.height, self.width, B, verts)
+        return B
+
+    def render(self, verts: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
+               background: Tensor | None = None) -> RenderOutput:
+        raise NotImplementedError(f"{type(self).__name__} must implement render")
+
+    def similarity(self, verts: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
+                   feature_map: Tensor, background: Tensor, mode: str = "max") -> SimilarityOutput:
+        """The default: :func:`compose_similarity` of :meth:`render`."""
+        check_mode(mode)
+        check_feature_map(feature_map, background, self.height, self.width)
+        self.check_texture(texture, feature_map.shape[0])
+        return compose_similarity(self.render(verts, faces, uv, texture, camera, background), feature_map,
+                                  background, mode)
+
+    def gbuffer(self, verts: Tensor, faces: Tensor, uv: Tensor, camera: Camera) -> GBuffer:
+        """The default: the G-buffer fields of :meth:`render` with a blank texture (no gradients)."""
+        with torch.no_grad():
+            out = self.render(verts, faces, uv, torch.zeros(1, 1, 1, 1, device=verts.device), camera)
+        return GBuffer(out.uv, out.normal, out.depth, out.face, out.face >= 0)
+
+
+def compose_similarity(out: RenderOutput, feature_map: Tensor, background: Tensor, mode: str = "max") -> SimilarityOutput:
+    """The similarity of a render: ``score = max(f.F, c)`` (``mode="plain"``: ``f.F``) with
+    ``c = f.beta``, ``foreground = hit & (f.F > c)``, ``loss = 1 - mean(score)``.
+
+    A pixel of coverage ``alpha`` composites the object feature over the background,
+    ``F = alpha F_obj + (1 - alpha) beta``, so for ``alpha`` in [0, 1]
+    ``alpha max(f.F_obj, c) + (1 - alpha) c = max(f.F, c)`` and ``f.F > c <=> f.F_obj > c`` where
+    ``alpha > 0``: the score of the contract from the render alone. A backend whose pixel is an
+    average of samples with their own max (Mitsuba, a supersampled raster) scores at least this
+    much (the max is convex); the two are equal in ``"plain"`` mode and wherever no pixel's samples
+    fall on both sides of ``c``.
+    """
+    f = feature_map.to(out.features)
+    c = torch.einsum("chw,c->hw", f, background.to(f))  # [H, W]
+    d = (f * out.features).sum(-3)  # [..., H, W]
+    score = torch.maximum(d, c) if mode == "max" else d
+    foreground = (out.face >= 0) & (d.detach() > c)
+    return SimilarityOutput(score, foreground, out.mask, 1.0 - score.mean(dim=(-2, -1)))
+
+
+def check_mode(mode: str) -> None:
+    if mode not in MODES:
+        raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
+
+
+def render_background(background: Tensor | None, texture: Tensor) -> Tensor:
+    """``render``'s background vector: zeros of the texture's channels when None, else checked."""
+    C = texture.shape[-1]
+    if background is None:
+        return torch.zeros(C, dtype=texture.dtype, device=texture.device)
+    check_background(background, C)
+    return background
+
+
+# ---- Batching ----
+
+def batch_size(verts: Tensor, camera: Camera) -> int | None:
+    """B when verts or camera are batched, None for a single render."""
+    sizes = set()
+    if verts.dim() == 3:
+        sizes.add(verts.shape[0])
+    if len(camera.batch_shape) == 1:
+        sizes.add(camera.batch_shape[0])
+    if len(sizes) > 1:
+        sizes.discard(1)  # a batch of 1 broadcasts against any B
+    if len(sizes) > 1:
+        raise ValueError(f"verts batch {verts.shape[0]} and camera batch {tuple(camera.batch_shape)} differ")
+    return sizes.pop() if sizes else None
+
+
+def split_batch(verts: Tensor, camera: Camera, batch: int | None) -> list[tuple[Tensor, Camera]]:
+    """The (verts [V, 3], camera of batch shape []) of each element of a call of ``batch`` elements
+    (:func:`batch_size`; None: the one unbatched element); a batch of 1 broadcasts."""
+    items = []
+    for i in range(batch or 1):
+        v = verts[i if verts.shape[0] > 1 else 0] if verts.dim() == 3 else verts
+        cam = camera.index(i if camera.batch_shape[0] > 1 else 0) if len(camera.batch_shape) == 1 else camera
+        items.append((v, cam))
+    return items
+
+
+def join_batch(outputs: list, batch: int | None):
+    """One output (a NamedTuple) of per-element outputs: fields stacked along a new leading batch
+    dimension, or the lone element's output when ``batch`` is None."""
+    if batch is None:
+        return outputs[0]
+    return type(outputs[0])(*(torch.stack(x) for x in zip(*outputs)))
+
+
+def unbatch(batch: int | None, out):
+    """The inverse of a leading batch of one for an unbatched call (``batch`` None)."""
+    return out if batch is not None else type(out)(*(t[0] for t in out))
+
+
+# ---- Input validation, shared by every backend ----
 
 def _fail(name: str, expected: str, got) -> None:
     raise ValueError(f"{name}: expected {expected}, got {got}")
@@ -116,10 +428,9 @@ def _check_float(name: str, t: Tensor) -> None:
 
 ZERO_AREA = 1e-12  # a face is degenerate when its area is <= ZERO_AREA * the mean face area
 
-# id(faces) -> (weak reference to faces, its _version, closed) when its topology was last found
-# valid: the same faces tensor is rendered every optimisation step; an in-place change bumps
-# _version, and the weak reference tells a reused id from the same tensor.
-_TOPOLOGY_OK: dict[int, tuple[weakref.ref, int, bool]] = {}
+# id(faces) -> (its TensorStamp, closed) when its topology was last found valid: the same faces
+# tensor is rendered every optimisation step.
+_TOPOLOGY_OK: dict[int, tuple[TensorStamp, bool]] = {}
 
 
 def boundary_edges(faces: Tensor) -> int:
@@ -133,9 +444,9 @@ def boundary_edges(faces: Tensor) -> int:
 
 def check_topology(faces: Tensor, closed: bool = True) -> None:
     """Faces with a repeated index are refused; with ``closed``, so is an open mesh (an edge of
-    only one face). Cached per faces tensor and version (weak reference, see ``_TOPOLOGY_OK``)."""
+    only one face). Cached per faces tensor and version (:class:`TensorStamp`)."""
     seen = _TOPOLOGY_OK.get(id(faces))
-    if seen is not None and seen[0]() is faces and seen[1] == faces._version and (seen[2] or not closed):
+    if seen is not None and seen[0].matches(faces) and (seen[1] or not closed):
         return
     f = faces.long()
     repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])
@@ -148,9 +459,9 @@ def check_topology(faces: Tensor, closed: bool = True) -> None:
         if n:
             _fail("faces", "a closed mesh (every edge shared by two faces)", f"{n} boundary edge(s)")
     if len(_TOPOLOGY_OK) > 64:  # forget tensors that are gone
-        for k in [k for k, (ref, _, _) in _TOPOLOGY_OK.items() if ref() is None]:
+        for k in [k for k, (stamp, _) in _TOPOLOGY_OK.items() if stamp.gone]:
             del _TOPOLOGY_OK[k]
-    _TOPOLOGY_OK[id(faces)] = (weakref.ref(faces), faces._version, bool(closed))
+    _TOPOLOGY_OK[id(faces)] = (TensorStamp(faces), bool(closed))
 
 
 def check_face_areas(verts: Tensor, faces: Tensor) -> None:
@@ -288,17 +599,3 @@ def check_camera(camera: Camera, height: int, width: int, batch: int | None, ver
         _fail("camera.distance", "positive finite values", camera.distance)
     if verts is not None:
         check_camera_outside(camera, verts)
-
-
-def batch_size(verts: Tensor, camera: Camera) -> int | None:
-    """B when verts or camera are batched, None for a single render."""
-    sizes = set()
-    if verts.dim() == 3:
-        sizes.add(verts.shape[0])
-    if len(camera.batch_shape) == 1:
-        sizes.add(camera.batch_shape[0])
-    if len(sizes) > 1:
-        sizes.discard(1)  # a batch of 1 broadcasts against any B
-    if len(sizes) > 1:
-        raise ValueError(f"verts batch {verts.shape[0]} and camera batch {tuple(camera.batch_shape)} differ")
-    return sizes.pop() if sizes else None

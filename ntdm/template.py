@@ -8,11 +8,10 @@ Seam handling: the renderers take the per-vertex *template positions* ([V, 3]) a
 parameterisation and compute (u, v) per shading sample from the interpolated position, so no
 vertex is split at the seam (split vertices would form open boundary edges that the silhouette
 sampler treats as silhouettes) and lookups wrap in u. A per-vertex uv [V, 2] is accepted too, for
-meshes that have their own atlas; then uv is interpolated linearly as usual.
+meshes that have their own atlas; then uv is interpolated linearly as usual. The polar map is
+``ntdm.shading.polar_uv``; docs/conventions.md has the whole texture addressing.
 """
 from __future__ import annotations
-
-import math
 
 import numpy as np
 import torch
@@ -33,12 +32,3 @@ def icosphere(level: int = DEFAULT_LEVEL, dtype=torch.float32) -> tuple[Tensor, 
     verts = torch.as_tensor(np.asarray(mesh.vertices), dtype=dtype)
     faces = torch.as_tensor(np.asarray(mesh.faces), dtype=torch.int64)
     return verts, faces
-
-
-def polar_uv(points: Tensor, eps: float = 1e-12) -> Tensor:
-    """Polar texture coordinates of points [..., 3] (any radius) -> [..., 2] in [0, 1]^2."""
-    x, y, z = points.unbind(-1)
-    r = torch.sqrt(x * x + y * y + z * z).clamp_min(eps)
-    u = torch.atan2(y, x) / (2.0 * math.pi) + 0.5
-    v = torch.acos((z / r).clamp(-1.0, 1.0)) / math.pi
-    return torch.stack([u, v], -1)

@@ -5,7 +5,7 @@ import torch
 
 from _mitsuba_helpers import H, W, angle_deg, camera, ellipsoid, smooth_texture, trimesh_cast
 from ntdm.renderer import make_renderer
-from ntdm.template import polar_uv
+from ntdm.shading import polar_uv
 
 PRINCIPAL = [W / 2 + 2.3, H / 2 - 1.7]  # off-centre, so a sign error in the principal point shows
 
@@ -69,7 +69,7 @@ def _stock_render(verts_cam: np.ndarray, faces: np.ndarray, uv: np.ndarray, tex:
     from ntdm.mi_integrator.scene import mi, sensor_dict
 
     path = str(tmp_path / "stock.ply")
-    # Stored as is: Mitsuba's bitmap puts v = 0 at row 0, as ntdm.textures does.
+    # Stored as is: Mitsuba's bitmap puts v = 0 at row 0, as ntdm.shading does.
     trimesh.Trimesh(verts_cam, faces, process=False, visual=trimesh.visual.TextureVisuals(uv=uv)).export(path)
     radiance = {"type": "bitmap", "bitmap": mi.Bitmap(tex.astype(np.float32)), "raw": True,
                 "filter_type": "bilinear", "wrap_mode": "clamp"}
@@ -103,9 +103,9 @@ def test_plain_texture_equals_mitsuba_stock_emitter_rendering(scene, tmp_path):
 
 
 def test_view_binned_features_match_the_torch_reference(scene):
-    """7 bins: the pixel averages equal ntdm.textures.shade at the pixel centre's uv/normal/view
+    """7 bins: the pixel averages equal ntdm.shading.shade_reference at the pixel centre's uv/normal/view
     direction up to the field's variation inside a pixel (second order for a smooth field)."""
-    from ntdm.textures import shade
+    from ntdm.shading import shade_reference
 
     template, faces, verts, cam = scene
     tex = smooth_texture(7, 16, 4, seed=2) + 2.0 * torch.arange(7.0)[:, None, None, None]  # distinct bins
@@ -113,7 +113,7 @@ def test_view_binned_features_match_the_torch_reference(scene):
     inner = torch.as_tensor(trimesh_cast(verts, faces, cam, sub=4)[0] == 1.0)
     hit = out.face >= 0
     ref = torch.zeros_like(out.features)
-    ref[:, hit] = shade(tex, out.uv[hit], out.normal[hit], -cam.ray_directions()[hit], 5.0).T
+    ref[:, hit] = shade_reference(tex, out.uv[hit], out.normal[hit], -cam.ray_directions()[hit], 5.0).T
     err = (ref - out.features).abs()[:, inner].flatten()
     assert float(out.features[:, inner].std()) > 1.0  # the bins really differ across the object
     # Values span ~3.5-10; near the rim the bins' weights change within a pixel (T = 5), so the

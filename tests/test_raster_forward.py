@@ -1,4 +1,4 @@
-"""Raster backend forward: fragments against an independent numpy ray cast, coverage, batching, texels."""
+"""Raster backend forward: fragments against an independent numpy ray cast, coverage, batching."""
 import math
 
 import numpy as np
@@ -7,10 +7,9 @@ import torch
 
 from ntdm.camera import Camera
 from ntdm.raster.rasterize import rasterize
-from ntdm.raster.texels import shade as shade_gather
 from ntdm.renderer import make_renderer
-from ntdm.template import icosphere, polar_uv
-from ntdm.textures import sample_texture, shade
+from ntdm.shading import polar_uv, shade_reference
+from ntdm.template import icosphere
 from _raster_threads import one_thread  # noqa: F401  (autouse fixture)
 
 H, W = 40, 50
@@ -122,9 +121,9 @@ def test_hard_features_are_the_shaded_ray_cast_hit(scene):
     n = (bary[:, :, None] * vn[corner]).sum(1)
     X = scene["origin"] + scene["tmin"][same, None] * scene["dirs"][same]
     d = scene["origin"] - X
-    ref = shade(tex, polar_uv(torch.as_tensor(tpos)).float(),
-                torch.nn.functional.normalize(torch.as_tensor(n), dim=-1).float(),
-                torch.nn.functional.normalize(torch.as_tensor(d), dim=-1).float())
+    ref = shade_reference(tex, polar_uv(torch.as_tensor(tpos)).float(),
+                          torch.nn.functional.normalize(torch.as_tensor(n), dim=-1).float(),
+                          torch.nn.functional.normalize(torch.as_tensor(d), dim=-1).float())
     got = out.features.reshape(6, -1).T[torch.as_tensor(same)]
     assert torch.allclose(got, ref, atol=2e-3)
     off = ~out.mask.reshape(-1).bool()
@@ -197,26 +196,6 @@ def test_tiny_chunks_give_the_same_fragments(scene):
     ref = rasterize(pix, depth, scene["f"], H, W)
     small = rasterize(pix, depth, scene["f"], H, W, chunk=50)
     assert torch.equal(ref.face, small.face)
-
-
-def test_gathered_shading_equals_the_texture_reference():
-    torch.manual_seed(2)
-    tex = torch.randn(7, 16, 16, 5, requires_grad=True)
-    uv = torch.rand(200, 2)
-    uv[:10, 0] = torch.tensor([0.0, 1.0, 0.999, 0.001, 0.5, 0.03, 0.97, 0.25, 0.75, 0.5])  # seam
-    uv[:10, 1] = torch.tensor([0.0, 1.0, 0.01, 0.99, 0.5, 0.0, 1.0, 0.02, 0.98, 0.3])  # poles
-    uv.requires_grad_(True)
-    n = torch.nn.functional.normalize(torch.randn(200, 3), dim=-1).requires_grad_(True)
-    d = torch.nn.functional.normalize(torch.randn(200, 3), dim=-1)
-    w = torch.randn(200, 5)
-    ref = shade(tex, uv, n, d, 5.0)
-    got = shade_gather(tex, uv, n, d, 5.0)
-    assert torch.allclose(got, ref, atol=1e-5)
-    g_ref = torch.autograd.grad((ref * w).sum(), (tex, uv, n))
-    g_got = torch.autograd.grad((got * w).sum(), (tex, uv, n))
-    for a, b in zip(g_got, g_ref):
-        assert torch.allclose(a, b, atol=1e-4)
-    assert torch.allclose(sample_texture(tex, uv)[:, 0], shade_gather(tex[:1], uv, n, d, 5.0), atol=1e-5)
 
 
 def test_culled_soft_mask_is_the_mask_of_the_front_faces_alone(scene):

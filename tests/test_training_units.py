@@ -11,7 +11,7 @@ from ntdm.training.correspondence import correspondence_hits
 from ntdm.training.loss import contrastive_loss
 from ntdm.training.sampling import texel_uv, uv_to_sphere
 from ntdm.training.textures import NeuralTextures
-from ntdm.template import polar_uv
+from ntdm.shading import polar_uv
 
 
 def _unit(*shape, seed=0):

@@ -16,7 +16,7 @@ import torch
 from torch import Tensor
 
 from ntdm.export.files import atomic_write, write_png, write_text
-from ntdm.template import polar_uv
+from ntdm.shading import polar_uv
 
 VISIBLE_RGB = (40, 200, 60)
 OCCLUDED_RGB = (230, 40, 40)

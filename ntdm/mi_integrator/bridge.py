@@ -1,7 +1,8 @@
 """The torch <-> Dr.Jit bridge: differentiable renders of camera-frame vertices.
 
-Two entry points, both differentiable in ``verts_cam`` [V, 3] and ``rotations`` [b, 3, 3] (the
-camera-frame bin rotations, which carry the pose's effect on the view-bin coefficients):
+Two entry points, both differentiable in ``verts_cam`` [V, 3], ``rotations`` [b, 3, 3] (the
+camera-frame bin rotations, which carry the pose's effect on the view-bin coefficients) and the
+view-bin ``temperature`` (a one-element tensor; attached in Dr.Jit only when it requires grad):
 
 - :func:`similarity_image`: the fused scalar integrand and the coverage [H, W, 2];
 - :func:`feature_image`: the feature image and the coverage [H, W, C + 1].
@@ -39,7 +40,7 @@ class RenderJob:
 
     integrator: NTDMFeatureIntegrator
     scene: MeshScene
-    shading: Shading  # rotations/normals are filled in per pass
+    shading: Shading  # rotations/normals (and an attached temperature) are filled in per pass
     background: Tensor  # [C]
     seed: int
     spp: int
@@ -71,61 +72,74 @@ class _Inputs:
 
     verts: "mi.Float"
     rotations: "mi.Float"
+    temperature: "mi.Float"
     state: int
     attached: bool
+    temperature_grad: bool  # the temperature is attached too (it requires grad in torch)
 
 
-def _setup(job: RenderJob, verts_cam: Tensor, rotations: Tensor, attach: bool,
+def _setup(job: RenderJob, verts_cam: Tensor, rotations: Tensor, attach: bool, temperature_grad: bool = False,
            normals_cam: Tensor | None = None) -> _Inputs:
     """Give the scene ``verts_cam`` and the shading ``rotations``; AD-enabled when ``attach`` (the
-    mesh is then a silhouette shape with attached normals, ready for :func:`_attached_vjp`).
-    ``normals_cam`` [V, 3] (detached passes only) replaces the mesh's smooth normals."""
+    mesh is then a silhouette shape with attached normals, ready for :func:`_attached_vjp`), the
+    shading's temperature too when ``temperature_grad``. ``normals_cam`` [V, 3] (detached passes
+    only) replaces the mesh's smooth normals."""
     v, r = to_float(verts_cam, "verts"), to_float(rotations, "rotations")
+    t = job.shading.temperature
     if attach:
         dr.enable_grad(v, r)
+        if temperature_grad:
+            t = mi.Float(dr.detach(t))
+            dr.enable_grad(t)
     job.activate(v)
     normals = job.scene.vertex_normals if normals_cam is None else to_float(normals_cam, "normals")
-    job.integrator.shading = replace(job.shading, rotations=r, normals=normals)
-    return _Inputs(v, r, job.scene.state, attach)
+    job.integrator.shading = replace(job.shading, rotations=r, temperature=t, normals=normals)
+    return _Inputs(v, r, t, job.scene.state, attach, attach and temperature_grad)
 
 
 def _attached_vjp(job: RenderJob, inputs: _Inputs, pw: PixelWeights, g_cover: Tensor, like: tuple,
                   dots: list | None = None):
-    """Gradients w.r.t. (verts, rotations) of ``sum(channel 0) + sum(g_cover * coverage)`` of the
-    attached fused integrand (:meth:`NTDMFeatureIntegrator.render_weighted`).
+    """Gradients w.r.t. (verts, rotations, temperature; the last None unless attached) of
+    ``sum(channel 0) + sum(g_cover * coverage)`` of the attached fused integrand
+    (:meth:`NTDMFeatureIntegrator.render_weighted`).
 
     Reuses the scene as the forward pass left it when it still holds those vertices; else (another
     render came in between, or a graph was traversed already) sets them again. ``dots`` are the
     texel dot products of a detached pass over the same samples and weights.
     """
     if not inputs.attached or job.scene.state != inputs.state:
-        inputs = _Inputs(mi.Float(dr.detach(inputs.verts)), mi.Float(dr.detach(inputs.rotations)), 0, True)
-        dr.enable_grad(inputs.verts, inputs.rotations)
+        fresh = [mi.Float(dr.detach(x)) for x in (inputs.verts, inputs.rotations, inputs.temperature)]
+        dr.enable_grad(*(fresh if inputs.temperature_grad else fresh[:2]))
+        inputs = _Inputs(*fresh, 0, True, inputs.temperature_grad)
         job.activate(inputs.verts)
     job.scene.state_consumed()  # the traversal below frees this state's graph
-    job.integrator.shading = replace(job.shading, rotations=inputs.rotations, normals=job.scene.vertex_normals)
+    job.integrator.shading = replace(job.shading, rotations=inputs.rotations, temperature=inputs.temperature,
+                                     normals=job.scene.vertex_normals)
     img = job.integrator.render_weighted(job.scene.scene, job.scene.sensor, pw, job.seed, job.spp, job.sppp, dots)[0]
     # d/dtheta sum(img * G) with G = (1, g_cover) per pixel: one backward traversal, no reduction kernel.
     G = torch.stack([torch.ones_like(g_cover), g_cover], -1).reshape(-1)
     dr.backward_from(img.array * to_float(G, "grad_output"))
-    (v_like, r_like) = like
-    gv = dr.grad(inputs.verts).torch().reshape(v_like.shape).to(v_like.dtype)
-    gr = dr.grad(inputs.rotations).torch().reshape(r_like.shape).to(r_like.dtype)
-    return gv, gr
+
+    def grad(x, ref: Tensor) -> Tensor:
+        return dr.grad(x).torch().reshape(ref.shape).to(ref.dtype)
+
+    v_like, r_like, t_like = like
+    g_t = grad(inputs.temperature, t_like) if inputs.temperature_grad else None
+    return grad(inputs.verts, v_like), grad(inputs.rotations, r_like), g_t
 
 
 def _needs_grad(ctx) -> bool:
-    return bool(ctx.needs_input_grad[0] or ctx.needs_input_grad[1])
+    return any(ctx.needs_input_grad[:3])
 
 
 class _FeatureImage(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, verts_cam: Tensor, rotations: Tensor, job: RenderJob) -> Tensor:
-        ctx.inputs = _setup(job, verts_cam, rotations, _needs_grad(ctx))
+    def forward(ctx, verts_cam: Tensor, rotations: Tensor, temperature: Tensor, job: RenderJob) -> Tensor:
+        ctx.inputs = _setup(job, verts_cam, rotations, _needs_grad(ctx), ctx.needs_input_grad[2])
         with dr.suspend_grad():
             img = job.integrator.render_features(job.scene.scene, job.scene.sensor, job.seed, job.spp)
             job.gbuffer = _gbuffer(job)
-        ctx.like = (torch.empty_like(verts_cam), torch.empty_like(rotations))
+        ctx.like = (torch.empty_like(verts_cam), torch.empty_like(rotations), torch.empty_like(temperature))
         ctx.job = job
         return _torch(img, tuple(img.shape))
 
@@ -141,13 +155,14 @@ class _FeatureImage(torch.autograd.Function):
 
 class _SimilarityImage(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, verts_cam: Tensor, rotations: Tensor, job: RenderJob, pw: PixelWeights, gain: Tensor) -> Tensor:
-        ctx.inputs = _setup(job, verts_cam, rotations, _needs_grad(ctx))
+    def forward(ctx, verts_cam: Tensor, rotations: Tensor, temperature: Tensor, job: RenderJob, pw: PixelWeights,
+                gain: Tensor) -> Tensor:
+        ctx.inputs = _setup(job, verts_cam, rotations, _needs_grad(ctx), ctx.needs_input_grad[2])
         with dr.suspend_grad():
             img, dots = job.integrator.render_weighted(job.scene.scene, job.scene.sensor, pw, job.seed, job.spp, 0)
             job.gbuffer = _gbuffer(job, pw)
         ctx.save_for_backward(gain)
-        ctx.like = (torch.empty_like(verts_cam), torch.empty_like(rotations))
+        ctx.like = (torch.empty_like(verts_cam), torch.empty_like(rotations), torch.empty_like(temperature))
         ctx.job, ctx.pw, ctx.dots = job, pw, dots
         return _torch(img, tuple(img.shape))
 
@@ -159,23 +174,24 @@ class _SimilarityImage(torch.autograd.Function):
         return (*_attached_vjp(ctx.job, ctx.inputs, pw, grad[..., 1].float(), ctx.like, ctx.dots), None, None, None)
 
 
-def similarity_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor, weights: Tensor, offset: Tensor,
-                     gain: Tensor, use_max: bool, pw: PixelWeights | None = None) -> Tensor:
+def similarity_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor, temperature: Tensor, weights: Tensor,
+                     offset: Tensor, gain: Tensor, use_max: bool, pw: PixelWeights | None = None) -> Tensor:
     """``g max(w.F', c)`` (or ``g w.F'``) on the object, ``g c`` off it, and the coverage: [H, W, 2]
-    pixel averages, differentiable in ``verts_cam`` and ``rotations``.
+    pixel averages, differentiable in ``verts_cam``, ``rotations`` and ``temperature`` (whose
+    Dr.Jit copy is ``job.shading.temperature``).
 
     weights [H, W, C], offset [H, W], gain [H, W] (torch, constants). Also sets ``job.gbuffer``
     with the foreground decision ``hit & (w.F' > c)`` at the pixel centres. ``pw``: the same
     inputs already converted by :func:`pixel_weights` (e.g. cached for a feature map).
     """
     pw = pixel_weights(weights, offset, gain, use_max) if pw is None else pw
-    return _SimilarityImage.apply(verts_cam, rotations, job, pw, gain.detach().float())
+    return _SimilarityImage.apply(verts_cam, rotations, temperature, job, pw, gain.detach().float())
 
 
-def feature_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor) -> Tensor:
-    """Pixel-averaged features and coverage [H, W, C + 1], differentiable in both tensors; also
-    sets ``job.gbuffer``."""
-    return _FeatureImage.apply(verts_cam, rotations, job)
+def feature_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor, temperature: Tensor) -> Tensor:
+    """Pixel-averaged features and coverage [H, W, C + 1], differentiable in the three tensors (as
+    :func:`similarity_image`); also sets ``job.gbuffer``."""
+    return _FeatureImage.apply(verts_cam, rotations, temperature, job)
 
 
 def gbuffer_arrays(job: RenderJob, verts_cam: Tensor, rotations: Tensor, pw: PixelWeights | None = None,

@@ -15,18 +15,15 @@
      - int
      - 1
      - primarily-visible silhouette samples per pixel (0 drops the silhouette term)
-   * - ``temperature``
-     - float
-     - 5.0
-     - view-bin softmax temperature ``T``
 
 What it renders, for a triangle mesh in the camera frame and the per-call inputs held in a
 :class:`Shading` (texture ``Theta[b, q, q, C]``, background vector ``beta``, per-vertex surface
-parameterisation, the bin rotations expressed in the camera frame):
+parameterisation, the bin rotations expressed in the camera frame, the view-bin temperature):
 
 - ``render_features``: the pixel-averaged (box filter) feature image ``F'`` (``beta`` off the
   object) and the coverage, ``[H, W, C + 1]``, no derivatives. ``F' = sum_b alpha_b Theta_b(uv)``,
-  ``alpha_b = softmax_b(T dot(d, R_b n))`` with smooth shading normals (ntdm.textures).
+  ``alpha_b = softmax_b(T dot(d, R_b n))`` with smooth shading normals: the shading model of
+  ntdm.shading, evaluated by its Dr.Jit mirror ntdm.mi_integrator.shading_dr.
 - ``render_weighted``: the "fused" scalar integrand of render-and-compare. For per-pixel weight
   vectors ``w_p`` [C], off-object values ``c_p`` and gains ``g_p`` the integrand is
   ``g_p max(w_p . F'(x), c_p)`` (mode ``max``) or ``g_p w_p . F'(x)`` (``plain``) on the object and
@@ -48,6 +45,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from ntdm.mi_integrator.shading_dr import surface_uv, texel_terms
 from ntdm.variant import mitsuba
 
 mi = mitsuba()
@@ -65,7 +63,7 @@ class Shading:
     texels      [b*q*q*C] the texture ``Theta[b, row=v, col=u, C]`` (detached)
     n_bins, size, channels  b, q, C
     rotations   [b*9] row-major camera-frame bin rotations ``M_b = R R_b R^T`` (may be attached)
-    temperature T of the view-bin softmax
+    temperature [1] T of the view-bin softmax, a kernel parameter (attached when it is learned)
     background  [C] feature off the object
     surface     [V*k]: k = 3 template positions (polar uv per sample) or k = 2 per-vertex uv
     surface_dim k
@@ -78,7 +76,7 @@ class Shading:
     size: int
     channels: int
     rotations: mi.Float
-    temperature: float
+    temperature: mi.Float
     background: mi.Float
     surface: mi.Float
     surface_dim: int
@@ -100,7 +98,7 @@ class PixelWeights:
     use_max: bool
 
 
-# ---- Surface attributes and texture addressing ----
+# ---- Surface attributes of a hit ----
 
 def _interp(values: mi.Float, dim: int, faces: mi.UInt32, prim: mi.UInt32, b1: mi.Float, b2: mi.Float,
             active: mi.Bool) -> list:
@@ -114,78 +112,14 @@ def _interp(values: mi.Float, dim: int, faces: mi.UInt32, prim: mi.UInt32, b1: m
     return out
 
 
-def surface_uv(sh: Shading, prim: mi.UInt32, b1: mi.Float, b2: mi.Float, active: mi.Bool) -> mi.Point2f:
-    """Texture coordinates of a surface point: polar uv of the interpolated template position
-    (ntdm.template.polar_uv) or the interpolated per-vertex uv."""
-    a = _interp(sh.surface, sh.surface_dim, sh.faces, prim, b1, b2, active)
-    if sh.surface_dim == 2:
-        return mi.Point2f(a[0], a[1])
-    x, y, z = a
-    r = dr.maximum(dr.sqrt(x * x + y * y + z * z), 1e-12)
-    u = dr.atan2(y, x) * (0.5 / math.pi) + 0.5
-    v = dr.acos(dr.clip(z / r, -1.0, 1.0)) * (1.0 / math.pi)
-    return mi.Point2f(u, v)
+def hit_uv(sh: Shading, prim: mi.UInt32, b1: mi.Float, b2: mi.Float, active: mi.Bool) -> mi.Point2f:
+    """Texture coordinates of a hit: ``shading_dr.surface_uv`` of the interpolated surface attribute."""
+    return surface_uv(_interp(sh.surface, sh.surface_dim, sh.faces, prim, b1, b2, active))
 
 
-def surface_normal(sh: Shading, prim: mi.UInt32, b1: mi.Float, b2: mi.Float, active: mi.Bool) -> mi.Vector3f:
+def hit_normal(sh: Shading, prim: mi.UInt32, b1: mi.Float, b2: mi.Float, active: mi.Bool) -> mi.Vector3f:
     """Unit smooth shading normal (interpolated vertex normals), camera frame."""
     return dr.normalize(mi.Vector3f(*_interp(sh.normals, 3, sh.faces, prim, b1, b2, active)))
-
-
-def view_alpha(sh: Shading, n: mi.Vector3f, d: mi.Vector3f) -> list:
-    """``alpha_b = softmax_b(T dot(d, M_b n))`` for the b bins (ntdm.textures.view_coefficients)."""
-    logits = []
-    # One gather per lane, not a broadcast of 9b width-1 arrays: the adjoint of a broadcast is a
-    # horizontal reduction, one kernel per matrix entry; that of a gather is one fused scatter.
-    zero = dr.zeros(mi.UInt32, dr.width(n))
-    for b in range(sh.n_bins):
-        row = [mi.Vector3f(*(dr.gather(mi.Float, sh.rotations, zero + (9 * b + 3 * i + j), mode=dr.ReduceMode.Local)
-                             for j in range(3))) for i in range(3)]
-        Mn = mi.Vector3f(dr.dot(row[0], n), dr.dot(row[1], n), dr.dot(row[2], n))
-        logits.append(sh.temperature * dr.dot(d, Mn))
-    top = logits[0]
-    for lg in logits[1:]:
-        top = dr.maximum(top, lg)
-    top = dr.detach(top)  # a shift, for stability; the softmax does not depend on it
-    ex = [dr.exp(lg - top) for lg in logits]
-    total = ex[0]
-    for e in ex[1:]:
-        total = total + e  # not `+=`: Dr.Jit adds in place, which would overwrite ex[0]
-    inv = dr.rcp(total)
-    return [e * inv for e in ex]
-
-
-def bilinear_taps(sh: Shading, uv: mi.Point2f) -> tuple[list, list]:
-    """The 4 bilinear taps of ``uv`` in one bin: (texel indices row*q+col, weights).
-
-    Addressing of ntdm.textures.sample_texture: texel centres at (i + 0.5)/q, u wraps, v clamps.
-    """
-    q = sh.size
-    x = uv.x * q - 0.5
-    y = dr.clip(uv.y * q - 0.5, 0.0, q - 1.0)
-    x0f, y0f = dr.floor(x), dr.floor(dr.detach(y))
-    fx, fy = x - x0f, y - y0f
-    x0 = mi.Int32(x0f)
-    c0 = mi.UInt32(((x0 % q) + q) % q)
-    c1 = mi.UInt32((((x0 + 1) % q) + q) % q)
-    r0 = mi.UInt32(dr.clip(mi.Int32(y0f), 0, q - 1))
-    r1 = mi.UInt32(dr.minimum(mi.Int32(r0) + 1, q - 1))
-    idx = [r0 * q + c0, r0 * q + c1, r1 * q + c0, r1 * q + c1]
-    w = [(1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy]
-    return idx, w
-
-
-def texel_terms(sh: Shading, uv: mi.Point2f, n: mi.Vector3f, d: mi.Vector3f) -> tuple[list, list]:
-    """``F' = sum_j a_j Theta[t_j]``: (texel indices t_j into [b*q*q], coefficients a_j), 4b terms."""
-    alpha = view_alpha(sh, n, d)
-    idx, w = bilinear_taps(sh, uv)
-    qq = sh.size * sh.size
-    texels, coeffs = [], []
-    for b in range(sh.n_bins):
-        for k in range(4):
-            texels.append(idx[k] + b * qq)
-            coeffs.append(alpha[b] * w[k])
-    return texels, coeffs
 
 
 def channel_block(channels: int) -> int:
@@ -239,12 +173,11 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
         super().__init__(props)
         self.spp = int(props.get("spp", 4))
         self.sppp = int(props.get("sppp", 1))
-        self.temperature = float(props.get("temperature", 5.0))
         self.proj_detail = mi.ad.ProjectiveDetail(self)
         self.shading: Shading | None = None  # set per call by the bridge
 
     def to_string(self) -> str:
-        return f"NTDMFeatureIntegrator[spp={self.spp}, sppp={self.sppp}, temperature={self.temperature}]"
+        return f"NTDMFeatureIntegrator[spp={self.spp}, sppp={self.sppp}]"
 
     # ---- Ray generation shared by the passes ----
 
@@ -293,9 +226,9 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
         Returns it and the 4b texel dot products ``w_p . Theta[t_j]``, which a later pass over the
         same samples and weights may pass back as ``dots`` instead of recomputing them.
         """
-        uv = surface_uv(sh, prim, b1, b2, hit)
-        n = surface_normal(sh, prim, b1, b2, hit)
-        texels, coeffs = texel_terms(sh, uv, n, d)
+        uv = hit_uv(sh, prim, b1, b2, hit)
+        n = hit_normal(sh, prim, b1, b2, hit)
+        texels, coeffs = texel_terms(uv, n, d, sh.rotations, sh.temperature, sh.size)
         if dots is None:
             with dr.suspend_grad():
                 # The texel dot products carry no vertex derivative: evaluate them in their own kernel.
@@ -320,9 +253,9 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
             ray, pix = self._primary_rays(sensor, spp, seed, jitter=True)
             si = scene.ray_intersect(ray, RAY_FLAGS, True)
             hit = si.is_valid()
-            uv = surface_uv(sh, si.prim_index, si.uv.x, si.uv.y, hit)
-            n = surface_normal(sh, si.prim_index, si.uv.x, si.uv.y, hit)
-            texels, coeffs = texel_terms(sh, uv, n, -ray.d)
+            uv = hit_uv(sh, si.prim_index, si.uv.x, si.uv.y, hit)
+            n = hit_normal(sh, si.prim_index, si.uv.x, si.uv.y, hit)
+            texels, coeffs = texel_terms(uv, n, -ray.d, sh.rotations, sh.temperature, sh.size)
             C = sh.channels
             K = C + 1
             buf = dr.zeros(mi.Float, W * H * K)
@@ -440,8 +373,8 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
             ray, pix = self._primary_rays(sensor, 1, 0, jitter=False)
             si = scene.ray_intersect(ray, RAY_FLAGS, True)
             hit = si.is_valid()
-            uv = surface_uv(sh, si.prim_index, si.uv.x, si.uv.y, hit)
-            n = surface_normal(sh, si.prim_index, si.uv.x, si.uv.y, hit)
+            uv = hit_uv(sh, si.prim_index, si.uv.x, si.uv.y, hit)
+            n = hit_normal(sh, si.prim_index, si.uv.x, si.uv.y, hit)
             out = {
                 "hit": hit,
                 "uv": mi.Point2f(dr.select(hit, uv.x, 0.0), dr.select(hit, uv.y, 0.0)),

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from ntdm.renderer import TensorMemo
 from ntdm.variant import check_device, mitsuba
 
 mi = mitsuba()
@@ -99,7 +100,7 @@ class MeshScene:
         self._intrinsics = (float(focal), float(principal[0]), float(principal[1]))
         self._state = 0
         self._next_state = 1
-        self._faces_key = None
+        self._faces_same = TensorMemo()  # the faces tensor last found equal to this scene's faces
         self._faces_t: Tensor | None = None
 
     def set_intrinsics(self, focal: float, principal: tuple[float, float]) -> None:
@@ -139,13 +140,13 @@ class MeshScene:
     def same_topology(self, n_vertices: int, faces: Tensor) -> bool:
         if n_vertices != self.n_vertices or faces.shape[0] != self.n_faces:
             return False
-        key = (faces.data_ptr(), faces._version, faces.device, faces.dtype)
-        if key == self._faces_key:  # the tensor compared last time, unchanged
+        if self._faces_same.holds((faces,)):  # the tensor compared last time, unchanged
             return True
         if self._faces_t is None or self._faces_t.device != faces.device:
             self._faces_t = torch.as_tensor(self.faces_np).to(faces.device)
         same = bool(torch.equal(faces.detach().long(), self._faces_t))
-        self._faces_key = key if same else None
+        if same:
+            self._faces_same.store((faces,), True)
         return same
 
 

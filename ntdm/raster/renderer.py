@@ -13,7 +13,8 @@ faces_per_pixel    None       top-K faces per pixel (nearest in depth) in the so
 cull_backfaces     False      soft silhouette from front faces only (ntdm.raster.soft)
 supersample        1          s x s samples per pixel, box-filtered (s = 8 is the hard-forward
                               reference of the finite-difference comparisons)
-temperature        5.0        view-bin softmax temperature T (ntdm.textures)
+temperature        5.0        view-bin softmax temperature T (ntdm.shading; a float or a one-element
+                              tensor, which gets gradients)
 chunk              2**21      face-pixel pairs processed at once (bounds the working memory)
 closed             True       refuse open meshes (an edge of one face); False renders open
                               surfaces such as a single triangle (tests of the coverage)
@@ -34,15 +35,14 @@ What comes out and how the soft mask enters it (per pixel; ``beta`` the backgrou
 
 Gradients: through ``alpha`` (soft only) for the visibility term and through the perspective-
 correct barycentrics of ``F'`` (positions, smooth normals, view direction, uv) for the interior.
-``F'`` is ``ntdm.textures.shade`` of the interpolated uv (or the polar uv of the interpolated
-template position), the interpolated smooth vertex normal (angle-weighted, as Mitsuba's
-``recompute_vertex_normals``) and the direction from the surface point towards the camera centre.
+``F'`` is ``ntdm.shading.shade`` of the interpolated uv (or the polar uv of the interpolated
+template position, ``ntdm.shading.surface_uv``), the interpolated smooth vertex normal
+(``ntdm.shading.vertex_normals``) and the direction from the surface point towards the camera centre.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
-
-import weakref
+from dataclasses import dataclass
+from typing import ClassVar
 
 import torch
 import torch.nn.functional as F
@@ -51,89 +51,33 @@ from torch import Tensor
 from ntdm.camera import Camera
 from ntdm.raster import soft as soft_ops
 from ntdm.raster.rasterize import DEFAULT_CHUNK, barycentrics, interpolate, pixel_centres, rasterize
-from ntdm.renderer import (GBuffer, RenderOutput, SimilarityOutput, batch_size, check_background, check_camera,
-                           check_feature_map, check_mesh, check_texture)
-from ntdm.raster.texels import shade
-from ntdm.template import polar_uv
-from ntdm.textures import TEMPERATURE
+from ntdm.renderer import (BOOL, OPTIONAL_POSITIVE_INT, POSITIVE_INT, POSITIVE_NUMBER, POSITIVE_SCALAR,
+                           BackendRenderer, BackendSettings, GBuffer, RenderOutput, SimilarityOutput,
+                           batch_size, check_feature_map, check_mode, render_background, setting, unbatch)
+from ntdm.shading import TEMPERATURE, shade, surface_uv, vertex_normals
 
 
 @dataclass(frozen=True)
-class RasterSettings:
+class RasterSettings(BackendSettings):
     """Settings of :class:`RasterRenderer` (see the module docstring for their meaning)."""
 
-    soft: bool = True
-    sigma: float = 0.2
-    gamma: float = 1e-4
-    faces_per_pixel: int | None = None
-    cull_backfaces: bool = False
-    z_near: float = 1.0
-    z_far: float = 100.0
-    supersample: int = 1
-    temperature: float = TEMPERATURE
-    chunk: int = DEFAULT_CHUNK
-    closed: bool = True
+    backend: ClassVar[str] = "raster"
 
-    def __post_init__(self) -> None:
-        for name in ("soft", "cull_backfaces", "closed"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"raster setting {name}: expected a bool, got {getattr(self, name)!r}")
-        if not 0 < self.z_near < self.z_far:
+    soft: bool = setting(True, BOOL)
+    sigma: float = setting(0.2, POSITIVE_NUMBER)
+    gamma: float = setting(1e-4, POSITIVE_NUMBER)
+    faces_per_pixel: int | None = setting(None, OPTIONAL_POSITIVE_INT)
+    cull_backfaces: bool = setting(False, BOOL)
+    z_near: float = setting(1.0, POSITIVE_NUMBER)
+    z_far: float = setting(100.0, POSITIVE_NUMBER)
+    supersample: int = setting(1, POSITIVE_INT)
+    temperature: float | Tensor = setting(TEMPERATURE, POSITIVE_SCALAR)
+    chunk: int = setting(DEFAULT_CHUNK, POSITIVE_INT)
+    closed: bool = setting(True, BOOL)
+
+    def validate(self) -> None:
+        if not self.z_near < self.z_far:
             raise ValueError(f"raster settings z_near, z_far: expected 0 < z_near < z_far, got {self.z_near}, {self.z_far}")
-        for name in ("sigma", "gamma", "temperature"):
-            value = getattr(self, name)
-            if not isinstance(value, (int, float)) or not value > 0:
-                raise ValueError(f"raster setting {name}: expected a positive number, got {value!r}")
-        k = self.faces_per_pixel
-        if k is not None and (not isinstance(k, int) or k < 1):
-            raise ValueError(f"raster setting faces_per_pixel: expected a positive int or None, got {k!r}")
-        for name in ("supersample", "chunk"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"raster setting {name}: expected a positive int, got {value!r}")
-
-    @classmethod
-    def from_kwargs(cls, **settings) -> RasterSettings:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(settings) - known)
-        if unknown:
-            raise ValueError(f"unknown raster settings {unknown}; expected some of {sorted(known)}")
-        return cls(**settings)
-
-
-def vertex_normals(verts: Tensor, faces: Tensor) -> Tensor:
-    """Smooth unit vertex normals [B, V, 3] of verts [B, V, 3]: face normals weighted by the corner angle."""
-    tri = verts[:, faces]  # [B, F, 3, 3]
-    fn = F.normalize(torch.cross(tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0], dim=-1), dim=-1)
-    normals = torch.zeros_like(verts)
-    for k in range(3):
-        e1 = tri[:, :, (k + 1) % 3] - tri[:, :, k]
-        e2 = tri[:, :, (k + 2) % 3] - tri[:, :, k]
-        angle = torch.atan2(torch.cross(e1, e2, dim=-1).norm(dim=-1), (e1 * e2).sum(-1))
-        normals = normals.index_add(1, faces[:, k], fn * angle.unsqueeze(-1))
-    return F.normalize(normals, dim=-1)
-
-
-class _TextureCheck:
-    """``ntdm.renderer.check_texture``, remembering the last texture found valid.
-
-    ``torch.isfinite(texture).all()`` takes ~0.7 s on one core for the paper's 7x256x256x128
-    texture, more than a whole render, and inference renders the same texture hundreds of times.
-    A texture is re-checked when it is another tensor or was modified in place (its ``_version``).
-    """
-
-    def __init__(self) -> None:
-        self._last: tuple[weakref.ref, int] | None = None
-
-    def __call__(self, texture: Tensor, n_channels: int | None = None) -> None:
-        if isinstance(texture, Tensor) and self._last is not None:
-            ref, version = self._last
-            if ref() is texture and texture._version == version:
-                if n_channels is not None and texture.shape[-1] != n_channels:
-                    check_texture(texture, n_channels)  # raises the shared message
-                return
-        check_texture(texture, n_channels)
-        self._last = (weakref.ref(texture), texture._version)
 
 
 @dataclass
@@ -160,31 +104,25 @@ class _Scene:
         return self.batch * self.height * self.width
 
 
-class RasterRenderer:
+class RasterRenderer(BackendRenderer):
     """Pure-PyTorch rasterizer with the interface of ntdm.renderer (see the module docstring)."""
 
     backend = "raster"
+    Settings = RasterSettings
 
-    def __init__(self, height: int, width: int, **settings) -> None:
-        self.height, self.width = int(height), int(width)
-        self.settings = RasterSettings.from_kwargs(**settings)
-        self._check_texture = _TextureCheck()
-
-    def __repr__(self) -> str:
-        return f"RasterRenderer({self.height}, {self.width}, {asdict(self.settings)})"
+    @property
+    def closed_meshes(self) -> bool:
+        return self.settings.closed
 
     # ---- Public verbs ----
 
     def render(self, verts: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
                background: Tensor | None = None) -> RenderOutput:
         """Feature image [(B,) C, H, W], coverage [(B,) H, W] and the G-buffer of the textured mesh."""
-        B = self._check(verts, faces, uv, camera)
-        self._check_texture(texture)
+        B = self.check_inputs(verts, faces, uv, camera)
+        self.check_texture(texture)
         C = texture.shape[-1]
-        if background is None:
-            background = torch.zeros(C, dtype=texture.dtype, device=texture.device)
-        else:
-            check_background(background, C)
+        background = render_background(background, texture)
         scene = self._scene(verts, faces, uv, camera)
         alpha, pidx, f_obj = self._coverage_and_colour(scene, texture)
         obj = torch.zeros(scene.n_samples, C, dtype=f_obj.dtype, device=f_obj.device).index_put((pidx,), f_obj)
@@ -194,16 +132,17 @@ class RasterRenderer:
         features = self._box(feat)
         mask = self._box(alpha.view(scene.batch, 1, scene.height, scene.width))[:, 0]
         g = self._gbuffer(verts, faces, uv, camera)
-        return self._unbatch(B, RenderOutput(features, mask, g.uv, g.normal, g.depth, g.face))
+        return unbatch(B, RenderOutput(features, mask, g.uv, g.normal, g.depth, g.face))
 
     def similarity(self, verts: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
                    feature_map: Tensor, background: Tensor, mode: str = "max") -> SimilarityOutput:
-        """Per-pixel score ``alpha * max(f.F_obj, f.beta) + (1 - alpha) * f.beta`` and the loss."""
-        if mode not in ("max", "plain"):
-            raise ValueError(f"mode: expected 'max' or 'plain', got {mode!r}")
-        B = self._check(verts, faces, uv, camera)
-        self._check_texture(texture, feature_map.shape[0] if isinstance(feature_map, Tensor) else None)
+        """Per-pixel score ``alpha * max(f.F_obj, f.beta) + (1 - alpha) * f.beta`` and the loss: the
+        default composition of ntdm.renderer fused, and with the max taken per sample (so with
+        ``supersample > 1`` inside the pixel average)."""
+        check_mode(mode)
+        B = self.check_inputs(verts, faces, uv, camera)
         check_feature_map(feature_map, background, self.height, self.width)
+        self.check_texture(texture, feature_map.shape[0])
         scene = self._scene(verts, faces, uv, camera)
         alpha, pidx, f_obj = self._coverage_and_colour(scene, texture)
         s = scene.scale
@@ -228,20 +167,14 @@ class RasterRenderer:
             hit = self._gbuffer(verts, faces, uv, camera).hit
             foreground = hit & (f_dot_obj > dot_bg)
         loss = 1.0 - score.mean(dim=(-2, -1))
-        return self._unbatch(B, SimilarityOutput(score, foreground, mask, loss))
+        return unbatch(B, SimilarityOutput(score, foreground, mask, loss))
 
     def gbuffer(self, verts: Tensor, faces: Tensor, uv: Tensor, camera: Camera) -> GBuffer:
         """uv, normal, depth, face and hit at the pixel centres (first hit; no gradients)."""
-        B = self._check(verts, faces, uv, camera)
-        return self._unbatch(B, self._gbuffer(verts, faces, uv, camera))
+        B = self.check_inputs(verts, faces, uv, camera)
+        return unbatch(B, self._gbuffer(verts, faces, uv, camera))
 
     # ---- Internals ----
-
-    def _check(self, verts: Tensor, faces: Tensor, uv: Tensor, camera: Camera) -> int | None:
-        check_mesh(verts, faces, uv, closed=self.settings.closed)
-        B = batch_size(verts, camera)
-        check_camera(camera, self.height, self.width, B, verts)
-        return B
 
     def _scene(self, verts: Tensor, faces: Tensor, uv: Tensor, camera: Camera, scale: int | None = None) -> _Scene:
         s = self.settings.supersample if scale is None else scale
@@ -261,15 +194,7 @@ class RasterRenderer:
         """Surface point [N, 3], unit normal [N, 3] and uv [N, 2] of fragments."""
         X = interpolate(sc.verts, sc.faces, batch, face, bary)
         n = F.normalize(interpolate(sc.normals, sc.faces, batch, face, bary), dim=-1)
-        t = interpolate(sc.attr, sc.faces, batch, face, bary)
-        if t.shape[-1] == 2:
-            return X, n, t
-        # On the polar axis atan2 and acos have no derivative (NaN); there u is undefined and v
-        # sits in the clamped border rows, so those samples get no uv gradient.
-        # (float32: z / r rounds to 1 within ~3e-4 rad of the axis, where acos' is infinite.)
-        axis = (t[:, 0] ** 2 + t[:, 1] ** 2 <= 1e-6 * (t * t).sum(-1)).unsqueeze(-1)
-        off_axis = torch.where(axis, t.detach() + torch.tensor([1.0, 0.0, 0.0]).to(t), t)
-        return X, n, torch.where(axis, polar_uv(t.detach()), polar_uv(off_axis))
+        return X, n, surface_uv(interpolate(sc.attr, sc.faces, batch, face, bary))
 
     def _shade(self, sc: _Scene, texture: Tensor, batch: Tensor, face: Tensor, bary: Tensor) -> Tensor:
         """``F'`` [N, C] of fragments: texture at their uv, bins weighted by normal and view direction."""
@@ -321,7 +246,3 @@ class RasterRenderer:
         """Box filter of the sample grid [B, C, H*s, W*s] down to pixels [B, C, H, W]."""
         s = self.settings.supersample
         return x if s == 1 else F.avg_pool2d(x, s)
-
-    @staticmethod
-    def _unbatch(B: int | None, out):
-        return out if B is not None else type(out)(*(t[0] for t in out))

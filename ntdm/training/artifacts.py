@@ -9,7 +9,7 @@ backbone        ``{"name", "feature_dim", "state_dict"}`` rebuilt by ntdm.featur
 textures        ``{category: Tensor[b, q, q, d]}`` unit neural textures (view bins first)
 background      ``Tensor[K, d]`` the unit background bank (FIFO of off-object features)
 categories      list of category names (the textures' keys, in training order)
-temperature     the view-bin softmax temperature T of ntdm.textures.view_coefficients
+temperature     the view-bin softmax temperature T of ntdm.shading.view_coefficients
 stride          8, the backbone's output stride (use Camera.scaled(1 / stride))
 config          the training configuration (a dict), for the record
 =============== ================================================================================

@@ -43,7 +43,7 @@ from torch import Tensor, nn
 from ntdm.export.files import atomic_write, write_json, write_text
 from ntdm.features.backbone import DEFAULT_BACKBONE, STRIDE, make_backbone, upsample_features
 from ntdm.image_to_surface import MAX_EXTENT, image_to_surface
-from ntdm.textures import N_BINS, TEMPERATURE
+from ntdm.shading import N_BINS, TEMPERATURE
 from ntdm.training.background import BackgroundBank
 from ntdm.training.correspondence import correspondence_hits
 from ntdm.training.loss import contrastive_loss

@@ -1,7 +1,7 @@
 """Where on the surface: texel positions on the template sphere, and random texel/pixel subsets.
 
 Distances between surface points are measured on the unit template sphere (chord length between
-the points whose polar uv, ntdm.template.polar_uv, are the two texel or fragment coordinates).
+the points whose polar uv, ntdm.shading.polar_uv, are the two texel or fragment coordinates).
 Unlike a distance in (u, v) this is continuous across the u seam and does not blow up near the
 poles.
 """
@@ -14,7 +14,7 @@ from torch import Tensor
 
 
 def uv_to_sphere(uv: Tensor) -> Tensor:
-    """Inverse of ntdm.template.polar_uv on the unit sphere: uv [..., 2] -> points [..., 3]."""
+    """Inverse of ntdm.shading.polar_uv on the unit sphere: uv [..., 2] -> points [..., 3]."""
     phi = (uv[..., 0] - 0.5) * (2.0 * math.pi)
     theta = uv[..., 1] * math.pi
     s = torch.sin(theta)

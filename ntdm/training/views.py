@@ -3,7 +3,7 @@
 For a training image the mesh is the category's deformable mesh at the ground-truth latent
 (``one_hot(cad_index)``), the camera the ground-truth pose scaled by the backbone's stride. The
 renderer's G-buffer gives the uv fragment (polar uv of the template, ``uv=model.template``), the
-hit mask and the smooth shading normal; the view coefficients ``alpha_b`` (ntdm.textures) use the
+hit mask and the smooth shading normal; the view coefficients ``alpha_b`` (ntdm.shading) use the
 direction from the surface point to the camera, i.e. minus the pixel's ray direction. Pose and
 shape are fixed during training, so every image's view is computed once and cached.
 """
@@ -16,7 +16,7 @@ from torch import Tensor
 
 from ntdm.camera import Camera
 from ntdm.device import camera_to
-from ntdm.textures import bin_rotations, view_coefficients
+from ntdm.shading import bin_rotations, view_coefficients
 
 
 class View(NamedTuple):
