@@ -87,14 +87,6 @@ def view_coefficients(normals: Tensor, view_dirs: Tensor, rotations: Tensor,
 
 # ---- Texture coordinates ----
 
-def _polar(points: Tensor, eps: float) -> Tensor:
-    x, y, z = points.unbind(-1)
-    r = torch.sqrt(x * x + y * y + z * z).clamp_min(eps)
-    u = torch.atan2(y, x) / (2.0 * math.pi) + 0.5
-    v = torch.acos((z / r).clamp(-1.0, 1.0)) / math.pi
-    return torch.stack([u, v], -1)
-
-
 def polar_uv(points: Tensor, eps: float = 1e-12) -> Tensor:
     """Polar texture coordinates of points [..., 3] (any radius) -> [..., 2] in [0, 1]^2.
 
@@ -104,13 +96,14 @@ def polar_uv(points: Tensor, eps: float = 1e-12) -> Tensor:
     sits in the clamped border rows; without it their infinite derivative turns every gradient
     of a render that sees the pole into NaN.
     """
-    if not points.requires_grad:
-        return _polar(points, eps)
     axis = (points[..., 0] ** 2 + points[..., 1] ** 2 <= POLAR_AXIS * (points * points).sum(-1)).unsqueeze(-1)
-    # The unselected branch of torch.where still back-propagates 0 * its derivative: move axis
-    # points off the axis there, so that the product is 0 and not NaN.
-    off_axis = torch.where(axis, points.detach() + points.new_tensor([1.0, 0.0, 0.0]), points)
-    return torch.where(axis, _polar(points.detach(), eps), _polar(off_axis, eps))
+    # The guard acts on the input: the backward of a where is a select, which stops the NaN that
+    # the derivatives below make on the axis (a where on the output would multiply it by 0: NaN).
+    x, y, z = torch.where(axis, points.detach(), points).unbind(-1)
+    r = torch.sqrt(x * x + y * y + z * z).clamp_min(eps)
+    u = torch.atan2(y, x) / (2.0 * math.pi) + 0.5
+    v = torch.acos((z / r).clamp(-1.0, 1.0)) / math.pi
+    return torch.stack([u, v], -1)
 
 
 def surface_uv(attr: Tensor) -> Tensor:

@@ -193,9 +193,8 @@ def test_polar_uv_and_surface_uv_mirror():
     # |d uv / dp| ~ 1 / (2 pi rho): relative float32 rounding of O(10) operations.
     assert torch.allclose(g_got, g_ref, rtol=1e-4, atol=1e-5)
 
-    with dr.suspend_grad():  # the detached passes take the unguarded branch: the same values
-        plain = sdr.surface_uv([_floats(p[:, k]) for k in range(3)])
-        assert torch.equal(torch.stack([_back(plain.x), _back(plain.y)], -1), got)
+    three = sdr.surface_uv([_floats(p[:, k]) for k in range(3)])
+    assert torch.equal(torch.stack([_back(three.x), _back(three.y)], -1), got)
     given = torch.rand(N, 2, generator=g, dtype=torch.float64)
     two = sdr.surface_uv([_floats(given[:, 0]), _floats(given[:, 1])])
     assert torch.allclose(torch.stack([_back(two.x), _back(two.y)], -1), surface_uv(given), atol=1e-7)
@@ -284,27 +283,30 @@ def _backends():
     return out
 
 
+@pytest.mark.parametrize("verb", ["render", "similarity"])
 @pytest.mark.parametrize("backend", _backends())
-def test_a_tensor_temperature_setting_gets_the_gradient_of_the_render(backend):
-    """The rendered features are a smooth function of T at fixed samples (T moves no edge): the
-    autograd gradient equals central differences to float32 rounding (step 0.05: the curvature
-    error O(h^2) is far below it). For the Mitsuba backend this is the temperature as an attached
-    Dr.Jit input of the bridge."""
+def test_a_tensor_temperature_setting_gets_its_gradient(backend, verb):
+    """The rendered features (and the plain similarity, linear in them) are smooth functions of T
+    at fixed samples (T moves no edge): the autograd gradient equals central differences to
+    float32 rounding (step 0.05: the curvature error O(h^2) is far below it). For the Mitsuba
+    backend this is the temperature as an attached Dr.Jit input of the bridge."""
     verts, faces, template, tex, cam, w = _scene()
+    fmap, beta = F.normalize(w, dim=0), F.normalize(torch.ones(4), dim=0)
     fixed = dict(soft=False) if backend == "raster" else dict(spp=4, vary_seed=False)
+
+    def loss_at(t):
+        r = make_renderer(backend, H, W, temperature=t, **fixed)
+        if verb == "render":
+            return (r.render(verts, faces, template, tex, cam).features * w).sum()
+        return r.similarity(verts, faces, template, tex, cam, fmap, beta, mode="plain").loss * 1e3
+
     T = torch.tensor(4.0, requires_grad=True)
-    r = make_renderer(backend, H, W, temperature=T, **fixed)
-    loss = (r.render(verts, faces, template, tex, cam).features * w).sum()
+    loss = loss_at(T)
     (grad,) = torch.autograd.grad(loss, T)
-
-    def at(t: float) -> float:
-        out = make_renderer(backend, H, W, temperature=t, **fixed).render(verts, faces, template, tex, cam)
-        return float((out.features * w).sum())
-
     h = 0.05
-    fd = (at(4.0 + h) - at(4.0 - h)) / (2 * h)
+    fd = (float(loss_at(4.0 + h)) - float(loss_at(4.0 - h))) / (2 * h)
     value = float(loss.detach())
-    assert abs(value - at(4.0)) < 1e-4 * max(1.0, abs(value))  # the tensor is the float
+    assert abs(value - float(loss_at(4.0))) < 1e-4 * max(1.0, abs(value))  # the tensor is the float
     # float32 rounding of the loss (~1e-6 of its ~10) over the step 2h: ~1e-4 absolute.
     assert abs(float(grad) - fd) < 1e-3 * abs(fd) + 2e-4, (float(grad), fd)
     assert abs(fd) > 0.01  # T matters for this scene

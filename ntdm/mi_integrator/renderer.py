@@ -7,8 +7,9 @@ camera frame they become ``R R_b R^T`` (also built in torch, so the bins' depend
 is differentiated too). Outputs follow ntdm.renderer: ``normal`` in the object frame, ``depth``
 along the viewing axis, ``uv`` the polar (or given) texture coordinates.
 
-Derivatives reach ``verts`` and the camera's angles and distance; the texture, the feature map and
-the background are constants for this backend (train textures from the G-buffer).
+Derivatives reach ``verts``, the camera's angles and distance, and a tensor ``temperature``
+setting; the texture, the feature map and the background are constants for this backend (train
+textures from the G-buffer).
 """
 from __future__ import annotations
 

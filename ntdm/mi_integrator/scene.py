@@ -8,7 +8,8 @@ image size) live in the sensor; they are plain numbers, never differentiated.
 
 Principal point: Mitsuba's ``principal_point_offset_x/y`` are fractions of the film size measured
 from the film centre, with the opposite sign to pixel coordinates in x (a positive x offset moves
-the principal point left) and in y (a positive y offset moves it up); ``_offsets`` converts.
+the principal point left) and in y (a positive y offset moves it up); ``_offsets`` converts
+(docs/conventions.md, "Inside the backends").
 """
 from __future__ import annotations
 

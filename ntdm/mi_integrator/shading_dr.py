@@ -54,22 +54,15 @@ def view_coefficients(normals: mi.Vector3f, view_dirs: mi.Vector3f, rotations: m
     return [e * inv for e in ex]
 
 
-def _polar(p: mi.Vector3f, eps: float) -> mi.Point2f:
+def polar_uv(points: mi.Vector3f, eps: float = 1e-12) -> mi.Point2f:
+    """Polar texture coordinates with the polar-axis guard (ntdm.shading.polar_uv): points on the
+    axis get their value without a derivative."""
+    axis = points.x * points.x + points.y * points.y <= POLAR_AXIS * dr.squared_norm(points)
+    p = dr.select(axis, dr.detach(points), points)  # the adjoint of a select is a select: no NaN passes
     r = dr.maximum(dr.sqrt(p.x * p.x + p.y * p.y + p.z * p.z), eps)
     u = dr.atan2(p.y, p.x) * (0.5 / math.pi) + 0.5
     v = dr.acos(dr.clip(p.z / r, -1.0, 1.0)) * (1.0 / math.pi)
     return mi.Point2f(u, v)
-
-
-def polar_uv(points: mi.Vector3f, eps: float = 1e-12) -> mi.Point2f:
-    """Polar texture coordinates with the polar-axis guard (ntdm.shading.polar_uv): points on the
-    axis get their value without a derivative."""
-    if not dr.grad_enabled(points):
-        return _polar(points, eps)
-    axis = points.x * points.x + points.y * points.y <= POLAR_AXIS * dr.squared_norm(points)
-    still = dr.detach(points)
-    off_axis = dr.select(axis, still + mi.Vector3f(1.0, 0.0, 0.0), points)
-    return dr.select(axis, _polar(still, eps), _polar(off_axis, eps))
 
 
 def surface_uv(attr: list) -> mi.Point2f:

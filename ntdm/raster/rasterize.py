@@ -12,7 +12,7 @@ Three verbs, in the manner of nvdiffrast's primitives:
 
 Screen coordinates are the continuous (col, row) of :meth:`ntdm.camera.Camera.project`; pixel
 (i, j) covers [i, i+1) x [j, j+1) and its centre is (j + 0.5, i + 0.5) in (col, row).
-Pixels are addressed flat as ``(b * H + i) * W + j`` for a batch of B images.
+Pixels are addressed flat as ``(b * H + i) * W + j`` for a batch of B images (docs/conventions.md).
 """
 from __future__ import annotations
 
