@@ -169,7 +169,8 @@ POSITIVE_INT = Check(lambda v: _is_int(v) and v >= 1, "a positive int")
 NON_NEGATIVE_INT = Check(lambda v: _is_int(v) and v >= 0, "an int >= 0")
 OPTIONAL_POSITIVE_INT = Check(lambda v: v is None or (_is_int(v) and v >= 1), "a positive int or None")
 POSITIVE_NUMBER = Check(_is_positive, "a positive finite number")
-POSITIVE_SCALAR = Check(_is_positive_scalar, "a positive finite number, or a one-element floating-point tensor holding one")
+POSITIVE_SCALAR = Check(_is_positive_scalar,
+                        "a positive finite number, or a one-element floating-point tensor holding one")
 
 
 def setting(default, check: Check):
@@ -181,17 +182,16 @@ def setting(default, check: Check):
 class BackendSettings:
     """Base of a backend's settings dataclass (frozen; fields made with :func:`setting`).
 
-    Every field is validated on construction (``"<backend> setting <field>: expected ..., got
-    ..."``); :meth:`validate` adds checks across fields. A backend without settings uses this class.
+    Every field is validated on construction (``"RasterSettings.sigma: expected a positive finite
+    number, got 0"``); :meth:`validate` adds checks across fields. A backend without settings uses
+    this class.
     """
-
-    backend: ClassVar[str] = "renderer"
 
     def __post_init__(self) -> None:
         for f in fields(self):
             check, value = f.metadata.get("check"), getattr(self, f.name)
             if check is not None and not check.ok(value):
-                raise ValueError(f"{self.backend} setting {f.name}: expected {check.expected}, got {value!r}")
+                raise ValueError(f"{type(self).__name__}.{f.name}: expected {check.expected}, got {value!r}")
         self.validate()
 
     def validate(self) -> None:
@@ -203,7 +203,7 @@ class BackendSettings:
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(kwargs) - known)
         if unknown:
-            raise ValueError(f"{cls.backend} renderer: unknown settings {unknown}; expected some of {sorted(known)}")
+            raise ValueError(f"{cls.__name__}: unknown settings {unknown}; expected some of {sorted(known)}")
         return cls(**kwargs)
 
     def replaced(self, **kwargs) -> BackendSettings:
@@ -338,7 +338,8 @@ class BackendRenderer:
         return GBuffer(out.uv, out.normal, out.depth, out.face, out.face >= 0)
 
 
-def compose_similarity(out: RenderOutput, feature_map: Tensor, background: Tensor, mode: str = "max") -> SimilarityOutput:
+def compose_similarity(out: RenderOutput, feature_map: Tensor, background: Tensor,
+                       mode: str = "max") -> SimilarityOutput:
     """The similarity of a render: ``score = max(f.F, c)`` (``mode="plain"``: ``f.F``) with
     ``c = f.beta``, ``foreground = hit & (f.F > c)``, ``loss = 1 - mean(score)``.
 
@@ -559,7 +560,8 @@ def check_feature_map(feature_map: Tensor, background: Tensor, height: int, widt
 def check_background(background: Tensor, n_channels: int) -> None:
     """``render``'s optional background vector: [C] finite floats."""
     if not isinstance(background, Tensor) or tuple(background.shape) != (n_channels,):
-        _fail("background", f"shape [{n_channels}] to match the texture", getattr(background, "shape", type(background)))
+        _fail("background", f"shape [{n_channels}] to match the texture",
+              getattr(background, "shape", type(background)))
     _check_float("background", background)
     if background.numel() and (not bool(torch.isfinite(background).all())
                                or float(background.detach().abs().max()) > MAX_FEATURE):

@@ -60,24 +60,25 @@ BAD_SETTINGS = [
 ]
 
 
-@pytest.mark.parametrize("backend,name,value", BAD_SETTINGS, ids=[f"{b}-{n}-{i}" for i, (b, n, _) in enumerate(BAD_SETTINGS)])
+@pytest.mark.parametrize("backend,name,value", BAD_SETTINGS,
+                         ids=[f"{b}-{n}-{i}" for i, (b, n, _) in enumerate(BAD_SETTINGS)])
 def test_a_bad_setting_is_refused_naming_backend_and_field(backend, name, value):
     if backend not in BACKENDS:
         pytest.skip("Mitsuba backend unavailable")
-    with pytest.raises(ValueError, match=rf"^{backend} setting {name}: expected .*, got "):
+    with pytest.raises(ValueError, match=rf"^{backend.capitalize()}Settings\.{name}: expected .*, got "):
         make_renderer(backend, H, W, **{name: value})
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_an_unknown_setting_is_named(backend):
-    with pytest.raises(ValueError, match=r"^\w+ renderer: unknown settings \['blur'\]; expected some of \["):
+    with pytest.raises(ValueError, match=r"^\w+Settings: unknown settings \['blur'\]; expected some of \["):
         make_renderer(backend, H, W, blur=1.0)
 
 
 def test_a_settings_object_takes_replacements_and_must_be_the_backends_own():
     r = make_renderer("raster", H, W, RasterSettings(soft=False), supersample=2)
     assert r.settings == RasterSettings(soft=False, supersample=2)
-    with pytest.raises(ValueError, match="^raster renderer: unknown settings"):
+    with pytest.raises(ValueError, match="^RasterSettings: unknown settings"):
         make_renderer("raster", H, W, RasterSettings(), spp=3)
     with pytest.raises(ValueError, match="^settings: expected a RasterSettings, got dict"):
         make_renderer("raster", H, W, {"soft": False})

@@ -137,6 +137,14 @@ def _back(x) -> torch.Tensor:
     return x.torch().double()
 
 
+def _weighted(values: list, w: torch.Tensor):
+    """``sum_k w[:, k] values[k]`` per lane: the Dr.Jit side of ``(out * w).sum()``."""
+    total = values[0] * _floats(w[:, 0])
+    for k in range(1, len(values)):
+        total = total + values[k] * _floats(w[:, k])
+    return total
+
+
 def _grads(xs) -> torch.Tensor:
     return torch.stack([_back(dr.grad(x)) for x in xs], -1)
 
@@ -163,10 +171,7 @@ def test_view_coefficients_mirror():
     assert len(alpha) == 7
     got = torch.stack([_back(a) for a in alpha], -1)
     assert torch.allclose(got, ref.detach(), atol=2e-6)
-    loss = alpha[0] * _floats(w[:, 0])
-    for b in range(1, 7):
-        loss = loss + alpha[b] * _floats(w[:, b])
-    dr.backward_from(loss)
+    dr.backward_from(_weighted(alpha, w))
     assert torch.allclose(_grads(n_parts), g_n, rtol=1e-4, atol=1e-5)
     assert torch.allclose(_back(dr.grad(R_dr)).reshape(7, 3, 3), g_R, rtol=1e-4, atol=1e-4)
     assert torch.allclose(_back(dr.grad(T_dr))[0], g_T, rtol=1e-4)
@@ -221,10 +226,7 @@ def test_bilinear_taps_mirror():
     idx_dr, w_dr = sdr.bilinear_taps(mi.Point2f(*parts), q)
     assert torch.equal(torch.stack([x.torch().long() for x in idx_dr], -1), idx)
     assert torch.allclose(torch.stack([_back(x) for x in w_dr], -1), w.double(), atol=1e-6)
-    loss = w_dr[0] * _floats(r[:, 0])
-    for k in range(1, 4):
-        loss = loss + w_dr[k] * _floats(r[:, k])
-    dr.backward_from(loss)
+    dr.backward_from(_weighted(w_dr, r))
     # dw/du is +-q times a weight: float32 products of values <= q. Where v sits exactly on the
     # clamp's end (a texel centre of the border row) the derivative is a one-sided choice, which
     # the two clamps make differently: those rows are left out.
@@ -252,10 +254,7 @@ def test_texel_terms_mirror():
     taps_dr, coeffs_dr = sdr.texel_terms(uv_dr, n_dr, _vec3(d)[0], _floats(R), T_dr, q)
     assert torch.equal(torch.stack([x.torch().long() for x in taps_dr], -1), taps)
     assert torch.allclose(torch.stack([_back(x) for x in coeffs_dr], -1), coeffs.detach(), atol=2e-6)
-    loss = coeffs_dr[0] * _floats(c[:, 0])
-    for j in range(1, 28):
-        loss = loss + coeffs_dr[j] * _floats(c[:, j])
-    dr.backward_from(loss)
+    dr.backward_from(_weighted(coeffs_dr, c))
     assert torch.allclose(_grads(n_parts), g_n, rtol=1e-4, atol=1e-5)
     assert torch.allclose(_back(dr.grad(T_dr))[0], g_T, rtol=1e-4)
 

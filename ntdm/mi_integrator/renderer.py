@@ -14,8 +14,6 @@ textures from the G-buffer).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import ClassVar
-
 import torch
 from torch import Tensor
 
@@ -41,8 +39,6 @@ class MitsubaSettings(BackendSettings):
     a new seed per call (independent noise for optimisation), else every call reuses ``seed``
     (common random numbers, e.g. for finite differences).
     """
-
-    backend: ClassVar[str] = "mitsuba"
 
     spp: int = setting(4, POSITIVE_INT)
     sppp: int = setting(1, NON_NEGATIVE_INT)

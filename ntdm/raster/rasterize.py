@@ -70,7 +70,7 @@ def face_pixel_pairs(pix: Tensor, depth: Tensor, faces: Tensor, height: int, wid
     never split across chunks, so a chunk holds at most ``max(chunk, largest face box)`` pairs.
     """
     with torch.no_grad():
-        B, F = pix.shape[0], faces.shape[0]
+        F = faces.shape[0]
         tri = triangles(pix, faces)  # [B, F, 3, 2]
         lo = tri.amin(2) - radius
         hi = tri.amax(2) + radius
@@ -159,7 +159,7 @@ def rasterize(pix: Tensor, depth: Tensor, faces: Tensor, height: int, width: int
     face index are packed into one int64 key (positive float32 bit patterns sort like integers),
     so one ``scatter_reduce(amin)`` per chunk resolves visibility, ties going to the lower face.
     """
-    B, F = pix.shape[0], faces.shape[0]
+    B = pix.shape[0]
     empty = torch.iinfo(torch.int64).max
     keys = torch.full((B * height * width,), empty, dtype=torch.int64, device=pix.device)
     with torch.no_grad():

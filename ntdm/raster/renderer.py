@@ -42,8 +42,6 @@ template position, ``ntdm.shading.surface_uv``), the interpolated smooth vertex 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import ClassVar
-
 import torch
 import torch.nn.functional as F
 from torch import Tensor
@@ -61,8 +59,6 @@ from ntdm.shading import TEMPERATURE, shade, surface_uv, vertex_normals
 class RasterSettings(BackendSettings):
     """Settings of :class:`RasterRenderer` (see the module docstring for their meaning)."""
 
-    backend: ClassVar[str] = "raster"
-
     soft: bool = setting(True, BOOL)
     sigma: float = setting(0.2, POSITIVE_NUMBER)
     gamma: float = setting(1e-4, POSITIVE_NUMBER)
@@ -77,7 +73,8 @@ class RasterSettings(BackendSettings):
 
     def validate(self) -> None:
         if not self.z_near < self.z_far:
-            raise ValueError(f"raster settings z_near, z_far: expected 0 < z_near < z_far, got {self.z_near}, {self.z_far}")
+            raise ValueError(f"RasterSettings.z_near, z_far: expected 0 < z_near < z_far, "
+                             f"got {self.z_near}, {self.z_far}")
 
 
 @dataclass
@@ -153,7 +150,8 @@ class RasterRenderer(BackendRenderer):
         cols = (pix[:, 0] - 0.5).long() // s
         f = fmap[:, rows, cols].T  # [P, C]
         dot_obj_sparse = (f * f_obj).sum(-1)
-        dot_obj = torch.zeros(scene.n_samples, dtype=f_obj.dtype, device=f_obj.device).index_put((pidx,), dot_obj_sparse)
+        dot_obj = torch.zeros(scene.n_samples, dtype=f_obj.dtype, device=f_obj.device).index_put((pidx,),
+                                                                                              dot_obj_sparse)
         dot_bg = torch.einsum("chw,c->hw", fmap, background.to(fmap))  # [H, W]
         dot_bg_s = dot_bg.repeat_interleave(s, 0).repeat_interleave(s, 1).reshape(-1).repeat(scene.batch)
         obj_term = torch.maximum(dot_obj, dot_bg_s) if mode == "max" else dot_obj

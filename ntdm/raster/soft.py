@@ -80,7 +80,8 @@ def soft_pairs(pix: Tensor, depth: Tensor, faces: Tensor, height: int, width: in
     """All (face, pixel) pairs with the pixel centre within ``radius`` pixels of the face.
 
     pix [B, V, 2], depth [B, V] (Camera.project). ``faces_per_pixel`` keeps the K nearest in depth
-    per pixel (None: all); ``cull_backfaces`` keeps only faces seen from outside. No gradients: this only decides which pairs enter :func:`coverage`.
+    per pixel (None: all); ``cull_backfaces`` keeps only faces seen from outside. No gradients:
+    this only decides which pairs enter :func:`coverage`.
     """
     keep: list[SoftPairs] = []
     with torch.no_grad():
