@@ -192,7 +192,7 @@ def main(argv=None) -> int:
               f"{r['direct_total_s']:.1f} | {r['new_search_s']:.3f} / {r['new_steps_used']:.0f} / "
               f"{r['new_total_s']:.2f} | {r['speedup']:.1f}x |")
     if args.json:
-        from ntdm.export.files import write_json
+        from ntdm.io import write_json
 
         write_json(args.json, {"rows": rows, "threads": torch.get_num_threads(), "seed": args.seed,
                                "categories_per_image": args.categories})

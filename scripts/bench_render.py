@@ -177,7 +177,7 @@ def main(argv=None) -> int:
     out = {"configs": configs, "device": device_name(a.backend, a.device), "backend": a.backend,
            "backends": backends, "settings": settings}
     if a.json:
-        from ntdm.export.files import write_json
+        from ntdm.io import write_json
 
         write_json(a.json, out)
     return 0

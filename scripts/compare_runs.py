@@ -63,7 +63,7 @@ def main(argv=None) -> int:
         print(f"| {sub} | {m['n']} | {100 * m['agree']:.1f} % | {100 * m['same_class']:.1f} % | "
               f"{m['median_gap_deg']:.2f} | {m['median_time_a_s']:.2f} | {m['median_time_b_s']:.2f} |")
     if args.json:
-        from ntdm.export.files import write_json
+        from ntdm.io import write_json
 
         write_json(args.json, res)
     return 0

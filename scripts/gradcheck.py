@@ -28,7 +28,7 @@ import torch.nn.functional as F
 
 from ntdm.camera import Camera, rot_x, rot_z
 from ntdm.device import camera_to, resolve_device
-from ntdm.export.files import write_json
+from ntdm.io import write_json
 from ntdm.renderer import make_renderer
 from ntdm.template import icosphere
 from ntdm.variant import select_variant_for_device

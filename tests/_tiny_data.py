@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ntdm.data.annotations import write_annotation
-from ntdm.export.files import write_png, write_text
+from ntdm.io import write_png, write_text
 
 
 @dataclass

@@ -6,9 +6,9 @@ import pytest
 import torch
 from PIL import Image
 
-from ntdm.data import (AnnotationError, Pascal3DDataset, build_cad_model, collate, load_cad_models, read_off,
-                       write_annotation, write_off)
-from ntdm.data.cad import CATEGORIES
+from ntdm.data import AnnotationError, Pascal3DDataset, build_cad_model, collate, load_cad_models, write_annotation
+from ntdm.data.cad import CATEGORIES, write_off
+from ntdm.io import load_mesh
 
 H, W = 48, 64
 POSE = dict(azimuth=2.1, elevation=0.35, theta=-0.07, cad_index=3)
@@ -203,7 +203,7 @@ def test_off_round_trip_and_load_cad_models(tmp_path):
 def test_off_reader_accepts_pascal3d_header_and_polygons(tmp_path):
     path = tmp_path / "q.off"
     path.write_text("OFF 4 1 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n4 0 1 2 3\n")  # counts on the OFF line, a quad
-    m = read_off(path)
+    m = load_mesh(path)
     assert m.faces.tolist() == [[0, 1, 2], [0, 2, 3]]
 
 

@@ -70,7 +70,7 @@ def test_metrics_agree_with_the_per_image_results(demo):
     and the ground truth; the baseline's from its per-image scores; both paired by image."""
     from ntdm.camera import pose_rotation
     from ntdm.evaluation.intervals import wilson
-    from ntdm.export.files import read_mask_png
+    from ntdm.io import read_mask_png
 
     out, _ = demo
     metrics = json.loads((out / "metrics.json").read_text())
@@ -116,7 +116,7 @@ def test_metrics_agree_with_the_per_image_results(demo):
 
 
 def test_masks_are_consistent(demo):
-    from ntdm.export.files import read_mask_png
+    from ntdm.io import read_mask_png
 
     out, _ = demo
     j = sorted((out / "infer" / "L0").glob("*.json"))[0]

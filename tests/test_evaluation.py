@@ -152,7 +152,7 @@ def test_evaluate_hand_built_results_against_hand_computed_metrics(tmp_path):
 
     from ntdm.evaluation.intervals import wilson
     from ntdm.evaluation.run import evaluate_runs
-    from ntdm.export.files import write_json, write_png
+    from ntdm.io import write_json, write_png
     from ntdm.export.results import result_path, write_failure
 
     H, W = 8, 8

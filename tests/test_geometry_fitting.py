@@ -15,7 +15,7 @@ import trimesh
 from ntdm.commands import fit_shapes as fit_shapes_command
 from ntdm.geometry import DeformableMesh, FitConfig, fit_shapes, load_shape_models
 from ntdm.geometry import fitting
-from ntdm.geometry.meshio import load_mesh, save_mesh
+from ntdm.io import load_mesh, save_mesh
 from ntdm.geometry.quality import chamfer_distance
 from test_geometry_distance import one_thread  # noqa: F401  (fixture)
 

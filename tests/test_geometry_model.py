@@ -6,7 +6,7 @@ import torch
 import trimesh
 
 from ntdm.geometry import DeformableMesh, interpolate_latents, load_shape_models
-from ntdm.geometry.meshio import find_cad_categories, load_mesh, save_mesh
+from ntdm.io import find_cad_categories, load_mesh, save_mesh
 from ntdm.geometry.regularizers import laplacian_smoothing, normal_consistency
 from ntdm.geometry.topology import MeshTopology
 from test_geometry_distance import one_thread  # noqa: F401  (fixture)

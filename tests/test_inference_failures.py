@@ -6,7 +6,7 @@ from types import SimpleNamespace
 import pytest
 import torch
 
-from ntdm.export.files import write_json
+from ntdm.io import write_json
 from ntdm.export.results import read_result, result_done, result_path, write_failure
 from ntdm.inference.batch import NonFiniteResultError, check_finite
 

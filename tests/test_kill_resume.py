@@ -220,7 +220,7 @@ def test_train_killed_and_resumed_equals_an_uninterrupted_run(ref, tmp_path):
     # A truncated model.pt: inference rejects it by name; a rerun of train writes it again.
     model = tmp_path / "run" / "model.pt"
     model.write_bytes(model.read_bytes()[: model.stat().st_size // 2])
-    from ntdm.export.files import CorruptFileError
+    from ntdm.io import CorruptFileError
     from ntdm.training.artifacts import load_trained
 
     with pytest.raises(CorruptFileError, match=r"model\.pt: not a readable trained model.*delete it and retrain"):

@@ -213,7 +213,7 @@ def _copy_payload(trained_dir, tmp_path, **change):
 
 
 def test_truncated_or_corrupt_training_model_names_the_path(trained_dir, tmp_path):
-    from ntdm.export.files import CorruptFileError
+    from ntdm.io import CorruptFileError
     from ntdm.training.artifacts import load_trained
 
     data = (trained_dir / "model.pt").read_bytes()
@@ -284,7 +284,7 @@ def shape_dir(tmp_path_factory):
 
 
 def test_truncated_shape_model_names_the_path(shape_dir, tmp_path):
-    from ntdm.export.files import CorruptFileError
+    from ntdm.io import CorruptFileError
     from ntdm.geometry.deformable import DeformableMesh, load_shape_models
 
     d = tmp_path / "car"

@@ -21,7 +21,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ntdm.export.files import atomic_write
+from ntdm.io import atomic_write
 from ntdm.determinism import deterministic
 
 FORMAT_VERSION = 1

@@ -20,7 +20,7 @@ import torch
 import torch.nn.functional as F
 
 from ntdm.camera import Camera
-from ntdm.export.files import write_json, write_png
+from ntdm.io import write_json, write_png
 from ntdm.renderer import make_renderer
 from ntdm.template import icosphere
 

@@ -5,11 +5,10 @@
 load Mitsuba; the synthesis modules do.
 """
 from ntdm.data.annotations import Annotation, AnnotationError, read_annotation, write_annotation
-from ntdm.data.cad import CATEGORIES, build_cad_model, load_cad_models, read_off, write_off
+from ntdm.data.cad import CATEGORIES, build_cad_model, load_cad_models
 from ntdm.data.dataset import LEVELS, Pascal3DDataset, collate, read_image
 
 __all__ = [
     "CATEGORIES", "LEVELS", "Annotation", "AnnotationError", "Pascal3DDataset", "build_cad_model",
-    "collate", "load_cad_models", "read_annotation", "read_image", "read_off", "write_annotation",
-    "write_off",
+    "collate", "load_cad_models", "read_annotation", "read_image", "write_annotation",
 ]

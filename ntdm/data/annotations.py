@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ntdm.export.files import atomic_write
+from ntdm.io import atomic_write
 
 DISTANCE = 5.0
 REQUIRED = ("azimuth", "elevation", "theta", "distance", "focal", "viewport", "cad_index")

@@ -9,7 +9,8 @@ solid with a material role ("body", "trim", "glass", "metal") so that the image 
 give wheels, windows and screens their own materials; the silhouette of the parts equals that of
 the fused solid, which is what the ``.off`` file stores.
 
-``load_cad_models(root)`` reads ``root/CAD/{category}/NN.off`` (real PASCAL3D+ or generated).
+``load_cad_models(root)`` reads ``root/CAD/{category}/NN.off`` (real PASCAL3D+ or generated) with
+the one mesh reader, ``ntdm.io.load_mesh``.
 """
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ from typing import Callable
 import numpy as np
 import trimesh
 
-from ntdm.export.files import write_text
+from ntdm.io import load_mesh, save_mesh
 
 ROLES = ("body", "trim", "glass", "metal")
 
@@ -419,43 +420,17 @@ def build_cad_model(category: str, cad_index: int, seed: int) -> CadModel:
 # ---- Files ----
 
 def write_off(mesh: trimesh.Trimesh, path: str | os.PathLike) -> None:
-    """Write an OFF file atomically (temp file, then os.replace)."""
-    lines = ["OFF", f"{len(mesh.vertices)} {len(mesh.faces)} 0"]
-    lines += [f"{x:.6f} {y:.6f} {z:.6f}" for x, y, z in np.asarray(mesh.vertices)]
-    lines += [f"3 {a} {b} {c}" for a, b, c in np.asarray(mesh.faces)]
-    write_text(path, "\n".join(lines) + "\n")
-
-
-def read_off(path: str | os.PathLike) -> trimesh.Trimesh:
-    """Read an OFF file (PASCAL3D+ writes ``OFF`` and the counts on one line or two)."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: CAD model file not found")
-    tokens = path.read_text().split()
-    if not tokens or not tokens[0].startswith("OFF"):
-        raise ValueError(f"{path}: expected an OFF file starting with 'OFF', got {tokens[:1]}")
-    head = tokens[0][3:]
-    rest = ([head] if head else []) + tokens[1:]
-    try:
-        nv, nf = int(rest[0]), int(rest[1])
-        vals = rest[3:]
-        verts = np.array(vals[: 3 * nv], dtype=np.float64).reshape(nv, 3)
-        faces, k = [], 3 * nv
-        for _ in range(nf):
-            n = int(vals[k])
-            idx = [int(v) for v in vals[k + 1: k + 1 + n]]
-            faces += [[idx[0], idx[i], idx[i + 1]] for i in range(1, n - 1)]  # fan-triangulate polygons
-            k += 1 + n
-    except (IndexError, ValueError) as err:
-        raise ValueError(f"{path}: malformed OFF body ({err})") from None
-    return trimesh.Trimesh(verts, np.array(faces, dtype=np.int64), process=False)
+    """Write ``mesh`` as the CAD file ``path`` (``CAD/{category}/NN.off``) with :func:`ntdm.io.save_mesh`."""
+    save_mesh(path, mesh.vertices, mesh.faces)
 
 
 def load_cad_models(root: str | os.PathLike) -> dict[str, list[trimesh.Trimesh]]:
     """``root/CAD/{category}/NN.off`` -> {category: [mesh of cad_index 1, 2, ...]}.
 
     ``root`` may also be the ``CAD`` folder itself. Indices must run 1..N without gaps, so that
-    ``models[category][cad_index - 1]`` is the annotated CAD model.
+    ``models[category][cad_index - 1]`` is the annotated CAD model. Each file is read by
+    :func:`ntdm.io.load_mesh` (coordinates as stored, duplicate vertices merged, faces that
+    repeat a vertex dropped; its docstring has the full convention).
     """
     root = Path(root)
     cad = root / "CAD" if (root / "CAD").is_dir() else root
@@ -469,7 +444,7 @@ def load_cad_models(root: str | os.PathLike) -> dict[str, list[trimesh.Trimesh]]
         expected = list(range(1, len(files) + 1))
         if sorted(files) != expected:
             raise ValueError(f"{cat_dir}: CAD indices must be 01..{len(files):02d}, got {sorted(files)}")
-        out[cat_dir.name] = [read_off(files[i]) for i in expected]
+        out[cat_dir.name] = [load_mesh(files[i]) for i in expected]
     if not out:
         raise FileNotFoundError(f"{cad}: no {{category}}/NN.off files")
     return out

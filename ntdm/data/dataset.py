@@ -50,7 +50,7 @@ def _read_list(path: Path) -> list[str]:
 
 def _lists(folder: Path) -> list[Path]:
     """The list files of a folder, skipping hidden ones: ``.name.txt.XXXX.txt`` is the temporary of
-    an atomic write (ntdm.export.files) that a kill left behind, never a finished list."""
+    an atomic write (ntdm.io) that a kill left behind, never a finished list."""
     return sorted(f for f in folder.glob("*.txt") if not f.name.startswith("."))
 
 

@@ -44,7 +44,7 @@ from ntdm.data.cad import CATEGORIES, build_cad_model, write_off
 from ntdm.data.dataset import LEVELS, SPLITS, subset_folder
 from ntdm.data.occluders import BANDS, occlude
 from ntdm.data.ood import WEATHER
-from ntdm.export.files import atomic_write, write_json, write_text
+from ntdm.io import atomic_write, write_json, write_text
 
 NUISANCES = ("shape", "pose", "texture", "context", "weather")
 FORMAT_VERSION = 1

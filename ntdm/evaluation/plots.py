@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from ntdm.evaluation.metrics import SPLITS_NUISANCE, SPLITS_OCCLUSION
-from ntdm.export.files import atomic_write
+from ntdm.io import atomic_write
 
 
 def _figure():

@@ -18,7 +18,7 @@ from ntdm.evaluation.metrics import (ImageScore, mask_iou, paired_by_split, pose
                                      summarize_by_split)
 from ntdm.evaluation.plots import plot_nuisances, plot_occlusion
 from ntdm.evaluation.tables import occlusion_table, write_metrics
-from ntdm.export.files import read_mask_png, write_json
+from ntdm.io import read_mask_png, write_json
 from ntdm.export.results import STATUS_FAILED, read_result
 
 

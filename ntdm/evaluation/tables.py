@@ -20,7 +20,7 @@ from pathlib import Path
 
 from ntdm.evaluation.intervals import N_RESAMPLES
 from ntdm.evaluation.metrics import SPLITS_NUISANCE, SPLITS_OCCLUSION
-from ntdm.export.files import write_json, write_text
+from ntdm.io import write_json, write_text
 
 MISSING = "✗"
 BLOCKS = (("acc_pi6", "Pose Acc π/6"), ("acc_pi18", "Pose Acc π/18"), ("amodal_iou", "Amodal IoU"),

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ntdm.export.files import atomic_write, write_png, write_text
+from ntdm.io import atomic_write, write_png, write_text
 from ntdm.template import polar_uv
 
 VISIBLE_RGB = (40, 200, 60)

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ntdm.export.files import write_json, write_png
+from ntdm.io import write_json, write_png
 from ntdm.export.mesh_obj import surface_labels, write_textured_obj
 from ntdm.export.overlay import overlay_image
 

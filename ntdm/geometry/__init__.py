@@ -5,7 +5,6 @@
 - :mod:`ntdm.geometry.fitting`: fitting to a category's CAD meshes (``fit_shapes``)
 - :mod:`ntdm.geometry.quality`: flipped/collapsed faces, Chamfer distance
 - :mod:`ntdm.geometry.regularizers`: normal consistency, Laplacian smoothing
-- :mod:`ntdm.geometry.meshio`: .off/.obj/.ply/.stl reading and writing
 """
 from ntdm.geometry.deformable import DeformableMesh, interpolate_latents, load_shape_models
 from ntdm.geometry.fitting import FitConfig, fit_category, fit_shapes

@@ -18,7 +18,7 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from ntdm.export.files import atomic_write, load_state, load_torch_file, write_json
+from ntdm.io import atomic_write, load_state, load_torch_file, write_json
 from ntdm.template import DEFAULT_LEVEL, icosphere
 
 FORMAT_VERSION = 1

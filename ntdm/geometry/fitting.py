@@ -38,8 +38,7 @@ from tqdm import tqdm
 
 from ntdm.geometry.deformable import DeformableMesh
 from ntdm.geometry.distance import TriangleIndex, point_triangle_sqdist
-from ntdm.export.files import atomic_write, load_torch_file, write_json
-from ntdm.geometry.meshio import find_cad_categories, load_mesh, save_mesh
+from ntdm.io import atomic_write, find_cad_categories, load_mesh, load_torch_file, save_mesh, write_json
 from ntdm.geometry.quality import (centroid_facing_faces, chamfer_distance, collapsed_faces, flipped_faces,
                                    sample_surface)
 from ntdm.geometry.regularizers import laplacian_smoothing, normal_consistency

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ntdm.export.files import write_json
+from ntdm.io import write_json
 from ntdm.export.results import result_done, result_path, write_failure, write_result
 from ntdm.inference.config import InferenceConfig
 from ntdm.inference.pipeline import Renderers, infer_image

@@ -45,7 +45,7 @@ from torch import Tensor
 from tqdm import tqdm
 
 from ntdm.camera import Camera
-from ntdm.export.files import atomic_write, write_text
+from ntdm.io import atomic_write, write_text
 from ntdm.renderer import make_renderer
 from ntdm.template import icosphere
 

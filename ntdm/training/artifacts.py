@@ -28,7 +28,7 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from ntdm.export.files import atomic_write, load_state, load_torch_file
+from ntdm.io import atomic_write, load_state, load_torch_file
 from ntdm.features.backbone import make_backbone
 
 FORMAT_VERSION = 1

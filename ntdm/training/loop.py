@@ -40,7 +40,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ntdm.export.files import atomic_write, write_json, write_text
+from ntdm.io import atomic_write, write_json, write_text
 from ntdm.features.backbone import DEFAULT_BACKBONE, STRIDE, make_backbone, upsample_features
 from ntdm.image_to_surface import MAX_EXTENT, image_to_surface
 from ntdm.textures import N_BINS, TEMPERATURE
