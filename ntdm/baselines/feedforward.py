@@ -110,19 +110,29 @@ class FeedForward(nn.Module):
 @deterministic()
 def train_feedforward(data_root: str | os.PathLike, out_dir: str | os.PathLike, task: str, epochs: int = 6,
                       batch_size: int = 8, lr: float = 1e-3, categories: list[str] | None = None, seed: int = 0,
-                      feature_dim: int = 128, progress: bool = True) -> FeedForward:
+                      feature_dim: int = 128, progress: bool = True, overwrite: bool = False) -> FeedForward:
     """Train a baseline on ``data_root``'s train split (all categories jointly); saves
-    ``out_dir/baseline.pt`` (an existing one is loaded instead of retraining)."""
+    ``out_dir/baseline.pt``. A baseline of the same settings, training images and code is
+    loaded instead of retrained (ntdm.fingerprint); one of others raises StaleOutputError, and
+    ``overwrite`` retrains."""
     from torch.utils.data import DataLoader
     from tqdm import tqdm
 
     from ntdm.data import Pascal3DDataset, collate
+    from ntdm.fingerprint import Stage, digest, folder_identity
 
     path = Path(out_dir) / "baseline.pt"
-    if path.exists():
-        return load_feedforward(out_dir)
-    torch.manual_seed(seed)
     ds = Pascal3DDataset(data_root, split="train", categories=categories, subset="L0")
+    stage = Stage(Path(out_dir), "baseline", {"format_version": FORMAT_VERSION, "task": task, "epochs": epochs,
+                                              "batch_size": batch_size, "lr": lr, "categories": categories,
+                                              "seed": seed, "feature_dim": feature_dim},
+                  inputs={"train images": digest([folder_identity(data_root), ds.items])}, owned=("baseline.pt",))
+    before = stage.begin(overwrite)
+    if before is not None and before["status"] == "complete" and path.is_file():
+        model = load_feedforward(out_dir)
+        stage.complete()
+        return model
+    torch.manual_seed(seed)
     model = FeedForward(task, ds.categories, feature_dim=feature_dim)
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     loader = DataLoader(ds, batch_size=batch_size, shuffle=True, collate_fn=collate,
@@ -138,6 +148,7 @@ def train_feedforward(data_root: str | os.PathLike, out_dir: str | os.PathLike, 
     payload = {"format_version": FORMAT_VERSION, "config": model.config, "state_dict": model.state_dict(),
                "train_s": time.perf_counter() - t0, "epochs": epochs, "seed": seed}
     atomic_write(path, lambda tmp: torch.save(payload, tmp))
+    stage.complete()
     return model
 
 

@@ -1,7 +1,8 @@
 """``ntdm compare-backends``: forward agreement, gradient fidelity and speed of the two renderers.
 
 Writes OUT/comparison.json, OUT/comparison.md and plots (see ntdm.raster.compare); finished
-scenes are kept in OUT/scenes and reused when the command is run again with the same settings.
+scenes are kept in OUT/scenes and reused when the command is run again with the same settings and
+code; other settings stop naming what changed, and --overwrite recomputes.
 """
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mitsuba", default="{}", help='mitsuba settings as JSON, e.g. \'{"spp": 16}\'')
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1)")
     p.add_argument("--quiet", action="store_true")
+    p.add_argument("--overwrite", action="store_true", help="delete this stage's outputs in OUT and recompute them (needed when OUT holds results of other settings, inputs or code)")
 
 
 def register(subparsers) -> None:
@@ -48,7 +50,7 @@ def main(args: argparse.Namespace) -> int:
                                  ("mitsuba_estimates", args.mitsuba_estimates), ("shifts", args.shifts),
                                  ("speed_reps", args.speed_reps)) if v is not None}
     st = replace(CompareSettings(), raster=raster, mitsuba=mitsuba, **changes)
-    report = compare_backends(args.out, args.seed, st, progress=not args.quiet)
+    report = compare_backends(args.out, args.seed, st, progress=not args.quiet, overwrite=args.overwrite)
     from ntdm.raster.compare import markdown_report
 
     print(markdown_report(report))

@@ -7,11 +7,12 @@ from dataclasses import fields, replace
 
 def register(subparsers) -> None:
     from ntdm.device import add_device_argument
-    from ntdm.evaluation.demo import COMPARE_ROWS, DemoSettings
+    from ntdm.evaluation.demo import COMPARE_ROWS, DEMO_STAGES, DemoSettings
 
     p = subparsers.add_parser("demo", description=__doc__,
                               help="make data, fit shapes, train, infer, evaluate (about 11 min on a 2-core CPU)")
-    p.add_argument("--out", default="runs/demo", help="output folder (resumed when it exists)")
+    p.add_argument("--out", default="runs/demo",
+                   help="output folder (resumed when it exists, stage by stage, with the same settings and code)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true")
     add_device_argument(p)
@@ -29,7 +30,25 @@ def register(subparsers) -> None:
                         + " (ablations: w/o BG, fix shape, random/average latent init; backend: the other "
                         "renderer; single-bin: a b = 1 model; baselines: Res-Pose and Res-Class); "
                         "bare --compare: all of them")
+    p.add_argument("--overwrite", nargs="?", const=True, default=False, type=_stages, metavar="STAGES",
+                   help="recompute the named stages (a comma list of " + ",".join(DEMO_STAGES) + ") and every "
+                        "stage that reads them, deleting their outputs; bare --overwrite: every stage. Needed "
+                        "when OUT holds results of other settings or code (the error names the stage)")
     p.set_defaults(func=main)
+
+
+def _stages(text: str) -> tuple[str, ...]:
+    """--overwrite's comma list of demo stages, checked at parse time."""
+    from ntdm.evaluation.demo import overwritten_stages
+
+    names = _names(text)
+    try:
+        overwritten_stages(names)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+    if not names:
+        raise argparse.ArgumentTypeError(f"expected a comma list of stages, got {text!r}")
+    return names
 
 
 def _names(text: str) -> tuple[str, ...]:
@@ -60,7 +79,7 @@ def main(args: argparse.Namespace) -> int:
     if args.compare is not None:
         changes["compare"] = args.compare
     res = run_demo(args.out, args.seed, replace(DemoSettings(), **changes), progress=not args.quiet,
-                   device=args.device)
+                   device=args.device, overwrite=args.overwrite)
     print(occlusion_table(res["metrics"]))
     print("stage times (s): " + ", ".join(f"{k} {v:.0f}" for k, v in res["times_s"].items()))
     for k, v in res["paths"].items():

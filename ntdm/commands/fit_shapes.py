@@ -3,8 +3,9 @@
 CAD_DIR is one category folder (``CAD/car/01.off, 02.off, ...``) or a root with one folder per
 category. MODEL receives ``{category}/model.pt + config.json``, ``{category}/fitted/NAME.obj``,
 ``{category}/report.json`` and ``report.json`` (Chamfer distance relative to each CAD mesh's
-bounding-box diagonal, flipped/collapsed faces, time). Re-running resumes: finished categories
-are kept, an interrupted one continues from its checkpoint.
+bounding-box diagonal, flipped/collapsed faces, time). Re-running with the same settings, CAD
+files and code resumes: finished categories are kept, an interrupted one continues from its
+checkpoint; anything else stops naming what changed, and --overwrite refits.
 """
 from __future__ import annotations
 
@@ -28,13 +29,15 @@ def register(subparsers) -> None:
         p.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=None,
                        help=f"default {f.default} ({FitConfig.fast().__dict__[f.name]} with --fast)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--overwrite", action="store_true", help="delete this stage's outputs in MODEL and recompute them (needed when MODEL holds results of other settings, inputs or code)")
     p.set_defaults(func=main)
 
 
 def main(args: argparse.Namespace) -> int:
     overrides = {f.name: getattr(args, f.name) for f in fields(FitConfig) if getattr(args, f.name) is not None}
     config = FitConfig.fast(**overrides) if args.fast else FitConfig(**overrides)
-    report = fit_shapes(args.cad_dir, args.out, config, seed=args.seed, progress=not args.quiet)
+    report = fit_shapes(args.cad_dir, args.out, config, seed=args.seed, progress=not args.quiet,
+                        overwrite=args.overwrite)
     print(json.dumps({"time_s": round(report["time_s"], 2),
                       "meshes": [{k: m[k] for k in ("category", "name", "chamfer_rel", "flipped_faces")}
                                  for m in report["meshes"]]}, indent=1))

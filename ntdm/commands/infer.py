@@ -89,7 +89,8 @@ def register(subparsers) -> None:
     p.add_argument("--data", required=True, help="data root in NeMo layout (from `ntdm make-data`)")
     p.add_argument("--model", required=True, help="training run folder holding model.pt")
     p.add_argument("--shapes", required=True, help="shape models root ({category}/model.pt)")
-    p.add_argument("--out", required=True, help="result folder (SUBSET/NAME.json + PNGs + .obj); resumed")
+    p.add_argument("--out", required=True, help="result folder (SUBSET/NAME.json + PNGs + .obj); resumed with the same settings, "
+                                                    "inputs and code (else see --overwrite)")
     p.add_argument("--split", default="val", choices=("train", "val", "test"),
                    help="data split (tune settings on val, report on test)")
     p.add_argument("--subsets", type=_list, default=["L0"], help="comma-separated: L0,L1,L2,L3 or nuisance names")
@@ -102,6 +103,7 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--quiet", action="store_true")
+    p.add_argument("--overwrite", action="store_true", help="delete this stage's outputs in OUT and recompute them (needed when OUT holds results of other settings, inputs or code)")
     add_device_argument(p)
     add_inference_args(p)
     p.set_defaults(func=main)
@@ -119,7 +121,8 @@ def main(args: argparse.Namespace) -> int:
                             subsets=tuple(args.subsets), split=args.split, categories=args.categories,
                             shard=parse_shard(args.shard), limit=args.limit, seed=args.seed,
                             export_mesh=not args.no_mesh, progress=not args.quiet,
-                            search_dir=args.search_maps or Path(args.model) / "search_maps")
+                            search_dir=args.search_maps or Path(args.model) / "search_maps",
+                            overwrite=args.overwrite)
     print(json.dumps({k: summary[k] for k in ("images_done", "images_skipped_existing", "mean_time_s", "wall_s")}))
     if summary["failed"]:
         print(f"{len(summary['failed'])} image(s) failed; see {args.out}/summary*.json")

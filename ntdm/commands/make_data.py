@@ -23,7 +23,7 @@ def register(subparsers) -> None:
     d = Settings()
     p = subparsers.add_parser("make-data", help="generate the offline PASCAL3D+-style benchmark",
                               description=__doc__)
-    p.add_argument("out", help="output folder (CAD/, train/, val/, test/, manifest.json); an existing one is resumed")
+    p.add_argument("out", help="output folder (CAD/, train/, val/, test/, manifest.json); an existing one is resumed (same settings and code; more images may be asked)")
     p.add_argument("--categories", type=_list, default=d.categories, help="comma-separated PASCAL3D+ categories")
     p.add_argument("--per-category", type=int, default=d.per_category, help="training images per category")
     p.add_argument("--levels", type=_list, default=d.levels, help="validation occlusion levels, e.g. L0,L1,L2,L3")
@@ -44,6 +44,7 @@ def register(subparsers) -> None:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--overwrite", action="store_true", help="delete this stage's outputs in OUT and recompute them (needed when OUT holds results of other settings, inputs or code)")
     p.set_defaults(func=main)
 
 
@@ -54,7 +55,8 @@ def main(args: argparse.Namespace) -> int:
         test_per_level=args.test_per_level, test_per_nuisance=args.test_per_nuisance, cad_per_category=args.cad_per_category, heldout_cad=args.heldout_cad, height=args.size[0],
         width=args.size[1], focal=args.focal, principal_jitter=args.principal_jitter, spp=args.spp, seed=args.seed,
     )
-    manifest = generate(args.out, settings, workers=args.workers, progress=not args.quiet)
+    manifest = generate(args.out, settings, workers=args.workers, progress=not args.quiet,
+                        overwrite=args.overwrite)
     print(json.dumps({k: manifest[k] for k in ("renders", "skipped", "images_written", "seconds",
                                                "images_per_second", "occlusion_ratio_range")}))
     return 0

@@ -2,7 +2,9 @@
 
 Writes RUN/model.pt (ntdm.training.artifacts), RUN/metrics.json (correspondence_acc, chance_acc,
 images_per_s, ...), RUN/log.jsonl (one loss per step) and RUN/checkpoint.pt (periodic; an
-interrupted run started again with the same --out resumes). Several processes:
+interrupted run started again with the same --out, settings, inputs and code resumes, a finished
+one is kept; more --epochs may be asked; anything else stops naming what changed, and --overwrite
+trains afresh). Several processes:
 ``torchrun --nproc_per_node 2 -m ntdm.cli train ...`` (gloo on CPU, nccl on GPU).
 """
 from __future__ import annotations
@@ -50,6 +52,7 @@ def register(subparsers) -> None:
     add_device_argument(p)
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--overwrite", action="store_true", help="delete this stage's outputs in RUN and recompute them (needed when RUN holds results of other settings, inputs or code)")
     p.set_defaults(func=main)
 
 
@@ -72,7 +75,7 @@ def main(args: argparse.Namespace) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     metrics = train(args.data, args.shapes, args.out, config_from_args(args), categories=args.categories,
-                    progress=not args.quiet, device=args.device)
+                    progress=not args.quiet, device=args.device, overwrite=args.overwrite)
     if metrics:
         print(json.dumps({k: metrics[k] for k in ("correspondence_acc", "chance_acc", "images_per_s", "images_per_cpu_s",
                                                   "heldout_pixels", "epochs", "final_loss")}))

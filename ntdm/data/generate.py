@@ -10,6 +10,7 @@
     out/test/{...}                                       a held-out test split laid out as val
                                                          (``test_per_level``, ``test_per_nuisance``)
     out/manifest.json                                    settings, counts, timing
+    out/.ntdm-stage.json                                 the stage record (ntdm.fingerprint)
 
 Two evaluation splits are drawn the same way from independent seeds: tune settings on ``val``,
 report on ``test`` (its images chose nothing). Test images are named ``{category}_test_{i}``
@@ -25,7 +26,9 @@ held-out background photos and textures, ``weather`` fog / rain / snow / low lig
 Every image's randomness comes from its own generator seeded by (seed, split, category, subset,
 index), so the output does not depend on the number of workers or on resuming. A job whose
 annotation files all exist is skipped (files are written atomically, annotations last), so an
-interrupted run resumes where it stopped.
+interrupted run resumes where it stopped. A run on an existing folder must ask for its settings
+(more images, categories, levels or nuisances may be asked: :data:`GROWABLE`) and run the same
+code, else it stops naming what changed (ntdm.fingerprint); ``overwrite=True`` starts afresh.
 """
 from __future__ import annotations
 
@@ -294,23 +297,19 @@ def _settings_json(settings: Settings) -> dict:
     return json.loads(json.dumps(asdict(settings)))
 
 
-def _check_resume(out: Path, settings: Settings) -> None:
-    path = out / "manifest.json"
-    if not path.is_file():
-        return
-    try:
-        old = json.loads(path.read_text())["settings"]
-    except (ValueError, KeyError) as err:
-        raise ValueError(f"{path}: unreadable manifest ({err}); remove it or choose another OUT") from None
-    new = _settings_json(settings)
-    # sizes may grow on resume (more images per category); everything else must match
-    growable = {"per_category", "val_per_level", "val_per_nuisance", "test_per_level", "test_per_nuisance",
-                "categories", "levels", "nuisances"}
-    defaults = _settings_json(Settings())  # a manifest older than a field holds its default
-    diff = [k for k in new if k not in growable and old.get(k, defaults[k]) != new[k]]
-    if diff:
-        raise ValueError(f"{path}: OUT was generated with other settings ({', '.join(f'{k}: {old.get(k)!r} -> {new[k]!r}' for k in diff)}); "
-                         f"use the same settings to resume, or another OUT")
+# Settings that may grow on resume: more images, categories, levels or nuisances leave every
+# finished image valid (each is seeded by its own name); the lists are written anew at the end.
+GROWABLE = ("per_category", "val_per_level", "val_per_nuisance", "test_per_level", "test_per_nuisance",
+            "categories", "levels", "nuisances")
+OWNED = ("CAD", "train", "val", "test", "manifest.json")
+
+
+def data_stage(out: str | os.PathLike, settings: Settings):
+    """The ntdm.fingerprint stage of a data folder (``workers`` and progress are not settings)."""
+    from ntdm.fingerprint import Stage
+
+    return Stage(Path(out), "make-data", {"format_version": FORMAT_VERSION, **_settings_json(settings)},
+                 growable=GROWABLE, owned=OWNED)
 
 
 def write_lists(out: Path, settings: Settings, records: list[dict]) -> dict:
@@ -344,16 +343,21 @@ def write_lists(out: Path, settings: Settings, records: list[dict]) -> dict:
     return counts
 
 
-def generate(out: str | os.PathLike, settings: Settings, workers: int = 2, progress: bool = True) -> dict:
-    """Generate (or resume) the benchmark in ``out``; returns the manifest dict."""
+def generate(out: str | os.PathLike, settings: Settings, workers: int = 2, progress: bool = True,
+             overwrite: bool = False) -> dict:
+    """Generate (or resume) the benchmark in ``out``; returns the manifest dict.
+
+    Resuming follows ntdm.fingerprint: the settings, except those of :data:`GROWABLE`, which may
+    grow, and the code version must be those of the existing folder, else StaleOutputError;
+    ``overwrite`` deletes the folder's data (:data:`OWNED`) first."""
     from tqdm import tqdm
 
     settings.validate()
     if workers < 1:
         raise ValueError(f"workers: expected >= 1, got {workers}")
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    _check_resume(out, settings)
+    stage = data_stage(out, settings)
+    stage.begin(overwrite)
     write_json(out / "manifest.json", {"format_version": FORMAT_VERSION, "status": "in progress",
                                          "settings": _settings_json(settings)})
     for cat in settings.categories:
@@ -398,4 +402,5 @@ def generate(out: str | os.PathLike, settings: Settings, workers: int = 2, progr
                    "distance": 5.0, "note": "annotation focal = 1, viewport = focal_px"},
     }
     write_json(out / "manifest.json", manifest)
+    stage.complete()
     return manifest

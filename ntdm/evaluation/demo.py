@@ -1,13 +1,17 @@
 """The end-to-end demo: data -> shapes -> training -> inference (clean and occluded) -> metrics.
 
 Every stage is the public function of its part, with CPU-sized defaults chosen so the whole run
-takes about 11 minutes on a 2-core CPU; each stage resumes (a second run reuses finished stages).
-The same stages at full size are the README's recipe.
+takes about 11 minutes on a 2-core CPU; each stage resumes by the rule of ntdm.fingerprint (a
+second run with the same settings and code reuses finished stages; one whose settings, inputs or
+code differ stops, naming what changed and the ``--overwrite STAGE`` that recomputes it and the
+stages that read it: :data:`DEMO_STAGES`). The same stages at full size are the README's recipe.
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import time
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -113,11 +117,50 @@ ABLATIONS = (
 )
 
 
+# The demo's stages and those whose outputs each reads: overwriting a stage overwrites its readers.
+# "compare" is every --compare row (the ablation and backend runs, the b = 1 model).
+DEMO_STAGES = {"data": (), "shapes": ("data",), "train": ("data", "shapes"), "infer": ("data", "shapes", "train"),
+               "baselines": ("data",), "compare": ("data", "shapes", "train")}
+
+
+def overwritten_stages(names: bool | Iterable[str]) -> set[str]:
+    """The stages ``overwrite`` recomputes: ``True`` = all, ``False`` = none, or the named ones and
+    every stage that reads one of them (:data:`DEMO_STAGES`)."""
+    if isinstance(names, bool):
+        return set(DEMO_STAGES) if names else set()
+    chosen = set(names)
+    bad = sorted(chosen - set(DEMO_STAGES))
+    if bad:
+        raise ValueError(f"overwrite: unknown stage(s) {bad}; expected any of {list(DEMO_STAGES)}")
+    grew = True
+    while grew:
+        more = {s for s, reads in DEMO_STAGES.items() if chosen & set(reads)} - chosen
+        chosen |= more
+        grew = bool(more)
+    return chosen
+
+
+@contextlib.contextmanager
+def _stage(name: str) -> Iterator[None]:
+    """A stale output of demo stage ``name`` is reported with the demo's flag, ``--overwrite name``."""
+    from ntdm.fingerprint import StaleOutputError
+
+    try:
+        yield
+    except StaleOutputError as err:
+        if err.remedy is not None:
+            raise
+        raise StaleOutputError(err.folder, err.stage, err.changes, flag=f"--overwrite {name}", remedy=(
+            f"pass --overwrite {name} to recompute this stage and the demo stages that read it (--overwrite alone: "
+            "every stage), or choose another output folder")) from None
+
+
 def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | None = None,
-             progress: bool = True, device: str = "auto") -> dict:
+             progress: bool = True, device: str = "auto", overwrite: bool | Iterable[str] = False) -> dict:
     """Run every stage into ``out`` (data/, shapes/, train/, infer/, metrics.json, tables.md);
     returns {"metrics": ..., "paths": ..., "times_s": ...}. Training and inference run on
-    ``device`` (ntdm.device; the baselines and data generation on the CPU)."""
+    ``device`` (ntdm.device; the baselines and data generation on the CPU). ``overwrite``:
+    True, or the names of :data:`DEMO_STAGES` to recompute (with the stages reading them)."""
     from ntdm.data.generate import Settings, generate
     from ntdm.evaluation.run import evaluate_runs
     from ntdm.geometry import FitConfig, fit_shapes
@@ -127,6 +170,7 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
     from ntdm.commands.infer import use_device
 
     s = settings or DemoSettings()
+    redo = overwritten_stages(overwrite)
     dev = use_device(device, s.backend)
     out = Path(out)
     torch.manual_seed(seed)
@@ -134,7 +178,8 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
 
     t = time.perf_counter()
     data = out / "data"
-    generate(data, Settings(categories=s.categories, per_category=s.per_category, levels=s.levels,
+    with _stage("data"):
+        generate(data, Settings(categories=s.categories, per_category=s.per_category, levels=s.levels,
                             val_per_level=s.val_per_level, nuisances=s.nuisances,
                             val_per_nuisance=s.val_per_nuisance if s.nuisances else 0,
                             test_per_level=s.test_per_level,
@@ -142,40 +187,47 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
                             cad_per_category=s.cad_per_category,
                             heldout_cad=1 if "shape" in s.nuisances else 0,  # the OOD "shape" subset's unseen CAD
                             height=s.height, width=s.width,
-                            focal=s.focal, spp=s.spp, seed=seed), workers=2, progress=progress)
+                            focal=s.focal, spp=s.spp, seed=seed), workers=2, progress=progress,
+                 overwrite="data" in redo)
     times["data"] = time.perf_counter() - t
 
     t = time.perf_counter()
     shapes_dir = out / "shapes"
-    fit_shapes(data / "CAD", shapes_dir, FitConfig.fast(steps=s.shape_steps, level=s.shape_level), seed=seed,
-               progress=progress)
+    with _stage("shapes"):
+        fit_shapes(data / "CAD", shapes_dir, FitConfig.fast(steps=s.shape_steps, level=s.shape_level), seed=seed,
+                   progress=progress, overwrite="shapes" in redo)
     times["shapes"] = time.perf_counter() - t
 
     t = time.perf_counter()
     train_dir = out / "train"
-    if not (train_dir / "model.pt").exists():
+    with _stage("train"):
         train(data, shapes_dir, train_dir, _train_config(s, seed), categories=list(s.categories), progress=progress,
-              device=dev)
+              device=dev, overwrite="train" in redo)
     times["train"] = time.perf_counter() - t
 
     t = time.perf_counter()
     trained, shapes = load_models(train_dir, shapes_dir, dev)
     infer_dir = out / "infer"
     icfg = s.inference_config()
-    infer_dataset(data, infer_dir, trained, shapes, icfg, backend=s.backend, subsets=s.subsets,
-                  split=s.eval_split, seed=seed, progress=progress, search_dir=train_dir / "search_maps")
+    with _stage("infer"):
+        infer_dataset(data, infer_dir, trained, shapes, icfg, backend=s.backend, subsets=s.subsets,
+                      split=s.eval_split, seed=seed, progress=progress, search_dir=train_dir / "search_maps",
+                      overwrite="infer" in redo)
     times["infer"] = time.perf_counter() - t
 
     runs = {f"NTDM ({s.backend})": infer_dir}
     t = time.perf_counter()
     tasks = tuple(s.baselines) + (tuple(task for task, _ in BASELINES) if "baselines" in s.compare else ())
-    extra = _baselines(out, data, s, tuple(dict.fromkeys(tasks)), seed, progress)
+    with _stage("baselines"):
+        extra = _baselines(out, data, s, tuple(dict.fromkeys(tasks)), seed, progress, "baselines" in redo)
     times["baselines"] = time.perf_counter() - t
     if s.compare:
         t = time.perf_counter()
-        runs.update(_comparison_runs(out, data, trained, shapes, icfg, s, seed, progress))
-        if "single-bin" in s.compare:
-            runs["single bin (b = 1)"] = _single_bin_run(out, data, shapes_dir, shapes, icfg, s, seed, progress)
+        with _stage("compare"):
+            runs.update(_comparison_runs(out, data, trained, shapes, icfg, s, seed, progress, "compare" in redo))
+            if "single-bin" in s.compare:
+                runs["single bin (b = 1)"] = _single_bin_run(out, data, shapes_dir, shapes, icfg, s, seed, progress,
+                                                             "compare" in redo)
         times["compare"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -196,21 +248,20 @@ def _train_config(s: DemoSettings, seed: int, **changes):
 
 
 def _single_bin_run(out: Path, data: Path, shapes_dir: Path, shapes: dict, icfg, s: DemoSettings, seed: int,
-                    progress: bool) -> Path:
+                    progress: bool, overwrite: bool) -> Path:
     """Table 3's "single bin" row: a model trained with one texture per category (b = 1)."""
     from ntdm.training.artifacts import load_trained
     from ntdm.training.loop import train
 
     train_dir = out / "train_b1"
-    if not (train_dir / "model.pt").exists():
-        train(data, shapes_dir, train_dir, _train_config(s, seed, n_bins=1), categories=list(s.categories),
-              progress=progress)
+    train(data, shapes_dir, train_dir, _train_config(s, seed, n_bins=1), categories=list(s.categories),
+          progress=progress, overwrite=overwrite)
     return _ablation_run(out / "infer_ablations" / "single_bin", data, load_trained(train_dir), shapes, icfg,
-                         s.backend, s, seed, progress)
+                         s.backend, s, seed, progress, overwrite)
 
 
 def _comparison_runs(out: Path, data: Path, trained, shapes: dict, icfg, s: DemoSettings, seed: int,
-                     progress: bool) -> dict[str, Path]:
+                     progress: bool, overwrite: bool) -> dict[str, Path]:
     """Inference with every ablation of :data:`ABLATIONS` and with the other backend, as far as
     ``s.compare`` asks for them."""
     from dataclasses import replace
@@ -220,22 +271,23 @@ def _comparison_runs(out: Path, data: Path, trained, shapes: dict, icfg, s: Demo
     if "backend" in s.compare:
         variants.append((f"NTDM ({other})", {}, other))
     return {name: _ablation_run(out / "infer_ablations" / name.replace(" ", "_").replace("/", ""), data, trained,
-                                shapes, replace(icfg, **overrides), backend or s.backend, s, seed, progress)
+                                shapes, replace(icfg, **overrides), backend or s.backend, s, seed, progress,
+                                overwrite)
             for name, overrides, backend in variants}
 
 
 def _ablation_run(d: Path, data: Path, trained, shapes: dict, icfg, backend: str, s: DemoSettings, seed: int,
-                  progress: bool) -> Path:
+                  progress: bool, overwrite: bool) -> Path:
     """Inference of one comparison row on the demo's subsets into ``d`` (no meshes); returns ``d``."""
     from ntdm.inference.batch import infer_dataset
 
     infer_dataset(data, d, trained, shapes, icfg, backend=backend, subsets=s.subsets, split=s.eval_split,
-                  seed=seed, export_mesh=False, progress=progress)
+                  seed=seed, export_mesh=False, progress=progress, overwrite=overwrite)
     return d
 
 
 def _baselines(out: Path, data: Path, s: DemoSettings, tasks: tuple[str, ...], seed: int,
-               progress: bool) -> dict[str, dict]:
+               progress: bool, overwrite: bool) -> dict[str, dict]:
     """The feed-forward baselines of ``tasks`` trained with the same backbone and epochs as
     NTDM, scored per subset of the evaluation split."""
     from ntdm.baselines import evaluate_feedforward, train_feedforward
@@ -245,7 +297,7 @@ def _baselines(out: Path, data: Path, s: DemoSettings, tasks: tuple[str, ...], s
     for task in tasks:
         model = train_feedforward(data, out / "baselines" / task, task, epochs=s.train_epochs,
                                   categories=list(s.categories), seed=seed, feature_dim=s.feature_dim,
-                                  progress=progress)
+                                  progress=progress, overwrite=overwrite)
         extra[BASELINE_NAMES[task]] = summarize_by_split(evaluate_feedforward(model, data, s.subsets,
                                                                               split=s.eval_split))
     return extra

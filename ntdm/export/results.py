@@ -1,7 +1,8 @@
 """Per-image result files of ``ntdm infer``.
 
 For an image ``NAME`` of subset ``SUBSET`` the run folder gets ``SUBSET/NAME.json`` (written
-last, so its presence marks the image done for resumed runs) and beside it
+last, so its presence marks the image done for resumed runs: the folder's stage record,
+:func:`result_stage`, vouches for the settings it was made with) and beside it
 ``NAME_amodal.png``, ``NAME_visible.png``, ``NAME_occlusion.png`` (0/255 masks at image
 resolution), ``NAME_overlay.png`` and ``NAME_mesh.obj`` (+ ``.mtl``, ``_texture.png``).
 The JSON fields are listed in :data:`JSON_FIELDS` and in the README.
@@ -85,6 +86,23 @@ def write_result(out_dir: str | os.PathLike, name: str, subset: str, image: np.n
         **files, "backend": backend, "seed": seed,
     }
     return write_json(json_path, record)
+
+
+def result_stage(out_dir: str | os.PathLike, data_root: str | os.PathLike, trained, shapes: dict, cfg,
+                 backend: str, split: str, categories, seed: int, subsets):
+    """The ntdm.fingerprint stage of an inference result folder: the inference settings, backend,
+    split, categories, seed and device; inputs: the data folder, the trained model and the shape
+    models (by content). Not in it, since no result depends on them: the subsets, ``limit`` and
+    ``shard`` (which images a run covers: each image is seeded by its own name), the mesh export
+    and the search-map folder. Owned: the subsets' folders and the summaries."""
+    from ntdm.fingerprint import Stage, digest, folder_identity
+
+    settings = {"config": cfg.to_dict(), "backend": backend, "split": split,
+                "categories": None if categories is None else list(categories), "seed": seed,
+                "device": trained.background.device.type}
+    inputs = {"data": folder_identity(data_root), "model": digest(trained), "shapes": digest(shapes)}
+    return Stage(Path(out_dir), "infer", settings, inputs,
+                 owned=tuple(safe_name(s) for s in subsets) + ("summary*.json",))
 
 
 def result_done(path: str | os.PathLike) -> bool:

@@ -124,7 +124,8 @@ def fit_category(meshes: list[trimesh.Trimesh], names: list[str], category: str,
 
     Returns the model and its report ``{"category", "meshes": [{"name", "chamfer_rel", ...}],
     "time_s", "steps"}``. With ``checkpoint``, state is saved there every
-    ``config.checkpoint_every`` steps and a matching checkpoint is resumed from.
+    ``config.checkpoint_every`` steps and resumed from; a checkpoint of other settings, seed or
+    meshes raises ntdm.fingerprint.StaleOutputError (delete it to start afresh).
     """
     if len(meshes) != len(names) or not meshes:
         raise ValueError(f"fit_category: expected one name per mesh and >= 1 mesh, got {len(meshes)} meshes, "
@@ -140,7 +141,7 @@ def fit_category(meshes: list[trimesh.Trimesh], names: list[str], category: str,
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, config.steps,
                                                           eta_min=config.lr * config.lr_final_frac)
-    identity = {"config": asdict(config), "seed": seed, "names": names, "category": category}
+    identity = {"config": _result_settings(config), "seed": seed, "names": names, "category": category}
     start, elapsed = _resume(checkpoint, identity, model, optimizer, schedule)
 
     bar = tqdm(range(start, config.steps), desc=f"fit {category}", disable=not progress,
@@ -231,31 +232,41 @@ def evaluate_fit(model: DeformableMesh, targets: list[CadTarget], n_samples: int
 
 @deterministic()
 def fit_shapes(cad_dir: str | Path, out: str | Path, config: FitConfig | None = None, seed: int = 0,
-               progress: bool = True) -> dict:
+               progress: bool = True, overwrite: bool = False) -> dict:
     """``ntdm fit-shapes``: fit every category under ``cad_dir`` and write ``out``.
 
     Writes ``out/{category}/model.pt + config.json``, ``out/{category}/fitted/{NAME}.obj`` (the
     one-hot shapes), ``out/{category}/report.json`` and ``out/report.json`` (all meshes, total time,
-    and a per-category entry). A category whose report matches the settings is not fitted again;
-    an interrupted one resumes from ``out/{category}/checkpoint.pt``.
+    and a per-category entry). Resuming follows ntdm.fingerprint: ``out`` must have been fitted
+    with the same settings (``checkpoint_every`` aside), seed, CAD file contents and code, else
+    StaleOutputError (``overwrite`` deletes the fitted models first); then a fitted category is
+    kept and an interrupted one resumes from ``out/{category}/checkpoint.pt``.
     """
+    from ntdm.fingerprint import Stage
+
     config = config or FitConfig()
     out = Path(out)
     categories = find_cad_categories(cad_dir)
+    names = {c: [f.stem for f in files] for c, files in categories.items()}
+    digests = {c: [hashlib.sha1(f.read_bytes()).hexdigest() for f in files] for c, files in categories.items()}
+    stage = Stage(out, "fit-shapes", {"config": _result_settings(config), "seed": seed, "meshes": names},
+                  inputs={f"CAD {c}": d for c, d in digests.items()},
+                  owned=tuple(f"{c}/{f}" for c in categories for f in ("model.pt", "config.json", "fitted", REPORT_FILE,
+                                                                       CHECKPOINT_FILE)) + (REPORT_FILE,))
+    stage.begin(overwrite)
     summary: dict = {"meshes": [], "time_s": 0.0, "categories": {}, "seed": seed, "config": asdict(config)}
     for category, files in categories.items():
         cat_dir = out / category
-        names = [f.stem for f in files]
-        digests = [hashlib.sha1(f.read_bytes()).hexdigest() for f in files]
-        report = _finished_report(cat_dir, config, seed, digests)
+        report = _finished_report(cat_dir)
         if report is None:
             meshes = [load_mesh(f) for f in files]
-            model, report = fit_category(meshes, names, category, config, seed, cat_dir / CHECKPOINT_FILE, progress)
+            model, report = fit_category(meshes, names[category], category, config, seed, cat_dir / CHECKPOINT_FILE,
+                                         progress)
             model.save(cat_dir)
-            for k, name in enumerate(names):
+            for k, name in enumerate(names[category]):
                 verts = model(model.one_hot(k + 1)).detach().numpy()
                 save_mesh(cat_dir / "fitted" / f"{name}.obj", verts, model.faces.numpy())
-            report.update(seed=seed, config=asdict(config), cad_sha1=digests,
+            report.update(seed=seed, config=asdict(config), cad_sha1=digests[category],
                           chamfer_rel_mean=float(np.mean([m["chamfer_rel"] for m in report["meshes"]])),
                           flipped_faces_total=sum(m["flipped_faces"] for m in report["meshes"]))
             write_json(cat_dir / REPORT_FILE, report)
@@ -265,6 +276,7 @@ def fit_shapes(cad_dir: str | Path, out: str | Path, config: FitConfig | None = 
         summary["categories"][category] = {k: report[k] for k in ("meshes", "time_s", "steps", "chamfer_rel_mean",
                                                                   "flipped_faces_total")}
     write_json(out / REPORT_FILE, summary)
+    stage.complete()
     return summary
 
 
@@ -275,8 +287,15 @@ def _mean_half_extent(targets: list[CadTarget]) -> tuple[float, float, float]:
     return tuple(float(max(h, 1e-3 * max(half))) for h in half)  # a flat CAD axis must stay positive
 
 
-def _finished_report(cat_dir: Path, config: FitConfig, seed: int, digests: list[str]) -> dict | None:
-    """The category's report if it was fitted with these settings to these exact CAD files."""
+def _result_settings(config: FitConfig) -> dict:
+    """The settings that change the fitted model: all but ``checkpoint_every`` (a resumed fit is
+    the uninterrupted one wherever its checkpoints were)."""
+    return {k: v for k, v in asdict(config).items() if k != "checkpoint_every"}
+
+
+def _finished_report(cat_dir: Path) -> dict | None:
+    """The category's report if it and its model read back (the stage record vouches for their
+    settings); None for a category still to fit."""
     path = cat_dir / REPORT_FILE
     if not (path.is_file() and (cat_dir / "model.pt").is_file()):
         return None
@@ -285,10 +304,7 @@ def _finished_report(cat_dir: Path, config: FitConfig, seed: int, digests: list[
         DeformableMesh.load(cat_dir)
     except (OSError, UnicodeDecodeError, ValueError):
         return None
-    if not isinstance(report, dict):
-        return None
-    same = report.get("config") == asdict(config) and report.get("seed") == seed
-    return report if same and report.get("cad_sha1") == digests else None
+    return report if isinstance(report, dict) else None
 
 
 def _save_checkpoint(path, identity, step, elapsed, model, optimizer, schedule) -> None:
@@ -301,9 +317,14 @@ def _save_checkpoint(path, identity, step, elapsed, model, optimizer, schedule) 
 def _resume(path, identity, model, optimizer, schedule) -> tuple[int, float]:
     if path is None or not Path(path).is_file():
         return 0, 0.0
+    from ntdm.fingerprint import StaleOutputError, setting_changes
+
     state = load_torch_file(path, "shape fitting checkpoint", f"delete {path} to fit this category afresh")
-    if not isinstance(state, dict) or state.get("identity") != identity:
-        return 0, 0.0  # a checkpoint of other settings or CAD files: start afresh
+    if not isinstance(state, dict) or "identity" not in state:
+        raise ValueError(f"{path}: not a shape fitting checkpoint (no 'identity'); delete it to fit afresh")
+    changes = setting_changes(state["identity"], identity)
+    if changes:
+        raise StaleOutputError(path, "shape fitting", changes, remedy=f"delete {path} to fit this category afresh")
     model.load_state_dict(state["model"])
     optimizer.load_state_dict(state["optimizer"])
     schedule.load_state_dict(state["schedule"])

@@ -1,4 +1,5 @@
-"""Batch inference over a data folder: progress bar, resume (skips images whose JSON exists),
+"""Batch inference over a data folder: progress bar, resume (skips images whose JSON exists, in a
+folder of the same settings: ntdm.export.results.result_stage),
 ``shard=(i, n)`` (image k goes to shard ``k mod n``), a summary at the end."""
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import numpy as np
 import torch
 
 from ntdm.export.files import write_json
-from ntdm.export.results import result_done, result_path, write_result
+from ntdm.export.results import result_done, result_path, result_stage, write_result
 from ntdm.inference.config import InferenceConfig
 from ntdm.inference.pipeline import Renderers, infer_image
 from ntdm.determinism import deterministic
@@ -50,7 +51,8 @@ def infer_dataset(data_root: str | os.PathLike, out_dir: str | os.PathLike, trai
                   cfg: InferenceConfig, backend: str = "mitsuba", subsets: tuple[str, ...] = ("L0",),
                   split: str = "val", categories: list[str] | None = None, shard: tuple[int, int] = (0, 1),
                   limit: int | None = None, seed: int = 0, export_mesh: bool = True,
-                  progress: bool = True, search_dir: str | os.PathLike | None = None) -> dict:
+                  progress: bool = True, search_dir: str | os.PathLike | None = None,
+                  overwrite: bool = False) -> dict:
     """Run :func:`infer_image` on every image of ``split`` in each subset; write results under
     ``out_dir`` (see ntdm.export.results) and ``out_dir/summary[_i-of-n].json``; return the summary.
 
@@ -58,7 +60,9 @@ def infer_dataset(data_root: str | os.PathLike, out_dir: str | os.PathLike, trai
     candidates are every category the model knows unless ``categories`` is given. ``limit``
     caps the images per subset (the first ones, before sharding). ``search_dir`` keeps the
     pre-rendered search maps on disk (ntdm.inference.search_maps; e.g. ``MODEL/search_maps``),
-    so later runs with the same model and settings do not render them again.
+    so later runs with the same model and settings do not render them again. ``out_dir`` resumes
+    (finished images are skipped) only with the same settings, inputs and code
+    (ntdm.export.results.result_stage), else StaleOutputError; ``overwrite`` deletes its results first.
     """
     from tqdm import tqdm
 
@@ -68,6 +72,8 @@ def infer_dataset(data_root: str | os.PathLike, out_dir: str | os.PathLike, trai
     settings.setdefault("temperature", float(trained.temperature))
     renderers = Renderers(backend, **settings)
     out = Path(out_dir)
+    stage = result_stage(out, data_root, trained, shapes, cfg, backend, split, categories, seed, subsets)
+    stage.begin(overwrite)
     done, skipped, failed, times = 0, 0, [], []
     i_shard, n_shard = shard
     t0 = time.perf_counter()
@@ -108,4 +114,5 @@ def infer_dataset(data_root: str | os.PathLike, out_dir: str | os.PathLike, trai
     }
     name = "summary.json" if n_shard == 1 else f"summary_{i_shard}-of-{n_shard}.json"
     write_json(out / name, summary)
+    stage.complete()
     return summary

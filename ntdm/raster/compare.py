@@ -2,7 +2,8 @@
 
 ``compare_backends(out, seed)`` renders the same scenes with both backends and writes
 ``out/comparison.json``, ``out/comparison.md`` and plots (``grad_errors.png``, ``sigma_sweep.png``,
-``speed.png``). Finished scenes are kept in ``out/scenes/*.json``, so a rerun resumes.
+``speed.png``). Finished scenes are kept in ``out/scenes/*.json``, so a rerun with the same settings
+and code resumes (ntdm.fingerprint; other settings stop, ``overwrite=True`` recomputes).
 
 Scenes: three meshes (a sphere, a deformed sphere, a procedural CAD car from ntdm.data.cad) x
 poses x two textures (smooth random unit features, and a constant one), rendered at 80 x 100
@@ -231,10 +232,17 @@ def _save_figure(fig, path: Path) -> None:
     atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png"), suffix=".png")
 
 
-def _settings_key(st: CompareSettings, seed: int) -> dict:
-    # Through JSON so that it compares equal to the key read back from a cached file (tuples
-    # become lists there).
-    return json.loads(json.dumps({"format_version": FORMAT_VERSION, "seed": seed, "settings": asdict(st)}))
+OWNED = ("scenes", "sigma_sweep.json", "speed.json", "comparison.json", "comparison.md", "grad_errors.png",
+         "sigma_sweep.png", "speed.png")
+
+
+def compare_stage(out: Path, st: CompareSettings, seed: int):
+    """The ntdm.fingerprint stage of a comparison folder: the settings, the seed and the torch
+    threads (the speed measurement depends on them)."""
+    from ntdm.fingerprint import Stage
+
+    return Stage(out, "compare-backends", {"format_version": FORMAT_VERSION, "seed": seed, "settings": asdict(st),
+                                           "threads": torch.get_num_threads()}, owned=OWNED)
 
 
 # ---- The comparison ----
@@ -342,12 +350,16 @@ def speed(st: CompareSettings, seed: int) -> dict:
 
 
 def compare_backends(out: str | os.PathLike, seed: int = 0, settings: CompareSettings | None = None,
-                     progress: bool = True) -> dict:
-    """Run the whole comparison into ``out`` (resuming finished scenes); returns the JSON dict."""
+                     progress: bool = True, overwrite: bool = False) -> dict:
+    """Run the whole comparison into ``out``; returns the JSON dict. A folder of the same settings
+    and code resumes (finished scenes, the sweep and the speed are kept), anything else raises
+    ntdm.fingerprint.StaleOutputError; ``overwrite`` deletes the comparison's files first."""
     st = settings or CompareSettings()
     out = Path(out)
+    stage = compare_stage(out, st, seed)
+    stage.begin(overwrite)
     (out / "scenes").mkdir(parents=True, exist_ok=True)
-    key = _settings_key(st, seed)
+    key = stage.fingerprint  # each cached file names the stage it belongs to
     torch.manual_seed(seed)
     r = _renderers(st)
     scenes = build_scenes(seed, st)
@@ -371,6 +383,7 @@ def compare_backends(out: str | os.PathLike, seed: int = 0, settings: CompareSet
     write_text(out / "comparison.json", json.dumps(report, indent=1))
     write_text(out / "comparison.md", markdown_report(report))
     plot_report(report, out)
+    stage.complete()
     return report
 
 

@@ -451,6 +451,8 @@ def _save_checkpoint(out: Path, trainer: Trainer) -> None:
 
 
 def _resume(out: Path, trainer: Trainer) -> bool:
+    """Load ``out/checkpoint.pt`` into ``trainer`` if there is one. Whether it may be resumed
+    (settings, inputs and code) the run's stage record has decided before (ntdm.fingerprint)."""
     path = out / CHECKPOINT_FILE
     if not path.is_file():
         return False
@@ -460,24 +462,65 @@ def _resume(out: Path, trainer: Trainer) -> bool:
         raise ValueError(f"{path}: not a readable training checkpoint (truncated or corrupt: "
                          f"{str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__}); "
                          f"delete it to train afresh") from None
-    saved = dict(state.get("config", {}))
-    now = dataclasses.asdict(trainer.config)
-    # Settings that change the model or the data order must match; epochs and checkpointing may grow.
-    differ = {k: (saved.get(k), now[k]) for k in now if k not in ("epochs", "checkpoint_every") and saved.get(k) != now[k]}
-    if differ:
-        raise ValueError(f"{path}: checkpoint was written with other settings {differ} (saved, requested); "
-                         "use another --out or the same settings")
     trainer.load_state_dict(state)
     return True
+
+
+def _dataset_identity(ds) -> str:
+    """Content identity of a data set: the identity of its folder and the items it lists for a
+    Pascal3DDataset (ntdm.fingerprint.folder_identity), the items themselves for a sequence of
+    item dicts."""
+    from ntdm.fingerprint import digest, folder_identity
+
+    if hasattr(ds, "root") and hasattr(ds, "items"):
+        return digest([folder_identity(ds.root), ds.split, ds.subset, ds.items])
+    return digest([ds[i] for i in range(len(ds))])
+
+
+def train_stage(out: Path, config: TrainConfig, categories: list[str], train_set, val_set, shape_models: dict,
+                device: torch.device):
+    """The ntdm.fingerprint stage of a training run: every setting but ``checkpoint_every`` (a
+    resumed run is the uninterrupted one), ``epochs`` growable, the device type; inputs: both
+    splits, the shape models and a weights file."""
+    from ntdm.fingerprint import Stage, digest, files_digest
+    from ntdm.training.artifacts import MODEL_FILE
+
+    settings = {k: v for k, v in dataclasses.asdict(config).items() if k != "checkpoint_every"}
+    inputs = {"train images": _dataset_identity(train_set), "val images": _dataset_identity(val_set),
+              "shapes": digest({c: shape_models[c] for c in categories})}
+    if isinstance(config.pretrained, str):  # a path: its content counts, not its name
+        settings["pretrained"] = "weights file"
+        inputs["weights"] = files_digest([config.pretrained])
+    settings.update(categories=list(categories), device=device.type)
+    return Stage(out, "train", settings, inputs, growable=("epochs",),
+                 owned=(MODEL_FILE, METRICS_FILE, LOG_FILE, CHECKPOINT_FILE))
+
+
+def _finished_metrics(out: Path) -> dict | None:
+    """metrics.json of a finished run if it and model.pt read back, else None (then the run is
+    resumed from its checkpoint, which writes them again)."""
+    from ntdm.training.artifacts import load_trained
+
+    try:
+        metrics = json.loads((out / METRICS_FILE).read_text())
+        load_trained(out)
+    except (OSError, UnicodeDecodeError, ValueError):
+        return None
+    return metrics if isinstance(metrics, dict) else None
 
 
 @deterministic()
 def train(data: str | os.PathLike, shapes: str | os.PathLike, out: str | os.PathLike, config: TrainConfig,
           categories: list[str] | None = None, progress: bool = True, device: str | None = None,
-          train_set=None, val_set=None, shape_models: dict | None = None) -> dict:
+          train_set=None, val_set=None, shape_models: dict | None = None, overwrite: bool = False) -> dict:
     """Train on ``data`` (NeMo layout, split "train"; "val" is held out for the metrics) with the
     shape models under ``shapes``; write ``out/model.pt``, ``out/metrics.json``, ``out/log.jsonl``
-    and periodic ``out/checkpoint.pt`` (resumed when present). Returns the metrics.
+    and periodic ``out/checkpoint.pt``. Returns the metrics.
+
+    Resuming follows ntdm.fingerprint (:func:`train_stage`): a run folder of the same settings
+    (more ``epochs`` may be asked), inputs and code resumes from its checkpoint, or is returned
+    as it is when it had finished; anything else raises StaleOutputError; ``overwrite`` deletes
+    the run's files first.
 
     ``train_set``/``val_set``/``shape_models`` may be passed instead of being read from ``data`` /
     ``shapes`` (sequences of items in the ntdm.data format and a {category: DeformableMesh}).
@@ -506,13 +549,21 @@ def train(data: str | os.PathLike, shapes: str | os.PathLike, out: str | os.Path
         raise ValueError(f"{data}: the train split has no images")
     out = Path(out)
     cats = _categories(train_set, shape_models, categories)
-    trainer = Trainer(config, cats, dev)
-    ddp = trainer.ddp
+    ddp = _Distributed()
     if config.batch_size < ddp.world:
         raise ValueError(f"batch_size {config.batch_size} is smaller than the {ddp.world} processes")
     main = ddp.rank == 0
-    if main:
-        out.mkdir(parents=True, exist_ok=True)
+    stage = train_stage(out, config, cats, train_set, val_set, shape_models, dev)
+    finished = None
+    if main:  # one process applies the rule (and deletes on overwrite) before any reads the checkpoint
+        before = stage.begin(overwrite)
+        if before is not None and before["status"] == "complete" and before["settings"] == stage.settings:
+            finished = _finished_metrics(out)
+    if ddp.all_gather(finished is not None)[0]:
+        if main:
+            stage.complete()
+        return finished or {}
+    trainer = Trainer(config, cats, dev)
     resumed = _resume(out, trainer)
     ddp.barrier()
 
@@ -590,5 +641,6 @@ def train(data: str | os.PathLike, shapes: str | os.PathLike, out: str | os.Path
             "resumed": resumed,
         }
         write_json(out / METRICS_FILE, metrics)
+        stage.complete()
     ddp.barrier()
     return metrics
