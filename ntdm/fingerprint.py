@@ -79,8 +79,7 @@ class StaleOutputError(ValueError):
         lines = "".join(f"\n  {c}" for c in self.changes)
         text = remedy or (f"pass {flag} to delete this stage's outputs and recompute them (overwrite=True in "
                             "Python), or choose another output folder")
-        super().__init__(f"{self.folder}: holds {stage} outputs of other settings, inputs or code than asked for "
-                         f"now:{lines}\n{text}")
+        super().__init__(f"{self.folder}: holds {stage} outputs that do not match this run:{lines}\n{text}")
 
 
 # ---- Code version ----

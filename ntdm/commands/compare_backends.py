@@ -20,6 +20,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--speed-reps", type=int, default=None, help="timed repetitions per backend (default 7)")
     p.add_argument("--raster", default="{}", help='raster settings as JSON, e.g. \'{"sigma": 0.5}\'')
     p.add_argument("--mitsuba", default="{}", help='mitsuba settings as JSON, e.g. \'{"spp": 16}\'')
+    p.add_argument("--settings", default="{}",
+                   help='any other CompareSettings fields as JSON (image size, channels, sigmas, ...), e.g. '
+                        '\'{"height": 24, "width": 30, "sigmas": [0.2, 1.0]}\'')
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1)")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--overwrite", action="store_true", help="delete this stage's outputs in OUT and recompute them (needed when OUT holds results of other settings, inputs or code)")
@@ -33,7 +36,7 @@ def register(subparsers) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from dataclasses import replace
+    from dataclasses import fields, replace
 
     import torch
 
@@ -41,15 +44,21 @@ def main(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(max(1, args.threads))
     try:
-        raster, mitsuba = json.loads(args.raster), json.loads(args.mitsuba)
+        raster, mitsuba, other = json.loads(args.raster), json.loads(args.mitsuba), json.loads(args.settings)
     except json.JSONDecodeError as exc:
-        raise SystemExit(f"--raster/--mitsuba: expected a JSON object of settings ({exc})")
-    if not isinstance(raster, dict) or not isinstance(mitsuba, dict):
-        raise SystemExit("--raster/--mitsuba: expected a JSON object of settings, e.g. '{\"sigma\": 0.5}'")
+        raise ValueError(f"--raster/--mitsuba/--settings: expected a JSON object of settings ({exc})") from None
+    if not all(isinstance(x, dict) for x in (raster, mitsuba, other)):
+        raise ValueError("--raster/--mitsuba/--settings: expected a JSON object of settings, e.g. '{\"sigma\": 0.5}'")
+    known = {f.name for f in fields(CompareSettings)} - {"raster", "mitsuba"}
+    unknown = sorted(set(other) - known)
+    if unknown:
+        raise ValueError(f"--settings: unknown CompareSettings field(s) {unknown}; expected any of {sorted(known)}")
+    if "sigmas" in other:
+        other["sigmas"] = tuple(other["sigmas"])
     changes = {k: v for k, v in (("poses", args.poses), ("mitsuba_fd_spp", args.mitsuba_fd_spp),
                                  ("mitsuba_estimates", args.mitsuba_estimates), ("shifts", args.shifts),
                                  ("speed_reps", args.speed_reps)) if v is not None}
-    st = replace(CompareSettings(), raster=raster, mitsuba=mitsuba, **changes)
+    st = replace(CompareSettings(), raster=raster, mitsuba=mitsuba, **{**other, **changes})
     report = compare_backends(args.out, args.seed, st, progress=not args.quiet, overwrite=args.overwrite)
     from ntdm.raster.compare import markdown_report
 

@@ -36,7 +36,9 @@ Storage. ``dtype=float16`` halves the memory (the paper's size: 864 hypotheses x
 ``DIR/{category}-{key}/`` (``G.npy``, ``A.npy`` memory-mapped, ``meta.json``); ``key`` is a
 content hash of everything they depend on (the mesh vertices of every start latent, faces,
 template, texture, poses, distance, geometry, margin, dtype, backend, renderer settings and the
-package version), so a changed model never reads stale maps.
+package version), so a changed model never reads stale maps; ``meta.json`` also holds the code
+version (ntdm.fingerprint.code_version), and maps of other code are rendered again. (The code
+version is not in the key, which seeds the maps' samples: an unrelated edit must not change them.)
 """
 from __future__ import annotations
 
@@ -53,6 +55,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from ntdm.camera import Camera
+from ntdm.fingerprint import code_version
 from ntdm.renderer import Renderer
 
 FORMAT_VERSION = 1
@@ -263,7 +266,8 @@ def save_search_maps(maps: SearchMaps, directory: str | os.PathLike) -> Path:
         np.save(tmp / "A.npy", np.asarray(maps.A.numpy() if isinstance(maps.A, Tensor) else maps.A))
         meta = {"format": FORMAT_VERSION, "key": maps.key, "poses": maps.poses.tolist(),
                 "latents": maps.latents.tolist(), "height": maps.height, "width": maps.width,
-                "focal": maps.focal, "principal": list(maps.principal), "margin": maps.margin}
+                "focal": maps.focal, "principal": list(maps.principal), "margin": maps.margin,
+                "code": code_version()}
         (tmp / "meta.json").write_text(json.dumps(meta) + "\n")
         if directory.exists():
             shutil.rmtree(directory)
@@ -279,7 +283,7 @@ def load_search_maps(directory: str | os.PathLike, key: str) -> SearchMaps | Non
     directory = Path(directory)
     try:
         meta = json.loads((directory / "meta.json").read_text())
-        if meta.get("format") != FORMAT_VERSION or meta.get("key") != key:
+        if meta.get("format") != FORMAT_VERSION or meta.get("key") != key or meta.get("code") != code_version():
             return None
         G = np.load(directory / "G.npy", mmap_mode="r")
         A = np.load(directory / "A.npy", mmap_mode="r")

@@ -1,0 +1,339 @@
+"""Every command through its entry point (``ntdm.cli.main``) on tiny inputs, and the resume rule
+(ntdm.fingerprint) as a user meets it: a changed setting stops the command naming the setting and
+``--overwrite``; ``--overwrite`` recomputes; the same settings resume without redoing work.
+
+One module-scoped pipeline: make-data (2 categories, 2 training and 1 validation image each,
+48x64 px, 1 spp) -> fit-shapes (3 steps, a level-1 template) -> train (1 epoch) -> infer (raster,
+2 steps) -> evaluate. Tests that change a folder work on a copy of it.
+"""
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+import shutil
+import statistics
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from ntdm.cli import main
+
+CATS = ["aeroplane", "car"]
+DATA = ["--categories", ",".join(CATS), "--per-category", "2", "--levels", "L0", "--val-per-level", "1",
+        "--test-per-level", "1", "--nuisances", "", "--cad-per-category", "2", "--heldout-cad", "0",
+        "--size", "48x64", "--focal", "210", "--spp", "1", "--workers", "1", "--quiet"]
+FIT = ["--fast", "--steps", "3", "--level", "1", "--eval-samples", "200", "--n-points", "256", "--quiet"]
+TRAIN = ["--fast", "--epochs", "1", "--batch-size", "2", "--texture-size", "16", "--n-positive", "50",
+         "--n-negative", "50", "--n-class-negative", "20", "--feature-dim", "16", "--threads", "1", "--quiet"]
+INFER = ["--backend", "raster", "--steps", "2", "--init-batch", "144", "--threads", "1", "--quiet"]
+COMPARE = ["--poses", "1", "--mitsuba-fd-spp", "32", "--mitsuba-estimates", "1", "--shifts", "1", "--speed-reps", "1",
+           "--quiet", "--settings", json.dumps({"height": 24, "width": 30, "focal": 112.5, "channels": 4,
+                                                "texture_size": 16, "mitsuba_forward_spp": 16, "sigmas": [0.2, 1.0],
+                                                "speed_channels": 8, "speed_texture_size": 32})]
+
+
+def ntdm(*argv) -> tuple[int, str]:
+    """``ntdm ARGV`` in this process: (exit status, stdout). The torch thread count is restored
+    (some commands set their own)."""
+    threads = torch.get_num_threads()
+    out = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(out):
+            code = main([str(a) for a in argv])
+    finally:
+        torch.set_num_threads(threads)
+    return code, out.getvalue()
+
+
+def run_ok(*argv) -> str:
+    code, out = ntdm(*argv)
+    assert code == 0, f"ntdm {argv[0]} exited {code}"
+    return out
+
+
+@pytest.fixture(scope="module")
+def pipeline(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("cli")
+    run_ok("make-data", d / "data", *DATA)
+    run_ok("fit-shapes", d / "data" / "CAD", "--out", d / "shapes", *FIT)
+    run_ok("train", "--data", d / "data", "--shapes", d / "shapes", "--out", d / "run", *TRAIN)
+    run_ok("infer", "--data", d / "data", "--model", d / "run", "--shapes", d / "shapes", "--out", d / "infer",
+           *INFER)
+    run_ok("evaluate", f"NTDM={d / 'infer'}", "--data", d / "data", "--out", d / "results", "--split", "val")
+    return d
+
+
+def _val_items(d: Path) -> dict:
+    from ntdm.data import Pascal3DDataset
+
+    ds = Pascal3DDataset(d / "data", "val")
+    return {ds[i]["name"]: ds[i] for i in range(len(ds))}
+
+
+# ---- Each command ----
+
+def test_make_data_writes_the_planned_images_with_matching_annotations(pipeline):
+    from ntdm.data import Pascal3DDataset, load_cad_models
+    from ntdm.data.silhouette import iou, silhouette
+
+    manifest = json.loads((pipeline / "data" / "manifest.json").read_text())
+    assert manifest["status"] == "complete"
+    # 2 categories x (2 train + 1 val + 1 test) renders, one image each (L0 only)
+    assert manifest["renders"] == 8 and manifest["images_written"] == 8
+    assert manifest["counts"]["train"] == {"aeroplane": 2, "car": 2}
+    cads = load_cad_models(pipeline / "data")
+    assert sorted(cads) == CATS and all(len(m) == 2 for m in cads.values())
+    for split, n in (("train", 4), ("val", 2), ("test", 2)):
+        ds = Pascal3DDataset(pipeline / "data", split)
+        assert len(ds) == n
+        for i in range(n):
+            it = ds[i]
+            assert it["image"].shape == (3, 48, 64) and 0 <= float(it["image"].min()) < float(it["image"].max()) <= 1
+            # the ground-truth mesh projected with the annotated camera covers the annotated mask
+            mesh = cads[it["category"]][it["cad_index"] - 1]
+            proj = silhouette(mesh.vertices, mesh.faces, it["camera"])
+            assert iou(proj, it["amodal_mask"].numpy()) > 0.9, it["name"]
+    assert {it[2] for it in Pascal3DDataset(pipeline / "data", "test").items} == {"aeroplane_test_00000",
+                                                                                  "car_test_00000"}
+
+
+def test_fit_shapes_fits_every_cad_model_of_every_category(pipeline):
+    from ntdm.geometry import load_shape_models
+
+    report = json.loads((pipeline / "shapes" / "report.json").read_text())
+    assert sorted(report["categories"]) == CATS
+    assert len(report["meshes"]) == 4
+    for m in report["meshes"]:
+        # 3 steps from an ellipsoid of the CAD models' mean half extents: coarse, but within a
+        # tenth of the bounding-box diagonal (a wrong scale or axis order is several times more)
+        assert 0 < m["chamfer_rel"] < 0.1, m
+    models = load_shape_models(pipeline / "shapes")
+    for c in CATS:
+        model = models[c]
+        assert model.template.shape == (42, 3)  # icosphere level 1
+        for k, name in enumerate(("01", "02")):
+            obj = (pipeline / "shapes" / c / "fitted" / f"{name}.obj").read_text().splitlines()
+            verts = np.array([[float(x) for x in line.split()[1:4]] for line in obj if line.startswith("v ")])
+            np.testing.assert_allclose(verts, model(model.one_hot(k + 1)).detach().numpy(), atol=1e-5)
+
+
+def test_train_writes_a_loadable_model_a_per_step_log_and_metrics(pipeline):
+    from ntdm.training import load_trained
+
+    metrics = json.loads((pipeline / "run" / "metrics.json").read_text())
+    log = [json.loads(x) for x in (pipeline / "run" / "log.jsonl").read_text().splitlines()]
+    assert metrics["steps"] == len(log) == 2  # 4 training images, batches of 2, 1 epoch
+    assert metrics["train_images"] == 4 and metrics["val_images"] == 2
+    assert all(math.isfinite(e["loss"]) and e["lr"] == pytest.approx(3e-4) for e in log)
+    assert metrics["final_loss"] == log[-1]["loss"]
+    assert 0 < metrics["chance_acc"] < 0.2 and 0 <= metrics["correspondence_acc"] <= 1
+    tm = load_trained(pipeline / "run")
+    assert tm.categories == CATS
+    for t in tm.textures.values():
+        assert t.shape[1:] == (16, 16, 16)
+        assert torch.allclose(t.norm(dim=-1), torch.ones(()), atol=1e-4)  # unit features
+
+
+def test_infer_writes_a_consistent_result_for_every_image(pipeline):
+    from ntdm.camera import Camera
+    from ntdm.export.files import read_mask_png
+    from ntdm.export.results import read_result
+
+    items = _val_items(pipeline)
+    summary = json.loads((pipeline / "infer" / "summary.json").read_text())
+    assert summary["images_done"] == 2 and summary["failed"] == [] and summary["backend"] == "raster"
+    results = [read_result(p) for p in sorted((pipeline / "infer" / "L0").glob("*.json"))]
+    assert sorted(r["name"] for r in results) == sorted(items)
+    for r in results:
+        assert r["category"] in CATS and r["steps"] == 2
+        R = np.array(r["R"])
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-5)
+        assert np.linalg.det(R) == pytest.approx(1.0, abs=1e-5)
+        # R is the rotation of the reported angles (ntdm.camera's convention)
+        cam = Camera.from_pose(r["azimuth"], r["elevation"], r["theta"], r["distance"], 48, 64, focal=r["focal"])
+        np.testing.assert_allclose(cam.rotation().numpy(), R, atol=1e-5)
+        amodal, visible = read_mask_png(r["amodal_mask"]), read_mask_png(r["visible_mask"])
+        assert amodal.shape == (48, 64) and amodal.any() and not (visible & ~amodal).any()
+        assert set(r["losses"]) <= set(CATS) and r["loss"] == pytest.approx(r["losses"][r["category"]])
+
+
+def test_evaluate_scores_every_image_as_the_results_and_the_ground_truth_say(pipeline):
+    from ntdm.camera import pose_rotation, rotation_error
+    from ntdm.export.files import read_mask_png
+    from ntdm.export.results import read_result
+
+    items = _val_items(pipeline)
+    results = [read_result(p) for p in sorted((pipeline / "infer" / "L0").glob("*.json"))]
+    errors, correct, ious = [], [], []
+    for r in results:
+        gt = items[r["name"]]
+        R_gt = pose_rotation(torch.tensor(gt["azimuth"]), torch.tensor(gt["elevation"]), torch.tensor(gt["theta"]))
+        errors.append(float(rotation_error(torch.tensor(r["R"]), R_gt)))
+        correct.append(r["category"] == gt["category"])
+        a, b = read_mask_png(r["amodal_mask"]), gt["amodal_mask"].numpy()
+        ious.append((a & b).sum() / (a | b).sum())
+    m = json.loads((pipeline / "results" / "metrics.json").read_text())["NTDM"]["L0"]
+    assert m["n"] == len(items) == 2
+    assert m["acc_pi6"] == pytest.approx(np.mean([e < math.pi / 6 for e in errors]))
+    assert m["acc_pi18"] == pytest.approx(np.mean([e < math.pi / 18 for e in errors]))
+    assert m["median_deg"] == pytest.approx(math.degrees(statistics.median(errors)), rel=1e-4)
+    assert m["cls_acc"] == pytest.approx(np.mean(correct))
+    assert m["amodal_iou"] == pytest.approx(np.mean(ious), abs=1e-6)
+    assert "| NTDM" in (pipeline / "results" / "tables.md").read_text()
+
+
+@pytest.fixture(scope="module")
+def comparison(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("compare")
+    run_ok("compare-backends", "--out", out, *COMPARE)
+    return out
+
+
+def test_compare_backends_reports_every_scene_with_agreeing_forwards_and_gradients(comparison):
+    rep = json.loads((comparison / "comparison.json").read_text())
+    assert rep["settings"]["height"] == 24 and rep["settings"]["sigmas"] == [0.2, 1.0]
+    # 3 meshes x 1 pose x 2 textures
+    assert sorted(s["name"] for s in rep["scenes"]) == sorted(f"{m}/{t}/pose0" for m in ("sphere", "deformed", "car")
+                                                              for t in ("textured", "constant"))
+    for s in rep["scenes"]:
+        assert s["mask_iou"] > 0.75, s["name"]  # at 24x30 the two rims differ by about a pixel ring
+        # The unbiased references agree: the raster backend's hard forward, finite-differenced,
+        # is within a few % of the Mitsuba FD (both estimate the same pixel-average derivative).
+        assert s["grad_vs_mitsuba_fd"]["raster_hard_fd"]["rel_err"] < 0.1, s["name"]
+        # Mitsuba's gradient estimates the derivative of its own forward: one estimate at 4 spp
+        # against the 32-spp FD is noisy but right in direction and within a fifth.
+        assert s["grad"]["mitsuba"]["cosine"] > 0.99 and s["grad"]["mitsuba"]["rel_err"] < 0.2, s["name"]
+        g = np.array(s["vectors"]["mitsuba"])
+        assert np.linalg.norm(g) > 0
+    assert len(rep["sigma_sweep"]["rows"]) == 2 * 2  # sigmas x cull_backfaces
+    spd = rep["speed"]
+    assert spd["mitsuba_fwdbwd_ms"] > 0 and spd["raster_fwdbwd_ms"] > 0
+    for name in ("comparison.md", "grad_errors.png", "sigma_sweep.png", "speed.png"):
+        assert (comparison / name).stat().st_size > 0
+
+
+def test_render_check_gradient_matches_its_finite_difference(tmp_path):
+    from ntdm.export.files import read_mask_png
+
+    out = run_ok("render-check", "--out", tmp_path)
+    s = json.loads((tmp_path / "summary.json").read_text())
+    d = s["dL_dscale"]
+    # The README measures 1.3 % at seed 0 (one 16 + 8 spp estimate against a 256-spp FD); a
+    # wrong silhouette term is off by ~100 % (README: no-silhouette column).
+    assert d["rel_err"] < 0.05 and d["rel_err"] == pytest.approx(abs(d["grad"] - d["fd"]) / abs(d["fd"]))
+    assert f"{100 * d['rel_err']:.2f} %" in out
+    import cv2
+
+    coverage = cv2.imread(str(tmp_path / "mask.png"), cv2.IMREAD_GRAYSCALE) / 255.0
+    assert coverage.shape == (80, 100)
+    assert coverage.sum() == pytest.approx(s["coverage_pixels"], abs=0.002 * coverage.size)  # 8-bit rounding
+    grad = cv2.imread(str(tmp_path / "gradient.png"))
+    assert grad.shape == (80, 100, 3) and grad[read_mask_png(tmp_path / "mask.png")].any()
+    assert not grad[coverage == 0].any()  # gradients are drawn on the object only
+
+
+# ---- The resume rule ----
+
+def _copy(src: Path, dst: Path) -> Path:
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_train_resumes_a_finished_run_without_work_and_stops_on_a_changed_setting(pipeline, tmp_path, capsys):
+    run = _copy(pipeline / "run", tmp_path / "run")
+    args = ["train", "--data", pipeline / "data", "--shapes", pipeline / "shapes", "--out", run]
+    before = (run / "model.pt").stat().st_mtime_ns
+    run_ok(*args, *TRAIN)
+    assert (run / "model.pt").stat().st_mtime_ns == before  # the finished run was kept, not retrained
+
+    changed = [*TRAIN, "--lr", "1e-3"]
+    capsys.readouterr()
+    assert ntdm(*args, *changed)[0] == 2
+    err = capsys.readouterr().err
+    assert f"{run}: holds train outputs" in err and "setting lr: 0.0003 -> 0.001" in err and "--overwrite" in err
+    assert (run / "model.pt").stat().st_mtime_ns == before  # nothing was touched
+
+    run_ok(*args, *changed, "--overwrite")
+    log = [json.loads(x) for x in (run / "log.jsonl").read_text().splitlines()]
+    assert len(log) == 2 and all(e["lr"] == pytest.approx(1e-3) for e in log)
+    assert json.loads((run / ".ntdm-stage.json").read_text())["settings"]["lr"] == pytest.approx(1e-3)
+
+    # Inference made with the old model is now stale: its input "model" changed.
+    infer = _copy(pipeline / "infer", tmp_path / "infer")
+    assert ntdm("infer", "--data", pipeline / "data", "--model", run, "--shapes", pipeline / "shapes",
+                "--out", infer, *INFER)[0] == 2
+    assert "input model: changed" in capsys.readouterr().err
+
+
+def test_infer_resumes_finished_images_and_stops_on_a_changed_setting(pipeline, tmp_path, capsys):
+    infer = _copy(pipeline / "infer", tmp_path / "infer")
+    args = ["infer", "--data", pipeline / "data", "--model", pipeline / "run", "--shapes", pipeline / "shapes",
+            "--out", infer]
+    out = run_ok(*args, *INFER, "--no-mesh", "--limit", "1")  # which images and exports: not settings
+    assert json.loads(out.splitlines()[0])["images_skipped_existing"] == 1
+
+    changed = [*INFER, "--steps", "3"]
+    capsys.readouterr()
+    assert ntdm(*args, *changed)[0] == 2
+    err = capsys.readouterr().err
+    assert "setting config.steps: 2 -> 3" in err and "--overwrite" in err
+
+    run_ok(*args, *changed, "--overwrite")
+    summary = json.loads((infer / "summary.json").read_text())
+    assert summary["images_done"] == 2 and summary["images_skipped_existing"] == 0
+    assert all(json.loads(p.read_text())["steps"] == 3 for p in (infer / "L0").glob("*.json"))
+
+
+def test_compare_backends_stops_on_a_changed_setting_and_overwrite_recomputes(comparison, tmp_path, capsys):
+    out = _copy(comparison, tmp_path / "compare")
+    assert ntdm("compare-backends", "--out", out, *COMPARE, "--speed-reps", "2")[0] == 2
+    err = capsys.readouterr().err
+    assert "setting settings.speed_reps: 1 -> 2" in err and "--overwrite" in err
+    scene = out / "scenes" / "sphere_textured_pose0.json"
+    before = scene.read_text()
+    run_ok("compare-backends", "--out", out, *COMPARE, "--speed-reps", "2", "--overwrite")
+    rep = json.loads((out / "comparison.json").read_text())
+    assert rep["settings"]["speed_reps"] == 2 and rep["speed"]["setup"]["reps"] == 2
+    # Recomputed, not reused: the scene file names the new stage (its results are the same numbers,
+    # the comparison being deterministic).
+    after = json.loads(scene.read_text())
+    assert after["key"] != json.loads(before)["key"] and after["result"] == json.loads(before)["result"]
+
+
+def test_make_data_grows_on_resume_and_stops_on_a_changed_setting(pipeline, tmp_path, capsys):
+    data = _copy(pipeline / "data", tmp_path / "data")
+    grown = [a if a != "2" or i != DATA.index("--per-category") + 1 else "3" for i, a in enumerate(DATA)]
+    out = run_ok("make-data", data, *grown)
+    assert json.loads(out)["renders"] == 2 and json.loads(out)["skipped"] == 8  # one more per category
+
+    assert ntdm("make-data", data, *grown, "--spp", "2")[0] == 2
+    err = capsys.readouterr().err
+    assert "setting spp: 1 -> 2" in err and "--overwrite" in err
+    assert ntdm("make-data", data, *DATA)[0] == 2  # fewer images than it holds: not a resume
+    assert "setting per_category: 3 -> 2" in capsys.readouterr().err
+
+
+def test_fit_shapes_stops_on_a_changed_setting_and_overwrite_refits(pipeline, tmp_path, capsys):
+    shapes = _copy(pipeline / "shapes", tmp_path / "shapes")
+    args = ["fit-shapes", pipeline / "data" / "CAD", "--out", shapes]
+    assert ntdm(*args, *FIT, "--steps", "4")[0] == 2
+    err = capsys.readouterr().err
+    assert "setting config.steps: 3 -> 4" in err and "--overwrite" in err
+    run_ok(*args, *FIT, "--steps", "4", "--overwrite")
+    report = json.loads((shapes / "report.json").read_text())
+    assert all(c["steps"] == 4 for c in report["categories"].values())
+
+
+def test_a_code_change_stops_a_resumed_stage(pipeline, tmp_path, capsys, monkeypatch):
+    import ntdm.fingerprint as fp
+
+    run = _copy(pipeline / "run", tmp_path / "run")
+    edited = {**fp.code_version(), "ntdm": "0" * 16}  # as if a line of ntdm/ had changed
+    monkeypatch.setattr(fp, "code_version", lambda: edited)
+    assert ntdm("train", "--data", pipeline / "data", "--shapes", pipeline / "shapes", "--out", run, *TRAIN)[0] == 2
+    err = capsys.readouterr().err
+    assert "code version: the ntdm source changed" in err and "-> 0000000000000000" in err
