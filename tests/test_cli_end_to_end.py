@@ -238,6 +238,15 @@ def test_render_check_gradient_matches_its_finite_difference(tmp_path):
 
 # ---- The resume rule ----
 
+def _numbers(x) -> list[float]:
+    """Every number of a JSON value, depth first."""
+    if isinstance(x, dict):
+        return [v for k in sorted(x) for v in _numbers(x[k])]
+    if isinstance(x, list):
+        return [v for e in x for v in _numbers(e)]
+    return [float(x)] if isinstance(x, (int, float)) and not isinstance(x, bool) else []
+
+
 def _copy(src: Path, dst: Path) -> Path:
     shutil.copytree(src, dst)
     return dst
@@ -298,10 +307,11 @@ def test_compare_backends_stops_on_a_changed_setting_and_overwrite_recomputes(co
     run_ok("compare-backends", "--out", out, *COMPARE, "--speed-reps", "2", "--overwrite")
     rep = json.loads((out / "comparison.json").read_text())
     assert rep["settings"]["speed_reps"] == 2 and rep["speed"]["setup"]["reps"] == 2
-    # Recomputed, not reused: the scene file names the new stage (its results are the same numbers,
-    # the comparison being deterministic).
-    after = json.loads(scene.read_text())
-    assert after["key"] != json.loads(before)["key"] and after["result"] == json.loads(before)["result"]
+    # Recomputed, not reused: the scene file names the new stage. Its numbers are the same up to
+    # the last bits of Mitsuba's atomic sums (the comparison is seeded).
+    after, before = json.loads(scene.read_text()), json.loads(before)
+    assert after["key"] != before["key"]
+    assert _numbers(after["result"]) == pytest.approx(_numbers(before["result"]), rel=1e-5, abs=1e-9)
 
 
 def test_make_data_grows_on_resume_and_stops_on_a_changed_setting(pipeline, tmp_path, capsys):
