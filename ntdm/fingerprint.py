@@ -261,7 +261,7 @@ def read_record(folder: str | os.PathLike) -> dict | None:
         if not isinstance(rec, dict) or not {"stage", "fingerprint", "settings", "inputs", "code"} <= set(rec):
             raise ValueError("missing fields")
     except (OSError, UnicodeDecodeError, ValueError) as err:
-        raise StaleOutputError(folder, "an unknown stage", [f"{STAGE_FILE}: unreadable stage record ({err})"]) from None
+        raise StaleOutputError(folder, "ntdm", [f"{STAGE_FILE}: unreadable stage record ({err})"]) from None
     return rec
 
 
