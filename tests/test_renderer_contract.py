@@ -240,7 +240,7 @@ def test_a_render_only_backend_gets_the_similarity_and_gbuffer_of_the_contract(n
 
 
 def test_a_registered_backend_is_built_by_name_by_inference_and_training(nearest):
-    from ntdm.inference.objective import Target, augment_texture, reconstruction
+    from ntdm.inference.objective import Objective, Target, augment_texture
     from ntdm.inference.pipeline import Renderers
     from ntdm.training.views import surface_view
     from _inference_fixtures import EllipsoidShapes
@@ -250,8 +250,9 @@ def test_a_registered_backend_is_built_by_name_by_inference_and_training(nearest
     cam = _camera()
     target = Target(s["feature_map"], F.normalize(torch.randn(3, C), dim=1))
     verts = shapes(shapes.one_hot(1))
-    losses = [reconstruction(Renderers(b, **o).get(H, W), verts, shapes.faces, shapes.template,
-                             augment_texture(s["texture"]), cam, target).loss
+    objective = Objective(target)
+    losses = [objective(Renderers(b, **o).get(H, W), verts, shapes.faces, shapes.template,
+                        augment_texture(s["texture"]), cam).total
               for b, o in ((nearest, {}), ("raster", {"soft": False}))]
     assert abs(float(losses[0]) - float(losses[1])) < 1e-4
     views = [surface_view(make_renderer(b, H, W), shapes, 1, cam, 7, 5.0) for b in (nearest, "raster")]
