@@ -1,36 +1,22 @@
-"""Shared pieces of the Mitsuba backend's tests: a small ellipsoid scene and the gradcheck module."""
+"""Shared pieces of the Mitsuba backend's tests: a small ellipsoid scene."""
 from __future__ import annotations
 
-import importlib.util
 import math
-import pathlib
-import sys
 
 import numpy as np
 import torch
 import trimesh
 
 from ntdm.camera import Camera
-from ntdm.template import icosphere
+from ntdm.experiments import scenes
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
 H, W = 32, 40
 FOCAL = 0.9 * W / (2 * 0.6 / 5.0)  # the object spans ~90 % of the width at distance 5
 
 
-def load_gradcheck():
-    """scripts/gradcheck.py as a module (the FD machinery the tests and the benchmark share)."""
-    spec = importlib.util.spec_from_file_location("ntdm_gradcheck", ROOT / "scripts" / "gradcheck.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # dataclasses look their module up there
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def ellipsoid(level: int = 3, axes=(0.55, 0.45, 0.35)):
     """(template [V, 3], faces [F, 3], verts [V, 3]) of an axis-aligned ellipsoid."""
-    template, faces = icosphere(level)
-    return template, faces, template * torch.tensor(axes)
+    return scenes.ellipsoid(level, axes)
 
 
 def camera(azimuth=0.4, elevation=0.25, theta=0.1, distance=5.0, principal=None) -> Camera:
@@ -61,10 +47,9 @@ def trimesh_cast(verts: torch.Tensor, faces: torch.Tensor, cam: Camera, sub: int
 
 
 def smooth_texture(bins: int, size: int, channels: int, seed: int = 0) -> torch.Tensor:
+    """[bins, size, size, channels]: smooth texture values around 1 (gradcheck's)."""
     g = torch.Generator().manual_seed(seed)
-    coarse = torch.randn(bins, channels, 4, 4, generator=g)
-    up = torch.nn.functional.interpolate(coarse, size=(size, size), mode="bilinear", align_corners=False)
-    return (1.0 + 0.5 * up).permute(0, 2, 3, 1).contiguous()
+    return 1.0 + 0.5 * scenes.smooth_texture(g, bins, size, channels, coarse=4, mode="bilinear", normalize=False)
 
 
 def angle_deg(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -72,5 +57,5 @@ def angle_deg(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return torch.rad2deg(torch.acos(cos.clamp(-1, 1)))
 
 
-__all__ = ["H", "W", "FOCAL", "load_gradcheck", "ellipsoid", "camera", "trimesh_cast", "smooth_texture",
+__all__ = ["H", "W", "FOCAL", "ellipsoid", "camera", "trimesh_cast", "smooth_texture",
            "angle_deg", "math"]

@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from ntdm.raster.compare import CompareSettings, compare_backends
+from ntdm.experiments.compare_backends import CompareSettings, compare_backends
 
 TINY = CompareSettings(height=24, width=30, focal=112.5, channels=4, texture_size=16, poses=1,
                        mitsuba_fd_spp=32, mitsuba_forward_spp=16, mitsuba_estimates=1,

@@ -1,16 +1,15 @@
 """Vertex and pose gradients of the Mitsuba backend against central finite differences.
 
-The machinery is scripts/gradcheck.py: the gradient is averaged over independent seeds, the
-finite difference uses common random numbers with stratified 16x16 samples per pixel and a step
+The machinery is ntdm.experiments.gradcheck (that of scripts/gradcheck.py): the gradient is
+averaged over independent seeds, the finite difference uses common random numbers with stratified 16x16 samples per pixel and a step
 of 0.02 (object units / radians), at which its coverage noise is ~1 % and its curvature error
 O(h^2) far below that. The parameters in the default run have a gradient-to-noise ratio that
 makes 5 % a ~3-sigma bound; the rest run with more seeds in the slow set.
 """
 import pytest
 
-from _mitsuba_helpers import load_gradcheck
+from ntdm.experiments import gradcheck as gc
 
-gc = load_gradcheck()
 OPTS = dict(spp=16, sppp=8, grad_seeds=4, fd_spp=256, fd_seeds=2, step=2e-2)
 _problems = {}
 

@@ -1,6 +1,6 @@
 """``ntdm compare-backends``: forward agreement, gradient fidelity and speed of the two renderers.
 
-Writes OUT/comparison.json, OUT/comparison.md and plots (see ntdm.raster.compare); finished
+Writes OUT/comparison.json, OUT/comparison.md and plots (ntdm.experiments.compare_backends); finished
 scenes are kept in OUT/scenes and reused when the command is run again with the same settings and
 code; other settings stop naming what changed, and --overwrite recomputes.
 """
@@ -40,7 +40,8 @@ def main(args: argparse.Namespace) -> int:
 
     import torch
 
-    from ntdm.raster.compare import CompareSettings, compare_backends
+    from ntdm.experiments.compare_backends import CompareSettings, compare_backends
+    from ntdm.experiments.report import markdown_report
 
     torch.set_num_threads(max(1, args.threads))
     try:
@@ -60,7 +61,5 @@ def main(args: argparse.Namespace) -> int:
                                  ("speed_reps", args.speed_reps)) if v is not None}
     st = replace(CompareSettings(), raster=raster, mitsuba=mitsuba, **{**other, **changes})
     report = compare_backends(args.out, args.seed, st, progress=not args.quiet, overwrite=args.overwrite)
-    from ntdm.raster.compare import markdown_report
-
     print(markdown_report(report))
     return 0

@@ -2,7 +2,8 @@
 
 rasterize.py (binning, hard z-buffer, barycentrics) -> soft.py (SoftRas-style soft silhouette)
 -> renderer.py (``RasterRenderer``, ``RasterSettings``; ``F'`` by the texel gather of
-ntdm.shading); compare.py runs the comparison with the Mitsuba backend (``ntdm compare-backends``).
+ntdm.shading). The comparison with the Mitsuba backend (``ntdm compare-backends``) is an
+experiment: ntdm.experiments.compare_backends.
 """
 from ntdm.raster.renderer import RasterRenderer, RasterSettings
 

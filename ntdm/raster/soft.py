@@ -18,7 +18,7 @@ Each ``F'_f`` is shaded at the point of face f nearest to p (clamped barycentric
 
 On a closed mesh every rim edge joins a front and a back face at the same screen distance, so the
 union counts the rim twice: the soft mask's 0.5-level sits outside the true rim and its gradient
-w.r.t. a dilation is too large (by ~1.5x in ntdm.raster.compare). ``cull_backfaces`` (PyTorch3D's
+w.r.t. a dilation is too large (by ~1.5x in ntdm.experiments.compare_backends). ``cull_backfaces`` (PyTorch3D's
 option of that name) keeps one layer and counts the rim once, at the price of deeper dents where
 the centre lies on an interior edge (``1 - 0.5 * 0.5``: no back layer fills them).
 

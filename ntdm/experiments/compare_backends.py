@@ -12,7 +12,9 @@ pixels with the stride-8 camera (focal 375, distance 5). The loss is the similar
 
 Parameters: pose (azimuth, elevation, theta, distance), a uniform scale and three smooth radial
 vertex bumps, each in "pixel units" (one unit moves the object's rim by about one pixel), so that
-gradient vectors are comparable across parameters and cosines mean something.
+gradient vectors are comparable across parameters and cosines mean something. The scenes come
+from ntdm.experiments.scenes, the differences from ntdm.experiments.finite_diff, the markdown and
+plots from ntdm.experiments.report.
 
 Gradient references are central differences with a step of half a unit:
 - each backend's own reference: the raster backend's *hard* forward at 8 x 8 samples per pixel
@@ -31,7 +33,6 @@ gradient against the hard-FD reference of the same shift splits into the mean ov
 from __future__ import annotations
 
 import json
-import math
 import os
 import statistics
 import time
@@ -39,14 +40,15 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
 
-import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import Tensor
 from tqdm import tqdm
 
 from ntdm.camera import Camera
-from ntdm.io import atomic_write, write_text
+from ntdm.experiments.finite_diff import GradCheck, central_difference, check_gradient, vector_agreement
+from ntdm.experiments.report import markdown_report, plot_report
+from ntdm.experiments.scenes import Mesh, cad_car, constant_texture, deformed_sphere, smooth_texture, unit
+from ntdm.io import write_text
 from ntdm.renderer import make_renderer
 from ntdm.template import icosphere
 
@@ -88,6 +90,8 @@ class CompareSettings:
 
 @dataclass
 class Scene:
+    """One comparison scene: a mesh with its bump fields, texture and pose, and the pixel units."""
+
     name: str
     verts: Tensor  # [V, 3] at parameters 0
     faces: Tensor  # [F, 3]
@@ -102,51 +106,33 @@ class Scene:
     unit_length: float  # object units of vertex displacement per pixel unit (bumps)
 
 
-def _unit(x: Tensor) -> Tensor:
-    return F.normalize(x, dim=-1)
-
-
-def _smooth_texture(gen: torch.Generator, b: int, q: int, C: int) -> Tensor:
-    coarse = torch.randn(b, C, 6, 6, generator=gen)
-    return _unit(F.interpolate(coarse, size=(q, q), mode="bicubic", align_corners=False).permute(0, 2, 3, 1)).contiguous()
-
-
-def _meshes(seed: int) -> list[tuple[str, Tensor, Tensor, Tensor]]:
-    """(name, verts, faces, template positions) of the three test meshes (longest extent ~1)."""
+def _meshes(seed: int) -> list[tuple[str, Mesh]]:
+    """The three test meshes (longest extent ~1): a sphere, a deformed sphere and the CAD car."""
     t, f = icosphere(4)
-    gen = torch.Generator().manual_seed(seed)
-    centres = _unit(torch.randn(4, 3, generator=gen))
-    field_ = sum(0.25 * torch.randn(1, generator=gen) * torch.exp(-((t - c) ** 2).sum(-1) / 0.3) for c in centres)
-    deformed = t * (1.0 + field_)[:, None] * torch.tensor([0.5, 0.32, 0.26])
-    from ntdm.data.cad import build_cad_model
-
-    car = build_cad_model("car", 1, seed).mesh
-    cv = torch.as_tensor(np.asarray(car.vertices), dtype=torch.float32)
-    cf = torch.as_tensor(np.asarray(car.faces), dtype=torch.int64)
-    return [("sphere", t * 0.4, f, t), ("deformed", deformed, f, t), ("car", cv, cf, cv - cv.mean(0))]
+    return [("sphere", Mesh(t, f, t * 0.4)), ("deformed", deformed_sphere(seed, 4, style="blobs")),
+            ("car", cad_car(seed))]
 
 
 def build_scenes(seed: int, st: CompareSettings) -> list[Scene]:
+    """Meshes x ``st.poses`` poses x (textured, constant); textures and backgrounds drawn in order
+    from one generator seeded by ``seed``."""
     gen = torch.Generator().manual_seed(seed)
     poses = [(0.5, 0.25, 0.1), (2.3, 0.15, -0.15), (-1.3, 0.45, 0.25), (3.0, 0.05, 0.0)][: st.poses]
     scenes = []
-    for mname, v, f, tmpl in _meshes(seed):
+    for mname, (tmpl, f, v) in _meshes(seed):
         extent = float((v.amax(0) - v.amin(0)).max())
         radius_px = st.focal * 0.5 * extent / st.distance  # rough rim radius in pixels
-        normals = _unit(tmpl)
+        normals = unit(tmpl)
         for k, pose in enumerate(poses):
             cam_dir = Camera.from_pose(*pose, st.distance, st.height, st.width, focal=st.focal).center() / st.distance
-            facing = torch.argsort(_unit(v) @ cam_dir, descending=True)
+            facing = torch.argsort(unit(v) @ cam_dir, descending=True)
             peaks = v[facing[torch.tensor([0, len(v) // 20, len(v) // 8])]]
             d2 = ((v[None] - peaks[:, None]) ** 2).sum(-1)  # [3, V]
             bumps = torch.exp(-d2 / (0.04 * extent ** 2))[..., None] * normals[None]
             for tname in ("textured", "constant"):
                 C, q = st.channels, st.texture_size
-                if tname == "textured":
-                    tex = _smooth_texture(gen, 7, q, C)
-                else:
-                    tex = _unit(torch.randn(C, generator=gen)).expand(7, q, q, C).contiguous()
-                bg = _unit(torch.randn(C, generator=gen))
+                tex = smooth_texture(gen, 7, q, C) if tname == "textured" else constant_texture(gen, 7, q, C)
+                bg = unit(torch.randn(C, generator=gen))
                 scenes.append(Scene(f"{mname}/{tname}/pose{k}", v, f, tmpl, bumps, tex, bg, pose,
                                     unit_angle=1.0 / radius_px, unit_scale=1.0 / radius_px,
                                     unit_distance=st.distance / radius_px, unit_length=st.distance / st.focal))
@@ -172,42 +158,44 @@ def target_features(sc: Scene, st: CompareSettings) -> Tensor:
     verts, cam = scene_geometry(sc, p, st)
     with torch.no_grad():
         out = r.render(verts, sc.faces, sc.uv, sc.texture, cam, sc.background)
-    return _unit(out.features.permute(1, 2, 0)).permute(2, 0, 1).contiguous()
+    return unit(out.features.permute(1, 2, 0)).permute(2, 0, 1).contiguous()
 
 
 # ---- Gradients ----
 
-def central_differences(fn: Callable[[Tensor], float], n: int, h: float) -> Tensor:
-    out = torch.zeros(n, dtype=torch.float64)
-    for i in range(n):
-        e = torch.zeros(n)
-        e[i] = h
-        out[i] = (float(fn(e)) - float(fn(-e))) / (2 * h)
-    return out
-
-
-def autograd_gradient(renderer, sc: Scene, fmap: Tensor, st: CompareSettings, principal: Tensor | None = None) -> Tensor:
-    p = torch.zeros(N_PARAMS, requires_grad=True)
+def scene_loss(renderer, sc: Scene, fmap: Tensor, st: CompareSettings, p: Tensor,
+               principal: Tensor | None = None) -> Tensor:
+    """The similarity loss (mode LOSS_MODE) of scene ``sc`` at parameters ``p`` [8] (pixel units)."""
     verts, cam = scene_geometry(sc, p, st, principal)
-    loss = renderer.similarity(verts, sc.faces, sc.uv, sc.texture, cam, fmap, sc.background, mode=LOSS_MODE).loss
-    (g,) = torch.autograd.grad(loss, p)
+    return renderer.similarity(verts, sc.faces, sc.uv, sc.texture, cam, fmap, sc.background, mode=LOSS_MODE).loss
+
+
+def autograd_gradient(renderer, sc: Scene, fmap: Tensor, st: CompareSettings, principal: Tensor | None = None,
+                      p: Tensor | None = None) -> Tensor:
+    """``[8]`` float64: the renderer's gradient of the loss at ``p`` (default 0)."""
+    p = (torch.zeros(N_PARAMS) if p is None else p).detach().clone().requires_grad_(True)
+    (g,) = torch.autograd.grad(scene_loss(renderer, sc, fmap, st, p, principal), p)
     return g.double()
 
 
+def loss_value(renderer, sc: Scene, fmap: Tensor, st: CompareSettings, p: Tensor,
+               principal: Tensor | None = None) -> float:
+    with torch.no_grad():
+        return float(scene_loss(renderer, sc, fmap, st, p, principal))
+
+
 def fd_gradient(renderer, sc: Scene, fmap: Tensor, st: CompareSettings, principal: Tensor | None = None) -> Tensor:
-    def loss(p: Tensor) -> float:
-        with torch.no_grad():
-            verts, cam = scene_geometry(sc, p, st, principal)
-            return float(renderer.similarity(verts, sc.faces, sc.uv, sc.texture, cam, fmap, sc.background,
-                                             mode=LOSS_MODE).loss)
-
-    return central_differences(loss, N_PARAMS, st.fd_step)
+    """``[8]`` float64: central differences (step ``st.fd_step``) of the renderer's loss."""
+    return central_difference(lambda p: loss_value(renderer, sc, fmap, st, p, principal), N_PARAMS, st.fd_step)
 
 
-def grad_metrics(g: Tensor, ref: Tensor) -> dict:
-    rel = float((g - ref).norm() / ref.norm().clamp_min(1e-30))
-    cos = float((g * ref).sum() / (g.norm() * ref.norm()).clamp_min(1e-30))
-    return {"rel_err": rel, "cosine": cos}
+def own_check(grad_renderer, fd_renderer, sc: Scene, fmap: Tensor, st: CompareSettings,
+              estimates: int = 1) -> GradCheck:
+    """One backend's gradient (mean of ``estimates`` calls of ``grad_renderer``, whose noise is its
+    own: Mitsuba draws a new seed per call) against central differences of ``fd_renderer``."""
+    return check_gradient(lambda p, _: loss_value(fd_renderer, sc, fmap, st, p),
+                          lambda p, _: autograd_gradient(grad_renderer, sc, fmap, st, p=p),
+                          N_PARAMS, st.fd_step, grad_samples=estimates, names=PARAM_NAMES)
 
 
 # ---- Forward ----
@@ -227,10 +215,6 @@ def forward_metrics(raster, mitsuba, sc: Scene, st: CompareSettings) -> dict:
 
 
 # ---- Files ----
-
-def _save_figure(fig, path: Path) -> None:
-    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png"), suffix=".png")
-
 
 OWNED = ("scenes", "sigma_sweep.json", "speed.json", "comparison.json", "comparison.md", "grad_errors.png",
          "sigma_sweep.png", "speed.png")
@@ -261,20 +245,18 @@ def _renderers(st: CompareSettings) -> dict:
 def compare_scene(sc: Scene, st: CompareSettings, r: dict) -> dict:
     fmap = target_features(sc, st)
     fwd = forward_metrics(r["raster"], r["mitsuba_fwd"], sc, st)
-    g_r = autograd_gradient(r["raster"], sc, fmap, st)
-    est = torch.stack([autograd_gradient(r["mitsuba"], sc, fmap, st) for _ in range(st.mitsuba_estimates)])
-    g_m = est.mean(0)
-    fd_r = fd_gradient(r["raster_fd"], sc, fmap, st)
-    fd_m = fd_gradient(r["mitsuba_fd"], sc, fmap, st)
-    single = [grad_metrics(e, fd_m)["rel_err"] for e in est]
+    raster = own_check(r["raster"], r["raster_fd"], sc, fmap, st)
+    mitsuba = own_check(r["mitsuba"], r["mitsuba_fd"], sc, fmap, st, st.mitsuba_estimates)
+    g_r, fd_r, g_m, fd_m = raster.analytic, raster.fd, mitsuba.analytic, mitsuba.fd
+    single = [vector_agreement(e, fd_m)["rel_err"] for e in mitsuba.analytic_samples]
     return {
         "name": sc.name, **fwd,
         "grad": {
-            "mitsuba": {**grad_metrics(g_m, fd_m), "single_estimate_rel_err": statistics.median(single)},
-            "raster": grad_metrics(g_r, fd_r),
+            "mitsuba": {**vector_agreement(g_m, fd_m), "single_estimate_rel_err": statistics.median(single)},
+            "raster": vector_agreement(g_r, fd_r),
         },
-        "grad_vs_mitsuba_fd": {"mitsuba": grad_metrics(g_m, fd_m), "raster": grad_metrics(g_r, fd_m),
-                               "raster_hard_fd": grad_metrics(fd_r, fd_m)},
+        "grad_vs_mitsuba_fd": {"mitsuba": vector_agreement(g_m, fd_m), "raster": vector_agreement(g_r, fd_m),
+                               "raster_hard_fd": vector_agreement(fd_r, fd_m)},
         "vectors": {"params": list(PARAM_NAMES), "raster": g_r.tolist(), "raster_fd": fd_r.tolist(),
                     "mitsuba": g_m.tolist(), "mitsuba_fd": fd_m.tolist()},
     }
@@ -297,7 +279,7 @@ def sigma_sweep(sc: Scene, st: CompareSettings, seed: int) -> dict:
             errs = torch.stack([autograd_gradient(r, sc, fmap, st, s) - ref for s, ref in zip(shifts, refs)])
             mean = errs.mean(0)
             spread = (errs - mean).norm(dim=1).pow(2).mean().sqrt()
-            cos = [grad_metrics(e + ref, ref)["cosine"] for e, ref in zip(errs, refs)]
+            cos = [vector_agreement(e + ref, ref)["cosine"] for e, ref in zip(errs, refs)]
             rows.append({"sigma": float(sigma), "cull_backfaces": cull, "bias": float(mean.norm()) / ref_norm,
                          "std": float(spread) / ref_norm, "cosine_median": statistics.median(cos)})
     return {"scene": sc.name, "shifts": st.shifts, "rows": rows}
@@ -314,9 +296,9 @@ def speed(st: CompareSettings, seed: int) -> dict:
     t, f = icosphere(4)
     verts = t * 0.4
     C, q = st.speed_channels, st.speed_texture_size
-    tex = _unit(torch.randn(7, q, q, C, generator=gen))
-    bg = _unit(torch.randn(C, generator=gen))
-    fmap = _unit(torch.randn(C, H, W, generator=gen).permute(1, 2, 0)).permute(2, 0, 1).contiguous()
+    tex = unit(torch.randn(7, q, q, C, generator=gen))
+    bg = unit(torch.randn(C, generator=gen))
+    fmap = unit(torch.randn(C, H, W, generator=gen).permute(1, 2, 0)).permute(2, 0, 1).contiguous()
     cam = Camera.from_pose(0.5, 0.25, 0.1, st.distance, H, W, focal=st.focal)
     backends = {"raster": make_renderer("raster", H, W, **st.raster),
                 "mitsuba": make_renderer("mitsuba", H, W, **st.mitsuba)}
@@ -395,99 +377,3 @@ def _cached(path: Path, key: dict, fn: Callable[[], dict]) -> dict:
     res = fn()
     write_text(path, json.dumps({"key": key, "result": res}, indent=1))
     return res
-
-
-# ---- Report ----
-
-def _median(xs) -> float:
-    return statistics.median(xs) if xs else math.nan
-
-
-def markdown_report(rep: dict) -> str:
-    lines = ["# Backend comparison: Mitsuba (projective sampling) vs raster (soft silhouette)", "",
-             f"seed {rep['seed']}; raster settings {rep['raster_settings']}; "
-             f"mitsuba settings {rep['mitsuba_settings']}.", "",
-             "Gradients of the similarity loss w.r.t. pose, scale and 3 vertex bumps (pixel units). "
-             "`own FD`: each backend against central differences of its own forward (raster: hard, "
-             "8x8 samples; Mitsuba: high spp, common random numbers). `Mitsuba FD`: against the "
-             "unbiased Mitsuba reference. Mitsuba gradient = mean of "
-             f"{rep['settings']['mitsuba_estimates']} default-settings estimates.", "",
-             "| scene | mask IoU | feat L2 (rel) | Mitsuba rel err / cos (own FD) | raster rel err / cos (own FD) "
-             "| raster rel err / cos (Mitsuba FD) |",
-             "|---|---|---|---|---|---|"]
-    for s in rep["scenes"]:
-        gm, gr, gx = s["grad"]["mitsuba"], s["grad"]["raster"], s["grad_vs_mitsuba_fd"]["raster"]
-        lines.append(f"| {s['name']} | {s['mask_iou']:.3f} | {s['feat_l2']:.3f} ({s['feat_l2_rel']:.3f}) | "
-                     f"{gm['rel_err']:.3f} / {gm['cosine']:.3f} | {gr['rel_err']:.3f} / {gr['cosine']:.3f} | "
-                     f"{gx['rel_err']:.3f} / {gx['cosine']:.3f} |")
-    sc = rep["scenes"]
-    lines += ["", f"Medians over {len(sc)} scenes: mask IoU {_median([s['mask_iou'] for s in sc]):.3f}; "
-              f"Mitsuba rel err {_median([s['grad']['mitsuba']['rel_err'] for s in sc]):.3f} "
-              f"(one estimate: {_median([s['grad']['mitsuba']['single_estimate_rel_err'] for s in sc]):.3f}); "
-              f"raster rel err vs own FD {_median([s['grad']['raster']['rel_err'] for s in sc]):.3f}, "
-              f"vs Mitsuba FD {_median([s['grad_vs_mitsuba_fd']['raster']['rel_err'] for s in sc]):.3f}; "
-              f"raster hard FD vs Mitsuba FD {_median([s['grad_vs_mitsuba_fd']['raster_hard_fd']['rel_err'] for s in sc]):.3f}.",
-              "", f"## Soft rasterizer vs sigma ({rep['sigma_sweep']['scene']}, "
-              f"{rep['sigma_sweep']['shifts']} sub-pixel shifts; errors relative to the reference norm)", "",
-              "| sigma (px^2) | cull_backfaces | bias | std | median cosine |", "|---|---|---|---|---|"]
-    for row in rep["sigma_sweep"]["rows"]:
-        lines.append(f"| {row['sigma']:g} | {row['cull_backfaces']} | {row['bias']:.3f} | {row['std']:.3f} | "
-                     f"{row['cosine_median']:.3f} |")
-    sp = rep["speed"]
-    su = sp["setup"]
-    lines += ["", f"## Speed (similarity loss, {su['vertices']} vertices, {su['height']}x{su['width']}, "
-              f"C = {su['channels']}, {su['bins']} bins, q = {su['texture_size']}, median of {su['reps']}, "
-              f"{su['threads']} threads, alternating)", "",
-              "| backend | forward ms | forward+backward ms |", "|---|---|---|",
-              f"| mitsuba | {sp['mitsuba_fwd_ms']:.1f} | {sp['mitsuba_fwdbwd_ms']:.1f} |",
-              f"| raster | {sp['raster_fwd_ms']:.1f} | {sp['raster_fwdbwd_ms']:.1f} |", "",
-              f"ratio raster / mitsuba (forward+backward): {sp['ratio_raster_over_mitsuba']:.3f}; "
-              f"forward: {sp['ratio_fwd_raster_over_mitsuba']:.3f}", ""]
-    return "\n".join(lines)
-
-
-def plot_report(rep: dict, out: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    names = [s["name"] for s in rep["scenes"]]
-    x = np.arange(len(names))
-    fig, ax = plt.subplots(figsize=(max(6, 0.6 * len(names)), 4))
-    series = [("Mitsuba vs own FD", [s["grad"]["mitsuba"]["rel_err"] for s in rep["scenes"]]),
-              ("raster vs own (hard) FD", [s["grad"]["raster"]["rel_err"] for s in rep["scenes"]]),
-              ("raster vs Mitsuba FD", [s["grad_vs_mitsuba_fd"]["raster"]["rel_err"] for s in rep["scenes"]])]
-    for k, (label, ys) in enumerate(series):
-        ax.bar(x + (k - 1) * 0.27, ys, 0.27, label=label)
-    ax.set_xticks(x, names, rotation=60, ha="right", fontsize=7)
-    ax.set_ylabel("relative gradient error")
-    ax.legend(fontsize=8)
-    _save_figure(fig, out / "grad_errors.png")
-    plt.close(fig)
-
-    rows = rep["sigma_sweep"]["rows"]
-    fig, ax = plt.subplots(figsize=(5, 3.5))
-    for cull, style in ((False, "-"), (True, "--")):
-        part = [r for r in rows if r["cull_backfaces"] == cull]
-        s = [r["sigma"] for r in part]
-        tag = "front faces" if cull else "all faces"
-        ax.plot(s, [r["bias"] for r in part], "o" + style, color="C0", label=f"bias, {tag}")
-        ax.plot(s, [r["std"] for r in part], "s" + style, color="C1", label=f"std over sub-pixel shifts, {tag}")
-    ax.set_xscale("log")
-    ax.set_xlabel("sigma (squared pixels)")
-    ax.set_ylabel("error / |reference|")
-    ax.set_title("soft rasterizer gradient vs hard 8x8 FD")
-    ax.legend(fontsize=8)
-    _save_figure(fig, out / "sigma_sweep.png")
-    plt.close(fig)
-
-    sp = rep["speed"]
-    fig, ax = plt.subplots(figsize=(4.5, 3.2))
-    ax.bar([0, 1], [sp["mitsuba_fwd_ms"], sp["raster_fwd_ms"]], 0.35, label="forward")
-    ax.bar([0.35, 1.35], [sp["mitsuba_fwdbwd_ms"], sp["raster_fwdbwd_ms"]], 0.35, label="forward+backward")
-    ax.set_xticks([0.17, 1.17], ["mitsuba", "raster"])
-    ax.set_ylabel("median ms")
-    ax.legend(fontsize=8)
-    _save_figure(fig, out / "speed.png")
-    plt.close(fig)
