@@ -139,7 +139,7 @@ def check_param(backend: str, problem: Problem, p: dict, name: str, *, spp: int,
     where L' itself varies within the step: textured translate_x, whose derivative is a near
     cancellation of leading and trailing rim terms, goes from ~145 at -0.02 to ~55 at +0.02 (both
     by the gradient and by sub-interval differences), so the central difference (~95) is not L'(0)
-    (~70).
+    (~70). The check itself is ntdm.experiments.finite_diff.check_gradient with one parameter.
     """
     H, W = problem.height, problem.width
     settings = dict(settings or {})
