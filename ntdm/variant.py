@@ -121,3 +121,15 @@ def mitsuba(name: str | None = None) -> ModuleType:
     import mitsuba as mi
 
     return mi
+
+
+def use_device(name: str, backend: str):
+    """Resolve a ``--device`` value (ntdm.device.resolve_device) and, for the Mitsuba backend,
+    activate the variant of that device before anything imports the integrator (one device per
+    process). Returns the torch.device."""
+    from ntdm.device import resolve_device
+
+    device = resolve_device(name)
+    if backend == "mitsuba":
+        select_variant_for_device(device)
+    return device

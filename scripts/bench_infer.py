@@ -102,7 +102,7 @@ def configs(setting: str):
     the 24-azimuth grid, only the best category fitted, convergence stop) against the path before
     (direct search on the 12-azimuth grid, every category fitted, all steps); paper: InferenceConfig()
     against the same with the direct search and no convergence stop."""
-    from ntdm.evaluation.demo import DemoSettings
+    from ntdm.demo import DemoSettings
     from ntdm.inference.config import InferenceConfig
 
     if setting == "demo":

@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
 
     from ntdm.baselines import evaluate_feedforward, load_feedforward
-    from ntdm.evaluation.demo import BASELINES, COMPARE_ROWS, DemoSettings
+    from ntdm.demo import BASELINES, COMPARE_ROWS, DemoSettings
     from ntdm.evaluation.run import evaluate_runs
     from ntdm.evaluation.tables import ablation_table, occlusion_table
     from ntdm.inference.batch import infer_dataset, load_models

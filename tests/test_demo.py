@@ -10,7 +10,7 @@ from dataclasses import fields
 import numpy as np
 import pytest
 
-from ntdm.evaluation.demo import DemoSettings, run_demo
+from ntdm.demo import DemoSettings, run_demo
 
 TINY = DemoSettings(categories=("car", "aeroplane"), per_category=2, levels=("L0",), val_per_level=1,
                     test_per_level=2, height=48, width=64,
@@ -237,7 +237,7 @@ def test_compare_adds_every_table3_row_and_the_baselines(tmp_path):
     baselines end up in metrics.json and in the Table-3 Markdown, each paired with NTDM."""
     from dataclasses import replace
 
-    from ntdm.evaluation.demo import COMPARE_ROWS
+    from ntdm.demo import COMPARE_ROWS
 
     run_demo(tmp_path, seed=0, settings=replace(TINY1, compare=COMPARE_ROWS), progress=False)
     metrics = json.loads((tmp_path / "metrics.json").read_text())
@@ -256,7 +256,7 @@ def test_compare_adds_every_table3_row_and_the_baselines(tmp_path):
 
 def test_compare_row_groups_are_checked_on_the_command_line_and_in_the_settings(capsys):
     from ntdm.cli import build_parser
-    from ntdm.evaluation.demo import COMPARE_ROWS
+    from ntdm.demo import COMPARE_ROWS
 
     parse = build_parser().parse_args
     assert parse(["demo", "--compare"]).compare == COMPARE_ROWS

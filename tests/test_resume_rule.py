@@ -164,7 +164,7 @@ def test_setting_changes_walks_nested_settings():
 
 
 def test_the_demo_overwrites_a_stage_and_every_stage_reading_it():
-    from ntdm.evaluation.demo import DEMO_STAGES, overwritten_stages
+    from ntdm.demo import DEMO_STAGES, overwritten_stages
 
     assert overwritten_stages(False) == set() and overwritten_stages(True) == set(DEMO_STAGES)
     assert overwritten_stages(["infer"]) == {"infer"}
@@ -175,7 +175,7 @@ def test_the_demo_overwrites_a_stage_and_every_stage_reading_it():
 
 
 def test_a_stale_demo_stage_names_the_demo_flag(tmp_path):
-    from ntdm.evaluation.demo import _stage
+    from ntdm.demo import _stage
 
     with pytest.raises(StaleOutputError, match=r"pass --overwrite infer to recompute this stage and the demo stages "
                                                r"that read it") as err:

@@ -1,4 +1,4 @@
-"""``ntdm demo``: the whole pipeline on a small generated benchmark (see ntdm.evaluation.demo).
+"""``ntdm demo``: the whole pipeline on a small generated benchmark (see ntdm.demo).
 
 Exit status 0; 3 when any method failed on any image (the run finishes the other images and
 writes metrics.json and tables.md, where a failed image counts as wrong and the tables say how
@@ -13,7 +13,7 @@ from dataclasses import fields, replace
 
 def register(subparsers) -> None:
     from ntdm.device import add_device_argument
-    from ntdm.evaluation.demo import COMPARE_ROWS, DEMO_STAGES, DemoSettings
+    from ntdm.demo import COMPARE_ROWS, DEMO_STAGES, DemoSettings
 
     p = subparsers.add_parser("demo", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
                               help="make data, fit shapes, train, infer, evaluate (about 11 min on a 2-core CPU)")
@@ -45,7 +45,7 @@ def register(subparsers) -> None:
 
 def _stages(text: str) -> tuple[str, ...]:
     """--overwrite's comma list of demo stages, checked at parse time."""
-    from ntdm.evaluation.demo import overwritten_stages
+    from ntdm.demo import overwritten_stages
 
     names = _names(text)
     try:
@@ -63,7 +63,7 @@ def _names(text: str) -> tuple[str, ...]:
 
 def _rows(text: str) -> tuple[str, ...]:
     """--compare's comma list of row groups ("all" = every one), checked at parse time."""
-    from ntdm.evaluation.demo import COMPARE_ROWS, check_compare_rows
+    from ntdm.demo import COMPARE_ROWS, check_compare_rows
 
     rows = COMPARE_ROWS if text == "all" else _names(text)
     if not rows:
@@ -77,7 +77,7 @@ def _rows(text: str) -> tuple[str, ...]:
 def main(args: argparse.Namespace) -> int:
     import torch
 
-    from ntdm.evaluation.demo import DemoSettings, run_demo
+    from ntdm.demo import DemoSettings, run_demo
     from ntdm.evaluation.tables import occlusion_table
 
     torch.set_num_threads(max(1, torch.get_num_threads()))

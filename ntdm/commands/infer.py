@@ -15,19 +15,9 @@ import torch
 
 from ntdm.inference.config import (CLASSIFY_MODES, CLUTTER_MODES, LATENT_INITS, LOSS_MODES, SEARCH_MODES,
                                   InferenceConfig, cpu_config)
-from ntdm.device import add_device_argument, resolve_device
+from ntdm.device import add_device_argument
+from ntdm.variant import use_device
 from ntdm.renderer import backends
-
-
-def use_device(name: str, backend: str) -> torch.device:
-    """Resolve ``--device`` and, for the Mitsuba backend, activate its variant before anything
-    imports the integrator (one device per process: ntdm.device)."""
-    device = resolve_device(name)
-    if backend == "mitsuba":
-        from ntdm.variant import select_variant_for_device
-
-        select_variant_for_device(device)
-    return device
 
 
 def _list(text: str) -> list[str]:

@@ -1,7 +1,7 @@
 """The end-to-end demo: data -> shapes -> training -> inference (clean and occluded) -> metrics.
 
 Every stage is the public function of its part, with CPU-sized defaults chosen so the whole run
-takes about 11 minutes on a 2-core CPU; each stage resumes by the rule of ntdm.fingerprint (a
+fits in 20 minutes on a 2-core CPU (the README gives the measured time); each stage resumes by the rule of ntdm.fingerprint (a
 second run with the same settings and code reuses finished stages; one whose settings, inputs or
 code differ stops, naming what changed and the ``--overwrite STAGE`` that recomputes it and the
 stages that read it: :data:`DEMO_STAGES`). The same stages at full size are the README's recipe.
@@ -37,11 +37,9 @@ class DemoSettings:
     eval_split: str = "test"
     nuisances: tuple[str, ...] = ()  # OOD subsets (shape, pose, texture, context, weather): Table 2 columns
     val_per_nuisance: int = 4  # per category (val and test alike)
-    # Crop size. The stride-8 features of a 128x160 crop are 16x20 cells, on which an aeroplane
-    # (5-9 % of the crop) covers a few dozen: its held-out correspondence accuracy was 0.28 and no
-    # aeroplane pose was right; 192x240 gives 0.49 (car 0.80 -> 0.89), all 16 L0 images classified
-    # right and Acc pi/6 50 % (2026-12-14), for 1.8x the training time and about the same time per
-    # image.
+    # Crop size: with stride-8 features a 128x160 crop leaves an aeroplane (5-9 % of the crop) a
+    # few dozen feature cells, too few for its correspondences; 192x240 was chosen on the
+    # validation images (the README's demo section has the measurement).
     height: int = 192
     width: int = 240
     focal: float = 840.0  # keeps the object at the same relative size as the generator's default
@@ -169,7 +167,7 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
     from ntdm.inference.batch import infer_dataset, load_models
     from ntdm.training.loop import train
 
-    from ntdm.commands.infer import use_device
+    from ntdm.variant import use_device
 
     s = settings or DemoSettings()
     redo = overwritten_stages(overwrite)
