@@ -191,7 +191,7 @@ def test_backward_reusing_the_forward_scene_equals_backward_that_sets_it_again(v
 # ---- Defaults and scripts ----
 
 def test_training_defaults_to_the_mitsuba_backend():
-    from ntdm.training.loop import TrainConfig
+    from ntdm.training import TrainConfig
 
     assert TrainConfig().renderer == "mitsuba"
 

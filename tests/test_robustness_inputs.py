@@ -317,7 +317,8 @@ def test_shape_model_state_dict_mismatch_and_nan_weights(shape_dir, tmp_path):
 
 def test_cad_index_above_the_number_of_cad_models_names_the_annotation(shape_dir, tmp_path):
     from ntdm.geometry.deformable import DeformableMesh
-    from ntdm.training.loop import TrainConfig, prepare_views
+    from ntdm.training import TrainConfig
+    from ntdm.training.views import prepare_views
 
     shapes = {"car": DeformableMesh.load(shape_dir)}
     item = {"category": "car", "cad_index": 3, "camera": Camera.from_pose(0.0, 0.0, 0.0, 5.0, 64, 64, focal=300.0)}

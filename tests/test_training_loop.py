@@ -1,4 +1,4 @@
-"""The training loop (ntdm.training.loop) on a small rendered scene: step direction, accuracy, resume, DDP.
+"""Training (ntdm.training.trainer and .run) on a small rendered scene: step direction, accuracy, resume, DDP.
 
 The scene: two categories of deformable meshes, each painted with a smooth random RGB texture
 (one view bin) and rendered by the raster backend over random smooth backgrounds from random
@@ -8,7 +8,6 @@ feature extractor can learn where on the surface a pixel lies.
 import functools
 import json
 import math
-import os
 
 import pytest
 import torch
@@ -16,7 +15,8 @@ import torch.nn.functional as F
 
 from ntdm.camera import Camera
 from ntdm.training import FAST, TrainConfig, Trainer, load_trained, train
-from ntdm.training.loop import initial_textures, prepare_views
+from ntdm.training.trainer import initial_textures
+from ntdm.training.views import prepare_views
 
 from _raster_threads import one_thread  # noqa: F401  (autouse: one intra-op thread on the shared CPU)
 

@@ -17,7 +17,7 @@ import torch
 from ntdm.device import add_device_argument
 from ntdm.features.backbone import BACKBONES
 from ntdm.renderer import backends
-from ntdm.training.loop import FAST, TrainConfig, train
+from ntdm.training import FAST, TrainConfig, train
 
 
 def _list(text: str) -> list[str]:

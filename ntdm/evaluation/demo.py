@@ -167,7 +167,7 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
     from ntdm.evaluation.run import evaluate_runs, failed_images
     from ntdm.geometry import FitConfig, fit_shapes
     from ntdm.inference.batch import infer_dataset, load_models
-    from ntdm.training.loop import train
+    from ntdm.training import train
 
     from ntdm.commands.infer import use_device
 
@@ -243,7 +243,7 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
 
 
 def _train_config(s: DemoSettings, seed: int, **changes):
-    from ntdm.training.loop import FAST, TrainConfig
+    from ntdm.training import FAST, TrainConfig
 
     return TrainConfig(seed=seed).replace(**{**FAST, "epochs": s.train_epochs, "renderer": s.backend,
                                              "feature_dim": s.feature_dim, **changes})
@@ -253,7 +253,7 @@ def _single_bin_run(out: Path, data: Path, shapes_dir: Path, shapes: dict, icfg,
                     progress: bool, overwrite: bool) -> Path:
     """Table 3's "single bin" row: a model trained with one texture per category (b = 1)."""
     from ntdm.training.artifacts import load_trained
-    from ntdm.training.loop import train
+    from ntdm.training import train
 
     train_dir = out / "train_b1"
     train(data, shapes_dir, train_dir, _train_config(s, seed, n_bins=1), categories=list(s.categories),

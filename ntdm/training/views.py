@@ -5,7 +5,8 @@ For a training image the mesh is the category's deformable mesh at the ground-tr
 renderer's G-buffer gives the uv fragment (polar uv of the template, ``uv=model.template``), the
 hit mask and the smooth shading normal; the view coefficients ``alpha_b`` (ntdm.shading) use the
 direction from the surface point to the camera, i.e. minus the pixel's ray direction. Pose and
-shape are fixed during training, so every image's view is computed once and cached.
+shape are fixed during training, so every image's view is computed once and cached
+(:func:`prepare_views`).
 """
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from torch import Tensor
 from ntdm.camera import Camera
 from ntdm.device import camera_to
 from ntdm.shading import bin_rotations, view_coefficients
+from ntdm.training.config import TrainConfig
 
 
 class View(NamedTuple):
@@ -39,3 +41,31 @@ def surface_view(renderer, model, cad_index: int, camera: Camera, n_bins: int, v
     alpha = view_coefficients(gb.normal, to_camera, bin_rotations(n_bins), view_temperature)
     alpha = alpha * gb.hit[..., None].to(alpha.dtype)
     return View(gb.uv.float(), gb.hit.bool(), alpha.float())
+
+
+def prepare_views(dataset, shapes: dict, backend: str, config: TrainConfig, progress: bool = False,
+                  stride: int | None = None, device: torch.device | str = "cpu") -> list[View]:
+    """The cached :class:`View` of every item of ``dataset`` at ``stride`` (default the config's
+    fragment stride), from the ground-truth mesh and pose, rendered on ``device`` (the views
+    live there)."""
+    stride = stride or config.fragment_stride
+    from tqdm import tqdm
+
+    from ntdm.renderer import make_renderer
+
+    renderers: dict[tuple[int, int], object] = {}
+    views = []
+    for i in tqdm(range(len(dataset)), desc="G-buffers", disable=not progress, leave=False):
+        item = dataset[i]
+        n_cad = shapes[item["category"]].latent_dim
+        if not 1 <= int(item["cad_index"]) <= n_cad:
+            where = dataset.annotation_path(i) if hasattr(dataset, "annotation_path") else f"item {i}"
+            raise ValueError(f"{where}: field 'cad_index': expected 1..{n_cad} (the CAD models of the "
+                             f"'{item['category']}' shape model), got {item['cad_index']}")
+        cam = item["camera"].scaled(1.0 / stride)
+        key = (cam.height, cam.width)
+        if key not in renderers:
+            renderers[key] = make_renderer(backend, cam.height, cam.width)
+        views.append(surface_view(renderers[key], shapes[item["category"]], item["cad_index"], cam,
+                                  config.n_bins, config.view_temperature, device=device))
+    return views

@@ -1,0 +1,64 @@
+"""Training settings: :class:`TrainConfig` (the paper's defaults where it gives them) and the
+:data:`FAST` CPU demo preset (``TrainConfig().replace(**FAST)``)."""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+from ntdm.features.backbone import DEFAULT_BACKBONE, STRIDE
+from ntdm.image_to_surface import MAX_EXTENT
+from ntdm.shading import N_BINS, TEMPERATURE
+
+
+@dataclass
+class TrainConfig:
+    """Training settings; the defaults are the paper's where it gives them."""
+
+    backbone: str = DEFAULT_BACKBONE
+    pretrained: bool | str = True  # True: shipped ImageNet weights; a path: a torchvision checkpoint
+    feature_dim: int = 128
+    n_bins: int = N_BINS
+    texture_size: int = 256
+    view_temperature: float = TEMPERATURE
+    epochs: int = 800
+    batch_size: int = 8
+    lr: float = 1e-4
+    lr_decay: float = 0.998  # exponential decay factor per epoch
+    momentum: float = 0.9  # texture momentum
+    temperature: float = 0.07  # contrastive softmax temperature (NeMo)
+    tau: float = 0.2  # negatives / accuracy radius, chord length on the unit template sphere
+    n_positive: int = 1000
+    n_negative: int = 2000
+    n_class_negative: int = 500  # texels of the other categories (split evenly)
+    background_size: int = 2048
+    background_per_image: int = 32
+    # Background features come only from pixels at least this many image pixels from the object:
+    # the backbone's receptive field carries the object into the pixels around it, and a bank of
+    # such features outscores the texture on the object itself (cf. NeMo's mask_remove_near).
+    background_margin: int = 16
+    max_extent: float = MAX_EXTENT
+    fragment_stride: int = STRIDE  # uv fragment resolution; < 8 upsamples the features bilinearly first
+    renderer: str = "mitsuba"  # G-buffer backend ("raster": the rasterizer)
+    freeze_bn: bool = True
+    checkpoint_every: int = 50  # steps; a checkpoint is also written after every epoch
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.fragment_stride not in (1, 2, 4, 8):
+            raise ValueError(f"fragment_stride: expected 1, 2, 4 or 8 (a divisor of the backbone stride), "
+                             f"got {self.fragment_stride}")
+
+    def replace(self, **changes) -> "TrainConfig":
+        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        if unknown:
+            raise ValueError(f"TrainConfig: unknown setting(s) {sorted(unknown)}")
+        return dataclasses.replace(self, **changes)
+
+
+# The CPU demo setting: ~2-3 minutes for ~3 categories x 20-40 images on 2 cores.
+# fragment_stride 4: on small crops (16x20 feature maps) thin objects such as aeroplanes have
+# almost no 2x2 on-object blocks at stride 8; a stride-4 fragment of the bilinearly upsampled
+# features covers every training image.
+FAST = dict(texture_size=64, epochs=6, batch_size=4, lr=3e-4, lr_decay=0.9, n_positive=300,
+            n_negative=600, n_class_negative=150, background_size=512, background_per_image=16,
+            fragment_stride=4)
