@@ -23,7 +23,9 @@ setup: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/ntdm demo --out $(DEMO_OUT)
 
+# ruff (rule set in pyproject.toml) first: a lint error fails the test run in seconds.
 test: $(STAMP)
+	$(VENV)/bin/ruff check ntdm tests scripts
 	$(PY) -m pytest -q
 
 # SIGKILL-and-resume tests of the CLI stages (tests/test_kill_resume.py, about 2-3 minutes).

@@ -166,7 +166,6 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
     from ntdm.geometry import FitConfig, fit_shapes
     from ntdm.inference.batch import infer_dataset, load_models
     from ntdm.training import train
-
     from ntdm.variant import use_device
 
     s = settings or DemoSettings()
@@ -250,8 +249,8 @@ def _train_config(s: DemoSettings, seed: int, **changes):
 def _single_bin_run(out: Path, data: Path, shapes_dir: Path, shapes: dict, icfg, s: DemoSettings, seed: int,
                     progress: bool, overwrite: bool) -> Path:
     """Table 3's "single bin" row: a model trained with one texture per category (b = 1)."""
-    from ntdm.training.artifacts import load_trained
     from ntdm.training import train
+    from ntdm.training.artifacts import load_trained
 
     train_dir = out / "train_b1"
     train(data, shapes_dir, train_dir, _train_config(s, seed, n_bins=1), categories=list(s.categories),

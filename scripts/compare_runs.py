@@ -19,10 +19,10 @@ import numpy as np
 
 
 def compare(run_a: str, run_b: str, deg: float = 2.0) -> dict:
+    import torch
+
     from ntdm.camera import rotation_error
     from ntdm.evaluation.run import load_results
-
-    import torch
 
     a = {(r["subset"], r["name"]): r for r in load_results(run_a)}
     b = {(r["subset"], r["name"]): r for r in load_results(run_b)}

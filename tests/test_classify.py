@@ -14,6 +14,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from _inference_fixtures import EllipsoidShapes, FixedFeatures, make_scene, smooth_texture
 
 from ntdm.camera import Camera
 from ntdm.evaluation import ImageScore, summarize
@@ -22,8 +23,6 @@ from ntdm.inference.fit import shared_pose_losses
 from ntdm.inference.objective import Target, augment_texture
 from ntdm.inference.pipeline import Renderers, infer_image
 from ntdm.renderer import make_renderer
-
-from _inference_fixtures import EllipsoidShapes, FixedFeatures, make_scene, smooth_texture
 
 H, W, FOCAL = 32, 40, 180.0
 POSE = dict(azimuth=math.pi / 3, elevation=0.0, theta=0.0, distance=5.0)  # a point of the grid below

@@ -140,8 +140,8 @@ def test_train_writes_a_loadable_model_a_per_step_log_and_metrics(pipeline):
 
 def test_infer_writes_a_consistent_result_for_every_image(pipeline):
     from ntdm.camera import Camera
-    from ntdm.io import read_mask_png
     from ntdm.export.results import read_result
+    from ntdm.io import read_mask_png
 
     items = _val_items(pipeline)
     summary = json.loads((pipeline / "infer" / "summary.json").read_text())
@@ -163,8 +163,8 @@ def test_infer_writes_a_consistent_result_for_every_image(pipeline):
 
 def test_evaluate_scores_every_image_as_the_results_and_the_ground_truth_say(pipeline):
     from ntdm.camera import pose_rotation, rotation_error
-    from ntdm.io import read_mask_png
     from ntdm.export.results import read_result
+    from ntdm.io import read_mask_png
 
     items = _val_items(pipeline)
     results = [read_result(p) for p in sorted((pipeline / "infer" / "L0").glob("*.json"))]

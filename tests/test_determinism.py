@@ -6,11 +6,10 @@ after a few steps (measured: losses from step 3 on, backbone weights by 3e-3 aft
 The runs here use two threads on purpose (the rest of the suite uses one).
 """
 import torch
+from test_training_loop import config, scene
 
 from ntdm.determinism import deterministic
 from ntdm.training import train
-
-from test_training_loop import config, scene
 
 
 def _train_twice(tmp_path, threads: int):

@@ -4,12 +4,11 @@ import math
 
 import numpy as np
 import pytest
+import torch
 
 from ntdm.camera import pose_rotation, rot_x
 from ntdm.evaluation import ImageScore, mask_iou, pose_errors, summarize, summarize_by_category, summarize_by_split
 from ntdm.evaluation.tables import MISSING, ablation_table, nuisance_table, occlusion_table, write_metrics
-
-import torch
 
 
 def test_identity_pose_has_zero_error():
@@ -152,8 +151,8 @@ def test_evaluate_hand_built_results_against_hand_computed_metrics(tmp_path):
 
     from ntdm.evaluation.intervals import wilson
     from ntdm.evaluation.run import evaluate_runs
-    from ntdm.io import write_json, write_png
     from ntdm.export.results import result_path, write_failure
+    from ntdm.io import write_json, write_png
 
     H, W = 8, 8
     cols = np.arange(W)[None].repeat(H, 0)

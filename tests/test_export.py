@@ -1,16 +1,21 @@
 """Exports: mask PNGs, overlay, the coloured .obj (loads in trimesh), result JSON round trip."""
 import json
-import math
 
 import numpy as np
 import pytest
-import torch
 
 from ntdm.camera import Camera
-from ntdm.io import read_mask_png, write_png
-from ntdm.export.mesh_obj import INVISIBLE_RGB, OCCLUDED_RGB, VISIBLE_RGB, corner_uvs, surface_labels, write_textured_obj
+from ntdm.export.mesh_obj import (
+    INVISIBLE_RGB,
+    OCCLUDED_RGB,
+    VISIBLE_RGB,
+    corner_uvs,
+    surface_labels,
+    write_textured_obj,
+)
 from ntdm.export.overlay import CONTOUR_RGB, overlay_image
 from ntdm.export.results import JSON_FIELDS, read_result, result_path, safe_name
+from ntdm.io import read_mask_png, write_png
 from ntdm.template import icosphere
 
 

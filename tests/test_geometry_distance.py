@@ -4,8 +4,13 @@ import pytest
 import torch
 import trimesh
 
-from ntdm.geometry.distance import (TriangleIndex, brute_force_nearest, nearest_faces, point_mesh_sqdist,
-                                    point_triangle_sqdist)
+from ntdm.geometry.distance import (
+    TriangleIndex,
+    brute_force_nearest,
+    nearest_faces,
+    point_mesh_sqdist,
+    point_triangle_sqdist,
+)
 
 
 def _segment_dist(p, a, b):

@@ -11,13 +11,12 @@ import numpy as np
 import pytest
 import torch
 import trimesh
+from test_geometry_distance import one_thread  # noqa: F401  (fixture)
 
 from ntdm.commands import fit_shapes as fit_shapes_command
-from ntdm.geometry import DeformableMesh, FitConfig, fit_shapes, load_shape_models
-from ntdm.geometry import fitting
-from ntdm.io import load_mesh, save_mesh
+from ntdm.geometry import DeformableMesh, FitConfig, fit_shapes, fitting, load_shape_models
 from ntdm.geometry.quality import chamfer_distance
-from test_geometry_distance import one_thread  # noqa: F401  (fixture)
+from ntdm.io import load_mesh, save_mesh
 
 CHAMFER_MAX = 0.015
 

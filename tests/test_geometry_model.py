@@ -4,12 +4,12 @@ import json
 import pytest
 import torch
 import trimesh
+from test_geometry_distance import one_thread  # noqa: F401  (fixture)
 
 from ntdm.geometry import DeformableMesh, interpolate_latents, load_shape_models
-from ntdm.io import find_cad_categories, load_mesh, save_mesh
 from ntdm.geometry.regularizers import laplacian_smoothing, normal_consistency
 from ntdm.geometry.topology import MeshTopology
-from test_geometry_distance import one_thread  # noqa: F401  (fixture)
+from ntdm.io import find_cad_categories, load_mesh, save_mesh
 
 
 def _trained_like(seed=0, k=3):

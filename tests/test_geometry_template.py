@@ -4,14 +4,12 @@ import math
 import pytest
 import torch
 import trimesh
-
-from ntdm.geometry.quality import (centroid_facing_faces, collapsed_faces, face_areas, flipped_faces,
-                                   signed_volume)
-from ntdm.geometry.topology import MeshTopology
-from ntdm.shading import polar_uv
-from ntdm.template import icosphere
-from ntdm.shading import sample_texture
 from test_geometry_distance import one_thread  # noqa: F401  (fixture)
+
+from ntdm.geometry.quality import centroid_facing_faces, collapsed_faces, face_areas, flipped_faces, signed_volume
+from ntdm.geometry.topology import MeshTopology
+from ntdm.shading import polar_uv, sample_texture
+from ntdm.template import icosphere
 
 
 @pytest.fixture(scope="module")

@@ -8,6 +8,7 @@ import math
 
 import pytest
 import torch
+from _inference_fixtures import EllipsoidShapes, FixedFeatures, make_scene, pose_error, smooth_texture
 
 from ntdm.camera import Camera
 from ntdm.inference.config import InferenceConfig
@@ -15,8 +16,6 @@ from ntdm.inference.fit import fit_category, initial_search
 from ntdm.inference.init_grid import initial_latents, pose_grid
 from ntdm.inference.objective import Target, augment_texture, clutter_scores
 from ntdm.renderer import make_renderer
-
-from _inference_fixtures import EllipsoidShapes, FixedFeatures, make_scene, pose_error, smooth_texture
 
 H, W, FOCAL = 32, 40, 180.0
 TRUE = dict(azimuth=1.0, elevation=0.35, theta=0.15, distance=5.3)

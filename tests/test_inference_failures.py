@@ -6,9 +6,9 @@ from types import SimpleNamespace
 import pytest
 import torch
 
-from ntdm.io import write_json
 from ntdm.export.results import read_result, result_done, result_path, write_failure
 from ntdm.inference.batch import NonFiniteResultError, check_finite
+from ntdm.io import write_json
 
 
 def test_a_failed_json_reads_back_and_does_not_mark_the_image_done(tmp_path):

@@ -1,16 +1,14 @@
 """Adam fits of many starts at once (ntdm.inference.fit.optimize_many): batched equals
 sequential, the convergence stop, the size prior."""
+import pytest
 import torch
+from _inference_fixtures import EllipsoidShapes, make_scene, smooth_texture
 
 from ntdm.camera import Camera
 from ntdm.inference.config import InferenceConfig
 from ntdm.inference.fit import FitProblem, Hypothesis, _Adam, _batched_loss, converged, optimize_many
 from ntdm.inference.objective import Objective, Target, augment_texture
 from ntdm.inference.pipeline import Renderers
-
-import pytest
-
-from _inference_fixtures import EllipsoidShapes, make_scene, smooth_texture
 
 H, W, FOCAL = 32, 40, 180.0
 

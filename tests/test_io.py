@@ -8,7 +8,6 @@ import trimesh
 from ntdm.data.cad import build_cad_model, load_cad_models, write_off
 from ntdm.io import CorruptFileError, atomic_write, load_mesh, save_mesh, write_json, write_text
 
-
 # ---- atomic writes ----
 
 def test_atomic_write_leaves_no_partial_file_when_the_writer_raises(tmp_path):

@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 import torch
-
 from _mitsuba_helpers import H, W, angle_deg, camera, ellipsoid, smooth_texture, trimesh_cast
+
 from ntdm.renderer import make_renderer
 from ntdm.shading import polar_uv
 

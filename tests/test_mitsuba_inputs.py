@@ -5,8 +5,8 @@ Settings (C = 8, 7 bins, q = 16, spp 16 / sppp 8) match the gradient tests so th
 import pytest
 import torch
 import torch.nn.functional as F
-
 from _mitsuba_helpers import H, W, camera, ellipsoid, smooth_texture
+
 from ntdm.camera import Camera
 from ntdm.renderer import make_renderer
 

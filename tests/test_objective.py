@@ -8,6 +8,7 @@ the same samples (one seed), for Mitsuba. ``plain`` adds ``(1 - alpha) c`` per p
 """
 import pytest
 import torch
+from _inference_fixtures import EllipsoidShapes, make_scene, smooth_texture
 
 from ntdm.camera import Camera
 from ntdm.inference.config import InferenceConfig
@@ -16,8 +17,6 @@ from ntdm.inference.init_grid import initial_latents, pose_grid
 from ntdm.inference.objective import LOSS_MODES, PIXEL_RULES, Objective, Target, augment_texture
 from ntdm.inference.pipeline import Renderers
 from ntdm.renderer import make_renderer
-
-from _inference_fixtures import EllipsoidShapes, make_scene, smooth_texture
 
 H, W, FOCAL = 32, 40, 180.0
 

@@ -4,13 +4,13 @@ import math
 import numpy as np
 import pytest
 import torch
+from _raster_threads import one_thread  # noqa: F401  (autouse fixture)
 
 from ntdm.camera import Camera
 from ntdm.raster.rasterize import rasterize
 from ntdm.renderer import make_renderer
 from ntdm.shading import polar_uv, shade_reference
 from ntdm.template import icosphere
-from _raster_threads import one_thread  # noqa: F401  (autouse fixture)
 
 H, W = 40, 50
 FOCAL = 3000.0 / 16

@@ -10,11 +10,11 @@ import math
 
 import pytest
 import torch
+from _raster_threads import one_thread  # noqa: F401  (autouse fixture)
 
 from ntdm.camera import Camera
 from ntdm.renderer import make_renderer
 from ntdm.template import icosphere
-from _raster_threads import one_thread  # noqa: F401  (autouse fixture)
 
 H, W = 30, 40
 

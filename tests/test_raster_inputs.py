@@ -2,11 +2,10 @@
 
 import pytest
 import torch
+from _backends import INPUT_H, INPUT_W, available_backends, good_inputs
 
 from ntdm.camera import Camera
 from ntdm.renderer import make_renderer
-
-from _backends import INPUT_H, INPUT_W, available_backends, good_inputs
 
 H, W = INPUT_H, INPUT_W
 

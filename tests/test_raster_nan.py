@@ -14,11 +14,11 @@ import math
 import pytest
 import torch
 import torch.nn.functional as F
+from _inference_fixtures import EllipsoidShapes, smooth_texture
+from _raster_threads import one_thread  # noqa: F401  (autouse fixture)
 
 from ntdm.camera import Camera
 from ntdm.renderer import make_renderer
-from _inference_fixtures import EllipsoidShapes, smooth_texture
-from _raster_threads import one_thread  # noqa: F401  (autouse fixture)
 
 H, W, FOCAL = 32, 40, 180.0
 

@@ -4,11 +4,11 @@ import importlib
 import pytest
 import torch
 import torch.nn.functional as F
+from _raster_threads import one_thread  # noqa: F401  (autouse fixture)
 
 from ntdm.camera import Camera
 from ntdm.renderer import make_renderer
 from ntdm.template import icosphere
-from _raster_threads import one_thread  # noqa: F401  (autouse fixture)
 
 try:
     importlib.import_module("ntdm.mi_integrator.renderer")

@@ -17,13 +17,13 @@
 import pytest
 import torch
 import torch.nn.functional as F
-
-import ntdm.renderer as contract
 from _backends import available_backends
 from _nearest_backend import NearestFaceRenderer
+
+import ntdm.renderer as contract
 from ntdm.camera import Camera
-from ntdm.renderer import TensorMemo, TensorStamp, compose_similarity, make_renderer, register_backend
 from ntdm.raster import RasterSettings
+from ntdm.renderer import TensorMemo, TensorStamp, compose_similarity, make_renderer, register_backend
 from ntdm.template import icosphere
 
 H, W, C = 24, 30, 5
@@ -240,10 +240,11 @@ def test_a_render_only_backend_gets_the_similarity_and_gbuffer_of_the_contract(n
 
 
 def test_a_registered_backend_is_built_by_name_by_inference_and_training(nearest):
+    from _inference_fixtures import EllipsoidShapes
+
     from ntdm.inference.objective import Objective, Target, augment_texture
     from ntdm.inference.pipeline import Renderers
     from ntdm.training.views import surface_view
-    from _inference_fixtures import EllipsoidShapes
 
     s = _scene()
     shapes = EllipsoidShapes("car", (0.5, 0.4, 0.35), torch.tensor([[0.1, 0.0, 0.0], [0.0, 0.2, 0.0]]))

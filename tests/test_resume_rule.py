@@ -9,8 +9,16 @@ import numpy as np
 import pytest
 import torch
 
-from ntdm.fingerprint import (STAGE_FILE, Stage, StaleOutputError, code_version, digest, folder_identity,
-                              setting_changes, source_digest)
+from ntdm.fingerprint import (
+    STAGE_FILE,
+    Stage,
+    StaleOutputError,
+    code_version,
+    digest,
+    folder_identity,
+    setting_changes,
+    source_digest,
+)
 
 
 def _package(root, body: str):

@@ -5,11 +5,10 @@ from types import SimpleNamespace
 
 import pytest
 import torch
+from _backends import INPUT_H, INPUT_W, available_backends, good_inputs
 
 from ntdm.camera import Camera
 from ntdm.renderer import make_renderer
-
-from _backends import INPUT_H, INPUT_W, available_backends, good_inputs
 
 H, W = INPUT_H, INPUT_W
 
@@ -284,8 +283,8 @@ def shape_dir(tmp_path_factory):
 
 
 def test_truncated_shape_model_names_the_path(shape_dir, tmp_path):
-    from ntdm.io import CorruptFileError
     from ntdm.geometry.deformable import DeformableMesh, load_shape_models
+    from ntdm.io import CorruptFileError
 
     d = tmp_path / "car"
     d.mkdir()
@@ -375,7 +374,7 @@ def test_every_dtype_renders_or_is_refused_by_name(backend, name, dtype, good):
         try:
             out = call()
         except ValueError as err:
-            assert str(err).split(":")[0] in (name, f"camera.azimuth"), str(err)
+            assert str(err).split(":")[0] in (name, "camera.azimuth"), str(err)
             continue
         assert all(bool(torch.isfinite(v).all()) for v in out if v.is_floating_point())
 

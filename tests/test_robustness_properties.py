@@ -14,13 +14,13 @@ import math
 import numpy as np
 import pytest
 import torch
+from _raster_threads import one_thread  # noqa: F401  (autouse fixture)
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from ntdm.camera import Camera
 from ntdm.renderer import make_renderer
 from ntdm.template import icosphere
-from _raster_threads import one_thread  # noqa: F401  (autouse fixture)
 
 H, W = 8, 10
 DOCUMENTED = (ValueError, FileNotFoundError)

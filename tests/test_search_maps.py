@@ -7,7 +7,9 @@ so the bound is 1e-4 relative. For Mitsuba with the same samples (one seed, no m
 which is at least the max of the average: the cached loss can only be higher, and only at pixels
 whose samples disagree on FG/BG (measured 5e-4 mean, 2e-3 max on this scene).
 """
+import pytest
 import torch
+from _inference_fixtures import EllipsoidShapes, make_scene, smooth_texture
 
 from ntdm.camera import Camera
 from ntdm.inference.config import InferenceConfig
@@ -16,10 +18,6 @@ from ntdm.inference.init_grid import initial_latents, pose_grid
 from ntdm.inference.objective import Target, augment_texture
 from ntdm.inference.pipeline import Renderers
 from ntdm.inference.search_maps import SearchMapStore, maps_seed
-
-import pytest
-
-from _inference_fixtures import EllipsoidShapes, make_scene, smooth_texture
 
 H, W, FOCAL = 32, 40, 180.0
 GRID = dict(n_azimuth=12, n_elevation=2, n_theta=1)

@@ -15,8 +15,18 @@ import torch.nn.functional as F
 
 from ntdm.camera import Camera
 from ntdm.renderer import make_renderer
-from ntdm.shading import (POLAR_AXIS, bilinear_taps, bin_rotations, polar_uv, sample_texture, shade, shade_reference,
-                          surface_uv, texel_terms, view_coefficients)
+from ntdm.shading import (
+    POLAR_AXIS,
+    bilinear_taps,
+    bin_rotations,
+    polar_uv,
+    sample_texture,
+    shade,
+    shade_reference,
+    surface_uv,
+    texel_terms,
+    view_coefficients,
+)
 from ntdm.template import icosphere
 
 try:

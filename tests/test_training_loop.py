@@ -12,13 +12,12 @@ import math
 import pytest
 import torch
 import torch.nn.functional as F
+from _raster_threads import one_thread  # noqa: F401  (autouse: one intra-op thread on the shared CPU)
 
 from ntdm.camera import Camera
 from ntdm.training import FAST, TrainConfig, Trainer, load_trained, train
 from ntdm.training.trainer import initial_textures
 from ntdm.training.views import prepare_views
-
-from _raster_threads import one_thread  # noqa: F401  (autouse: one intra-op thread on the shared CPU)
 
 SIZE, FOCAL = 96, 170.0
 CATS = ("ball", "egg")

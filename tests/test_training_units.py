@@ -5,13 +5,13 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from ntdm.shading import polar_uv
 from ntdm.training import FORMAT_VERSION, load_trained, save_trained
 from ntdm.training.background import BackgroundBank
 from ntdm.training.correspondence import correspondence_hits
 from ntdm.training.loss import contrastive_loss
 from ntdm.training.sampling import texel_uv, uv_to_sphere
 from ntdm.training.textures import NeuralTextures
-from ntdm.shading import polar_uv
 
 
 def _unit(*shape, seed=0):

@@ -21,8 +21,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ntdm.io import atomic_write
 from ntdm.determinism import deterministic
+from ntdm.io import atomic_write
 
 FORMAT_VERSION = 1
 TASKS = ("pose", "class", "pose+class")

@@ -12,8 +12,8 @@ from dataclasses import fields, replace
 
 
 def register(subparsers) -> None:
-    from ntdm.device import add_device_argument
     from ntdm.demo import COMPARE_ROWS, DEMO_STAGES, DemoSettings
+    from ntdm.device import add_device_argument
 
     p = subparsers.add_parser("demo", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
                               help="make data, fit shapes, train, infer, evaluate (about 11 min on a 2-core CPU)")

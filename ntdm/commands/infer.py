@@ -13,11 +13,18 @@ from pathlib import Path
 
 import torch
 
-from ntdm.inference.config import (CLASSIFY_MODES, CLUTTER_MODES, LATENT_INITS, LOSS_MODES, SEARCH_MODES,
-                                  InferenceConfig, cpu_config)
 from ntdm.device import add_device_argument
-from ntdm.variant import use_device
+from ntdm.inference.config import (
+    CLASSIFY_MODES,
+    CLUTTER_MODES,
+    LATENT_INITS,
+    LOSS_MODES,
+    SEARCH_MODES,
+    InferenceConfig,
+    cpu_config,
+)
 from ntdm.renderer import backends
+from ntdm.variant import use_device
 
 
 def _list(text: str) -> list[str]:

@@ -153,7 +153,9 @@ class Pascal3DDataset(Dataset):
             raise AnnotationError(f"{self.annotation_path(index)}: field 'category': expected {cat!r}, got {ann.category!r}")
         camera = Camera.from_pose(ann.azimuth, ann.elevation, ann.theta, ann.distance, H, W,
                                   focal=ann.focal, principal=ann.principal.astype(np.float32))
-        as_mask = (lambda m: None if m is None else torch.from_numpy(np.ascontiguousarray(m)))
+        def as_mask(m):
+            return None if m is None else torch.from_numpy(np.ascontiguousarray(m))
+
         return {
             "image": torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1))).float() / 255.0,
             "category": cat,

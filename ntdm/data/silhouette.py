@@ -14,6 +14,7 @@ import torch
 
 from ntdm.camera import Camera
 
+
 def project_vertices(vertices: np.ndarray, camera: Camera) -> np.ndarray:
     """Object points [N, 3] -> continuous image coordinates [N, 2] as (col, row), float64."""
     cam = replace(camera.detach(), **{k: getattr(camera, k).detach().double()

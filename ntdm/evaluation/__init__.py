@@ -6,9 +6,9 @@ The path of data: per-image predictions (ntdm.inference outputs) + ground truth 
 (Markdown and ``metrics.json`` in the layout of the paper's Tables 1-3) -> :mod:`plots`.
 """
 from ntdm.evaluation.metrics import (
-    ImageScore,
     SPLITS_NUISANCE,
     SPLITS_OCCLUSION,
+    ImageScore,
     mask_iou,
     paired_by_split,
     pose_errors,

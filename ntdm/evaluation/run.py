@@ -14,12 +14,18 @@ from pathlib import Path
 import numpy as np
 
 from ntdm.camera import pose_rotation
-from ntdm.evaluation.metrics import (ImageScore, mask_iou, paired_by_split, pose_errors, summarize_by_category,
-                                     summarize_by_split)
+from ntdm.evaluation.metrics import (
+    ImageScore,
+    mask_iou,
+    paired_by_split,
+    pose_errors,
+    summarize_by_category,
+    summarize_by_split,
+)
 from ntdm.evaluation.plots import plot_nuisances, plot_occlusion
 from ntdm.evaluation.tables import occlusion_table, write_metrics
-from ntdm.io import read_mask_png, write_json
 from ntdm.export.results import STATUS_FAILED, read_result
+from ntdm.io import read_mask_png, write_json
 
 
 def load_results(infer_dir: str | os.PathLike) -> list[dict]:

@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ntdm.io import write_json, write_png
 from ntdm.export.mesh_obj import surface_labels, write_textured_obj
 from ntdm.export.overlay import overlay_image
+from ntdm.io import write_json, write_png
 
 FORMAT_VERSION = 1
 STATUS_OK, STATUS_FAILED = "ok", "failed"

@@ -36,14 +36,19 @@ import torch
 import trimesh
 from tqdm import tqdm
 
+from ntdm.determinism import deterministic
 from ntdm.geometry.deformable import DeformableMesh
 from ntdm.geometry.distance import TriangleIndex, point_triangle_sqdist
-from ntdm.io import atomic_write, find_cad_categories, load_mesh, load_torch_file, save_mesh, write_json
-from ntdm.geometry.quality import (centroid_facing_faces, chamfer_distance, collapsed_faces, flipped_faces,
-                                   sample_surface)
+from ntdm.geometry.quality import (
+    centroid_facing_faces,
+    chamfer_distance,
+    collapsed_faces,
+    flipped_faces,
+    sample_surface,
+)
 from ntdm.geometry.regularizers import laplacian_smoothing, normal_consistency
 from ntdm.geometry.topology import MeshTopology
-from ntdm.determinism import deterministic
+from ntdm.io import atomic_write, find_cad_categories, load_mesh, load_torch_file, save_mesh, write_json
 
 CHECKPOINT_FILE = "checkpoint.pt"
 REPORT_FILE = "report.json"

@@ -16,11 +16,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ntdm.io import write_json
+from ntdm.determinism import deterministic
 from ntdm.export.results import result_done, result_path, result_stage, write_failure, write_result
 from ntdm.inference.config import InferenceConfig
 from ntdm.inference.pipeline import Renderers, infer_image
-from ntdm.determinism import deterministic
+from ntdm.io import write_json
 
 
 def parse_shard(text: str | None) -> tuple[int, int]:

@@ -9,8 +9,16 @@
 Two modules rather than one file: together they are about 370 lines of two unrelated concerns
 (byte-safe writing vs. mesh parsing), and only the second needs trimesh.
 """
-from ntdm.io.files import (CorruptFileError, atomic_write, load_state, load_torch_file, read_mask_png, write_json,
-                           write_png, write_text)
+from ntdm.io.files import (
+                           CorruptFileError,
+                           atomic_write,
+                           load_state,
+                           load_torch_file,
+                           read_mask_png,
+                           write_json,
+                           write_png,
+                           write_text,
+)
 from ntdm.io.mesh import MESH_SUFFIXES, find_cad_categories, list_mesh_files, load_mesh, save_mesh
 
 __all__ = ["MESH_SUFFIXES", "CorruptFileError", "atomic_write", "find_cad_categories", "list_mesh_files",

@@ -14,6 +14,7 @@ textures from the G-buffer).
 from __future__ import annotations
 
 from dataclasses import dataclass
+
 import torch
 from torch import Tensor
 
@@ -21,9 +22,25 @@ from ntdm.camera import Camera
 from ntdm.mi_integrator import bridge
 from ntdm.mi_integrator.integrator import NTDMFeatureIntegrator, Shading
 from ntdm.mi_integrator.scene import MeshScene, canonical_camera_scene, dr, mi, to_float
-from ntdm.renderer import (BOOL, INT, NON_NEGATIVE_INT, POSITIVE_INT, POSITIVE_SCALAR, BackendRenderer,
-                           BackendSettings, GBuffer, RenderOutput, SimilarityOutput, TensorMemo, check_feature_map,
-                           check_mode, join_batch, render_background, setting, split_batch)
+from ntdm.renderer import (
+    BOOL,
+    INT,
+    NON_NEGATIVE_INT,
+    POSITIVE_INT,
+    POSITIVE_SCALAR,
+    BackendRenderer,
+    BackendSettings,
+    GBuffer,
+    RenderOutput,
+    SimilarityOutput,
+    TensorMemo,
+    check_feature_map,
+    check_mode,
+    join_batch,
+    render_background,
+    setting,
+    split_batch,
+)
 from ntdm.shading import TEMPERATURE, bin_rotations, vertex_normals
 from ntdm.variant import check_device
 

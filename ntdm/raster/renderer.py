@@ -42,6 +42,7 @@ template position, ``ntdm.shading.surface_uv``), the interpolated smooth vertex 
 from __future__ import annotations
 
 from dataclasses import dataclass
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor
@@ -49,9 +50,24 @@ from torch import Tensor
 from ntdm.camera import Camera
 from ntdm.raster import soft as soft_ops
 from ntdm.raster.rasterize import DEFAULT_CHUNK, barycentrics, interpolate, pixel_centres, rasterize
-from ntdm.renderer import (BOOL, OPTIONAL_POSITIVE_INT, POSITIVE_INT, POSITIVE_NUMBER, POSITIVE_SCALAR,
-                           BackendRenderer, BackendSettings, GBuffer, RenderOutput, SimilarityOutput,
-                           batch_size, check_feature_map, check_mode, render_background, setting, unbatch)
+from ntdm.renderer import (
+    BOOL,
+    OPTIONAL_POSITIVE_INT,
+    POSITIVE_INT,
+    POSITIVE_NUMBER,
+    POSITIVE_SCALAR,
+    BackendRenderer,
+    BackendSettings,
+    GBuffer,
+    RenderOutput,
+    SimilarityOutput,
+    batch_size,
+    check_feature_map,
+    check_mode,
+    render_background,
+    setting,
+    unbatch,
+)
 from ntdm.shading import TEMPERATURE, shade, surface_uv, vertex_normals
 
 

@@ -37,8 +37,14 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from ntdm.raster.rasterize import (DEFAULT_CHUNK, Pairs, clip_barycentrics, face_pixel_pairs, pixel_centres,
-                                   screen_barycentrics)
+from ntdm.raster.rasterize import (
+    DEFAULT_CHUNK,
+    Pairs,
+    clip_barycentrics,
+    face_pixel_pairs,
+    pixel_centres,
+    screen_barycentrics,
+)
 
 EPS = 1e-4  # probability below which a face is outside the blur radius (PyTorch3D's convention)
 WEIGHT_PRUNE = 1e-4  # colour weights below this fraction of a pixel's total are not shaded

@@ -28,8 +28,8 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from ntdm.io import atomic_write, load_state, load_torch_file
 from ntdm.features.backbone import make_backbone
+from ntdm.io import atomic_write, load_state, load_torch_file
 
 FORMAT_VERSION = 1
 MODEL_FILE = "model.pt"
