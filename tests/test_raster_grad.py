@@ -159,3 +159,4 @@ def test_soft_forward_is_continuous_and_its_gradient_matches_its_differences():
     with torch.no_grad():
         fd = _central(loss, torch.zeros(3), 1e-3)
     assert float((grad - fd).norm() / fd.norm()) < 0.1, (grad, fd)
+
