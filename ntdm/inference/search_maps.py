@@ -48,7 +48,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import weakref
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -60,7 +59,7 @@ from torch import Tensor
 from ntdm.camera import Camera
 from ntdm.fingerprint import code_version
 from ntdm.inference.objective import PixelRule, pixel_rule
-from ntdm.renderer import Renderer
+from ntdm.renderer import Renderer, TensorStamp
 
 FORMAT_VERSION = 1
 DTYPES = {"float16": torch.float16, "float32": torch.float32}
@@ -205,22 +204,22 @@ def score_search_maps(maps: SearchMaps, feature_map: Tensor, clutter: Tensor, pr
 
 # ---- Keys, disk and the store ----
 
-_HASHES: dict[int, tuple] = {}  # id(tensor) -> (weak reference, version, digest)
+_HASHES: dict[int, tuple[TensorStamp, str]] = {}  # id(tensor) -> (its stamp, digest)
 
 
 def tensor_digest(t: Tensor) -> str:
-    """sha256 of a tensor's dtype, shape and bytes; memoised per tensor object and version (a
-    paper-size texture is 235 MB)."""
+    """sha256 of a tensor's dtype, shape and bytes; memoised per tensor while it is the same,
+    unchanged tensor (ntdm.renderer.TensorStamp; a paper-size texture is 235 MB)."""
     hit = _HASHES.get(id(t))
-    if hit is not None and hit[0]() is t and hit[1] == t._version:
-        return hit[2]
+    if hit is not None and hit[0].matches(t):
+        return hit[1]
     x = t.detach().cpu().contiguous()
     h = hashlib.sha256(f"{x.dtype}{tuple(x.shape)}".encode())
     h.update(x.reshape(-1).view(torch.uint8).numpy().tobytes() if x.numel() else b"")
     digest = h.hexdigest()
-    # Tensors compare element-wise, so they cannot key a WeakKeyDictionary; the weak reference
-    # tells a live tensor from a new one that reuses its id.
-    _HASHES[id(t)] = (weakref.ref(t, lambda _, k=id(t): _HASHES.pop(k, None)), t._version, digest)
+    for k in [k for k, (stamp, _) in _HASHES.items() if stamp.gone]:
+        del _HASHES[k]  # entries of tensors that no longer exist
+    _HASHES[id(t)] = (TensorStamp(t), digest)
     return digest
 
 
