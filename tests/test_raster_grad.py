@@ -13,6 +13,7 @@ import torch
 from _raster_threads import one_thread  # noqa: F401  (autouse fixture)
 
 from ntdm.camera import Camera
+from ntdm.experiments.finite_diff import central_difference
 from ntdm.renderer import make_renderer
 from ntdm.template import icosphere
 
@@ -24,12 +25,9 @@ def _cosine(a: torch.Tensor, b: torch.Tensor) -> float:
 
 
 def _central(fn, x: torch.Tensor, h: float) -> torch.Tensor:
-    out = torch.zeros_like(x)
-    for i in range(x.numel()):
-        e = torch.zeros_like(x)
-        e.view(-1)[i] = h
-        out.view(-1)[i] = (fn(x + e) - fn(x - e)) / (2 * h)
-    return out
+    """Central differences of ``fn`` at ``x`` (the package's one harness), shaped and typed as ``x``."""
+    fd = central_difference(lambda e: fn(x + e.reshape(x.shape)), x.numel(), h, dtype=x.dtype)
+    return fd.to(x.dtype).reshape(x.shape)
 
 
 def _pose_camera(p: torch.Tensor, focal: float) -> Camera:
@@ -159,4 +157,3 @@ def test_soft_forward_is_continuous_and_its_gradient_matches_its_differences():
     with torch.no_grad():
         fd = _central(loss, torch.zeros(3), 1e-3)
     assert float((grad - fd).norm() / fd.norm()) < 0.1, (grad, fd)
-
