@@ -164,6 +164,25 @@ def texel_dots(sh: Shading, weights: mi.Float, pix: mi.UInt32, texels: list, act
         return list(out[1:])
 
 
+@dataclass
+class Compacted:
+    """The active lanes of a pass in a dense array: ``index`` [count] into the pass's lanes, in
+    order; ``rank`` [lanes] each lane's place in it (valid where active); and (once computed)
+    their texel dot products ``dots`` (4b ``mi.Float`` of width count)."""
+
+    index: mi.UInt32
+    rank: mi.UInt32
+    count: int
+    dots: list | None = None
+
+
+def compact(active: mi.Bool) -> Compacted:
+    """The lanes where ``active`` holds (``dr.compress``: evaluates ``active``)."""
+    active = mi.Bool(active)
+    index = dr.compress(active)
+    return Compacted(index, dr.prefix_sum(mi.UInt32(active)), dr.width(index))
+
+
 # ---- The integrator ----
 
 class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
@@ -220,27 +239,44 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
     # ---- The fused integrand, shared by the interior and the silhouette passes ----
 
     def _weighted(self, sh: Shading, pw: PixelWeights, pix: mi.UInt32, hit: mi.Bool, prim: mi.UInt32,
-                  b1: mi.Float, b2: mi.Float, d: mi.Vector3f, dots: list | None = None) -> tuple[mi.Float, list]:
+                  b1: mi.Float, b2: mi.Float, d: mi.Vector3f,
+                  dots: Compacted | None = None) -> tuple[mi.Float, Compacted]:
         """``g_p h(w_p . F'(x))`` on the object, ``g_p c_p`` off it; attached through the coefficients.
 
-        Returns it and the 4b texel dot products ``w_p . Theta[t_j]``, which a later pass over the
-        same samples and weights may pass back as ``dots`` instead of recomputing them.
+        The surface terms are evaluated on the hit lanes only, gathered into a dense array
+        (:func:`compact`) and scattered back: a SIMD packet pays for its inactive lanes, and the
+        object covers a fraction of the samples (about a quarter at the paper default).
+        Returns it and the :class:`Compacted` hit lanes with their 4b texel dot products
+        ``w_p . Theta[t_j]``, which a later pass over the same samples and weights may pass back as
+        ``dots`` instead of recomputing them.
         """
-        uv = hit_uv(sh, prim, b1, b2, hit)
-        n = hit_normal(sh, prim, b1, b2, hit)
-        texels, coeffs = texel_terms(uv, n, d, sh.rotations, sh.temperature, sh.size)
-        if dots is None:
-            with dr.suspend_grad():
-                # The texel dot products carry no vertex derivative: evaluate them in their own kernel.
-                dots = texel_dots(sh, pw.weights, pix, texels, hit)
-                dr.schedule(dots)
-        D = mi.Float(0.0)
-        for a, s in zip(coeffs, dots):
-            D = dr.fma(a, s, D)
         c = dr.gather(mi.Float, pw.offset, pix)
         g = dr.gather(mi.Float, pw.gain, pix)
-        on = dr.maximum(D, c) if pw.use_max else D
-        return g * dr.select(hit, on, c), dots
+        off = g * c
+        lanes = compact(hit) if dots is None else dots
+        if lanes.count == 0:
+            return off, lanes
+        idx = lanes.index
+        pix_h = dr.gather(mi.UInt32, pix, idx)
+        prim_h = dr.gather(mi.UInt32, prim, idx)
+        b1_h, b2_h = dr.gather(mi.Float, b1, idx), dr.gather(mi.Float, b2, idx)
+        uv = hit_uv(sh, prim_h, b1_h, b2_h, True)
+        n = hit_normal(sh, prim_h, b1_h, b2_h, True)
+        texels, coeffs = texel_terms(uv, n, dr.gather(mi.Vector3f, d, idx), sh.rotations, sh.temperature, sh.size)
+        if lanes.dots is None:
+            with dr.suspend_grad():
+                # The texel dot products carry no vertex derivative: evaluate them in their own kernel.
+                lanes = Compacted(idx, lanes.rank, lanes.count, texel_dots(sh, pw.weights, pix_h, texels, True))
+                dr.schedule(lanes.dots)
+        D = mi.Float(0.0)
+        for a, s in zip(coeffs, lanes.dots):
+            D = dr.fma(a, s, D)
+        c_h = dr.gather(mi.Float, pw.offset, pix_h)
+        g_h = dr.gather(mi.Float, pw.gain, pix_h)
+        on = g_h * (dr.maximum(D, c_h) if pw.use_max else D)
+        # Back to every lane by a gather (not a scatter into the off-object values: a side effect
+        # that the silhouette pass's AD graph read nondeterministically, before it had run).
+        return dr.select(hit, dr.gather(mi.Float, on, lanes.rank, hit), off), lanes
 
     # ---- Passes ----
 
@@ -287,12 +323,13 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
 
     def render_weighted(self, scene: mi.Scene, sensor: mi.Sensor, pw: PixelWeights, seed: int,
                         spp: int | None = None, sppp: int | None = None,
-                        dots: list | None = None) -> tuple[mi.TensorXf, list]:
+                        dots: Compacted | None = None) -> tuple[mi.TensorXf, Compacted]:
         """The fused integrand and the coverage ``[H, W, 2]``, attached to the vertex positions
         (interior + primarily visible silhouette terms) and to ``Shading.rotations``.
 
-        Also returns the interior samples' texel dot products; pass them as ``dots`` to a second
-        pass with the same seed, spp, vertices and weights (``gain`` may differ) to skip them.
+        Also returns the interior samples' hit lanes and texel dot products; pass them as ``dots``
+        to a second pass with the same seed, spp, vertices and weights (``gain`` may differ) to
+        skip both.
         """
         sh = self.shading
         spp = spp or self.spp
