@@ -257,24 +257,41 @@ class TensorMemo:
         return value
 
 
-class TextureCheck:
-    """:func:`check_texture`, remembering the last texture found valid.
+class CheckOnce:
+    """A value check of tensors (e.g. :func:`check_texture`), remembering the last arguments it
+    passed.
 
-    The finiteness scan of a paper-size texture (7 x 256 x 256 x 128 values) costs more than a
-    render, and inference renders one texture hundreds of times: a texture is checked again only
-    when it is another tensor or was changed in place.
+    The finiteness scans cost more than a render at the paper's size (a texture of 7 x 256 x 256
+    x 128 values; a 128 x 80 x 100 feature map, ~10 ms per call), and inference renders one
+    texture and one feature map hundreds of times: the tensor arguments are checked again only
+    when one is another tensor or was changed in place (:class:`TensorMemo`), or when the other
+    arguments differ.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, check) -> None:
+        self._check = check
         self._valid = TensorMemo()
 
-    def __call__(self, texture: Tensor, n_channels: int | None = None) -> None:
-        if self._valid.holds((texture,)):
-            if n_channels is not None and texture.shape[-1] != n_channels:
-                check_texture(texture, n_channels)  # raises the shared message
+    def __call__(self, *args) -> None:
+        tensors = tuple(a for a in args if isinstance(a, Tensor))
+        rest = tuple(a for a in args if not isinstance(a, Tensor))
+        if self._valid.holds(tensors, rest):
             return
-        check_texture(texture, n_channels)
-        self._valid.store((texture,), True)
+        self._check(*args)
+        self._valid.store(tensors, True, rest)
+
+
+class TextureCheck(CheckOnce):
+    """:func:`check_texture` once per texture version; the channel count (cheap) on every call,
+    so that alternating verbs with and without a feature map do not rescan the texture."""
+
+    def __init__(self) -> None:
+        super().__init__(check_texture)
+
+    def __call__(self, texture: Tensor, n_channels: int | None = None) -> None:
+        super().__call__(texture)
+        if n_channels is not None and texture.shape[-1] != n_channels:
+            check_texture(texture, n_channels)  # raises the shared message
 
 
 # ---- The base class of the backends ----
@@ -302,6 +319,7 @@ class BackendRenderer:
             settings = settings.replaced(**settings_fields)
         self.settings = settings
         self.check_texture = TextureCheck()
+        self.check_feature_map = CheckOnce(check_feature_map)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.height}, {self.width}, {asdict(self.settings)})"
@@ -326,7 +344,7 @@ class BackendRenderer:
                    feature_map: Tensor, background: Tensor, mode: str = "max") -> SimilarityOutput:
         """The default: :func:`compose_similarity` of :meth:`render`."""
         check_mode(mode)
-        check_feature_map(feature_map, background, self.height, self.width)
+        self.check_feature_map(feature_map, background, self.height, self.width)
         self.check_texture(texture, feature_map.shape[0])
         return compose_similarity(self.render(verts, faces, uv, texture, camera, background), feature_map,
                                   background, mode)

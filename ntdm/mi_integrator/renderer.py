@@ -34,7 +34,6 @@ from ntdm.renderer import (
     RenderOutput,
     SimilarityOutput,
     TensorMemo,
-    check_feature_map,
     check_mode,
     join_batch,
     render_background,
@@ -178,7 +177,7 @@ class MitsubaRenderer(BackendRenderer):
         the fused pass (one scalar channel; the max is taken per sample, inside the pixel average)."""
         check_mode(mode)
         B = self.check_inputs(verts, faces, uv, camera)
-        check_feature_map(feature_map, background, self.height, self.width)
+        self.check_feature_map(feature_map, background, self.height, self.width)
         self.check_texture(texture, feature_map.shape[0])
         check_device(feature_map, "feature_map")
         f, offset, gain, pw = self._pixel_weights(feature_map, background, mode == "max")

@@ -62,7 +62,6 @@ from ntdm.renderer import (
     RenderOutput,
     SimilarityOutput,
     batch_size,
-    check_feature_map,
     check_mode,
     render_background,
     setting,
@@ -154,7 +153,7 @@ class RasterRenderer(BackendRenderer):
         ``supersample > 1`` inside the pixel average)."""
         check_mode(mode)
         B = self.check_inputs(verts, faces, uv, camera)
-        check_feature_map(feature_map, background, self.height, self.width)
+        self.check_feature_map(feature_map, background, self.height, self.width)
         self.check_texture(texture, feature_map.shape[0])
         scene = self._scene(verts, faces, uv, camera)
         alpha, pidx, f_obj = self._coverage_and_colour(scene, texture)
