@@ -180,7 +180,12 @@ def test_mitsuba_fused_similarity_agrees_with_the_composition_of_its_render(back
     """Same samples (vary_seed=False). Plain mode is linear in the samples: values and gradients
     equal to float32 rounding of the channel sums. Mode max equals plain, and so the composition,
     when every object sample beats the background (a constant image feature e, beta = -1.5 e:
-    f.beta = -1.5 < -1 <= f.F'); with random features it is never below the composition."""
+    f.beta = -1.5 < -1 <= f.F'); with random features it is never below the composition.
+
+    In the max case the reference is the plain composition: it equals max there, and the max
+    composition has ties where it does not (an edge pixel whose estimate holds no object sample but
+    a silhouette sample has F' = beta exactly, f.F' = c, and torch splits the gradient of a tied
+    maximum in half; which pixels those are depends on the samples, so on the CPU's rounding)."""
     s = _scene()
     r = make_renderer(backend, H, W, spp=4, vary_seed=False)
     own, g_own = _similarities(r, s, "plain", own=True)
@@ -191,7 +196,7 @@ def test_mitsuba_fused_similarity_agrees_with_the_composition_of_its_render(back
     e = F.normalize(torch.randn(C, generator=torch.Generator().manual_seed(7)), dim=0)
     low = dict(s, feature_map=e[:, None, None].expand(C, H, W).contiguous(), background=-1.5 * e)
     own, g_own = _similarities(r, low, "max", own=True)
-    comp, g_comp = _similarities(r, low, "max", own=False)
+    comp, g_comp = _similarities(r, low, "plain", own=False)
     assert torch.allclose(comp.score, own.score, atol=1e-6) and _close(g_comp, g_own, 1e-5)
 
     own, _ = _similarities(r, s, "max", own=True)
