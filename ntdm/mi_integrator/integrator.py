@@ -281,7 +281,10 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
     # ---- Passes ----
 
     def render_features(self, scene: mi.Scene, sensor: mi.Sensor, seed: int, spp: int | None = None) -> mi.TensorXf:
-        """Detached feature image and coverage ``[H, W, C + 1]`` (pixel averages)."""
+        """Detached feature image and coverage ``[H, W, C + 1]`` (pixel averages).
+
+        The texels are gathered for the hit samples only (:func:`compact`); the background enters
+        each pixel once, weighted by its share of missed samples."""
         sh = self.shading
         spp = spp or self.spp
         W, H = (int(s) for s in sensor.film().crop_size())
@@ -289,36 +292,47 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
             ray, pix = self._primary_rays(sensor, spp, seed, jitter=True)
             si = scene.ray_intersect(ray, RAY_FLAGS, True)
             hit = si.is_valid()
-            uv = hit_uv(sh, si.prim_index, si.uv.x, si.uv.y, hit)
-            n = hit_normal(sh, si.prim_index, si.uv.x, si.uv.y, hit)
-            texels, coeffs = texel_terms(uv, n, -ray.d, sh.rotations, sh.temperature, sh.size)
             C = sh.channels
             K = C + 1
-            buf = dr.zeros(mi.Float, W * H * K)
-            k = channel_block(C)
-            blocks = C // k
-            t_base = [t * blocks for t in texels]
             scale = 1.0 / spp
-
-            # One block of k channels per iteration (see channel_block): F' of the block, or the
-            # background off the object, splatted into the pixel's channels i*k .. i*k + k-1.
-            def body(i):
-                F = None
-                for tb, a in zip(t_base, coeffs):
-                    term = _packet(sh.texels, tb + i, k, hit) * a
-                    F = term if F is None else F + term
-                bg = _packet(sh.background, dr.zeros(mi.UInt32, dr.width(pix)) + i, k, True)
-                for c in range(k):
-                    dr.scatter_reduce(dr.ReduceOp.Add, buf, dr.select(hit, F[c], bg[c]) * scale,
-                                      pix * K + i * k + c)
-                return (i + 1,)
-
-            if blocks == 1:
-                body(mi.UInt32(0))
-            else:
-                dr.while_loop((dr.zeros(mi.UInt32, dr.width(pix)),), lambda i: i < blocks, body,
-                              label="ntdm_features")
+            buf = dr.zeros(mi.Float, W * H * K)
             dr.scatter_reduce(dr.ReduceOp.Add, buf, dr.select(hit, 1.0, 0.0) * scale, pix * K + C)
+            lanes = compact(hit)
+            if lanes.count:
+                idx = lanes.index
+                pix_h, prim = dr.gather(mi.UInt32, pix, idx), dr.gather(mi.UInt32, si.prim_index, idx)
+                b1, b2 = dr.gather(mi.Float, si.uv.x, idx), dr.gather(mi.Float, si.uv.y, idx)
+                uv = hit_uv(sh, prim, b1, b2, True)
+                n = hit_normal(sh, prim, b1, b2, True)
+                texels, coeffs = texel_terms(uv, n, dr.gather(mi.Vector3f, -ray.d, idx), sh.rotations,
+                                             sh.temperature, sh.size)
+                k = channel_block(C)
+                blocks = C // k
+                t_base = [t * blocks for t in texels]
+
+                # One block of k channels per iteration (see channel_block): F' of the block,
+                # splatted into the pixel's channels i*k .. i*k + k-1.
+                def body(i):
+                    F = None
+                    for tb, a in zip(t_base, coeffs):
+                        term = _packet(sh.texels, tb + i, k, True) * a
+                        F = term if F is None else F + term
+                    for c in range(k):
+                        dr.scatter_reduce(dr.ReduceOp.Add, buf, F[c] * scale, pix_h * K + i * k + c)
+                    return (i + 1,)
+
+                if blocks == 1:
+                    body(mi.UInt32(0))
+                else:
+                    dr.while_loop((dr.zeros(mi.UInt32, lanes.count),), lambda i: i < blocks, body,
+                                  label="ntdm_features")
+            # The background, times each pixel's share of missed samples (1 - coverage).
+            miss = dr.zeros(mi.Float, W * H)
+            dr.scatter_reduce(dr.ReduceOp.Add, miss, dr.select(hit, 0.0, scale), pix)
+            entry = dr.arange(mi.UInt32, W * H * C)
+            p, c = entry // C, entry % C
+            dr.scatter_reduce(dr.ReduceOp.Add, buf,
+                              dr.gather(mi.Float, miss, p) * dr.gather(mi.Float, sh.background, c), p * K + c)
             return mi.TensorXf(buf, shape=(H, W, K))
 
     def render_weighted(self, scene: mi.Scene, sensor: mi.Sensor, pw: PixelWeights, seed: int,
