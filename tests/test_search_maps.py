@@ -129,3 +129,33 @@ def test_a_damaged_map_folder_is_rendered_again(shapes, tmp_path):
     store = SearchMapStore(rs, tmp_path, 4, "float16", 48)
     direct, cached = _both(rs, shapes, tex, target, cfg, _camera(), store)
     assert store.rendered == 1 and torch.allclose(cached, direct, rtol=1e-4, atol=0)
+
+
+def test_random_latents_come_from_a_pool_of_seeded_draws(shapes):
+    """latent_init="random": each image's latents are one of ``random_pool`` fixed draws (which
+    one, its generator decides), so at most that many map sets are ever rendered; with a pool of
+    0 every image gets a fresh draw."""
+    from ntdm.inference.init_grid import search_latents
+
+    cfg = InferenceConfig(**GRID, latent_init="random", random_pool=3)
+    draws = [search_latents(shapes, cfg, torch.Generator().manual_seed(s)) for s in range(24)]
+    distinct = {tuple(d.flatten().tolist()) for d in draws}
+    assert len(distinct) == 3  # 24 images, 3 draws (each picked with probability 1 - (2/3)^24 > 0.9999)
+    for d in draws:  # random convex combinations of the subtype latents: rows on the simplex
+        assert d.shape == (2, 2) and bool((d >= 0).all()) and torch.allclose(d.sum(-1), torch.ones(2))
+    again = search_latents(shapes, cfg, torch.Generator().manual_seed(5))
+    assert torch.equal(again, draws[5])  # the same image gets the same draw
+
+    rs = Renderers("raster")
+    tex = smooth_texture(16)
+    store = rs.search_store(cfg)
+    for d in draws[:8]:
+        store.get("car", shapes, tex, _camera(), torch.stack(pose_grid(cfg), -1), d, cfg.distance)
+    assert store.rendered == len({tuple(d.flatten().tolist()) for d in draws[:8]})
+
+    fresh = InferenceConfig(**GRID, latent_init="random", random_pool=0)
+    per_image = {tuple(search_latents(shapes, fresh, torch.Generator().manual_seed(s)).flatten().tolist())
+                 for s in range(6)}
+    assert len(per_image) == 6 and not per_image & distinct
+    with pytest.raises(ValueError, match="random_pool"):
+        InferenceConfig(latent_init="random", random_pool=-1)

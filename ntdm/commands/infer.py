@@ -48,6 +48,9 @@ def add_inference_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lr", type=float, default=None)
     p.add_argument("--init-batch", type=int, default=None, help="hypotheses per batched render of the search")
     p.add_argument("--latent-init", choices=LATENT_INITS, default=None)
+    p.add_argument("--random-pool", type=int, default=None, metavar="N",
+                   help="--latent-init random: each image's latents are one of N seeded draws, whose "
+                        "search maps are rendered once (default 8; 0: a fresh draw per image, searched directly)")
     p.add_argument("--loss-mode", choices=LOSS_MODES, default=None,
                    help="per-pixel rule: 'max' FG/BG (paper Eq. 6, default); 'fg-only' the paper's w/o-BG ablation "
                         "(only object pixels score, f.F'); 'plain' every object pixel FG, clutter kept off the object")
@@ -82,7 +85,8 @@ def config_from_args(args: argparse.Namespace) -> InferenceConfig:
     base = InferenceConfig() if args.paper else cpu_config()
     changes = {k: getattr(args, k) for k in ("steps", "lr", "init_batch", "latent_init", "loss_mode", "clutter",
                                              "classify", "prune_top", "feature_stride", "starts", "search", "search_dtype",
-                                             "converge_window", "converge_tol", "size_prior") if getattr(args, k) is not None}
+                                             "converge_window", "converge_tol", "size_prior",
+                                             "random_pool") if getattr(args, k) is not None}
     if args.grid is not None:
         changes.update(zip(("n_azimuth", "n_elevation", "n_theta"), args.grid))
     if args.fix_shape:

@@ -28,11 +28,15 @@ class InferenceConfig:
     theta_range: tuple[float, float] = (-math.pi / 6, math.pi / 6)
     distance: float = 5.0  # NeMo's crops normalise objects to distance 5
     latent_init: str = "onehot"  # one z per CAD subtype; "average" (k=1) or "random" (k subtypes)
+    # latent_init="random": each image's k latents are one of this many seeded draws (its own
+    # generator picks which), so the search maps of every draw are rendered once; 0 = a fresh
+    # draw per image, which must search directly (every hypothesis rendered for every image).
+    random_pool: int = 8
     init_batch: int = 48  # hypotheses per batched render of the initial search
     # "cached": score the grid against maps rendered once per model (ntdm.inference.search_maps;
     # exact for the raster backend, the same choice within a documented bound for Mitsuba);
     # "direct": render every hypothesis for every image (the reference). latent_init="random"
-    # draws new latents per image, so it always searches directly.
+    # with random_pool=0 draws new latents per image, so it always searches directly.
     search: str = "cached"
     search_margin: int = 4  # feature pixels of principal-point shift the maps serve before a re-render
     search_dtype: str = "float16"  # storage of the maps ("float32" doubles their memory)
@@ -97,6 +101,8 @@ class InferenceConfig:
             raise ValueError(f"search_dtype: expected 'float16' or 'float32', got {self.search_dtype!r}")
         if not self.size_prior >= 0:
             raise ValueError(f"size_prior: expected >= 0, got {self.size_prior}")
+        if self.random_pool < 0:
+            raise ValueError(f"random_pool: expected >= 0 draws (0: a fresh draw per image), got {self.random_pool}")
         if self.search_margin < 0 or self.converge_window < 0:
             raise ValueError(f"search_margin and converge_window: expected >= 0, got {self.search_margin}, "
                              f"{self.converge_window}")

@@ -30,10 +30,22 @@ def pose_grid(cfg: InferenceConfig) -> tuple[Tensor, Tensor, Tensor]:
     return A.reshape(-1), E.reshape(-1), T.reshape(-1)
 
 
+# Draw j of the random-latent pool comes from a generator seeded with RANDOM_POOL_SEED + j: the
+# same draws for every image, run and category model with the same number of CAD subtypes.
+RANDOM_POOL_SEED = 20240
+
+
 def search_latents(model, cfg: InferenceConfig, generator: torch.Generator | None = None) -> Tensor:
     """The start latents [k, K] of a search under ``cfg``: the average one for the fix-shape
-    ablation, else those of ``cfg.latent_init``."""
-    return initial_latents(model, "average" if cfg.fix_shape else cfg.latent_init, generator)
+    ablation, else those of ``cfg.latent_init``; random ones are draw ``j`` of the pool of
+    ``cfg.random_pool`` draws, ``j`` uniform from ``generator`` (a fresh draw from ``generator``
+    when the pool is 0)."""
+    if cfg.fix_shape:
+        return initial_latents(model, "average")
+    if cfg.latent_init == "random" and cfg.random_pool > 0:
+        j = int(torch.randint(cfg.random_pool, (1,), generator=generator))
+        return initial_latents(model, "random", torch.Generator().manual_seed(RANDOM_POOL_SEED + j))
+    return initial_latents(model, cfg.latent_init, generator)
 
 
 def initial_latents(model, mode: str, generator: torch.Generator | None = None) -> Tensor:
