@@ -108,6 +108,24 @@ def test_nan_or_inf_feature_map_or_background(backend, value, good):
         _render(r, good, bg=bg)
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_feature_map_checked_once_is_checked_again_after_an_in_place_change(backend, good):
+    """The value scan of a feature map is remembered per tensor version (CheckOnce): a feature map
+    that passed and is then edited in place, or a background edited in place, is scanned again."""
+    r = make_renderer(backend, H, W)
+    fmap, bg = good["feature_map"].clone(), good["background"].clone()
+    _similarity(r, good, feature_map=fmap, background=bg)
+    _similarity(r, good, feature_map=fmap, background=bg)  # remembered: no rescan needed
+    fmap[0, 1, 1] = float("nan")
+    with pytest.raises(ValueError, match=r"^feature_map: expected finite values"):
+        _similarity(r, good, feature_map=fmap, background=bg)
+    fmap[0, 1, 1] = 0.0
+    _similarity(r, good, feature_map=fmap, background=bg)
+    bg[0] = float("inf")
+    with pytest.raises(ValueError, match=r"^background: expected finite values"):
+        _similarity(r, good, feature_map=fmap, background=bg)
+
+
 # ---- Degenerate and open meshes ----
 
 @pytest.mark.parametrize("backend", BACKENDS)
