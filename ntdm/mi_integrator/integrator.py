@@ -244,7 +244,7 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
         """``g_p h(w_p . F'(x))`` on the object, ``g_p c_p`` off it; attached through the coefficients.
 
         The surface terms are evaluated on the hit lanes only, gathered into a dense array
-        (:func:`compact`) and scattered back: a SIMD packet pays for its inactive lanes, and the
+        (:func:`compact`) and gathered back by rank: a SIMD packet pays for its inactive lanes, and the
         object covers a fraction of the samples (about a quarter at the paper default).
         Returns it and the :class:`Compacted` hit lanes with their 4b texel dot products
         ``w_p . Theta[t_j]``, which a later pass over the same samples and weights may pass back as
