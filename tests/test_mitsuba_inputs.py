@@ -98,3 +98,33 @@ def test_similarity_is_the_dot_product_of_features_and_beats_the_background(part
     assert torch.allclose(best.loss, 1 - best.score.mean())
     hit = r.gbuffer(verts, faces, template, cam).hit
     assert bool((best.foreground <= hit).all()) and 0 < int(best.foreground.sum()) < int(hit.sum())
+
+
+@pytest.mark.parametrize("loss", ["features", "similarity"])
+def test_repeated_render_gives_the_same_values_and_gradients(parts, loss):
+    """Same seed, same inputs: the same value and vertex gradient, interior and silhouette terms,
+    up to the order of the threads' atomic additions into a pixel (float32 rounding: 1e-5 of the
+    gradient's norm). (A compaction that scattered hit values back into the off-object array was
+    read by the silhouette pass's AD graph before the scatter ran: the gradient's norm varied
+    between 0.022 and 0.048 over repeats of one render.)"""
+    template, faces, verts, tex, cam = parts
+    g = torch.Generator().manual_seed(3)
+    fmap = F.normalize(torch.randn(C, H, W, generator=g), dim=0)
+    beta = F.normalize(torch.randn(C, generator=g), dim=0)
+    w = torch.randn(C, H, W, generator=g)
+    results = []
+    for _ in range(4):
+        r = make_renderer("mitsuba", H, W, spp=4, sppp=4, vary_seed=False)
+        v = verts.clone().requires_grad_(True)
+        if loss == "features":
+            out = r.render(v, faces, template, tex, cam, beta)
+            value = (out.features * w).sum() + out.mask.sum()
+        else:
+            value = r.similarity(v, faces, template, tex, cam, fmap, beta).loss
+        value.backward()
+        results.append((value.detach(), v.grad))
+    assert float(results[0][1].abs().sum()) > 0
+    value0, grad0 = results[0]
+    for value, grad in results[1:]:
+        assert abs(float(value - value0)) <= 1e-5 * abs(float(value0))
+        assert float((grad - grad0).norm()) <= 1e-5 * float(grad0.norm())
