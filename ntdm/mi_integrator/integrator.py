@@ -183,6 +183,17 @@ def compact(active: mi.Bool) -> Compacted:
     return Compacted(index, dr.prefix_sum(mi.UInt32(active)), dr.width(index))
 
 
+def hit_terms(sh: Shading, index: mi.UInt32, pix: mi.UInt32, prim: mi.UInt32, b1: mi.Float, b2: mi.Float,
+              d: mi.Vector3f) -> tuple[mi.UInt32, list, list]:
+    """For the lanes ``index`` of a pass (hits): their pixels and the 4b texel indices and
+    coefficients of ``F' = sum_j a_j Theta[t_j]`` (``shading_dr.texel_terms``), dense."""
+    prim_h = dr.gather(mi.UInt32, prim, index)
+    b1_h, b2_h = dr.gather(mi.Float, b1, index), dr.gather(mi.Float, b2, index)
+    uv = hit_uv(sh, prim_h, b1_h, b2_h, True)
+    n = hit_normal(sh, prim_h, b1_h, b2_h, True)
+    texels, coeffs = texel_terms(uv, n, dr.gather(mi.Vector3f, d, index), sh.rotations, sh.temperature, sh.size)
+    return dr.gather(mi.UInt32, pix, index), texels, coeffs
+
 # ---- The integrator ----
 
 class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
@@ -256,17 +267,12 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
         lanes = compact(hit) if dots is None else dots
         if lanes.count == 0:
             return off, lanes
-        idx = lanes.index
-        pix_h = dr.gather(mi.UInt32, pix, idx)
-        prim_h = dr.gather(mi.UInt32, prim, idx)
-        b1_h, b2_h = dr.gather(mi.Float, b1, idx), dr.gather(mi.Float, b2, idx)
-        uv = hit_uv(sh, prim_h, b1_h, b2_h, True)
-        n = hit_normal(sh, prim_h, b1_h, b2_h, True)
-        texels, coeffs = texel_terms(uv, n, dr.gather(mi.Vector3f, d, idx), sh.rotations, sh.temperature, sh.size)
+        pix_h, texels, coeffs = hit_terms(sh, lanes.index, pix, prim, b1, b2, d)
         if lanes.dots is None:
             with dr.suspend_grad():
                 # The texel dot products carry no vertex derivative: evaluate them in their own kernel.
-                lanes = Compacted(idx, lanes.rank, lanes.count, texel_dots(sh, pw.weights, pix_h, texels, True))
+                lanes = Compacted(lanes.index, lanes.rank, lanes.count,
+                                  texel_dots(sh, pw.weights, pix_h, texels, True))
                 dr.schedule(lanes.dots)
         D = mi.Float(0.0)
         for a, s in zip(coeffs, lanes.dots):
@@ -299,13 +305,7 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
             dr.scatter_reduce(dr.ReduceOp.Add, buf, dr.select(hit, 1.0, 0.0) * scale, pix * K + C)
             lanes = compact(hit)
             if lanes.count:
-                idx = lanes.index
-                pix_h, prim = dr.gather(mi.UInt32, pix, idx), dr.gather(mi.UInt32, si.prim_index, idx)
-                b1, b2 = dr.gather(mi.Float, si.uv.x, idx), dr.gather(mi.Float, si.uv.y, idx)
-                uv = hit_uv(sh, prim, b1, b2, True)
-                n = hit_normal(sh, prim, b1, b2, True)
-                texels, coeffs = texel_terms(uv, n, dr.gather(mi.Vector3f, -ray.d, idx), sh.rotations,
-                                             sh.temperature, sh.size)
+                pix_h, texels, coeffs = hit_terms(sh, lanes.index, pix, si.prim_index, si.uv.x, si.uv.y, -ray.d)
                 k = channel_block(C)
                 blocks = C // k
                 t_base = [t * blocks for t in texels]
