@@ -86,6 +86,12 @@ class InferenceConfig:
     # ---- renderer ----
     renderer_settings: dict = field(default_factory=dict)
 
+    @property
+    def latents_per_image(self) -> bool:
+        """Whether each image draws its own start latents (random, no pool, shapes not fixed):
+        search maps rendered once cannot serve them, so the search renders directly."""
+        return self.latent_init == "random" and not self.fix_shape and self.random_pool == 0
+
     def __post_init__(self) -> None:
         if self.latent_init not in LATENT_INITS:
             raise ValueError(f"latent_init: expected one of {LATENT_INITS}, got {self.latent_init!r}")

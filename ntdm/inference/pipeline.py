@@ -157,7 +157,7 @@ def feature_camera(camera: Camera, feature_map: Tensor, stride: int) -> Camera:
 def _search(renderers: Renderers, renderer: Renderer, model, texture: Tensor, target: Target, cam_f: Camera,
             cfg: InferenceConfig, generator, search_dir, category: str) -> tuple[tuple[Tensor, Tensor, Tensor], str]:
     """One category's initial search, from pre-rendered maps or direct; and which it was."""
-    if cfg.search == "direct" or (cfg.latent_init == "random" and not cfg.fix_shape and cfg.random_pool == 0):
+    if cfg.search == "direct" or cfg.latents_per_image:
         return initial_search(renderer, model, augment_texture(texture), target, cam_f, cfg, generator), "direct"
     poses = torch.stack(pose_grid(cfg), -1)
     latents = search_latents(model, cfg, generator)
