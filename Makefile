@@ -23,10 +23,14 @@ setup: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/ntdm demo --out $(DEMO_OUT)
 
-# ruff (rule set in pyproject.toml) first: a lint error fails the test run in seconds.
+# ruff (rule set in pyproject.toml) first: a lint error fails the test run in seconds. The tests
+# run on TEST_WORKERS pytest-xdist workers (default 2, one per core here; each gets one torch and
+# one Dr.Jit thread, tests/conftest.py), a test file per worker at a time so that a module's
+# fixtures are built once; TEST_WORKERS=0 runs them in this process.
+TEST_WORKERS ?= 2
 test: $(STAMP)
 	$(VENV)/bin/ruff check ntdm tests scripts
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 # SIGKILL-and-resume tests of the CLI stages (tests/test_kill_resume.py, about 2-3 minutes).
 test-kill: $(STAMP)

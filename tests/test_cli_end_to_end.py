@@ -212,8 +212,19 @@ def test_compare_backends_reports_every_scene_with_agreeing_forwards_and_gradien
     assert len(rep["sigma_sweep"]["rows"]) == 2 * 2  # sigmas x cull_backfaces
     spd = rep["speed"]
     assert spd["mitsuba_fwdbwd_ms"] > 0 and spd["raster_fwdbwd_ms"] > 0
+    assert spd["ratio_raster_over_mitsuba"] == pytest.approx(spd["raster_fwdbwd_ms"] / spd["mitsuba_fwdbwd_ms"],
+                                                             rel=1e-6)
     for name in ("comparison.md", "grad_errors.png", "sigma_sweep.png", "speed.png"):
         assert (comparison / name).stat().st_size > 0
+
+
+def test_compare_backends_rerun_resumes_the_finished_scenes(comparison):
+    """The same command again rewrites no scene file and reports the same scenes."""
+    before = {p.name: p.stat().st_mtime_ns for p in (comparison / "scenes").iterdir()}
+    scenes = json.loads((comparison / "comparison.json").read_text())["scenes"]
+    run_ok("compare-backends", "--out", comparison, *COMPARE)
+    assert {p.name: p.stat().st_mtime_ns for p in (comparison / "scenes").iterdir()} == before
+    assert json.loads((comparison / "comparison.json").read_text())["scenes"] == scenes
 
 
 def test_render_check_gradient_matches_its_finite_difference(tmp_path):

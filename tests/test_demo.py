@@ -9,15 +9,10 @@ from dataclasses import fields
 
 import numpy as np
 import pytest
+from _demo_settings import TINY
 
 from ntdm.demo import DemoSettings, run_demo
 
-TINY = DemoSettings(categories=("car", "aeroplane"), per_category=2, levels=("L0",), val_per_level=1,
-                    test_per_level=2, height=48, width=64,
-                    focal=210.0, spp=1, cad_per_category=2, shape_steps=3, shape_level=2, train_epochs=1,
-                    infer_steps=2, init_batch=144)
-# the compare and nuisance tests run many more rows: one category keeps them short
-TINY1 = DemoSettings(**{**vars(TINY), "categories": ("car",), "test_per_level": 1})
 NTDM, BASE = "NTDM (mitsuba)", "Res-Pose+Class (one network)"  # the default backend and baseline
 
 
@@ -232,28 +227,6 @@ def test_infer_with_a_corrupt_image_file_finishes_the_rest_exits_3_and_evaluate_
     assert "| 4 (1 failed) |" in (tmp_path / "eval" / "tables.md").read_text()
 
 
-def test_compare_adds_every_table3_row_and_the_baselines(tmp_path):
-    """``--compare``: the ablations, the other backend, the single-bin model and both feed-forward
-    baselines end up in metrics.json and in the Table-3 Markdown, each paired with NTDM."""
-    from dataclasses import replace
-
-    from ntdm.demo import COMPARE_ROWS
-
-    run_demo(tmp_path, seed=0, settings=replace(TINY1, compare=COMPARE_ROWS), progress=False)
-    metrics = json.loads((tmp_path / "metrics.json").read_text())
-    expected = {"NTDM (raster)", "NTDM (mitsuba)", "w/o BG", "fix shape", "random latent init",
-                "average latent init", "single bin (b = 1)", "Res-Pose", "Res-Class"}
-    assert expected <= set(metrics), sorted(metrics)
-    for name in expected:
-        assert metrics[name]["L0"]["n"] == 1, name
-        if name != NTDM:
-            assert metrics[name]["L0"]["paired"]["reference"] == NTDM, name
-    assert "acc_pi6" not in metrics["Res-Class"]["L0"]["paired"]  # a classifier has no pose to pair
-    tables = (tmp_path / "tables.md").read_text()
-    for name in ("w/o BG", "single bin (b = 1)", "Res-Pose"):
-        assert name in tables
-
-
 def test_compare_row_groups_are_checked_on_the_command_line_and_in_the_settings(capsys):
     from ntdm.cli import build_parser
     from ntdm.demo import COMPARE_ROWS
@@ -268,13 +241,3 @@ def test_compare_row_groups_are_checked_on_the_command_line_and_in_the_settings(
     assert "unknown row group(s) ['ablation']" in capsys.readouterr().err
     with pytest.raises(ValueError, match="compare"):
         DemoSettings(compare=("everything",))
-
-
-def test_nuisance_subsets_become_table2_columns(tmp_path):
-    from dataclasses import replace
-
-    run_demo(tmp_path, seed=0, settings=replace(TINY1, nuisances=("pose",), val_per_nuisance=1), progress=False)
-    metrics = json.loads((tmp_path / "metrics.json").read_text())
-    for per_split in metrics.values():  # NTDM and the baseline
-        assert set(per_split) == {"L0", "pose"} and per_split["pose"]["n"] == 1
-    assert "OOD nuisances (Table 2 layout)" in (tmp_path / "tables.md").read_text()
