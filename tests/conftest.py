@@ -16,3 +16,14 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
 
     torch.set_num_threads(1)
     dr.set_thread_count(1)
+
+# The files that take most of the suite's time (about 40-60 s each here, a third of the total),
+# scheduled first: the workers take whole files in collection order, and a slow file collected
+# last would leave one worker running it alone at the end.
+SLOW_FIRST = ("test_demo.py", "test_demo_compare.py", "test_cli_end_to_end.py", "test_search_maps.py",
+              "test_inference.py", "test_training_loop.py")
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    rank = {name: i for i, name in enumerate(SLOW_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: each file keeps its order
