@@ -1,6 +1,6 @@
 """Contact sheet of the per-image overlays of one inference split, captioned with the prediction.
 
-    python scripts/overlay_sheet.py runs/demo/infer/L0 --data runs/demo/data --out docs/results/demo_overlays_L0.png
+    python scripts/overlay_sheet.py runs/demo/infer/L0 --data runs/demo/data --split test --out sheet_L0.png
 
 Each tile is ``NAME_overlay.png`` (predicted mask and pose drawn on the image) with
 "true category -> predicted category, pose error in degrees" beneath it.
@@ -18,6 +18,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("split_dir", type=Path, help="an inference split folder (INFER/L0) with NAME.json + NAME_overlay.png")
     ap.add_argument("--data", type=Path, required=True, help="the data root (for the ground-truth poses)")
+    ap.add_argument("--split", default="val", choices=("train", "val", "test"),
+                    help="the split the inference ran on, as `ntdm infer --split` (default val; the demo's is test)")
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--columns", type=int, default=4)
     args = ap.parse_args()
@@ -29,7 +31,7 @@ def main() -> int:
     if not results:
         raise SystemExit(f"{args.split_dir}: no result JSON with an overlay beside it")
     # The evaluation's own matching and pose error (raises naming any image missing from the data)
-    scores = {sc.name: sc for sc in score_results(results, args.data)}
+    scores = {sc.name: sc for sc in score_results(results, args.data, split=args.split)}
     tiles = []
     for r in results:
         sc = scores[r["name"]]
