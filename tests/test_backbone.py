@@ -72,3 +72,26 @@ def test_upsampled_features_keep_pixel_centres(factor):
     inside = (fine >= centres[0]) & (fine <= centres[-1])
     torch.testing.assert_close(up[0, 0, 0, inside], fine[inside], rtol=0, atol=1e-9)
     assert upsample_features(f, 1) is f
+
+
+@pytest.mark.parametrize("name", ["effnet_lite0", "resnet18"])
+def test_channels_last_layout_gives_the_default_layouts_features_and_gradients(name):
+    """The CPU forward runs in channels-last layout (ResNetExt.channels_last): in eval mode the same
+    features and parameter gradients as the default layout up to float32 rounding (measured
+    1e-6 and 1e-5 relative; a mis-ordered layout would be off by O(1)), in the default layout for
+    the caller. (In train mode batch norm's batch statistics amplify either layout's rounding to
+    ~1e-3 of the float64 gradient, so the two are compared in eval mode.)"""
+    torch.manual_seed(0)
+    net = make_backbone(name, 16, pretrained=name == "effnet_lite0").eval()
+    image = torch.rand(2, 3, 70, 90)
+    outs, grads = [], []
+    for channels_last in (True, False):
+        net.channels_last = channels_last
+        net.zero_grad()
+        y = net(image)
+        (y * torch.linspace(-1, 1, y.numel()).reshape(y.shape)).sum().backward()
+        outs.append(y.detach())
+        grads.append(torch.cat([p.grad.flatten() for p in net.parameters()]))
+    assert outs[0].is_contiguous() and outs[1].is_contiguous()
+    assert torch.allclose(outs[0], outs[1], atol=1e-5)
+    assert (grads[0] - grads[1]).norm() <= 1e-4 * grads[1].norm()

@@ -189,6 +189,14 @@ class ResNetExt(nn.Module):
     ResNet-50).
     """
 
+    # On the CPU the convolutions run in channels-last layout, oneDNN's own: a training batch
+    # (8 x 3 x 192 x 240, forward + backward, EfficientNet-Lite0) took 0.66-0.71x the time of the
+    # default layout on a 2-core CPU; one image in eval mode about the same. The features differ
+    # by float rounding (in eval mode ~1e-6, gradients ~1e-7 relative; in train mode batch norm's
+    # batch statistics amplify the rounding of either layout to ~1e-3 of the float64 gradient).
+    # False (per instance or here): the default layout.
+    channels_last: bool = True
+
     def __init__(self, trunk: nn.Module, feature_dim: int, widths: tuple[int, int],
                  mean: tuple[float, ...], std: tuple[float, ...], name: str):
         super().__init__()
@@ -212,13 +220,15 @@ class ResNetExt(nn.Module):
         x = (image - self.mean) / self.std
         pad_h, pad_w = (-H) % 32, (-W) % 32  # every stage then halves exactly
         x = F.pad(x, (0, pad_w, 0, pad_h), mode="replicate")
+        if self.channels_last and x.device.type == "cpu":
+            x = x.contiguous(memory_format=torch.channels_last)
         s8, s16, s32 = self.trunk(x)
         y = self.upsample0(torch.cat([F.interpolate(s32, size=s16.shape[-2:], mode="bilinear",
                                                     align_corners=False), s16], 1))
         y = self.upsample1(torch.cat([F.interpolate(y, size=s8.shape[-2:], mode="bilinear",
                                                     align_corners=False), s8], 1))
         y = self.head(y)[..., : -(-H // STRIDE), : -(-W // STRIDE)]
-        return F.normalize(y, dim=1)
+        return F.normalize(y, dim=1).contiguous()  # the default layout for the callers
 
     def load_torchvision(self, state_dict_or_path) -> None:
         """Load a torchvision ResNet checkpoint (``fc.*`` ignored) into the trunk.
