@@ -200,7 +200,11 @@ def test_compare_backends_reports_every_scene_with_agreeing_forwards_and_gradien
     assert sorted(s["name"] for s in rep["scenes"]) == sorted(f"{m}/{t}/pose0" for m in ("sphere", "deformed", "car")
                                                               for t in ("textured", "constant"))
     for s in rep["scenes"]:
-        assert s["mask_iou"] > 0.75, s["name"]  # at 24x30 the two rims differ by about a pixel ring
+        assert {"name", "mask_iou", "feat_l2", "grad"} <= set(s), s["name"]
+        for backend in ("mitsuba", "raster"):
+            assert {"rel_err", "cosine"} <= set(s["grad"][backend]), (s["name"], backend)
+        assert s["mask_iou"] <= 1.0, s["name"]
+        assert s["mask_iou"] > 0.8, s["name"]  # at 24x30 the two rims differ by about a pixel ring
         # The unbiased references agree: the raster backend's hard forward, finite-differenced,
         # is within a few % of the Mitsuba FD (both estimate the same pixel-average derivative).
         assert s["grad_vs_mitsuba_fd"]["raster_hard_fd"]["rel_err"] < 0.1, s["name"]
