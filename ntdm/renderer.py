@@ -173,6 +173,11 @@ POSITIVE_SCALAR = Check(_is_positive_scalar,
                         "a positive finite number, or a one-element floating-point tensor holding one")
 
 
+def ONE_OF(choices: tuple) -> Check:  # noqa: N802 - a Check constant made for the choices
+    """The check of a setting that takes one of ``choices``."""
+    return Check(lambda v: isinstance(v, str) and v in choices, f"one of {list(choices)}")
+
+
 def setting(default, check: Check):
     """A settings field with its default and the :class:`Check` its value must pass."""
     return field(default=default, metadata={"check": check})

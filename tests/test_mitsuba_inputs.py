@@ -81,12 +81,14 @@ def test_batched_verts_and_cameras_give_a_leading_batch_dimension(parts):
     assert torch.equal(out.face[1], single.face)
 
 
-def test_similarity_is_the_dot_product_of_features_and_beats_the_background(parts):
-    template, faces, verts, tex, cam = parts
+@pytest.mark.parametrize("channels", [C, 13])  # 13: stored padded to 16 (two channel packets)
+def test_similarity_is_the_dot_product_of_features_and_beats_the_background(parts, channels):
+    template, faces, verts, _, cam = parts
+    tex = smooth_texture(7, 16, channels)
     r = make_renderer("mitsuba", H, W, spp=16, sppp=8, vary_seed=False)
     g = torch.Generator().manual_seed(3)
-    fmap = F.normalize(torch.randn(C, H, W, generator=g), dim=0)
-    beta = F.normalize(torch.randn(C, generator=g), dim=0)
+    fmap = F.normalize(torch.randn(channels, H, W, generator=g), dim=0)
+    beta = F.normalize(torch.randn(channels, generator=g), dim=0)
     feats = r.render(verts, faces, template, tex, cam, background=beta).features
     plain = r.similarity(verts, faces, template, tex, cam, fmap, beta, mode="plain")
     # The box filter is linear: the average of f.F' is f.(average of F'), with the same samples.
@@ -128,3 +130,43 @@ def test_repeated_render_gives_the_same_values_and_gradients(parts, loss):
     for value, grad in results[1:]:
         assert abs(float(value - value0)) <= 1e-5 * abs(float(value0))
         assert float((grad - grad0).norm()) <= 1e-5 * float(grad0.norm())
+
+
+def test_padded_channels_render_what_each_packet_renders_alone(parts):
+    """C = 13 is stored as two packets of 8 (3 zero channels): every channel equals the render of
+    a texture of its packet's channels alone (C <= 8, no padding), same samples."""
+    template, faces, verts, _, cam = parts
+    tex = smooth_texture(7, 16, 13, seed=4)
+    beta = torch.linspace(-1.0, 1.0, 13)
+    r = make_renderer("mitsuba", H, W, spp=16, sppp=8, vary_seed=False, texel_dtype="float32")
+    whole = r.render(verts, faces, template, tex, cam, background=beta)
+    first = r.render(verts, faces, template, tex[..., :8].contiguous(), cam, background=beta[:8])
+    rest = r.render(verts, faces, template, tex[..., 8:].contiguous(), cam, background=beta[8:])
+    assert whole.features.shape == (13, H, W)
+    assert torch.allclose(whole.features, torch.cat([first.features, rest.features]), atol=1e-5)
+    assert torch.equal(whole.mask, first.mask)
+
+
+def test_float16_texels_move_features_by_at_most_their_rounding(parts):
+    """Rounding a texel to float16 moves it by at most 2^-11 of its value; a pixel average is a
+    convex combination of texels (coefficients sum to the coverage), so a feature moves by at most
+    2^-11 max|Theta| (plus float32 rounding); gradients stay those of the rendered estimate."""
+    template, faces, verts, _, cam = parts
+    tex = smooth_texture(7, 16, 13, seed=4)
+    out = {}
+    for dtype in ("float16", "float32"):
+        r = make_renderer("mitsuba", H, W, spp=16, sppp=8, vary_seed=False, texel_dtype=dtype)
+        out[dtype] = r.render(verts, faces, template, tex, cam).features
+    diff = (out["float16"] - out["float32"]).abs()
+    bound = 2.0 ** -11 * float(tex.abs().max()) + 1e-5
+    assert 0.0 < float(diff.max()) <= bound
+    # A texture beyond float16's range stays float32 (it would overflow to inf).
+    big = make_renderer("mitsuba", H, W, spp=16, sppp=8, vary_seed=False)
+    huge = big.render(verts, faces, template, tex * 1e5, cam).features
+    assert torch.isfinite(huge).all()
+    assert torch.allclose(huge, out["float32"] * 1e5, rtol=1e-5, atol=1e-5 * 1e5 * 1e-3)
+
+
+def test_texel_dtype_setting_is_checked():
+    with pytest.raises(ValueError, match="texel_dtype"):
+        make_renderer("mitsuba", H, W, texel_dtype="bfloat16")

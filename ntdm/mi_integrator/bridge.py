@@ -30,8 +30,12 @@ from dataclasses import dataclass, replace
 import torch
 from torch import Tensor
 
-from ntdm.mi_integrator.integrator import NTDMFeatureIntegrator, PixelWeights, Shading
+from ntdm.mi_integrator.integrator import NTDMFeatureIntegrator, PixelWeights, Shading, stored_channels
 from ntdm.mi_integrator.scene import MeshScene, dr, mi, to_float
+from ntdm.variant import check_device
+
+TEXEL_DTYPES = ("float16", "float32")
+FLOAT16_MAX = 65504.0  # the largest finite float16
 
 
 @dataclass
@@ -60,10 +64,33 @@ def _torch(x, shape) -> Tensor:
     return x.torch().reshape(shape)
 
 
+def pad_channels(t: Tensor) -> Tensor:
+    """``t`` [..., C] with zero channels appended up to ``stored_channels(C)`` (the integrator's
+    channel loops run whole packets; a zero channel adds nothing to a dot product)."""
+    C = t.shape[-1]
+    pad = stored_channels(C) - C
+    return t if pad == 0 else torch.cat([t, t.new_zeros(*t.shape[:-1], pad)], -1)
+
+
+def texels(texture: Tensor, dtype: str = "float16"):
+    """The texture [b, q, q, C] as the integrator's flat, channel-padded texels: ``mi.Float16``
+    for ``dtype="float16"`` when every value fits float16's range (else, and for ``"float32"``,
+    ``mi.Float``). Rounding to float16 moves each texel by at most 2^-11 of its value (2^-25
+    absolute below 2^-14), so a rendered feature by at most that fraction of ``sum_j a_j |Theta_j|``."""
+    if dtype not in TEXEL_DTYPES:
+        raise ValueError(f"texel dtype: expected one of {TEXEL_DTYPES}, got {dtype!r}")
+    check_device(texture, "texture")
+    t = pad_channels(texture.detach())
+    if dtype == "float16" and t.numel() and float(t.abs().max()) <= FLOAT16_MAX:
+        return mi.Float16(t.to(torch.float16).contiguous().reshape(-1))
+    return to_float(t, "texture")
+
+
 def pixel_weights(weights: Tensor, offset: Tensor, gain: Tensor, use_max: bool) -> PixelWeights:
-    """Torch [H, W, C], [H, W], [H, W] -> the integrator's flat per-pixel inputs."""
-    return PixelWeights(to_float(weights, "weights"), to_float(offset, "offset"), to_float(gain, "gain"),
-                        bool(use_max))
+    """Torch [H, W, C], [H, W], [H, W] -> the integrator's flat per-pixel inputs (``weights``
+    channel-padded like the texels)."""
+    return PixelWeights(to_float(pad_channels(weights.detach()), "weights"), to_float(offset, "offset"),
+                        to_float(gain, "gain"), bool(use_max))
 
 
 @dataclass

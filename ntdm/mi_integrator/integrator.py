@@ -60,8 +60,9 @@ RAY_FLAGS = mi.RayFlags.Minimal | mi.RayFlags.UV
 class Shading:
     """Per-call shading inputs (Dr.Jit arrays, flat, C order).
 
-    texels      [b*q*q*C] the texture ``Theta[b, row=v, col=u, C]`` (detached)
-    n_bins, size, channels  b, q, C
+    texels      [b*q*q*C'] the texture ``Theta[b, row=v, col=u, C]`` (detached), ``mi.Float`` or
+                ``mi.Float16``, its channels padded to C' = ``stored_channels(C)`` (:func:`pad_channels`)
+    n_bins, size, channels  b, q, C (the texture's own channel count)
     rotations   [b*9] row-major camera-frame bin rotations ``M_b = R R_b R^T`` (may be attached)
     temperature [1] T of the view-bin softmax, a kernel parameter (attached when it is learned)
     background  [C] feature off the object
@@ -88,7 +89,7 @@ class Shading:
 class PixelWeights:
     """Per-pixel inputs of the fused integrand, flat in pixel order ``row * W + col``.
 
-    weights [H*W*C] the vectors ``w_p``; offset [H*W] the off-object values ``c_p``;
+    weights [H*W*C'] the vectors ``w_p``, padded like the texels (C' = ``stored_channels(C)``); offset [H*W] the off-object values ``c_p``;
     gain [H*W] the factors ``g_p``; use_max: ``max(w.F', c)`` on the object instead of ``w.F'``.
     """
 
@@ -122,31 +123,40 @@ def hit_normal(sh: Shading, prim: mi.UInt32, b1: mi.Float, b2: mi.Float, active:
     return dr.normalize(mi.Vector3f(*_interp(sh.normals, 3, sh.faces, prim, b1, b2, active)))
 
 
+def stored_channels(channels: int) -> int:
+    """Channels of the texels and pixel weights as the integrator stores them: up to PACKET as
+    they are, more rounded up to a multiple of PACKET with zero channels (see :func:`pad_channels`),
+    so that the channel loops always run whole packets."""
+    return channels if channels <= PACKET else -(-channels // PACKET) * PACKET
+
+
 def channel_block(channels: int) -> int:
-    """Channels per iteration of the symbolic channel loops: the largest of CHANNEL_BLOCKS that
-    divides ``channels`` (``channels`` itself, one unrolled iteration, when none does)."""
-    for k in CHANNEL_BLOCKS:
-        if channels % k == 0 and channels > k:
-            return k
-    return channels
+    """Channels per iteration of the symbolic channel loops over ``stored_channels(channels)``:
+    PACKET, or all of them (one unrolled iteration) when there are at most PACKET."""
+    return min(stored_channels(channels), PACKET)
 
 
 # Unrolled over all C channels, a pass at C = 128 traced ~13 000 operations per 28 texel gathers
 # (Python tracing and LLVM code generation every call, even on a kernel-cache hit); a symbolic loop
-# over blocks of channels traces the block once and runs it C / k times in the kernel.
-CHANNEL_BLOCKS = (8, 4)
+# over packets of channels traces one packet and runs it C / PACKET times in the kernel. Inference
+# renders C + 1 channels (the clutter channel), so C is padded to whole packets rather than looped
+# over its divisors (129 has none).
+PACKET = 8
 
 
-def _packet(source: mi.Float, index: mi.UInt32, k: int, active: mi.Bool) -> mi.ArrayXf:
+def _packet(source, index: mi.UInt32, k: int, active: mi.Bool) -> mi.ArrayXf:
+    """``k`` consecutive entries of ``source`` per lane, starting at ``index * k``, as float32;
+    float16 texels (``mi.Float16``) are widened in the kernel (half the memory traffic)."""
+    if isinstance(source, mi.Float16):
+        return mi.ArrayXf(dr.gather(mi.ArrayXf16, source, index, active, shape=(k, dr.width(index))))
     return dr.gather(mi.ArrayXf, source, index, active, shape=(k, dr.width(index)))
 
 
 def texel_dots(sh: Shading, weights: mi.Float, pix: mi.UInt32, texels: list, active: mi.Bool) -> list:
     """``w_p . Theta[t_j]`` for every texel index ``t_j`` (weights flat [H*W*C], pixel ``pix``),
     as a loop over blocks of channels (see :func:`channel_block`); detached."""
-    C = sh.channels
-    k = channel_block(C)
-    blocks = C // k
+    k = channel_block(sh.channels)
+    blocks = stored_channels(sh.channels) // k
     width = dr.width(pix)
     with dr.suspend_grad():
         w_base = pix * blocks
@@ -307,18 +317,19 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
             if lanes.count:
                 pix_h, texels, coeffs = hit_terms(sh, lanes.index, pix, si.prim_index, si.uv.x, si.uv.y, -ray.d)
                 k = channel_block(C)
-                blocks = C // k
+                blocks = stored_channels(C) // k
                 t_base = [t * blocks for t in texels]
 
                 # One block of k channels per iteration (see channel_block): F' of the block,
-                # splatted into the pixel's channels i*k .. i*k + k-1.
+                # splatted into the pixel's channels i*k .. i*k + k-1 (not the padding's).
                 def body(i):
                     F = None
                     for tb, a in zip(t_base, coeffs):
                         term = _packet(sh.texels, tb + i, k, True) * a
                         F = term if F is None else F + term
                     for c in range(k):
-                        dr.scatter_reduce(dr.ReduceOp.Add, buf, F[c] * scale, pix_h * K + i * k + c)
+                        channel = i * k + c
+                        dr.scatter_reduce(dr.ReduceOp.Add, buf, F[c] * scale, pix_h * K + channel, channel < C)
                     return (i + 1,)
 
                 if blocks == 1:

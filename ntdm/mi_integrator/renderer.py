@@ -26,6 +26,7 @@ from ntdm.renderer import (
     BOOL,
     INT,
     NON_NEGATIVE_INT,
+    ONE_OF,
     POSITIVE_INT,
     POSITIVE_SCALAR,
     BackendRenderer,
@@ -53,11 +54,14 @@ class MitsubaSettings(BackendSettings):
     the gradients wrong: for tests and ablations only); temperature: the view-bin softmax T (a
     float, or a one-element tensor, which then gets gradients); seed: the first seed; vary_seed:
     a new seed per call (independent noise for optimisation), else every call reuses ``seed``
-    (common random numbers, e.g. for finite differences).
+    (common random numbers, e.g. for finite differences); texel_dtype: how the integrator stores
+    the texture, ``"float16"`` (half the memory traffic of the texel gathers, which bound a pass at
+    the paper's size; a texture beyond float16's range is kept in float32) or ``"float32"``.
     """
 
     spp: int = setting(4, POSITIVE_INT)
     sppp: int = setting(1, NON_NEGATIVE_INT)
+    texel_dtype: str = setting("float16", ONE_OF(bridge.TEXEL_DTYPES))
     temperature: float | Tensor = setting(TEMPERATURE, POSITIVE_SCALAR)
     seed: int = setting(0, INT)
     vary_seed: bool = setting(True, BOOL)
@@ -107,10 +111,10 @@ class MitsubaRenderer(BackendRenderer):
             self._scene.set_intrinsics(camera.focal, principal)
         return self._scene
 
-    def _texels_for(self, texture: Tensor) -> mi.Float:
+    def _texels_for(self, texture: Tensor):
         # Converting a paper-size texture (7*256*256*128 floats) takes longer than a render: once per version.
         if not self._texels.holds((texture,)):
-            self._texels.store((texture,), to_float(texture, "texture"))
+            self._texels.store((texture,), bridge.texels(texture, self.settings.texel_dtype))
         return self._texels.value
 
     def _pixel_weights(self, feature_map: Tensor, background: Tensor, use_max: bool):
@@ -131,7 +135,7 @@ class MitsubaRenderer(BackendRenderer):
         temperature = self._temperature_dr if self._temperature_dr is not None else to_float(self._temperature,
                                                                                                "temperature")
         shading = Shading(
-            texels=self._texels_for(texture) if cache_texture else to_float(texture, "texture"),
+            texels=self._texels_for(texture) if cache_texture else bridge.texels(texture, "float32"),
             n_bins=int(b), size=int(q), channels=int(C),
             rotations=mi.Float(0.0), temperature=temperature,
             background=to_float(background, "background"), surface=to_float(uv, "uv"), surface_dim=int(uv.shape[1]),
