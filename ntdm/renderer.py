@@ -77,7 +77,9 @@ class RenderOutput(NamedTuple):
 
 class SimilarityOutput(NamedTuple):
     score: Tensor  # [..., H, W] pixel-averaged similarity, differentiable
-    foreground: Tensor  # [..., H, W] bool: object pixel whose texture beats the background
+    foreground: Tensor | None  # [..., H, W] bool: object pixel whose texture beats the background
+    # (None when the call passed ``foreground=False`` and the backend skipped it: an optimisation
+    # step needs only the score)
     mask: Tensor  # [..., H, W] float coverage (amodal mask)
     loss: Tensor  # [...] reconstruction loss 1 - mean(score)
 
@@ -91,7 +93,8 @@ class Renderer(Protocol):
                background: Tensor | None = None) -> RenderOutput: ...
 
     def similarity(self, verts: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
-                   feature_map: Tensor, background: Tensor, mode: str = "max") -> SimilarityOutput: ...
+                   feature_map: Tensor, background: Tensor, mode: str = "max",
+                   foreground: bool = True) -> SimilarityOutput: ...
 
     def gbuffer(self, verts: Tensor, faces: Tensor, uv: Tensor, camera: Camera) -> GBuffer: ...
 
@@ -346,8 +349,10 @@ class BackendRenderer:
         raise NotImplementedError(f"{type(self).__name__} must implement render")
 
     def similarity(self, verts: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
-                   feature_map: Tensor, background: Tensor, mode: str = "max") -> SimilarityOutput:
-        """The default: :func:`compose_similarity` of :meth:`render`."""
+                   feature_map: Tensor, background: Tensor, mode: str = "max",
+                   foreground: bool = True) -> SimilarityOutput:
+        """The default: :func:`compose_similarity` of :meth:`render` (``foreground``: whether the
+        caller needs the FG decision; it costs nothing extra here, so it is always computed)."""
         check_mode(mode)
         self.check_feature_map(feature_map, background, self.height, self.width)
         self.check_texture(texture, feature_map.shape[0])
@@ -428,12 +433,12 @@ def join_batch(outputs: list, batch: int | None):
     dimension, or the lone element's output when ``batch`` is None."""
     if batch is None:
         return outputs[0]
-    return type(outputs[0])(*(torch.stack(x) for x in zip(*outputs)))
+    return type(outputs[0])(*(None if x[0] is None else torch.stack(x) for x in zip(*outputs)))
 
 
 def unbatch(batch: int | None, out):
     """The inverse of a leading batch of one for an unbatched call (``batch`` None)."""
-    return out if batch is not None else type(out)(*(t[0] for t in out))
+    return out if batch is not None else type(out)(*(None if t is None else t[0] for t in out))
 
 
 # ---- Input validation, shared by every backend ----

@@ -4,7 +4,9 @@
 Each config runs in its own subprocess, twice: the first process may compile kernels (reported as
 ``cold_first_call_s``; Dr.Jit caches them in ~/.drjit), the second measures ``first_call_s``, the
 first forward+backward of a new process with a warm kernel cache, then the medians of ``--iters``
-warm calls. Vertices change every call (as in an optimisation), the topology does not.
+warm calls. Vertices change every call (as in an optimisation), the topology does not. Modes: ``features``
+(render, loss on the feature image), ``similarity`` (the similarity verb with its FG decision),
+``step`` (the similarity without the FG decision, as an Adam step of inference renders it).
 
 Besides the wall-clock medians it reports the medians of the process CPU time per call
 (``*_cpu_ms``, all threads, less disturbed by other load than wall time) and, for the Mitsuba
@@ -38,6 +40,11 @@ CONFIGS = {
     # CPU-friendly: fewer channels, a smaller texture
     "cpu_c32": dict(mode="features", H=80, W=100, C=32, bins=7, q=64, level=4),
     "cpu_c32_similarity": dict(mode="similarity", H=80, W=100, C=32, bins=7, q=64, level=4),
+    # what one Adam step of inference renders: the similarity without the FG decision, with the
+    # inference texture's C + 1 channels (the clutter channel), at the paper's and the demo's size
+    "paper_default_step": dict(mode="step", H=80, W=100, C=128, bins=7, q=256, level=4),
+    "paper_inference_step": dict(mode="step", H=80, W=100, C=129, bins=7, q=256, level=4),
+    "demo_inference_step": dict(mode="step", H=24, W=30, C=33, bins=7, q=64, level=3),
 }
 
 
@@ -81,8 +88,8 @@ def worker(name: str, backend: str, iters: int, settings: dict, seed: int = 0, d
         if c["mode"] == "features":
             out = r.render(v, faces, template, texture, cam)
             loss = (out.features * w).sum() + out.mask.sum()
-        else:
-            loss = r.similarity(v, faces, template, texture, cam, fmap, beta).loss
+        else:  # "similarity": the verb as a user calls it; "step": as an optimisation step does
+            loss = r.similarity(v, faces, template, texture, cam, fmap, beta, foreground=c["mode"] == "similarity").loss
         if backward:
             loss.backward()
         float(loss)  # wait for the result (asynchronous on CUDA)

@@ -170,3 +170,49 @@ def test_float16_texels_move_features_by_at_most_their_rounding(parts):
 def test_texel_dtype_setting_is_checked():
     with pytest.raises(ValueError, match="texel_dtype"):
         make_renderer("mitsuba", H, W, texel_dtype="bfloat16")
+
+
+def _similarity_grad(r, verts, faces, template, tex, cam, fmap, beta, between=None):
+    """(loss, d loss / d verts) of one similarity; ``between``: verts rendered into the same
+    scene after the forward pass and before the backward pass."""
+    v = verts.clone().requires_grad_(True)
+    out = r.similarity(v, faces, template, tex, cam, fmap, beta)
+    if between is not None:
+        r.similarity(between, faces, template, tex, cam, fmap, beta)
+    out.loss.backward()
+    return out.loss.detach(), v.grad
+
+
+def test_similarity_gradient_is_the_same_from_the_forward_graph_the_backward_render_and_a_batch(parts):
+    """A lone hypothesis traverses the attached graph of its forward pass; when another render
+    came in between (or in a batch) the backward pass renders it again. Same samples: the same
+    gradient to float rounding, by linearity of the pixel average in the incoming gradient."""
+    template, faces, verts, tex, cam = parts
+    g = torch.Generator().manual_seed(5)
+    fmap = F.normalize(torch.randn(C, H, W, generator=g), dim=0)
+    beta = F.normalize(torch.randn(C, generator=g), dim=0)
+    r = make_renderer("mitsuba", H, W, spp=16, sppp=8, vary_seed=False)
+    loss_graph, g_graph = _similarity_grad(r, verts, faces, template, tex, cam, fmap, beta)
+    loss_again, g_again = _similarity_grad(r, verts, faces, template, tex, cam, fmap, beta, between=verts * 1.1)
+    assert float(g_graph.abs().max()) > 0.01
+    assert torch.allclose(loss_graph, loss_again, atol=1e-6)
+    assert torch.allclose(g_graph, g_again, rtol=1e-4, atol=1e-4 * float(g_graph.abs().max()))
+    v2 = torch.stack([verts, verts * 1.1]).requires_grad_(True)
+    cams = Camera.from_pose(torch.tensor([cam.azimuth.item()] * 2), cam.elevation.item(), cam.theta.item(),
+                            cam.distance.item(), H, W, focal=cam.focal, principal=cam.principal)
+    batch = r.similarity(v2, faces, template, tex, cams, fmap, beta)
+    batch.loss[0].backward()
+    assert torch.allclose(v2.grad[0], g_graph, rtol=1e-4, atol=1e-4 * float(g_graph.abs().max()))
+    assert float(v2.grad[1].abs().max()) == 0.0
+
+
+def test_similarity_without_foreground_skips_it_and_scores_the_same(parts):
+    template, faces, verts, tex, cam = parts
+    g = torch.Generator().manual_seed(6)
+    fmap = F.normalize(torch.randn(C, H, W, generator=g), dim=0)
+    beta = F.normalize(torch.randn(C, generator=g), dim=0)
+    r = make_renderer("mitsuba", H, W, spp=16, sppp=8, vary_seed=False)
+    full = r.similarity(verts, faces, template, tex, cam, fmap, beta)
+    bare = r.similarity(verts, faces, template, tex, cam, fmap, beta, foreground=False)
+    assert full.foreground is not None and bare.foreground is None
+    assert torch.equal(full.score, bare.score) and torch.equal(full.mask, bare.mask)

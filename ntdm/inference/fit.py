@@ -88,7 +88,7 @@ def initial_search(renderer: Renderer, model, texture_aug: Tensor, target: Targe
             cam = Camera(az[pi], el[pi], th[pi], torch.full((n,), cfg.distance, device=dev),
                          camera0.principal.expand(n, 2), camera0.height, camera0.width, camera0.focal)
             out = objective(renderer, verts_k[li], model.faces, model.template, texture_aug, cam,
-                            torch.ones(n, 3, device=dev), latents[li])
+                            torch.ones(n, 3, device=dev), latents[li], foreground=False)
             losses[sl] = out.total.reshape(n).cpu()
     return losses.reshape(P, k), torch.stack([az, el, th], -1), latents
 
@@ -179,7 +179,8 @@ def _batched_loss(fits: list[_Adam], objective: Objective) -> LossParts:
     a, e, t, d = (torch.stack([f.angles[i] for f in fits]) for i in range(4))
     principal = torch.stack([f.problem.start.principal + f.offset for f in fits])
     cam = Camera(a, e, t, d, principal, p.target.height, p.target.width, p.focal)
-    return objective(p.renderer, verts, p.model.faces, p.model.template, p.texture_aug, cam, scale, z)
+    return objective(p.renderer, verts, p.model.faces, p.model.template, p.texture_aug, cam, scale, z,
+                     foreground=False)
 
 
 def optimize_many(problems: list[FitProblem], cfg: InferenceConfig) -> list[FitTrace]:
@@ -317,6 +318,7 @@ def shared_pose_losses(renderer: Renderer, models: dict, textures: dict[str, Ten
         for c, model in models.items():
             z = initial_latents(model, "average")[0].to(dev)
             verts = model(z, torch.ones(3, device=dev))
-            parts = objective(renderer, verts, model.faces, model.template, augment_texture(textures[c]), camera)
+            parts = objective(renderer, verts, model.faces, model.template, augment_texture(textures[c]), camera,
+                              foreground=False)
             out[c] = float(parts.reconstruction)
     return out

@@ -195,12 +195,15 @@ class Objective:
         return LossParts(total, reconstruction, terms, score, foreground, coverage)
 
     def __call__(self, renderer: Renderer, verts: Tensor, faces: Tensor, uv: Tensor, texture_aug: Tensor,
-                 camera: Camera, scale: Tensor | None = None, z: Tensor | None = None) -> LossParts:
+                 camera: Camera, scale: Tensor | None = None, z: Tensor | None = None,
+                 foreground: bool = True) -> LossParts:
         """Render and score meshes ``verts`` [V, 3] or [B, V, 3] with the augmented texture
         ``[Theta, 0]`` (:func:`augment_texture`) under ``camera``; ``scale`` / ``z`` the
-        hypotheses' instance scales and latents for the terms. Differentiable in verts and camera."""
+        hypotheses' instance scales and latents for the terms. Differentiable in verts and camera.
+        ``foreground=False``: the caller needs no FG decision (a search, an Adam step), which a
+        backend may then skip (``LossParts.foreground`` None)."""
         out = renderer.similarity(verts, faces, uv, texture_aug, camera, self.target.augmented_for(self.rule),
-                                  self.target.background, mode=self.rule.renderer_mode)
+                                  self.target.background, mode=self.rule.renderer_mode, foreground=foreground)
         return self._parts(out.loss, self.terms(camera, scale, z), out.score, out.foreground, out.mask)
 
     def score_maps(self, maps, principal: Tensor, chunk: int = 64) -> LossParts:

@@ -12,12 +12,14 @@ never through numpy, so a CUDA tensor stays on the GPU with ``cuda_ad_rgb`` and 
 on the caller's device; a tensor on the other device than the variant's raises
 ``ntdm.variant.DeviceMismatchError`` (:func:`to_float`).
 
-The forward passes render without an AD graph. When an input needs a gradient, the forward pass
-already gives the scene AD-enabled copies of the inputs (so the mesh is a silhouette shape and
-its normals are attached), and each backward pass is one attached Dr.Jit pass
-(:func:`_attached_vjp`) whose per-pixel gains/weights are the incoming gradient, traversed at once:
-that is the exact vertex gradient of the rendered estimate (interior and silhouette terms, every
-channel) from one scalar channel, by linearity of the pixel average. The scene is shared between
+When an input needs a gradient, the forward pass gives the scene AD-enabled copies of the inputs
+(so the mesh is a silhouette shape and its normals are attached). The feature image renders
+without an AD graph, and its backward pass is one attached Dr.Jit pass (:func:`_attached_vjp`)
+whose per-pixel weights are the incoming gradient, traversed at once: the exact vertex gradient
+of the rendered estimate (interior and silhouette terms, every channel) from one scalar channel,
+by linearity of the pixel average. The similarity's forward pass renders that attached pass
+itself (``attached_forward``, one render per hypothesis instead of two): its backward traverses
+the graph with the incoming gradient as weights, the same gradient by the same linearity. The scene is shared between
 calls, and a Dr.Jit graph traversed after the mesh was given other vertices (e.g. the next
 hypothesis of a batch) returned zero gradients: the backward pass therefore reuses the forward's
 scene state (BVH, normals) only while the scene still holds that forward's vertices
@@ -143,8 +145,14 @@ def _attached_vjp(job: RenderJob, inputs: _Inputs, pw: PixelWeights, g_cover: Te
     job.integrator.shading = replace(job.shading, rotations=inputs.rotations, temperature=inputs.temperature,
                                      normals=job.scene.vertex_normals)
     img = job.integrator.render_weighted(job.scene.scene, job.scene.sensor, pw, job.seed, job.spp, job.sppp, dots)[0]
-    # d/dtheta sum(img * G) with G = (1, g_cover) per pixel: one backward traversal, no reduction kernel.
-    G = torch.stack([torch.ones_like(g_cover), g_cover], -1).reshape(-1)
+    return _backward(img, inputs, torch.ones_like(g_cover), g_cover, like)
+
+
+def _backward(img, inputs: _Inputs, g_value: Tensor, g_cover: Tensor, like: tuple):
+    """Traverse the attached image [H, W, 2] of :meth:`render_weighted` with per-pixel weights
+    (``g_value``, ``g_cover``) on its two channels; the inputs' gradients, shaped ``like``."""
+    # d/dtheta sum(img * G) with G = (g_value, g_cover) per pixel: one traversal, no reduction kernel.
+    G = torch.stack([g_value, g_cover], -1).reshape(-1)
     dr.backward_from(img.array * to_float(G, "grad_output"))
 
     def grad(x, ref: Tensor) -> Tensor:
@@ -183,11 +191,22 @@ class _FeatureImage(torch.autograd.Function):
 class _SimilarityImage(torch.autograd.Function):
     @staticmethod
     def forward(ctx, verts_cam: Tensor, rotations: Tensor, temperature: Tensor, job: RenderJob, pw: PixelWeights,
-                gain: Tensor) -> Tensor:
+                gain: Tensor, foreground: bool, attached_forward: bool) -> Tensor:
         ctx.inputs = _setup(job, verts_cam, rotations, _needs_grad(ctx), ctx.needs_input_grad[2])
+        ctx.graph = None
+        if ctx.inputs.attached and attached_forward:
+            # A gradient will be asked for: render the attached pass (interior and silhouette) now
+            # and keep its graph, so the backward pass is one traversal instead of a second render.
+            img, dots = job.integrator.render_weighted(job.scene.scene, job.scene.sensor, pw, job.seed, job.spp,
+                                                       job.sppp)
+            ctx.graph = (img, job.scene.state)
+            img = dr.detach(img)
+        else:
+            with dr.suspend_grad():
+                img, dots = job.integrator.render_weighted(job.scene.scene, job.scene.sensor, pw, job.seed, job.spp,
+                                                           0)
         with dr.suspend_grad():
-            img, dots = job.integrator.render_weighted(job.scene.scene, job.scene.sensor, pw, job.seed, job.spp, 0)
-            job.gbuffer = _gbuffer(job, pw)
+            job.gbuffer = _gbuffer(job, pw) if foreground else None
         ctx.save_for_backward(gain)
         ctx.like = (torch.empty_like(verts_cam), torch.empty_like(rotations), torch.empty_like(temperature))
         ctx.job, ctx.pw, ctx.dots = job, pw, dots
@@ -196,23 +215,40 @@ class _SimilarityImage(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad: Tensor):
         (gain,) = ctx.saved_tensors
+        job: RenderJob = ctx.job
+        graph, ctx.graph = ctx.graph, None
+        nothing = (None,) * 5
+        if graph is not None and job.scene.state == graph[1]:
+            # The scene still holds this forward's vertices and its graph is unused: traverse it.
+            # Its value channel carries the forward's gain, so the incoming gradient weights it.
+            job.scene.state_consumed()
+            return (*_backward(graph[0], ctx.inputs, grad[..., 0].float(), grad[..., 1].float(), ctx.like), *nothing)
         # Same samples, vertices and weights as the forward pass: its texel dot products still hold.
         pw = replace(ctx.pw, gain=to_float(gain * grad[..., 0].float(), "grad_output"))
-        return (*_attached_vjp(ctx.job, ctx.inputs, pw, grad[..., 1].float(), ctx.like, ctx.dots), None, None, None)
+        return (*_attached_vjp(job, ctx.inputs, pw, grad[..., 1].float(), ctx.like, ctx.dots), *nothing)
 
 
 def similarity_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor, temperature: Tensor, weights: Tensor,
-                     offset: Tensor, gain: Tensor, use_max: bool, pw: PixelWeights | None = None) -> Tensor:
+                     offset: Tensor, gain: Tensor, use_max: bool, pw: PixelWeights | None = None,
+                     foreground: bool = True, attached_forward: bool = True) -> Tensor:
     """``g max(w.F', c)`` (or ``g w.F'``) on the object, ``g c`` off it, and the coverage: [H, W, 2]
     pixel averages, differentiable in ``verts_cam``, ``rotations`` and ``temperature`` (whose
     Dr.Jit copy is ``job.shading.temperature``).
 
-    weights [H, W, C], offset [H, W], gain [H, W] (torch, constants). Also sets ``job.gbuffer``
-    with the foreground decision ``hit & (w.F' > c)`` at the pixel centres. ``pw``: the same
-    inputs already converted by :func:`pixel_weights` (e.g. cached for a feature map).
+    weights [H, W, C], offset [H, W], gain [H, W] (torch, constants). ``foreground``: also set
+    ``job.gbuffer`` with the foreground decision ``hit & (w.F' > c)`` at the pixel centres (a
+    G-buffer pass), else ``job.gbuffer = None``. ``pw``: the same inputs already converted by
+    :func:`pixel_weights` (e.g. cached for a feature map).
+
+    ``attached_forward`` (when an input requires grad): render the attached pass in the forward
+    and traverse its graph in the backward, which is right when nothing renders into this job's
+    scene in between (the graph is then unusable: the backward renders again, correctly but with
+    the forward's silhouette pass wasted). False renders the attached pass in the backward only,
+    right for a batch whose hypotheses are rendered one after the other before one backward.
     """
     pw = pixel_weights(weights, offset, gain, use_max) if pw is None else pw
-    return _SimilarityImage.apply(verts_cam, rotations, temperature, job, pw, gain.detach().float())
+    return _SimilarityImage.apply(verts_cam, rotations, temperature, job, pw, gain.detach().float(), bool(foreground),
+                                  bool(attached_forward))
 
 
 def feature_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor, temperature: Tensor) -> Tensor:

@@ -176,9 +176,11 @@ class MitsubaRenderer(BackendRenderer):
         return join_batch(outputs, B)
 
     def similarity(self, verts: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
-                   feature_map: Tensor, background: Tensor, mode: str = "max") -> SimilarityOutput:
+                   feature_map: Tensor, background: Tensor, mode: str = "max",
+                   foreground: bool = True) -> SimilarityOutput:
         """Per-pixel ``max(f.F', f.beta)`` (or ``f.F'``) on the object, ``f.beta`` off it, pixel-averaged:
-        the fused pass (one scalar channel; the max is taken per sample, inside the pixel average)."""
+        the fused pass (one scalar channel; the max is taken per sample, inside the pixel average).
+        ``foreground=False`` skips the pixel-centre pass of the FG decision (``foreground`` None)."""
         check_mode(mode)
         B = self.check_inputs(verts, faces, uv, camera)
         self.check_feature_map(feature_map, background, self.height, self.width)
@@ -189,10 +191,14 @@ class MitsubaRenderer(BackendRenderer):
         for v, cam in split_batch(verts, camera, B):
             v_cam, rot, _ = self._camera_frame(v, cam, texture.shape[0])
             job = self._job(v_cam, faces, uv, texture, cam, background)
+            # A batch renders its hypotheses one after the other into one scene before the backward
+            # pass, so only a lone hypothesis keeps the graph of its forward pass (see the bridge).
             out = bridge.similarity_image(job, v_cam, rot, self._temperature, f, offset, gain,
-                                          use_max=(mode == "max"), pw=pw)
+                                          use_max=(mode == "max"), pw=pw, foreground=foreground,
+                                          attached_forward=B is None or B == 1)
             score = out[..., 0]
-            outputs.append(SimilarityOutput(score, job.gbuffer["foreground"], out[..., 1], 1.0 - score.mean()))
+            fg = job.gbuffer["foreground"] if foreground else None
+            outputs.append(SimilarityOutput(score, fg, out[..., 1], 1.0 - score.mean()))
         return join_batch(outputs, B)
 
     def gbuffer(self, verts: Tensor, faces: Tensor, uv: Tensor, camera: Camera) -> GBuffer:

@@ -147,10 +147,12 @@ class RasterRenderer(BackendRenderer):
         return unbatch(B, RenderOutput(features, mask, g.uv, g.normal, g.depth, g.face))
 
     def similarity(self, verts: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
-                   feature_map: Tensor, background: Tensor, mode: str = "max") -> SimilarityOutput:
+                   feature_map: Tensor, background: Tensor, mode: str = "max",
+                   foreground: bool = True) -> SimilarityOutput:
         """Per-pixel score ``alpha * max(f.F_obj, f.beta) + (1 - alpha) * f.beta`` and the loss: the
         default composition of ntdm.renderer fused, and with the max taken per sample (so with
-        ``supersample > 1`` inside the pixel average)."""
+        ``supersample > 1`` inside the pixel average). The FG decision comes out of the same pass,
+        so ``foreground=False`` changes nothing."""
         check_mode(mode)
         B = self.check_inputs(verts, faces, uv, camera)
         self.check_feature_map(feature_map, background, self.height, self.width)
