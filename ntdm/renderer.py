@@ -43,6 +43,8 @@ import importlib
 import math
 import numbers
 import weakref
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Callable, ClassVar, NamedTuple, Protocol
 
@@ -97,6 +99,28 @@ class Renderer(Protocol):
                    foreground: bool = True) -> SimilarityOutput: ...
 
     def gbuffer(self, verts: Tensor, faces: Tensor, uv: Tensor, camera: Camera) -> GBuffer: ...
+
+
+@contextmanager
+def torch_threads_for(renderer) -> Iterator[None]:
+    """Run a render loop of ``renderer`` with the torch intra-op threads it asks for
+    (``renderer.torch_threads``; None, the default, leaves them as they are), restored after.
+
+    The Mitsuba backend on the CPU asks for one: Dr.Jit's worker threads keep spinning for a while
+    after each kernel, and a small multi-threaded torch op issued then (a 1216 x 3 by 3 x 3 matmul
+    between two renders) waited ~2.7 ms for its second thread instead of taking 0.07 ms; an
+    optimisation step interleaves dozens of them with the kernels.
+    """
+    n = getattr(renderer, "torch_threads", None)
+    before = torch.get_num_threads()
+    if n is None or n == before:
+        yield
+        return
+    torch.set_num_threads(int(n))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 # ---- The registry ----

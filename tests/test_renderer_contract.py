@@ -281,3 +281,29 @@ def test_a_registered_backend_has_the_shared_checks_and_batching(nearest):
                        s["background"])
     assert both.score.shape == (2, H, W) and both.loss.shape == (2,)
     assert torch.allclose(both.score[1], one.score) and torch.allclose(both.loss[1], one.loss)
+
+
+def test_render_loops_run_torch_on_the_threads_the_backend_asks_for():
+    """The Mitsuba backend on the CPU asks for one torch thread inside its render loops (Dr.Jit's
+    threads hold the cores); the setting is restored afterwards, also after an error; the raster
+    backend leaves torch alone."""
+    import pytest as _pytest
+
+    from ntdm.renderer import torch_threads_for
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        mitsuba = make_renderer("mitsuba", 8, 8)
+        assert mitsuba.torch_threads == 1
+        with torch_threads_for(mitsuba):
+            assert torch.get_num_threads() == 1
+        assert torch.get_num_threads() == 2
+        with _pytest.raises(RuntimeError), torch_threads_for(mitsuba):
+            raise RuntimeError("inside")
+        assert torch.get_num_threads() == 2
+        raster = make_renderer("raster", 8, 8)
+        with torch_threads_for(raster):
+            assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)

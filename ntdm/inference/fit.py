@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 
 import torch
@@ -23,7 +24,7 @@ from ntdm.camera import Camera, pose_rotation, rotation_error
 from ntdm.inference.config import InferenceConfig
 from ntdm.inference.init_grid import initial_latents, pose_grid, search_latents
 from ntdm.inference.objective import LossParts, Objective, Target, augment_texture
-from ntdm.renderer import Renderer
+from ntdm.renderer import Renderer, torch_threads_for
 
 
 @dataclass
@@ -76,7 +77,7 @@ def initial_search(renderer: Renderer, model, texture_aug: Tensor, target: Targe
     az, el, th = (x.to(dev) for x in pose_grid(cfg))
     latents = search_latents(model, cfg, generator).to(dev)
     P, k = az.shape[0], latents.shape[0]
-    with torch.no_grad():
+    with torch.no_grad(), torch_threads_for(renderer):
         verts_k = model(latents, torch.ones(k, 3, device=dev))  # [k, V, 3]
         pose_idx = torch.arange(P).repeat_interleave(k)
         lat_idx = torch.arange(k).repeat(P)
@@ -198,6 +199,12 @@ def optimize_many(problems: list[FitProblem], cfg: InferenceConfig) -> list[FitT
     for f in fits:
         groups.setdefault(_group_key(f.problem), []).append(f)
     objectives = {key: Objective.from_config(members[0].problem.target, cfg) for key, members in groups.items()}
+    with torch_threads_for(problems[0].renderer) if problems else nullcontext():
+        _adam_loop(fits, groups, objectives, cfg)
+    return [FitTrace(f.hypothesis(), f.losses, f.skipped) for f in fits]
+
+
+def _adam_loop(fits: list[_Adam], groups: dict[tuple, list[_Adam]], objectives: dict, cfg: InferenceConfig) -> None:
     while any(not f.done for f in fits):
         for key, members in groups.items():
             active = [f for f in members if not f.done]
@@ -208,7 +215,6 @@ def optimize_many(problems: list[FitProblem], cfg: InferenceConfig) -> list[FitT
             for f, value in zip(active, loss.detach().tolist()):
                 f.step(value)
                 f.done = len(f.losses) >= cfg.steps or converged(f.losses, cfg.converge_window, cfg.converge_tol)
-    return [FitTrace(f.hypothesis(), f.losses, f.skipped) for f in fits]
 
 
 def optimize(renderer: Renderer, model, texture_aug: Tensor, target: Target, start: Hypothesis, focal: float,

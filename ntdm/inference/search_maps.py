@@ -59,7 +59,7 @@ from torch import Tensor
 from ntdm.camera import Camera
 from ntdm.fingerprint import code_version
 from ntdm.inference.objective import PixelRule, pixel_rule
-from ntdm.renderer import Renderer, TensorStamp
+from ntdm.renderer import Renderer, TensorStamp, torch_threads_for
 
 FORMAT_VERSION = 1
 DTYPES = {"float16": torch.float16, "float32": torch.float32}
@@ -124,7 +124,7 @@ def render_search_maps(renderer: Renderer, model, texture: Tensor, camera: Camer
     zero = torch.zeros(C, dtype=texture.dtype, device=dev)
     G = torch.empty(P * k, C, H, W, dtype=DTYPES[dtype])
     A = torch.empty(P * k, H, W, dtype=DTYPES[dtype])
-    with torch.no_grad():
+    with torch.no_grad(), torch_threads_for(renderer):
         verts_k = model(latents, torch.ones(k, 3, device=dev))  # [k, V, 3]
         pose_idx = torch.arange(P).repeat_interleave(k)
         lat_idx = torch.arange(k).repeat(P)
