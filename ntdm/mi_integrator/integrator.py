@@ -61,7 +61,7 @@ class Shading:
     """Per-call shading inputs (Dr.Jit arrays, flat, C order).
 
     texels      [b*q*q*C'] the texture ``Theta[b, row=v, col=u, C]`` (detached), ``mi.Float`` or
-                ``mi.Float16``, its channels padded to C' = ``stored_channels(C)`` (:func:`pad_channels`)
+                ``mi.Float16``, its channels zero-padded to C' = ``stored_channels(C)`` (bridge.pad_channels)
     n_bins, size, channels  b, q, C (the texture's own channel count)
     rotations   [b*9] row-major camera-frame bin rotations ``M_b = R R_b R^T`` (may be attached)
     temperature [1] T of the view-bin softmax, a kernel parameter (attached when it is learned)
@@ -89,8 +89,8 @@ class Shading:
 class PixelWeights:
     """Per-pixel inputs of the fused integrand, flat in pixel order ``row * W + col``.
 
-    weights [H*W*C'] the vectors ``w_p``, padded like the texels (C' = ``stored_channels(C)``); offset [H*W] the off-object values ``c_p``;
-    gain [H*W] the factors ``g_p``; use_max: ``max(w.F', c)`` on the object instead of ``w.F'``.
+    weights [H*W*C'] the vectors ``w_p``, padded like the texels (C' = ``stored_channels(C)``);
+    offset [H*W] the off-object values ``c_p``; gain [H*W] the factors ``g_p``; use_max: ``max(w.F', c)`` on the object instead of ``w.F'``.
     """
 
     weights: mi.Float
@@ -125,7 +125,7 @@ def hit_normal(sh: Shading, prim: mi.UInt32, b1: mi.Float, b2: mi.Float, active:
 
 def stored_channels(channels: int) -> int:
     """Channels of the texels and pixel weights as the integrator stores them: up to PACKET as
-    they are, more rounded up to a multiple of PACKET with zero channels (see :func:`pad_channels`),
+    they are, more rounded up to a multiple of PACKET with zero channels (bridge.pad_channels),
     so that the channel loops always run whole packets."""
     return channels if channels <= PACKET else -(-channels // PACKET) * PACKET
 
@@ -153,7 +153,7 @@ def _packet(source, index: mi.UInt32, k: int, active: mi.Bool) -> mi.ArrayXf:
 
 
 def texel_dots(sh: Shading, weights: mi.Float, pix: mi.UInt32, texels: list, active: mi.Bool) -> list:
-    """``w_p . Theta[t_j]`` for every texel index ``t_j`` (weights flat [H*W*C], pixel ``pix``),
+    """``w_p . Theta[t_j]`` for every texel index ``t_j`` (weights flat [H*W*C'], pixel ``pix``),
     as a loop over blocks of channels (see :func:`channel_block`); detached."""
     k = channel_block(sh.channels)
     blocks = stored_channels(sh.channels) // k

@@ -72,8 +72,11 @@ class MitsubaRenderer(BackendRenderer):
 
     backend = "mitsuba"
     Settings = MitsubaSettings
-    # On the CPU Dr.Jit's threads use the cores: render loops run torch on one (torch_threads_for).
-    torch_threads = 1 if mi.variant().startswith("llvm") else None
+    @property
+    def torch_threads(self) -> int | None:
+        """On the CPU Dr.Jit's threads use the cores: render loops run torch on one thread
+        (ntdm.renderer.torch_threads_for); on a GPU torch's threads are left alone."""
+        return 1 if mi.variant().startswith("llvm") else None
 
     def __init__(self, height: int, width: int, settings: MitsubaSettings | None = None, **settings_fields):
         super().__init__(height, width, settings, **settings_fields)
