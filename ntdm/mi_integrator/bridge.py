@@ -19,11 +19,11 @@ whose per-pixel weights are the incoming gradient, traversed at once: the exact 
 of the rendered estimate (interior and silhouette terms, every channel) from one scalar channel,
 by linearity of the pixel average. The similarity's forward pass renders that attached pass
 itself (``attached_forward``, one render per hypothesis instead of two): its backward traverses
-the graph with the incoming gradient as weights, the same gradient by the same linearity. The scene is shared between
-calls, and a Dr.Jit graph traversed after the mesh was given other vertices (e.g. the next
-hypothesis of a batch) returned zero gradients: the backward pass therefore reuses the forward's
-scene state (BVH, normals) only while the scene still holds that forward's vertices
-(``MeshScene.state``), and otherwise sets them again.
+the graph with the incoming gradient as weights, the same gradient by the same linearity. The
+scene is shared between calls, and a Dr.Jit graph traversed after the mesh was given other
+vertices (e.g. the next hypothesis of a batch) returned zero gradients: the backward pass
+therefore reuses the forward's scene state (BVH, normals) only while the scene still holds that
+forward's vertices (``MeshScene.state``), and otherwise sets them again.
 """
 from __future__ import annotations
 
@@ -193,18 +193,15 @@ class _SimilarityImage(torch.autograd.Function):
     def forward(ctx, verts_cam: Tensor, rotations: Tensor, temperature: Tensor, job: RenderJob, pw: PixelWeights,
                 gain: Tensor, foreground: bool, attached_forward: bool) -> Tensor:
         ctx.inputs = _setup(job, verts_cam, rotations, _needs_grad(ctx), ctx.needs_input_grad[2])
-        ctx.graph = None
-        if ctx.inputs.attached and attached_forward:
-            # A gradient will be asked for: render the attached pass (interior and silhouette) now
-            # and keep its graph, so the backward pass is one traversal instead of a second render.
+        # When a gradient will be asked for, render the attached pass (interior and silhouette)
+        # now and keep its graph, so the backward pass is one traversal instead of a second render;
+        # else the detached interior pass (the silhouette term has no value, only a derivative).
+        keep = ctx.inputs.attached and attached_forward
+        with dr.suspend_grad(when=not keep):
             img, dots = job.integrator.render_weighted(job.scene.scene, job.scene.sensor, pw, job.seed, job.spp,
-                                                       job.sppp)
-            ctx.graph = (img, job.scene.state)
-            img = dr.detach(img)
-        else:
-            with dr.suspend_grad():
-                img, dots = job.integrator.render_weighted(job.scene.scene, job.scene.sensor, pw, job.seed, job.spp,
-                                                           0)
+                                                       job.sppp if keep else 0)
+        ctx.graph = (img, job.scene.state) if keep else None
+        img = dr.detach(img)
         with dr.suspend_grad():
             job.gbuffer = _gbuffer(job, pw) if foreground else None
         ctx.save_for_backward(gain)
