@@ -274,6 +274,10 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
         c = dr.gather(mi.Float, pw.offset, pix)
         g = dr.gather(mi.Float, pw.gain, pix)
         off = g * c
+        if dots is None:
+            # Evaluate the hit attributes in the kernel that decides the hits: gathered one by one
+            # below, each unevaluated one would re-run the intersection in a kernel of its own.
+            dr.eval(hit, prim, b1, b2, d)
         lanes = compact(hit) if dots is None else dots
         if lanes.count == 0:
             return off, lanes
@@ -313,6 +317,7 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
             scale = 1.0 / spp
             buf = dr.zeros(mi.Float, W * H * K)
             dr.scatter_reduce(dr.ReduceOp.Add, buf, dr.select(hit, 1.0, 0.0) * scale, pix * K + C)
+            dr.eval(hit, si.prim_index, si.uv, ray.d)  # one intersection kernel (see _weighted)
             lanes = compact(hit)
             if lanes.count:
                 pix_h, texels, coeffs = hit_terms(sh, lanes.index, pix, si.prim_index, si.uv.x, si.uv.y, -ray.d)
