@@ -1,15 +1,17 @@
 #!/usr/bin/env python
 """More inference settings on a finished demo run, scored beside everything the demo wrote.
 
-Runs inference on the demo's validation images with each named variant of the CPU default (the
-demo's model, shapes and data, nothing retrained), then scores every run found under the demo
-folder (``infer/`` and, after ``ntdm demo --compare``, ``infer_ablations/*``, as its settings.json
-names them)
-together with the feed-forward baselines it trained (scored again, so they are timed too); writes
+Runs inference on the demo's validation images with each named variant of the demo's settings
+(its model, shapes and data, nothing retrained; ``default`` is the demo's settings themselves, the
+row every other is paired with when it comes first), then scores them together with the demo's
+own runs (``infer/`` and, after ``ntdm demo --compare``, ``infer_ablations/*``, as its
+settings.json names them) when those ran on the same split, and with the feed-forward baselines
+it trained (scored again, so they are timed too); writes
 ``DEMO/variants/{metrics.json, tables.md, accuracy_vs_occlusion.png}`` and prints the tables.
-Each variant resumes (images already done are skipped).
+Each variant resumes (images already done are skipped). Choose settings here, on ``val``: the
+demo reports the held-out ``test`` images.
 
-    .venv/bin/python scripts/demo_variants.py --demo runs/demo --variants clutter-max,starts-3,stride-4
+    .venv/bin/python scripts/demo_variants.py --demo runs/demo --variants default,starts-3,stride-4
 """
 from __future__ import annotations
 
@@ -21,6 +23,7 @@ from pathlib import Path
 
 # name: InferenceConfig overrides
 VARIANTS = {
+    "default": {},  # the demo's own settings on the validation images: the row the others pair with
     "clutter-max": {"clutter": "max"},
     "clutter-mean": {"clutter": "mean"},
     "starts-3": {"starts": 3},
@@ -45,14 +48,14 @@ def _located(demo: Path, recorded: str) -> Path:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--demo", default="runs/demo", help="a finished `ntdm demo` folder")
-    p.add_argument("--variants", default="clutter-max,starts-3",
+    p.add_argument("--variants", default="default,starts-3",
                    help=f"comma-separated, from {', '.join(VARIANTS)}")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true")
     args = p.parse_args(argv)
 
     from ntdm.baselines import evaluate_feedforward, load_feedforward
-    from ntdm.demo import BASELINES, COMPARE_ROWS, DemoSettings
+    from ntdm.demo import BASELINE_NAMES, COMPARE_ROWS, DemoSettings
     from ntdm.evaluation.run import evaluate_runs
     from ntdm.evaluation.tables import ablation_table, occlusion_table
     from ntdm.inference.batch import infer_dataset, load_models
@@ -74,20 +77,25 @@ def main(argv: list[str] | None = None) -> int:
     base = s.inference_config()
     data = demo / "data"
 
-    # the demo's own runs under the names it gave them (its settings.json), then the variants
-    runs = {name: _located(demo, d) for name, d in
-            recorded.get("runs", {"NTDM (" + s.backend + ")": str(demo / "infer")}).items()}
+    # the variants, then the demo's own runs under the names it gave them (its settings.json) if
+    # they ran on the validation images too (the demo's default reports `test`)
+    split = "val"
+    runs = {}
     for name in names:
         d = demo / "infer_variants" / name
         infer_dataset(data, d, trained, shapes, replace(base, **VARIANTS[name]), backend=s.backend,
-                      subsets=s.subsets, seed=args.seed, export_mesh=False, progress=not args.quiet)
+                      subsets=s.subsets, split=split, seed=args.seed, export_mesh=False, progress=not args.quiet,
+                      search_dir=demo / "train" / "search_maps")  # the demo's maps, when the settings match
         runs[f"NTDM ({s.backend}, {name})"] = d
+    if recorded.get("split", "val") == split:
+        runs.update({name: _located(demo, d) for name, d in
+                     recorded.get("runs", {"NTDM (" + s.backend + ")": str(demo / "infer")}).items()})
     extra = {}
-    for task, name in BASELINES:  # scored again (fast), so that they are timed on this machine too
+    for task, name in BASELINE_NAMES.items():  # scored again (fast), so that they are timed on this machine too
         if (demo / "baselines" / task / "baseline.pt").is_file():
             model = load_feedforward(demo / "baselines" / task)
-            extra[name] = evaluate_feedforward(model, data, s.subsets)  # per image: paired with NTDM's
-    metrics = evaluate_runs(runs, data, demo / "variants", settings={"seed": args.seed, "demo": saved,
+            extra[name] = evaluate_feedforward(model, data, s.subsets, split)  # per image: paired with NTDM's
+    metrics = evaluate_runs(runs, data, demo / "variants", split=split, settings={"seed": args.seed, "demo": saved,
                                                                      "variants": {n: VARIANTS[n] for n in names}},
                             extra=extra, seed=args.seed)
     print(occlusion_table(metrics))
