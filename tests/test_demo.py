@@ -241,3 +241,32 @@ def test_compare_row_groups_are_checked_on_the_command_line_and_in_the_settings(
     assert "unknown row group(s) ['ablation']" in capsys.readouterr().err
     with pytest.raises(ValueError, match="compare"):
         DemoSettings(compare=("everything",))
+
+
+def test_oracle_fits_classify_every_wrong_pose_by_the_losses_it_reports(demo, tmp_path):
+    """scripts/oracle_fits.py on the finished demo: one row per validation image, the oracle fit
+    starts at the true pose (so it ends near it after the few steps here), and every verdict is
+    the one its own row's numbers give (a wrong pose is a search failure exactly when the oracle
+    fit's loss, rescored under the same samples, is lower)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "oracle_fits.py"
+    spec = importlib.util.spec_from_file_location("oracle_fits", path)
+    oracle = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(oracle)
+    out, _ = demo
+    assert oracle.main(["--demo", str(out), "--levels", "L0", "--json", str(tmp_path / "o.json")]) == 0
+    res = json.loads((tmp_path / "o.json").read_text())
+    rows = res["rows"]
+    assert len(rows) == TINY.val_per_level * len(TINY.categories)
+    for r in rows:
+        assert r["oracle_error_deg"] < 30.0  # two Adam steps from the true pose
+        wrong = r["pipeline_error_deg"] >= 30.0
+        expected = ("search" if r["oracle_loss"] < r["pipeline_loss"] else "model") if wrong else "right"
+        assert r["verdict"] == expected
+    s = res["summary"]["L0"]
+    assert s["n"] == len(rows) and s["right"] + s["search"] + s["model"] == s["n"]
+    assert oracle._verdict(math.radians(40), 0.5, 0.4) == "search"
+    assert oracle._verdict(math.radians(40), 0.4, 0.4) == "model"
+    assert oracle._verdict(math.radians(10), 0.4, 0.1) == "right"

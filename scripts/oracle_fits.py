@@ -1,0 +1,151 @@
+#!/usr/bin/env python
+"""Search or model? Each image fitted twice, from the pipeline's search and from its true pose.
+
+For every image of the chosen split and levels (its ground-truth category only), runs the demo's
+inference as ``ntdm demo`` does (search, Adam from the best hypothesis), and a second fit from
+the oracle start: the annotated azimuth, elevation and in-plane angle at the search's distance,
+once per start latent of the search, the lowest final loss kept. Both final hypotheses are then
+scored again under the same renderer seed, so that the Mitsuba backend's sampling noise cannot
+decide between them. Where the pipeline's pose is wrong (error >= pi/6):
+
+- ``search``: the oracle's fit ends at a lower loss, so the model prefers the true pose and a
+  better search or more starts would have found it;
+- ``model``: the oracle's fit ends at the same or a higher loss, so the model itself prefers the
+  wrong pose (features, textures or the loss), and no search can fix it.
+
+Prints a table per level and writes the per-image rows. Use the ``val`` split (the demo reports
+``test``): this chooses what to work on.
+
+    .venv/bin/python scripts/oracle_fits.py --demo runs/demo --levels L0,L3 --json oracle.json
+    JSON: {"rows": [{"level", "category", "index", "name", "pipeline_loss", "pipeline_error_deg",
+           "oracle_loss", "oracle_error_deg", "start_error_deg", "verdict"}], "summary": {level: {...}},
+           "settings": {...}}
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+import zlib
+from pathlib import Path
+
+import torch
+
+WRONG = math.pi / 6  # the accuracy threshold the demo reports
+
+
+def _verdict(pipeline_error: float, pipeline_loss: float, oracle_loss: float) -> str:
+    """``right`` when the pipeline's pose is within pi/6, else ``search`` or ``model`` (module doc)."""
+    if pipeline_error < WRONG:
+        return "right"
+    return "search" if oracle_loss < pipeline_loss else "model"
+
+
+def summarize(rows: list[dict]) -> dict:
+    """Per level: images, right, wrong by search, wrong by model, and the oracle fit's own accuracy."""
+    out: dict[str, dict] = {}
+    for r in rows:
+        s = out.setdefault(r["level"], {"n": 0, "right": 0, "search": 0, "model": 0, "oracle_right": 0})
+        s["n"] += 1
+        s[r["verdict"]] += 1
+        s["oracle_right"] += int(math.radians(r["oracle_error_deg"]) < WRONG)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--demo", default="runs/demo", help="a finished `ntdm demo` folder (its model, shapes, data, settings)")
+    p.add_argument("--split", default="val", choices=["val", "test"])
+    p.add_argument("--levels", default="L0,L3", help="comma-separated subsets")
+    p.add_argument("--limit", type=int, default=None, help="images per category and level (the first ones)")
+    p.add_argument("--json", help="write the rows and the summary here")
+    args = p.parse_args(argv)
+
+    from ntdm.variant import select_variant_for_device
+
+    select_variant_for_device(torch.device("cpu"))
+    from ntdm.camera import pose_rotation, rotation_error
+    from ntdm.data import Pascal3DDataset
+    from ntdm.demo import DemoSettings
+    from ntdm.inference.batch import load_models
+    from ntdm.inference.fit import FitProblem, Hypothesis, fit_categories, optimize_many
+    from ntdm.inference.objective import Objective, Target, augment_texture
+    from ntdm.inference.pipeline import Renderers, _search, extract_features, feature_camera, inference_stride
+    from ntdm.renderer import torch_threads_for
+
+    demo = Path(args.demo)
+    settings_path = demo / "settings.json"
+    if not (demo / "train" / "model.pt").is_file() or not settings_path.is_file():
+        p.error(f"--demo {demo}: expected a finished demo run (train/model.pt and settings.json)")
+    saved = json.loads(settings_path.read_text()).get("demo", {})
+    saved.pop("compare", None)
+    s = DemoSettings(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()})
+    cfg = s.inference_config()
+    trained, shapes = load_models(demo / "train", demo / "shapes")
+    settings = dict(cfg.renderer_settings)
+    settings.setdefault("temperature", float(trained.temperature))
+    renderers = Renderers(s.backend, **settings)
+    stride = inference_stride(trained, cfg)
+    levels = [lv for lv in args.levels.split(",") if lv]
+
+    def error_deg(h: Hypothesis, R_gt: torch.Tensor) -> float:
+        return math.degrees(float(rotation_error(pose_rotation(h.azimuth, h.elevation, h.theta), R_gt)))
+
+    rows = []
+    t0 = time.perf_counter()
+    for level in levels:
+        for cat in s.categories:
+            data = Pascal3DDataset(demo / "data", args.split, [cat], level)
+            for i in range(len(data) if args.limit is None else min(args.limit, len(data))):
+                item = data[i]
+                seed = zlib.crc32(f"{level}/{cat}/{i}".encode()) & 0x7FFFFFFF  # stable across processes
+                renderers.reseed(seed)
+                g = torch.Generator().manual_seed(seed)
+                fmap = extract_features(trained.backbone, item["image"], int(trained.stride), int(trained.stride) // stride)
+                target = Target(fmap, trained.background, cfg.clutter)
+                cam_f = feature_camera(item["camera"], fmap, stride)
+                r = renderers.get(cam_f.height, cam_f.width)
+                model, tex = shapes[cat], trained.textures[cat].float()
+                search, _ = _search(renderers, r, model, tex, target, cam_f, cfg, g, demo / "train" / "search_maps", cat)
+                fit = fit_categories(r, {cat: model}, {cat: tex}, target, cam_f, cfg, {cat: search})[cat]
+                truth = [torch.tensor(float(item[k])) for k in ("azimuth", "elevation", "theta")]
+                starts = [Hypothesis(*[t.clone() for t in truth], torch.tensor(float(cfg.distance)), cam_f.principal.clone(),
+                                     z.clone(), torch.ones(3)) for z in search[2]]
+                aug = augment_texture(tex)
+                with torch_threads_for(r):
+                    traces = optimize_many([FitProblem(r, model, aug, target, cam_f.focal, h) for h in starts], cfg)
+                objective = Objective.from_config(target, cfg)
+
+                def rescore(h: Hypothesis) -> float:
+                    renderers.reseed(seed)  # the same samples for every hypothesis compared
+                    with torch.no_grad():
+                        out = objective(r, model(h.z, h.scale), model.faces, model.template, aug,
+                                        h.camera(target.height, target.width, cam_f.focal), h.scale, h.z,
+                                        foreground=False)
+                    return float(out.reconstruction)
+
+                oracle = min((tr.result for tr in traces), key=rescore)
+                R_gt = pose_rotation(*truth)
+                row = {"level": level, "category": cat, "index": i, "name": data.name(i),
+                       "pipeline_loss": rescore(fit.result), "pipeline_error_deg": error_deg(fit.result, R_gt),
+                       "oracle_loss": rescore(oracle), "oracle_error_deg": error_deg(oracle, R_gt),
+                       "start_error_deg": error_deg(fit.start, R_gt)}
+                row["verdict"] = _verdict(math.radians(row["pipeline_error_deg"]), row["pipeline_loss"], row["oracle_loss"])
+                rows.append(row)
+                print(f"{level} {cat:10s} {i:3d}  pipeline {row['pipeline_error_deg']:6.1f} deg loss {row['pipeline_loss']:.5f}"
+                      f"  oracle {row['oracle_error_deg']:6.1f} deg loss {row['oracle_loss']:.5f}  {row['verdict']}", flush=True)
+    summary = summarize(rows)
+    print("\n| level | images | right | wrong: search | wrong: model | oracle fit right |\n|---|---|---|---|---|---|")
+    for lv, v in summary.items():
+        print(f"| {lv} | {v['n']} | {v['right']} | {v['search']} | {v['model']} | {v['oracle_right']} |")
+    print(f"({time.perf_counter() - t0:.0f} s)")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"rows": rows, "summary": summary, "split": args.split,
+                                               "settings": {"demo": saved}}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
