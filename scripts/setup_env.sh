@@ -38,17 +38,20 @@ echo "[setup] libLLVM: $("$PY" ntdm/_llvm.py)"
 if [ ! -x .venv/bin/python ]; then
     "$PY" -m venv .venv
 fi
+# pip byte-compiles what it installs on one core (~30 s for torch alone); compileall below does
+# it on every core afterwards, with the same result.
+NOCOMPILE=--no-compile
 # torch first and pinned: an unpinned torch in a fresh venv pulls a several-GB CUDA build.
 TORCH_VERSION=2.13.0
 case "${NTDM_TORCH:-cpu}" in
     cpu)
-        .venv/bin/python -m pip install -q --disable-pip-version-check "torch==$TORCH_VERSION"
+        .venv/bin/python -m pip install -q --disable-pip-version-check $NOCOMPILE "torch==$TORCH_VERSION"
         ;;
     cuda)
         INDEX=${TORCH_INDEX:-https://download.pytorch.org/whl/cu128}
         if ! .venv/bin/python -c 'import torch, sys; sys.exit(torch.version.cuda is None)' 2>/dev/null; then
             echo "[setup] installing the CUDA build of torch $TORCH_VERSION from $INDEX"
-            .venv/bin/python -m pip install -q --disable-pip-version-check --force-reinstall --no-deps \
+            .venv/bin/python -m pip install -q --disable-pip-version-check $NOCOMPILE --force-reinstall --no-deps \
                 --index-url "$INDEX" "torch==$TORCH_VERSION"
         fi
         ;;
@@ -57,5 +60,7 @@ case "${NTDM_TORCH:-cpu}" in
         exit 1
         ;;
 esac
-.venv/bin/python -m pip install -q --disable-pip-version-check -e '.[test]'
+.venv/bin/python -m pip install -q --disable-pip-version-check $NOCOMPILE -e '.[test]'
+.venv/bin/python -m compileall -q -j 0 .venv/lib/python*/site-packages >/dev/null 2>&1 \
+    || echo "[setup] note: some installed files did not byte-compile; Python compiles them on import"
 echo "[setup] ready: $(.venv/bin/python -c 'import torch, mitsuba, drjit; print("torch", torch.__version__, "| GPU:", torch.cuda.get_device_name(0) if torch.cuda.is_available() else "none", "| mitsuba", mitsuba.__version__, "| drjit", drjit.__version__)')"
