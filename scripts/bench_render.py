@@ -12,11 +12,12 @@ Besides the wall-clock medians it reports the medians of the process CPU time pe
 (``*_cpu_ms``, all threads, less disturbed by other load than wall time) and, for the Mitsuba
 backend, the Dr.Jit kernel launches of one warm forward+backward (``kernels_fwdbwd``).
 
-    python scripts/bench_render.py --json out.json [--backend mitsuba|raster] [--compare backend]
+    python scripts/bench_render.py --json out.json [--backend mitsuba|raster] [--compare backend] [--render-loop]
                                    [--device auto|cpu|cuda] [--configs a,b]
     JSON: {"configs": [{"name", "backend", "fwd_ms", "fwdbwd_ms", "fwd_cpu_ms", "fwdbwd_cpu_ms",
            "kernels_fwdbwd", "first_call_s", "cold_first_call_s", "spp", "sppp", "C", "H", "W",
-           "bins", "q", "mode", "iters", "device"}], "device": "..."}
+           "bins", "q", "mode", "iters", "device", "render_loop", "torch_threads"}], "device": "...",
+           "render_loop": bool}
 
 The Mitsuba backend is the default; ``--compare backend`` adds the raster backend's row for
 every config. ``--device`` picks the torch device and with it the Mitsuba variant (cpu:
@@ -48,14 +49,19 @@ CONFIGS = {
 }
 
 
-def worker(name: str, backend: str, iters: int, settings: dict, seed: int = 0, device: str = "auto") -> dict:
-    """Time one config in this process (the first call included)."""
+def worker(name: str, backend: str, iters: int, settings: dict, seed: int = 0, device: str = "auto",
+           render_loop: bool = False) -> dict:
+    """Time one config in this process (the first call included); ``render_loop``: inside
+    ``ntdm.renderer.torch_threads_for`` (the torch threads a render loop of the backend asks for,
+    as inference runs its loops), else with the process's two torch threads."""
+    import contextlib
+
     import torch
     import torch.nn.functional as F
 
     from ntdm.camera import Camera
     from ntdm.device import camera_to, resolve_device
-    from ntdm.renderer import make_renderer
+    from ntdm.renderer import make_renderer, torch_threads_for
     from ntdm.template import icosphere
 
     dev = resolve_device(device)
@@ -96,18 +102,20 @@ def worker(name: str, backend: str, iters: int, settings: dict, seed: int = 0, d
         sync()
         return time.perf_counter() - t0, time.process_time() - c0
 
-    first = call(0, True)[0]
-    fwd = [call(i, False) for i in range(1, iters + 1)]
-    fwdbwd = [call(i, True) for i in range(1, iters + 1)]
-    kernels = None
-    if backend == "mitsuba":
-        import drjit as dr
+    with torch_threads_for(r) if render_loop else contextlib.nullcontext():
+        first = call(0, True)[0]
+        fwd = [call(i, False) for i in range(1, iters + 1)]
+        fwdbwd = [call(i, True) for i in range(1, iters + 1)]
+        kernels = None
+        if backend == "mitsuba":
+            import drjit as dr
 
-        dr.set_flag(dr.JitFlag.KernelHistory, True)
-        dr.kernel_history()
-        call(iters + 1, True)
-        kernels = len(dr.kernel_history())
-        dr.set_flag(dr.JitFlag.KernelHistory, False)
+            dr.set_flag(dr.JitFlag.KernelHistory, True)
+            dr.kernel_history()
+            call(iters + 1, True)
+            kernels = len(dr.kernel_history())
+            dr.set_flag(dr.JitFlag.KernelHistory, False)
+        threads = torch.get_num_threads()  # what the timed calls ran with
     s = getattr(r, "settings", None)
 
     def med(xs, k):
@@ -115,14 +123,17 @@ def worker(name: str, backend: str, iters: int, settings: dict, seed: int = 0, d
 
     return {"name": name, "backend": backend, "mode": c["mode"], "fwd_ms": med(fwd, 0), "fwdbwd_ms": med(fwdbwd, 0),
             "fwd_cpu_ms": med(fwd, 1), "fwdbwd_cpu_ms": med(fwdbwd, 1), "kernels_fwdbwd": kernels,
-            "first_call_s": first, "device": str(dev),
+            "first_call_s": first, "device": str(dev), "render_loop": bool(render_loop),
+            "torch_threads": threads,
             "spp": getattr(s, "spp", None), "sppp": getattr(s, "sppp", None), "C": C, "H": H, "W": W,
             "bins": c["bins"], "q": c["q"], "vertices": int(template.shape[0]), "iters": iters}
 
 
-def run_config(name: str, backend: str, iters: int, settings: dict, seed: int = 0, device: str = "auto") -> dict:
+def run_config(name: str, backend: str, iters: int, settings: dict, seed: int = 0, device: str = "auto",
+               render_loop: bool = False) -> dict:
     cmd = [sys.executable, os.path.abspath(__file__), "--worker", name, "--backend", backend,
            "--iters", str(iters), "--settings", json.dumps(settings), "--seed", str(seed), "--device", device]
+    cmd += ["--render-loop"] if render_loop else []
     results = []
     for _ in range(2):  # first process: may compile; second: warm kernel cache
         out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
@@ -156,11 +167,14 @@ def main(argv=None) -> int:
     ap.add_argument("--iters", type=int, default=10)
     ap.add_argument("--settings", default="{}", help='backend settings as JSON, e.g. \'{"spp": 4, "sppp": 1}\'')
     ap.add_argument("--seed", type=int, default=0, help="seed of the random texture, feature map and weights")
+    ap.add_argument("--render-loop", action="store_true",
+                    help="time the calls inside ntdm.renderer.torch_threads_for, as inference's render loops run "
+                         "(the Mitsuba backend on the CPU: one torch thread)")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     settings = json.loads(a.settings)
     if a.worker:
-        print(json.dumps(worker(a.worker, a.backend, a.iters, settings, a.seed, a.device)))
+        print(json.dumps(worker(a.worker, a.backend, a.iters, settings, a.seed, a.device, a.render_loop)))
         return 0
     from ntdm.device import resolve_device
 
@@ -175,14 +189,15 @@ def main(argv=None) -> int:
             ap.error(f"--configs: unknown {name!r}; expected some of {sorted(CONFIGS)}")
         for backend in backends:
             # Settings are the main backend's; the comparison row runs on its own defaults.
-            res = run_config(name, backend, a.iters, settings if backend == a.backend else {}, a.seed, a.device)
+            res = run_config(name, backend, a.iters, settings if backend == a.backend else {}, a.seed, a.device,
+                             a.render_loop)
             kern = f"  {res['kernels_fwdbwd']} kernels" if res.get("kernels_fwdbwd") is not None else ""
             print(f"{name:26s} {backend:8s} fwd {res['fwd_ms']:7.1f} ms (cpu {res['fwd_cpu_ms']:6.1f})  fwd+bwd "
                   f"{res['fwdbwd_ms']:7.1f} ms (cpu {res['fwdbwd_cpu_ms']:6.1f}){kern}  first call "
                   f"{res['first_call_s']:.2f} s (cold {res['cold_first_call_s']:.2f} s)", flush=True)
             configs.append(res)
     out = {"configs": configs, "device": device_name(a.backend, a.device), "backend": a.backend,
-           "backends": backends, "settings": settings}
+           "backends": backends, "settings": settings, "render_loop": a.render_loop}
     if a.json:
         from ntdm.io import write_json
 
