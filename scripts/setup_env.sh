@@ -61,6 +61,7 @@ case "${NTDM_TORCH:-cpu}" in
         ;;
 esac
 .venv/bin/python -m pip install -q --disable-pip-version-check $NOCOMPILE -e '.[test]'
-.venv/bin/python -m compileall -q -j 0 .venv/lib/python*/site-packages >/dev/null 2>&1 \
-    || echo "[setup] note: some installed files did not byte-compile; Python compiles them on import"
+# Exits 1 for torch's files in newer-Python syntax (testing/_internal/py312_intrinsics.py), which
+# pip's own compilation skips silently too.
+.venv/bin/python -m compileall -q -j 0 .venv/lib/python*/site-packages >/dev/null 2>&1 || true
 echo "[setup] ready: $(.venv/bin/python -c 'import torch, mitsuba, drjit; print("torch", torch.__version__, "| GPU:", torch.cuda.get_device_name(0) if torch.cuda.is_available() else "none", "| mitsuba", mitsuba.__version__, "| drjit", drjit.__version__)')"
