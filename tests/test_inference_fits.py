@@ -52,7 +52,7 @@ def test_batched_fits_equal_sequential_fits(shapes, scene):
         alone = _Adam(p, cfg)
         single = _batched_loss([alone], Objective(target, "max")).total
         single.sum().backward()
-        assert abs(float(single) - float(value)) < 1e-6
+        assert abs(float(single.detach()) - float(value)) < 1e-6
         for a, b in zip(joint.params, alone.params):
             assert torch.allclose(a.grad, b.grad, rtol=1e-4, atol=1e-6)
     # Twelve steps: a batch sums in another order (and torch's threads in another order every
