@@ -13,10 +13,12 @@ decide between them. Where the pipeline's pose is wrong (error >= pi/6):
 - ``model``: the oracle's fit ends at the same or a higher loss, so the model itself prefers the
   wrong pose (features, textures or the loss), and no search can fix it.
 
-Prints a table per level and writes the per-image rows. Use the ``val`` split (the demo reports
+Prints a table per level and writes the per-image rows, and beside the JSON a bar chart of the
+verdicts per level (``oracle.png`` for ``oracle.json``). Use the ``val`` split (the demo reports
 ``test``): this chooses what to work on.
 
     .venv/bin/python scripts/oracle_fits.py --demo runs/demo --levels L0,L3 --json oracle.json
+    .venv/bin/python scripts/oracle_fits.py --plot oracle.json   # the chart again from a JSON
     JSON: {"rows": [{"level", "category", "index", "name", "pipeline_loss", "pipeline_error_deg",
            "oracle_loss", "oracle_error_deg", "start_error_deg", "verdict"}], "summary": {level: {...}},
            "settings": {...}}
@@ -54,14 +56,41 @@ def summarize(rows: list[dict]) -> dict:
     return out
 
 
+def plot(summary: dict, path: str | Path) -> Path:
+    """Stacked bars per level: right, wrong by the search, wrong by the model (image counts)."""
+    from ntdm.evaluation.plots import _figure
+    from ntdm.io import atomic_write
+
+    plt = _figure()
+    levels = list(summary)
+    fig, ax = plt.subplots(figsize=(2.6 + 0.9 * len(levels), 3.4))
+    bottom = [0] * len(levels)
+    for key, label, colour in (("right", "right (< π/6)", "#4c9f50"), ("search", "wrong: search", "#e0a030"),
+                               ("model", "wrong: model", "#c04040")):
+        counts = [summary[lv][key] for lv in levels]
+        ax.bar(levels, counts, bottom=bottom, label=label, color=colour)
+        bottom = [b + c for b, c in zip(bottom, counts)]
+    ax.set_ylabel("images")
+    ax.set_title("pipeline's pose: right, or wrong by search / model")
+    ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.0, 0.5))  # beside the bars, not on them
+    fig.tight_layout()
+    out = atomic_write(Path(path), lambda tmp: fig.savefig(tmp, dpi=110, format="png"), suffix=".png")
+    plt.close(fig)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--demo", default="runs/demo", help="a finished `ntdm demo` folder (its model, shapes, data, settings)")
     p.add_argument("--split", default="val", choices=["val", "test"])
     p.add_argument("--levels", default="L0,L3", help="comma-separated subsets")
     p.add_argument("--limit", type=int, default=None, help="images per category and level (the first ones)")
-    p.add_argument("--json", help="write the rows and the summary here")
+    p.add_argument("--json", help="write the rows and the summary here (and the chart beside it, .png)")
+    p.add_argument("--plot", metavar="JSON", help="only draw the chart of a JSON this script wrote")
     args = p.parse_args(argv)
+    if args.plot:
+        print(plot(json.loads(Path(args.plot).read_text())["summary"], Path(args.plot).with_suffix(".png")))
+        return 0
 
     from ntdm.variant import select_variant_for_device
 
@@ -142,8 +171,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| {lv} | {v['n']} | {v['right']} | {v['search']} | {v['model']} | {v['oracle_right']} |")
     print(f"({time.perf_counter() - t0:.0f} s)")
     if args.json:
-        Path(args.json).write_text(json.dumps({"rows": rows, "summary": summary, "split": args.split,
-                                               "settings": {"demo": saved}}, indent=1))
+        from ntdm.io import write_json
+
+        write_json(args.json, {"rows": rows, "summary": summary, "split": args.split, "settings": {"demo": saved}})
+        print(f"written: {args.json}, {plot(summary, Path(args.json).with_suffix('.png'))}")
     return 0
 
 

@@ -258,6 +258,7 @@ def test_oracle_fits_classify_every_wrong_pose_by_the_losses_it_reports(demo, tm
     out, _ = demo
     assert oracle.main(["--demo", str(out), "--levels", "L0", "--json", str(tmp_path / "o.json")]) == 0
     res = json.loads((tmp_path / "o.json").read_text())
+    assert (tmp_path / "o.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"  # the chart beside it
     rows = res["rows"]
     assert len(rows) == TINY.val_per_level * len(TINY.categories)
     for r in rows:
