@@ -153,6 +153,23 @@ def _stage(name: str) -> Iterator[None]:
             "every stage), or choose another output folder")) from None
 
 
+def finished_demo_settings(demo: str | os.PathLike) -> tuple[DemoSettings, dict]:
+    """The :class:`DemoSettings` a finished ``ntdm demo`` folder ran with, and its whole
+    ``settings.json`` (runs, split, seed), for scripts that work on such a folder. Raises
+    FileNotFoundError naming what is missing when the folder holds no finished run."""
+    import json
+
+    demo = Path(demo)
+    path = demo / "settings.json"
+    if not (demo / "train" / "model.pt").is_file() or not path.is_file():
+        raise FileNotFoundError(f"{demo}: expected a finished demo run (train/model.pt and settings.json)")
+    recorded = json.loads(path.read_text())
+    saved = dict(recorded.get("demo", {}))
+    if isinstance(saved.get("compare"), bool):  # runs before the row groups: --compare was all or nothing
+        saved["compare"] = COMPARE_ROWS if saved["compare"] else ()
+    return DemoSettings(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()}), recorded
+
+
 def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | None = None,
              progress: bool = True, device: str = "auto", overwrite: bool | Iterable[str] = False) -> dict:
     """Run every stage into ``out`` (data/, shapes/, train/, infer/, metrics.json, tables.md);

@@ -16,7 +16,6 @@ demo reports the held-out ``test`` images.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -55,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
 
     from ntdm.baselines import evaluate_feedforward, load_feedforward
-    from ntdm.demo import BASELINE_NAMES, COMPARE_ROWS, DemoSettings
+    from ntdm.demo import BASELINE_NAMES, finished_demo_settings
     from ntdm.evaluation.run import evaluate_runs
     from ntdm.evaluation.tables import ablation_table, occlusion_table
     from ntdm.inference.batch import infer_dataset, load_models
@@ -65,14 +64,11 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [v for v in names if v not in VARIANTS]
     if unknown:
         p.error(f"--variants: unknown {unknown}; expected names from {list(VARIANTS)}")
-    settings_path = demo / "settings.json"
-    if not (demo / "train" / "model.pt").is_file() or not settings_path.is_file():
-        p.error(f"--demo {demo}: expected a finished demo run (train/model.pt and settings.json)")
-    recorded = json.loads(settings_path.read_text())
+    try:
+        s, recorded = finished_demo_settings(demo)
+    except FileNotFoundError as e:
+        p.error(f"--demo: {e}")
     saved = recorded.get("demo", {})
-    if isinstance(saved.get("compare"), bool):  # runs before the row groups: --compare was all or nothing
-        saved["compare"] = COMPARE_ROWS if saved["compare"] else ()
-    s = DemoSettings(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()})
     trained, shapes = load_models(demo / "train", demo / "shapes")
     base = s.inference_config()
     data = demo / "data"

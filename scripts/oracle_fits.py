@@ -97,25 +97,22 @@ def main(argv: list[str] | None = None) -> int:
     select_variant_for_device(torch.device("cpu"))
     from ntdm.camera import pose_rotation, rotation_error
     from ntdm.data import Pascal3DDataset
-    from ntdm.demo import DemoSettings
-    from ntdm.inference.batch import load_models
+    from ntdm.demo import finished_demo_settings
+    from ntdm.inference.batch import load_models, renderers_for
     from ntdm.inference.fit import FitProblem, Hypothesis, fit_categories, optimize_many
     from ntdm.inference.objective import Objective, Target, augment_texture
-    from ntdm.inference.pipeline import Renderers, _search, extract_features, feature_camera, inference_stride
+    from ntdm.inference.pipeline import _search, extract_features, feature_camera, inference_stride
     from ntdm.renderer import torch_threads_for
 
     demo = Path(args.demo)
-    settings_path = demo / "settings.json"
-    if not (demo / "train" / "model.pt").is_file() or not settings_path.is_file():
-        p.error(f"--demo {demo}: expected a finished demo run (train/model.pt and settings.json)")
-    saved = json.loads(settings_path.read_text()).get("demo", {})
-    saved.pop("compare", None)
-    s = DemoSettings(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()})
+    try:
+        s, recorded = finished_demo_settings(demo)
+    except FileNotFoundError as e:
+        p.error(f"--demo: {e}")
+    saved = recorded.get("demo", {})
     cfg = s.inference_config()
     trained, shapes = load_models(demo / "train", demo / "shapes")
-    settings = dict(cfg.renderer_settings)
-    settings.setdefault("temperature", float(trained.temperature))
-    renderers = Renderers(s.backend, **settings)
+    renderers = renderers_for(trained, cfg, s.backend)
     stride = inference_stride(trained, cfg)
     levels = [lv for lv in args.levels.split(",") if lv]
 

@@ -70,6 +70,14 @@ def check_finite(res) -> None:
 
 
 @deterministic()
+def renderers_for(trained, cfg: InferenceConfig, backend: str = "mitsuba") -> Renderers:
+    """The renderers inference uses for ``trained``: ``cfg``'s renderer settings, with the
+    model's view-bin temperature unless those set one."""
+    settings = dict(cfg.renderer_settings)
+    settings.setdefault("temperature", float(trained.temperature))
+    return Renderers(backend, **settings)
+
+
 def infer_dataset(data_root: str | os.PathLike, out_dir: str | os.PathLike, trained, shapes: dict,
                   cfg: InferenceConfig, backend: str = "mitsuba", subsets: tuple[str, ...] = ("L0",),
                   split: str = "val", categories: list[str] | None = None, shard: tuple[int, int] = (0, 1),
@@ -93,9 +101,7 @@ def infer_dataset(data_root: str | os.PathLike, out_dir: str | os.PathLike, trai
 
     from ntdm.data import Pascal3DDataset
 
-    settings = dict(cfg.renderer_settings)
-    settings.setdefault("temperature", float(trained.temperature))
-    renderers = Renderers(backend, **settings)
+    renderers = renderers_for(trained, cfg, backend)
     out = Path(out_dir)
     stage = result_stage(out, data_root, trained, shapes, cfg, backend, split, categories, seed, subsets)
     stage.begin(overwrite)
