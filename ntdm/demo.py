@@ -60,7 +60,10 @@ class DemoSettings:
     prune_top: int | None = 1  # 0 or None: fit every category
     backend: str = "mitsuba"
     # Feed-forward baselines trained and scored by default (ntdm.baselines tasks): one network with
-    # both heads, a CPU stand-in for Res-Pose and Res-Class (`--compare baselines` trains those two)
+    # both heads, a CPU stand-in for Res-Pose and Res-Class (`--compare baselines` trains those two).
+    # Its trunk is the ImageNet classifier's (EfficientNet-Lite0 to its 1280-channel head), not
+    # NTDM's feature extractor: on the val images, pose Acc pi/6 L0 43.8 % against 18.8 % (the
+    # feature extractor averaged, at chance at every level), in 249 s of training against 347-398 s.
     baselines: tuple[str, ...] = ("pose+class",)
     # Comparison row groups of COMPARE_ROWS to run beside NTDM (Table 3); () = none
     compare: tuple[str, ...] = ()
@@ -304,15 +307,14 @@ def _ablation_run(d: Path, data: Path, trained, shapes: dict, icfg, backend: str
 
 def _baselines(out: Path, data: Path, s: DemoSettings, tasks: tuple[str, ...], seed: int,
                progress: bool, overwrite: bool) -> dict[str, list]:
-    """The feed-forward baselines of ``tasks`` trained with the same backbone and epochs as
-    NTDM: ``{method: per-image ImageScores}`` on the subsets of the evaluation split (per image,
+    """The feed-forward baselines of ``tasks`` (the ImageNet classifier of NTDM's trunk, with
+    task heads) trained for NTDM's epochs: ``{method: per-image ImageScores}`` on the subsets of the evaluation split (per image,
     so that evaluation pairs them with NTDM's image by image)."""
     from ntdm.baselines import evaluate_feedforward, train_feedforward
 
     extra = {}
     for task in tasks:
         model = train_feedforward(data, out / "baselines" / task, task, epochs=s.train_epochs,
-                                  categories=list(s.categories), seed=seed, feature_dim=s.feature_dim,
-                                  progress=progress, overwrite=overwrite)
+                                  categories=list(s.categories), seed=seed, progress=progress, overwrite=overwrite)
         extra[BASELINE_NAMES[task]] = evaluate_feedforward(model, data, s.subsets, split=s.eval_split)
     return extra

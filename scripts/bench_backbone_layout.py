@@ -32,7 +32,7 @@ def main() -> int:
 
     from ntdm.baselines import train_feedforward
     from ntdm.demo import DemoSettings, _train_config
-    from ntdm.features.backbone import ResNetExt
+    from ntdm.features.backbone import ClassifierTrunk, ResNetExt
     from ntdm.training import train
 
     s = DemoSettings()
@@ -44,8 +44,7 @@ def main() -> int:
 
     def baseline_epoch(out: Path) -> float:
         t = time.perf_counter()
-        train_feedforward(data, out, "pose+class", epochs=1, categories=list(s.categories), seed=0,
-                          feature_dim=s.feature_dim, progress=False)
+        train_feedforward(data, out, "pose+class", epochs=1, categories=list(s.categories), seed=0, progress=False)
         return time.perf_counter() - t
 
     rows = []
@@ -54,13 +53,13 @@ def main() -> int:
             for pair in range(args.pairs):
                 seconds = {}
                 for channels_last in (False, True):
-                    ResNetExt.channels_last = channels_last
+                    ResNetExt.channels_last = ClassifierTrunk.channels_last = channels_last
                     seconds[channels_last] = run(Path(tmp) / f"{task[:4]}_{pair}_{channels_last}")
                 rows.append({"task": task, "pair": pair, "default_s": seconds[False], "channels_last_s": seconds[True],
                              "ratio": seconds[True] / seconds[False]})
                 print(f"{task:22s} pair {pair}: default {seconds[False]:6.1f} s  channels-last "
                       f"{seconds[True]:6.1f} s  ratio {seconds[True] / seconds[False]:.2f}", flush=True)
-    ResNetExt.channels_last = True
+    ResNetExt.channels_last = ClassifierTrunk.channels_last = True
     summary = {task: statistics.median(r["ratio"] for r in rows if r["task"] == task)
                for task in dict.fromkeys(r["task"] for r in rows)}
     print("\n| task | default s | channels-last s | ratio |\n| --- | --- | --- | --- |")

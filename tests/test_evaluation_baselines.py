@@ -37,10 +37,10 @@ def test_heads_and_loss():
 
 
 RED, BLUE = (0.8, 0.2, 0.2), (0.2, 0.2, 0.8)
-SIZE = (32, 32)
+SIZE = (64, 64)  # the classifier trunk pools a stride-32 map: 2x2 cells
 
 
-def _colour_data(root, label_by_colour: bool, n_train: int = 4):
+def _colour_data(root, label_by_colour: bool, n_train: int = 8):
     """Train: ``n_train`` images per category, val: 4. With ``label_by_colour`` every car is red
     and every aeroplane blue; otherwise each category is half red, half blue (in both splits), so
     the colour says nothing about the class."""
@@ -55,6 +55,7 @@ def _colour_data(root, label_by_colour: bool, n_train: int = 4):
         return [TinyImage(cat, f"{cat[0]}{k}", rgb=colour(cat, k), noise_seed=seed + 10 * k + i)
                 for i, cat in enumerate(("car", "aeroplane")) for k in range(n)]
 
+    assert n_train <= 10  # train noise seeds 0..10 n_train + 1 stay below the val seeds (100...)
     train, val = images(n_train, 0), images(4, 100)
     write_tiny_dataset(root, "train", train, SIZE)
     return write_tiny_dataset(root, "val", val, SIZE)
@@ -72,7 +73,7 @@ def test_classifier_learns_separable_images_and_not_uninformative_labels(tmp_pat
     for informative in (True, False):
         data = _colour_data(tmp_path / f"data_{informative}", informative)
         model = train_feedforward(data, tmp_path / f"run_{informative}", "class", epochs=8, lr=3e-3,
-                                  categories=["car", "aeroplane"], feature_dim=16, progress=False)
+                                  categories=["car", "aeroplane"], progress=False)
         scores = evaluate_feedforward(model, data, ("L0",), split="val")
         assert sorted(s.name for s in scores) == sorted([f"car/c{k}" for k in range(4)]
                                                         + [f"aeroplane/a{k}" for k in range(4)])
@@ -100,3 +101,38 @@ def test_one_network_with_both_heads_learns_each_task_like_the_separate_ones():
     a, _, _ = both.bins.decode(logits[0].argmax(-1), logits[1].argmax(-1), logits[2].argmax(-1))
     assert torch.allclose(pred["azimuth"], a)
     assert pred["category"] == [["car", "bus"][i] for i in logits[3].argmax(-1).tolist()]
+
+
+def test_batch_norm_recalibration_averages_the_batch_statistics_of_one_pass():
+    """Known answer: after recalibrate_batch_norm over two batches, each batch norm's running
+    mean is the mean of the two batch means and its running variance the mean of the two
+    unbiased batch variances (momentum None: a cumulative average); the momentum and the
+    train/eval mode are restored."""
+    from ntdm.baselines.feedforward import recalibrate_batch_norm
+
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(torch.nn.Conv2d(3, 4, 1), torch.nn.BatchNorm2d(4, momentum=0.01))
+    batches = [{"image": torch.randn(2, 3, 5, 5) + k} for k in range(2)]
+    net.eval()
+    recalibrate_batch_norm(net, batches)
+    bn = net[1]
+    with torch.no_grad():
+        ys = [net[0](b["image"]) for b in batches]
+    mean = torch.stack([y.mean((0, 2, 3)) for y in ys]).mean(0)
+    var = torch.stack([y.transpose(0, 1).reshape(4, -1).var(1, unbiased=True) for y in ys]).mean(0)
+    assert torch.allclose(bn.running_mean, mean, atol=1e-5)
+    assert torch.allclose(bn.running_var, var, rtol=1e-4)
+    assert bn.momentum == 0.01 and not net.training
+
+
+def test_baseline_trunk_is_the_imagenet_classifier_without_its_last_layer():
+    """The heads sit on the classifier's pooled 1280 channels (EfficientNet-Lite0: blocks, 1x1
+    conv head), not on NTDM's stride-8 unit features; ResNet trunks keep torchvision's names."""
+    from ntdm.features.backbone import make_classifier
+
+    net = FeedForward("pose+class", ["car", "bus"], pretrained=False)
+    assert net.backbone.out_dim == 1280 and all(h.in_features == 1280 for h in net.heads)
+    assert not any(k.startswith(("upsample", "head")) for k in net.backbone.state_dict())
+    r18 = make_classifier("resnet18", pretrained=False)
+    assert r18.out_dim == 512 and "trunk.layer4.1.bn2.running_var" in r18.state_dict()
+    assert r18(torch.rand(1, 3, 64, 64)).shape == (1, 512)

@@ -1,4 +1,5 @@
-"""Res-Pose and Res-Class: the backbone of ntdm.features, global average pooling and linear heads.
+"""Res-Pose and Res-Class: an ImageNet classifier (ntdm.features.backbone.make_classifier: the
+trunk, its global average pool) with its last linear layer replaced by task heads.
 
 Pose is classification over bins (as the paper's Res50-Pose, following NeMo/StarMap's baseline):
 azimuth in ``n_azimuth`` bins over [0, 2 pi), elevation and theta in bins over [-pi/2, pi/2]; the
@@ -8,6 +9,10 @@ one backbone (loss: the sum of all four cross entropies), a cheaper stand-in for
 separate networks where training time is short (the demo on a CPU). All train with Adam on the
 "train" split for the given number of epochs; the checkpoint is ``run_dir/baseline.pt`` with a
 ``format_version``.
+
+The trunk is the classifier's, not NTDM's feature extractor: NTDM's stride-8 upsampling stages
+and unit ``feature_dim`` features serve dense correspondences, and a global average over them
+left the demo's joint baseline at chance on pose (12.5 % Acc pi/6 at every level, format 1).
 """
 from __future__ import annotations
 
@@ -24,7 +29,7 @@ from torch import Tensor, nn
 from ntdm.determinism import deterministic
 from ntdm.io import atomic_write
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: the classifier trunk (1: NTDM's feature extractor, averaged)
 TASKS = ("pose", "class", "pose+class")
 
 
@@ -56,22 +61,21 @@ class AngleBins:
 
 
 class FeedForward(nn.Module):
-    """Backbone -> mean over the feature map -> heads. ``task``: "pose", "class" or "pose+class"."""
+    """Classifier trunk -> pooled features -> heads. ``task``: "pose", "class" or "pose+class"."""
 
-    def __init__(self, task: str, categories: list[str], backbone: str = "effnet_lite0", feature_dim: int = 128,
-                 bins: AngleBins = AngleBins(), pretrained: bool = True):
+    def __init__(self, task: str, categories: list[str], backbone: str = "effnet_lite0",
+                 bins: AngleBins = AngleBins(), pretrained: bool | str = True):
         super().__init__()
-        from ntdm.features.backbone import make_backbone
+        from ntdm.features.backbone import make_classifier
 
         if task not in TASKS:
             raise ValueError(f"task: expected one of {TASKS}, got {task!r}")
         self.task, self.categories, self.bins = task, list(categories), bins
-        self.config = {"task": task, "categories": self.categories, "backbone": backbone,
-                       "feature_dim": feature_dim, "bins": asdict(bins)}
-        self.backbone = make_backbone(backbone, feature_dim, pretrained=pretrained)
+        self.config = {"task": task, "categories": self.categories, "backbone": backbone, "bins": asdict(bins)}
+        self.backbone = make_classifier(backbone, pretrained=pretrained)
         sizes = ((bins.n_azimuth, bins.n_elevation, bins.n_theta) if self.does_pose else ()) + (
             (len(self.categories),) if self.does_class else ())
-        self.heads = nn.ModuleList([nn.Linear(feature_dim, n) for n in sizes])
+        self.heads = nn.ModuleList([nn.Linear(self.backbone.out_dim, n) for n in sizes])
 
     @property
     def does_pose(self) -> bool:
@@ -83,7 +87,7 @@ class FeedForward(nn.Module):
 
     def forward(self, image: Tensor) -> list[Tensor]:
         """image [N, 3, H, W] in [0, 1] -> logits of every head."""
-        h = self.backbone(image).mean((-1, -2))
+        h = self.backbone(image)
         return [head(h) for head in self.heads]
 
     def loss(self, batch: dict) -> Tensor:
@@ -110,7 +114,7 @@ class FeedForward(nn.Module):
 @deterministic()
 def train_feedforward(data_root: str | os.PathLike, out_dir: str | os.PathLike, task: str, epochs: int = 6,
                       batch_size: int = 8, lr: float = 1e-3, categories: list[str] | None = None, seed: int = 0,
-                      feature_dim: int = 128, progress: bool = True, overwrite: bool = False) -> FeedForward:
+                      progress: bool = True, overwrite: bool = False) -> FeedForward:
     """Train a baseline on ``data_root``'s train split (all categories jointly); saves
     ``out_dir/baseline.pt``. A baseline of the same settings, training images and code is
     loaded instead of retrained (ntdm.fingerprint); one of others raises StaleOutputError, and
@@ -125,7 +129,7 @@ def train_feedforward(data_root: str | os.PathLike, out_dir: str | os.PathLike, 
     ds = Pascal3DDataset(data_root, split="train", categories=categories, subset="L0")
     stage = Stage(Path(out_dir), "baseline", {"format_version": FORMAT_VERSION, "task": task, "epochs": epochs,
                                               "batch_size": batch_size, "lr": lr, "categories": categories,
-                                              "seed": seed, "feature_dim": feature_dim},
+                                              "seed": seed},
                   inputs={"train images": digest([folder_identity(data_root), ds.items])}, owned=("baseline.pt",))
     before = stage.begin(overwrite)
     if before is not None and before["status"] == "complete" and path.is_file():
@@ -133,7 +137,7 @@ def train_feedforward(data_root: str | os.PathLike, out_dir: str | os.PathLike, 
         stage.complete()
         return model
     torch.manual_seed(seed)
-    model = FeedForward(task, ds.categories, feature_dim=feature_dim)
+    model = FeedForward(task, ds.categories)
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     loader = DataLoader(ds, batch_size=batch_size, shuffle=True, collate_fn=collate,
                         generator=torch.Generator().manual_seed(seed))
@@ -144,12 +148,41 @@ def train_feedforward(data_root: str | os.PathLike, out_dir: str | os.PathLike, 
             opt.zero_grad(set_to_none=True)
             model.loss(batch).backward()
             opt.step()
+    recalibrate_batch_norm(model, loader)
     model.eval()
     payload = {"format_version": FORMAT_VERSION, "config": model.config, "state_dict": model.state_dict(),
                "train_s": time.perf_counter() - t0, "epochs": epochs, "seed": seed}
     atomic_write(path, lambda tmp: torch.save(payload, tmp))
     stage.complete()
     return model
+
+
+@torch.no_grad()
+def recalibrate_batch_norm(model: nn.Module, loader) -> None:
+    """Replace every batch norm's running statistics by their average over one pass of
+    ``loader`` (batches with an ``"image"``) at the trained weights ("precise BN").
+
+    EfficientNet-Lite's batch norms keep running statistics with momentum 0.01, a memory of
+    about a hundred steps: at the end of a short fine-tuning they describe earlier weights and
+    the ImageNet images, so eval mode (running statistics) disagrees with train mode (batch
+    statistics) and a head that separates the training images in train mode can fail on the
+    same images in eval mode. The pass runs in train mode without gradients; each module's
+    momentum is restored afterwards.
+    """
+    bns = [m for m in model.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm) and m.track_running_stats]
+    momenta = [m.momentum for m in bns]
+    for m in bns:
+        m.reset_running_stats()
+        m.momentum = None  # a cumulative average over the pass
+    was_training = model.training
+    model.train()
+    try:
+        for batch in loader:
+            model(batch["image"])
+    finally:
+        for m, mom in zip(bns, momenta):
+            m.momentum = mom
+        model.train(was_training)
 
 
 def load_feedforward(run_dir: str | os.PathLike) -> FeedForward:
@@ -160,8 +193,7 @@ def load_feedforward(run_dir: str | os.PathLike) -> FeedForward:
     if payload.get("format_version") != FORMAT_VERSION:
         raise ValueError(f"{path}: format_version {payload.get('format_version')!r}, expected {FORMAT_VERSION}")
     c = payload["config"]
-    model = FeedForward(c["task"], c["categories"], c["backbone"], c["feature_dim"], AngleBins(**c["bins"]),
-                        pretrained=False)
+    model = FeedForward(c["task"], c["categories"], c["backbone"], AngleBins(**c["bins"]), pretrained=False)
     model.load_state_dict(payload["state_dict"])
     return model.eval()
 

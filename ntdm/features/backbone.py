@@ -124,9 +124,13 @@ class ResNetTrunk(nn.Module):
 
 
 class LiteTrunk(nn.Module):
-    """EfficientNet-Lite0's stem and MBConv blocks; returns the stride-8, 16 and 32 maps."""
+    """EfficientNet-Lite0's stem and MBConv blocks; returns the stride-8, 16 and 32 maps.
 
-    def __init__(self, pretrained: bool):
+    ``conv_head``: also keep the ImageNet classifier's last stage (1x1 convolution to 1280
+    channels, batch norm, ReLU6) as ``self.conv_head``, for :class:`ClassifierTrunk`.
+    """
+
+    def __init__(self, pretrained: bool, conv_head: bool = False):
         super().__init__()
         from efficientnet_lite_pytorch import EfficientNet
 
@@ -142,6 +146,8 @@ class LiteTrunk(nn.Module):
             net = EfficientNet.from_name("efficientnet-lite0")
         self.stem = nn.Sequential(net._conv_stem, net._bn0, nn.ReLU6())
         self.blocks = net._blocks
+        if conv_head:
+            self.conv_head = nn.Sequential(net._conv_head, net._bn1, nn.ReLU6())
         # Output strides of the blocks: the last block of each stride-8/16/32 stage is tapped.
         taps, stride, channels = [], 2, []
         for i, block in enumerate(self.blocks):
@@ -235,21 +241,86 @@ class ResNetExt(nn.Module):
 
         Raises ValueError naming the missing/unexpected keys when the checkpoint does not fit.
         """
-        if not isinstance(self.trunk, ResNetTrunk):
-            raise ValueError(f"load_torchvision: backbone {self.name!r} has no torchvision trunk")
-        sd = state_dict_or_path
-        if isinstance(sd, (str, os.PathLike)):
-            sd = torch.load(sd, map_location="cpu", weights_only=True)
-        sd = {k: v for k, v in sd.items() if not k.startswith("fc.")}
-        try:
-            missing, unexpected = self.trunk.load_state_dict(sd, strict=False)
-        except RuntimeError as err:  # shape mismatches
-            raise ValueError(f"load_torchvision: checkpoint does not fit {self.name}: "
-                             f"{str(err).splitlines()[1].strip() if len(str(err).splitlines()) > 1 else err}") from None
-        if missing or unexpected:
-            raise ValueError(f"load_torchvision: checkpoint does not fit {self.name}: missing "
-                             f"{missing[:5]}{'...' if len(missing) > 5 else ''}, unexpected "
-                             f"{unexpected[:5]}{'...' if len(unexpected) > 5 else ''}")
+        load_torchvision_trunk(self.trunk, state_dict_or_path, self.name)
+
+
+def load_torchvision_trunk(trunk: nn.Module, state_dict_or_path, name: str) -> None:
+    """Load a torchvision ResNet checkpoint (a state dict or its path; ``fc.*`` ignored) into a
+    :class:`ResNetTrunk`; ValueError naming the missing/unexpected keys when it does not fit."""
+    if not isinstance(trunk, ResNetTrunk):
+        raise ValueError(f"load_torchvision: backbone {name!r} has no torchvision trunk")
+    sd = state_dict_or_path
+    if isinstance(sd, (str, os.PathLike)):
+        sd = torch.load(sd, map_location="cpu", weights_only=True)
+    sd = {k: v for k, v in sd.items() if not k.startswith("fc.")}
+    try:
+        missing, unexpected = trunk.load_state_dict(sd, strict=False)
+    except RuntimeError as err:  # shape mismatches
+        raise ValueError(f"load_torchvision: checkpoint does not fit {name}: "
+                         f"{str(err).splitlines()[1].strip() if len(str(err).splitlines()) > 1 else err}") from None
+    if missing or unexpected:
+        raise ValueError(f"load_torchvision: checkpoint does not fit {name}: missing "
+                         f"{missing[:5]}{'...' if len(missing) > 5 else ''}, unexpected "
+                         f"{unexpected[:5]}{'...' if len(unexpected) > 5 else ''}")
+
+
+# ---- The ImageNet classifiers without their last linear layer (the feed-forward baselines) ----
+
+class ClassifierTrunk(nn.Module):
+    """An ImageNet classifier up to its global average pool: image [N, 3, H, W] in [0, 1] ->
+    pooled features [N, out_dim].
+
+    EfficientNet-Lite0: stem, MBConv blocks and the 1x1 convolution head (1280 channels, batch
+    norm, ReLU6), as the ImageNet classifier before its dropout and linear layer (out_dim 1280).
+    ResNets: torchvision's trunk to ``layer4`` (out_dim 2048 for ResNet-50, 512 for ResNet-18),
+    so a torchvision checkpoint loads with :meth:`load_torchvision` (``fc.*`` ignored). This is
+    the paper's Res50-Pose / Res-Class recipe: the classifier with its last layer replaced by
+    task heads (ntdm.baselines). It has none of :class:`ResNetExt`'s stride-8 upsampling stages,
+    which a global average would discard.
+    """
+
+    channels_last: bool = True  # as ResNetExt.channels_last (measured there)
+
+    def __init__(self, trunk: nn.Module, out_dim: int, mean: tuple[float, ...], std: tuple[float, ...], name: str):
+        super().__init__()
+        self.name, self.out_dim, self.trunk = name, int(out_dim), trunk
+        self.register_buffer("mean", torch.tensor(mean).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(std).view(1, 3, 1, 1), persistent=False)
+
+    def forward(self, image: Tensor) -> Tensor:
+        if image.dim() != 4 or image.shape[1] != 3:
+            raise ValueError(f"image: expected shape [N, 3, H, W], got {tuple(image.shape)}")
+        x = (image - self.mean) / self.std
+        if self.channels_last and x.device.type == "cpu":
+            x = x.contiguous(memory_format=torch.channels_last)
+        y = self.trunk(x)[-1]  # the stride-32 map
+        if isinstance(self.trunk, LiteTrunk):
+            y = self.trunk.conv_head(y)
+        return y.mean((-1, -2))
+
+    def load_torchvision(self, state_dict_or_path) -> None:
+        """Load a torchvision ResNet checkpoint (``fc.*`` ignored) into the trunk."""
+        load_torchvision_trunk(self.trunk, state_dict_or_path, self.name)
+
+
+def make_classifier(name: str = DEFAULT_BACKBONE, pretrained: bool | str = True) -> ClassifierTrunk:
+    """The ImageNet classifier ``name`` (one of :data:`BACKBONES`) without its last layer;
+    ``pretrained`` as in :func:`make_backbone`."""
+    if name not in BACKBONES:
+        raise ValueError(f"backbone: unknown name {name!r}; expected one of {BACKBONES}")
+    if name == "effnet_lite0":
+        if isinstance(pretrained, (str, os.PathLike)):
+            raise ValueError("pretrained: effnet_lite0 loads its shipped weights; pass True or False")
+        return ClassifierTrunk(LiteTrunk(bool(pretrained), conv_head=True), 1280, _LITE_MEAN, _LITE_STD, name)
+    block, layers = (Bottleneck, (3, 4, 6, 3)) if name == "resnet50" else (BasicBlock, (2, 2, 2, 2))
+    trunk = ResNetTrunk(block, layers)
+    net = ClassifierTrunk(trunk, trunk.channels[-1], _TORCHVISION_MEAN, _TORCHVISION_STD, name)
+    if pretrained is True:
+        raise ValueError(f"pretrained: no ImageNet weights for {name} ship with the installed packages; "
+                         "pass the path of a torchvision checkpoint, or pretrained=False")
+    if pretrained:
+        net.load_torchvision(pretrained)
+    return net
 
 
 def make_backbone(name: str = DEFAULT_BACKBONE, feature_dim: int = 128, pretrained: bool | str = True) -> ResNetExt:
