@@ -303,22 +303,30 @@ class ClassifierTrunk(nn.Module):
         load_torchvision_trunk(self.trunk, state_dict_or_path, self.name)
 
 
-def make_classifier(name: str = DEFAULT_BACKBONE, pretrained: bool | str = True) -> ClassifierTrunk:
-    """The ImageNet classifier ``name`` (one of :data:`BACKBONES`) without its last layer;
-    ``pretrained`` as in :func:`make_backbone`."""
+def _trunk(name: str, pretrained: bool | str, conv_head: bool = False) -> tuple[nn.Module, tuple, tuple]:
+    """(trunk, mean, std) of the backbone ``name``: EfficientNet-Lite0 with its shipped weights
+    (or random ones), a ResNet trunk initialised at random (the callers load a torchvision
+    checkpoint given by path). ValueError for an unknown name or weights that cannot exist."""
     if name not in BACKBONES:
         raise ValueError(f"backbone: unknown name {name!r}; expected one of {BACKBONES}")
     if name == "effnet_lite0":
         if isinstance(pretrained, (str, os.PathLike)):
             raise ValueError("pretrained: effnet_lite0 loads its shipped weights; pass True or False")
-        return ClassifierTrunk(LiteTrunk(bool(pretrained), conv_head=True), 1280, _LITE_MEAN, _LITE_STD, name)
-    block, layers = (Bottleneck, (3, 4, 6, 3)) if name == "resnet50" else (BasicBlock, (2, 2, 2, 2))
-    trunk = ResNetTrunk(block, layers)
-    net = ClassifierTrunk(trunk, trunk.channels[-1], _TORCHVISION_MEAN, _TORCHVISION_STD, name)
+        return LiteTrunk(bool(pretrained), conv_head=conv_head), _LITE_MEAN, _LITE_STD
     if pretrained is True:
         raise ValueError(f"pretrained: no ImageNet weights for {name} ship with the installed packages; "
                          "pass the path of a torchvision checkpoint, or pretrained=False")
-    if pretrained:
+    block, layers = (Bottleneck, (3, 4, 6, 3)) if name == "resnet50" else (BasicBlock, (2, 2, 2, 2))
+    return ResNetTrunk(block, layers), _TORCHVISION_MEAN, _TORCHVISION_STD
+
+
+def make_classifier(name: str = DEFAULT_BACKBONE, pretrained: bool | str = True) -> ClassifierTrunk:
+    """The ImageNet classifier ``name`` (one of :data:`BACKBONES`) without its last layer;
+    ``pretrained`` as in :func:`make_backbone`."""
+    trunk, mean, std = _trunk(name, pretrained, conv_head=True)
+    out_dim = 1280 if isinstance(trunk, LiteTrunk) else trunk.channels[-1]
+    net = ClassifierTrunk(trunk, out_dim, mean, std, name)
+    if isinstance(trunk, ResNetTrunk) and pretrained:
         net.load_torchvision(pretrained)
     return net
 
@@ -330,22 +338,10 @@ def make_backbone(name: str = DEFAULT_BACKBONE, feature_dim: int = 128, pretrain
     shipped wheel; ResNets: none are shipped, so True raises); a path loads a torchvision
     checkpoint into a ResNet trunk; False keeps the random initialisation.
     """
-    if name not in BACKBONES:
-        raise ValueError(f"backbone: unknown name {name!r}; expected one of {BACKBONES}")
-    if name == "effnet_lite0":
-        if isinstance(pretrained, (str, os.PathLike)):
-            raise ValueError("pretrained: effnet_lite0 loads its shipped weights; pass True or False")
-        return ResNetExt(LiteTrunk(bool(pretrained)), feature_dim, (256, 128), _LITE_MEAN, _LITE_STD, name)
-    if name == "resnet50":
-        net = ResNetExt(ResNetTrunk(Bottleneck, (3, 4, 6, 3)), feature_dim, (1024, 512),
-                        _TORCHVISION_MEAN, _TORCHVISION_STD, name)
-    else:
-        net = ResNetExt(ResNetTrunk(BasicBlock, (2, 2, 2, 2)), feature_dim, (256, 128),
-                        _TORCHVISION_MEAN, _TORCHVISION_STD, name)
-    if pretrained is True:
-        raise ValueError(f"pretrained: no ImageNet weights for {name} ship with the installed packages; "
-                         "pass the path of a torchvision checkpoint, or pretrained=False")
-    if pretrained:
+    trunk, mean, std = _trunk(name, pretrained)
+    widths = (1024, 512) if name == "resnet50" else (256, 128)  # NeMo's for ResNet-50, a quarter otherwise
+    net = ResNetExt(trunk, feature_dim, widths, mean, std, name)
+    if isinstance(trunk, ResNetTrunk) and pretrained:
         net.load_torchvision(pretrained)
     return net
 
