@@ -307,9 +307,9 @@ def _ablation_run(d: Path, data: Path, trained, shapes: dict, icfg, backend: str
 
 def _baselines(out: Path, data: Path, s: DemoSettings, tasks: tuple[str, ...], seed: int,
                progress: bool, overwrite: bool) -> dict[str, list]:
-    """The feed-forward baselines of ``tasks`` (the ImageNet classifier of NTDM's trunk, with
-    task heads) trained for NTDM's epochs: ``{method: per-image ImageScores}`` on the subsets of the evaluation split (per image,
-    so that evaluation pairs them with NTDM's image by image)."""
+    """The feed-forward baselines of ``tasks`` (ImageNet classifiers with task heads,
+    ntdm.baselines) trained for NTDM's epochs: ``{method: per-image ImageScores}`` on the subsets
+    of the evaluation split (per image, so that evaluation pairs them with NTDM's image by image)."""
     from ntdm.baselines import evaluate_feedforward, train_feedforward
 
     extra = {}
