@@ -58,6 +58,11 @@ class DemoSettings:
     # 62.5 / 31.2 (classification 96.9 / 78.1 against 93.8 / 78.1), at 42 % of the time.
     n_azimuth: int = 24
     prune_top: int | None = 1  # 0 or None: fit every category
+    # Dr.Jit threads while inferring (InferenceConfig.render_threads): one makes the Mitsuba fits,
+    # hence the demo's numbers, reproducible bit for bit. On 16 val images (L0, L3), alternated:
+    # median 1.02 / 0.97 s per image against 0.83 / 0.88 s with both cores; two one-thread runs
+    # gave identical results on 16 of 16 images, two two-thread runs on 0 of 16. 0 or None: all cores.
+    render_threads: int | None = 1
     backend: str = "mitsuba"
     # Feed-forward baselines trained and scored by default (ntdm.baselines tasks): one network with
     # both heads, a CPU stand-in for Res-Pose and Res-Class (`--compare baselines` trains those two).
@@ -83,7 +88,7 @@ class DemoSettings:
         from ntdm.inference.config import cpu_config
 
         return cpu_config(steps=self.infer_steps, init_batch=self.init_batch, n_azimuth=self.n_azimuth,
-                          prune_top=self.prune_top or None)
+                          prune_top=self.prune_top or None, render_threads=self.render_threads or None)
 
     @property
     def subsets(self) -> tuple[str, ...]:

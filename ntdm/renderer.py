@@ -123,6 +123,30 @@ def torch_threads_for(renderer) -> Iterator[None]:
         torch.set_num_threads(before)
 
 
+@contextmanager
+def drjit_threads(n: int | None) -> Iterator[None]:
+    """Run with Dr.Jit's CPU thread pool at ``n`` threads (None: leave it), restored after.
+
+    One thread makes the Mitsuba backend's CPU renders and gradients deterministic: Dr.Jit adds
+    the gradients of a gather with atomic scatter-adds, whose float order otherwise follows the
+    threads' timing. Dr.Jit is imported only when asked (after ntdm.variant locates libLLVM).
+    """
+    if n is None:
+        yield
+        return
+    from ntdm.variant import mitsuba
+
+    mitsuba()
+    import drjit as dr
+
+    before = dr.thread_count()
+    dr.set_thread_count(int(n))
+    try:
+        yield
+    finally:
+        dr.set_thread_count(before)
+
+
 # ---- The registry ----
 
 # name -> backend class, or "module:Class" imported on first use (so that importing ntdm does not

@@ -132,3 +132,36 @@ def test_class_is_right_when_two_categories_compete(shapes):
     pruned = infer_image(torch.rand(3, 8 * H, 8 * W), cam_img, trained, {"car": shapes, "bus": bus},
                          Renderers("raster"), InferenceConfig(**{**cfg.to_dict(), "prune_top": 1}))
     assert pruned.category == "car" and pruned.pruned == ["bus"] and set(pruned.losses) == {"car"}
+
+
+def test_one_drjit_thread_makes_mitsuba_fits_reproducible_and_search_path_independent(shapes):
+    """With one Dr.Jit thread (InferenceConfig.render_threads = 1, ntdm.renderer.drjit_threads)
+    the Mitsuba backend's inference is deterministic: the same call twice gives the same pose,
+    shape and loss bit for bit. And the fits restart their samples after the search
+    (Renderers.restart_samples): a direct search, which renders every hypothesis, and a cached
+    one, which renders none, pick the same grid pose here and then fit to the same result."""
+    from ntdm.inference.pipeline import Renderers, infer_image
+    from ntdm.renderer import drjit_threads
+    from ntdm.training.artifacts import TrainedModel
+
+    tex = smooth_texture(16, seed=0)
+    pose = dict(azimuth=math.pi / 3, elevation=0.0, theta=0.0, distance=5.0)  # a point of the grid
+    scene = make_scene(make_renderer("raster", H, W), shapes, tex, _camera(**pose), shapes.one_hot(1))
+    trained = TrainedModel(FixedFeatures(scene.feature_map), {"car": tex}, scene.bank, ["car"], 5.0, 8)
+    cam_img = Camera.from_pose(0.0, 0.0, 0.0, 5.0, 8 * H, 8 * W, focal=8 * FOCAL)
+    base = dict(n_azimuth=6, n_elevation=1, elevation_range=(0.0, 0.0), n_theta=1, steps=8, converge_window=0,
+                search_dtype="float32", search_margin=0)
+
+    def run(search: str):
+        renderers = Renderers("mitsuba")
+        renderers.reseed(11)
+        res = infer_image(torch.rand(3, 8 * H, 8 * W, generator=torch.Generator().manual_seed(0)), cam_img, trained,
+                          {"car": shapes}, renderers, InferenceConfig(**base, search=search))
+        h = res.fit.result
+        return res.R, torch.cat([h.z, h.scale]), h.distance, res.losses["car"], res.search["car"]
+
+    with drjit_threads(1):
+        first, again, direct = run("cached"), run("cached"), run("direct")
+    assert first[4] == "cached" and direct[4] == "direct"
+    for a, b in ((first, again), (first, direct)):
+        assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1]) and float(a[2]) == float(b[2]) and a[3] == b[3]

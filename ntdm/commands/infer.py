@@ -79,6 +79,9 @@ def add_inference_args(p: argparse.ArgumentParser) -> None:
                    help="convergence stop: window of steps (0 = always run --steps)")
     p.add_argument("--converge-tol", type=float, default=None,
                    help="convergence stop: the least improvement of the window's mean loss")
+    p.add_argument("--render-threads", type=int, default=None, metavar="N",
+                   help="Dr.Jit CPU threads while inferring with the Mitsuba backend (default: all cores); "
+                        "1 makes the results reproducible bit for bit")
 
 
 def config_from_args(args: argparse.Namespace) -> InferenceConfig:
@@ -86,7 +89,7 @@ def config_from_args(args: argparse.Namespace) -> InferenceConfig:
     changes = {k: getattr(args, k) for k in ("steps", "lr", "init_batch", "latent_init", "loss_mode", "clutter",
                                              "classify", "prune_top", "feature_stride", "starts", "search", "search_dtype",
                                              "converge_window", "converge_tol", "size_prior",
-                                             "random_pool") if getattr(args, k) is not None}
+                                             "random_pool", "render_threads") if getattr(args, k) is not None}
     if args.grid is not None:
         changes.update(zip(("n_azimuth", "n_elevation", "n_theta"), args.grid))
     if args.fix_shape:

@@ -21,6 +21,7 @@ from ntdm.export.results import result_done, result_path, result_stage, write_fa
 from ntdm.inference.config import InferenceConfig
 from ntdm.inference.pipeline import Renderers, infer_image
 from ntdm.io import write_json
+from ntdm.renderer import drjit_threads
 
 
 def parse_shard(text: str | None) -> tuple[int, int]:
@@ -108,34 +109,36 @@ def infer_dataset(data_root: str | os.PathLike, out_dir: str | os.PathLike, trai
     done, skipped, failed, times = 0, 0, [], []
     i_shard, n_shard = shard
     t0 = time.perf_counter()
-    for subset in subsets:
-        ds = Pascal3DDataset(data_root, split=split, categories=categories, subset=subset)
-        n = len(ds) if limit is None else min(limit, len(ds))
-        todo = [k for k in range(n) if k % n_shard == i_shard]
-        for k in tqdm(todo, desc=f"infer {subset}", disable=not progress):
-            name = ds.name(k)  # known even when the image or its annotation cannot be read
-            if result_done(result_path(out, subset, name)):
-                skipped += 1
-                continue
-            # One generator per image, seeded by (seed, subset, index): resumed and sharded runs
-            # give the same result for an image as a single uninterrupted run.
-            image_seed = zlib.crc32(f"{seed}/{subset}/{k}".encode())
-            g = torch.Generator().manual_seed(image_seed)
-            renderers.reseed(image_seed & 0x7FFFFFFF)  # Mitsuba's samples too
-            try:
-                item = ds[k]  # OSError / ValueError: an unreadable image or annotation (the message names it)
-                res = infer_image(item["image"], item["camera"], trained, shapes, renderers, cfg,
-                                  categories=categories, generator=g, search_dir=search_dir)
-                check_finite(res)
-            except (OSError, ValueError, RuntimeError) as err:  # this image only: record it, go on
-                write_failure(out, name, subset, err, backend, seed)
-                failed.append({"name": name, "subset": subset, "error": str(err), "error_type": type(err).__name__})
-                continue
-            img = (item["image"].permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
-            write_result(out, item["name"], subset, img, res, shapes[res.fit.category], backend, seed, cfg.steps,
-                         export_mesh=export_mesh)
-            done += 1
-            times.append(res.time_s)
+    # One Dr.Jit thread, when asked, makes the Mitsuba fits reproducible (InferenceConfig.render_threads)
+    with drjit_threads(cfg.render_threads if backend == "mitsuba" else None):
+        for subset in subsets:
+            ds = Pascal3DDataset(data_root, split=split, categories=categories, subset=subset)
+            n = len(ds) if limit is None else min(limit, len(ds))
+            todo = [k for k in range(n) if k % n_shard == i_shard]
+            for k in tqdm(todo, desc=f"infer {subset}", disable=not progress):
+                name = ds.name(k)  # known even when the image or its annotation cannot be read
+                if result_done(result_path(out, subset, name)):
+                    skipped += 1
+                    continue
+                # One generator per image, seeded by (seed, subset, index): resumed and sharded runs
+                # give the same result for an image as a single uninterrupted run.
+                image_seed = zlib.crc32(f"{seed}/{subset}/{k}".encode())
+                g = torch.Generator().manual_seed(image_seed)
+                renderers.reseed(image_seed & 0x7FFFFFFF)  # Mitsuba's samples too
+                try:
+                    item = ds[k]  # OSError / ValueError: an unreadable image or annotation (the message names it)
+                    res = infer_image(item["image"], item["camera"], trained, shapes, renderers, cfg,
+                                      categories=categories, generator=g, search_dir=search_dir)
+                    check_finite(res)
+                except (OSError, ValueError, RuntimeError) as err:  # this image only: record it, go on
+                    write_failure(out, name, subset, err, backend, seed)
+                    failed.append({"name": name, "subset": subset, "error": str(err), "error_type": type(err).__name__})
+                    continue
+                img = (item["image"].permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
+                write_result(out, item["name"], subset, img, res, shapes[res.fit.category], backend, seed, cfg.steps,
+                             export_mesh=export_mesh)
+                done += 1
+                times.append(res.time_s)
     summary = {
         "images_done": done, "images_skipped_existing": skipped, "images_failed": len(failed), "failed": failed,
         "mean_time_s": float(np.mean(times)) if times else None, "wall_s": time.perf_counter() - t0,

@@ -38,6 +38,11 @@ class InferenceConfig:
     # "direct": render every hypothesis for every image (the reference). latent_init="random"
     # with random_pool=0 draws new latents per image, so it always searches directly.
     search: str = "cached"
+    # Dr.Jit CPU threads while inferring with the Mitsuba backend (None: all cores). With one,
+    # the gradients' scatter-adds run in a fixed order, so the llvm variant's fits reproduce bit
+    # for bit; with two, the float order of the adds varies and a 30-step fit moves by a median
+    # of ~1 degree between identical runs. No effect on the CUDA variant's atomics.
+    render_threads: int | None = None
     search_margin: int = 4  # feature pixels of principal-point shift the maps serve before a re-render
     search_dtype: str = "float16"  # storage of the maps ("float32" doubles their memory)
     search_chunk: int = 64  # hypotheses scored at once (bounds the working memory)
@@ -117,6 +122,8 @@ class InferenceConfig:
                 raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
         if self.steps < 0:
             raise ValueError(f"steps: expected >= 0, got {self.steps}")
+        if self.render_threads is not None and self.render_threads < 1:
+            raise ValueError(f"render_threads: expected None or >= 1, got {self.render_threads}")
         if self.prune_top is not None and self.prune_top < 1:
             raise ValueError(f"prune_top: expected None or >= 1, got {self.prune_top}")
 

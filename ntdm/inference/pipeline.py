@@ -61,6 +61,15 @@ class Renderers:
             if hasattr(r, "reseed"):
                 r.reseed(seed)
 
+    def restart_samples(self) -> None:
+        """Restart every renderer's sample sequence at its last seed (the one given to
+        :meth:`reseed`, else its own first seed), so that what follows draws the same samples
+        however many renders came before: the fits after a direct search, which renders every
+        hypothesis, draw what they draw after a cached one, which renders none."""
+        for r in self._cache.values():
+            if hasattr(r, "reseed"):
+                r.reseed(self._seed if self._seed is not None else r.settings.seed)
+
     def search_store(self, cfg: InferenceConfig, directory=None):
         """The SearchMapStore (ntdm.inference.search_maps) of these renderers for ``cfg``'s map
         settings, kept across calls (and on disk under ``directory`` when given)."""
@@ -222,6 +231,7 @@ def infer_image(image: Tensor, camera: Camera, trained, shapes: dict, renderers:
     init_losses = {c: float(s[0].min()) for c, s in searches.items()}
     ranked = sorted(cats, key=init_losses.get)
     kept = ranked[: cfg.prune_top] if cfg.prune_top else ranked
+    renderers.restart_samples()  # the fits' samples do not depend on how the search ran
     fits = fit_categories(renderer, shapes, {c: trained.textures[c].float() for c in kept}, target, cam_f, cfg,
                           {c: searches[c] for c in kept}, init_times)
     best = min(fits, key=lambda c: fits[c].loss)
