@@ -324,7 +324,7 @@ def make_classifier(name: str = DEFAULT_BACKBONE, pretrained: bool | str = True)
     """The ImageNet classifier ``name`` (one of :data:`BACKBONES`) without its last layer;
     ``pretrained`` as in :func:`make_backbone`."""
     trunk, mean, std = _trunk(name, pretrained, conv_head=True)
-    out_dim = 1280 if isinstance(trunk, LiteTrunk) else trunk.channels[-1]
+    out_dim = trunk.conv_head[0].out_channels if isinstance(trunk, LiteTrunk) else trunk.channels[-1]
     net = ClassifierTrunk(trunk, out_dim, mean, std, name)
     if isinstance(trunk, ResNetTrunk) and pretrained:
         net.load_torchvision(pretrained)
