@@ -59,8 +59,9 @@ class DemoSettings:
     n_azimuth: int = 24
     prune_top: int | None = 1  # 0 or None: fit every category
     # Dr.Jit threads while inferring (InferenceConfig.render_threads): one makes the Mitsuba fits,
-    # hence the demo's numbers, reproducible bit for bit. On 16 val images (L0, L3), alternated:
-    # median 1.02 / 0.97 s per image against 0.83 / 0.88 s with both cores; two one-thread runs
+    # hence the demo's numbers, reproducible bit for bit. On 16 val images (L0, L3), alternated
+    # (scripts/bench_render_threads.py): median 0.704 / 0.668 s per image against 0.736 / 0.638 s
+    # with both cores (in a slower hour 1.02 / 0.97 against 0.83 / 0.88 s); two one-thread runs
     # gave identical results on 16 of 16 images, two two-thread runs on 0 of 16. 0 or None: all cores.
     render_threads: int | None = 1
     backend: str = "mitsuba"

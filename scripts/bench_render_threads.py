@@ -4,15 +4,14 @@
 
 Runs the demo's inference settings alternately with ``render_threads=1`` and ``None`` (all
 cores), twice each (one, all, one, all), on the first ``--images`` val images of each level,
-into a temporary folder. Prints a table of each run's median seconds per image and wall time,
-and how many images two runs of the same setting reproduced bit for bit (pose, shape and loss);
-writes the same as JSON. Run it alone on the machine.
+into a temporary folder, after one untimed image (kernel compilation, the maps). Prints a table
+of each run's median seconds per image and wall time, and how many images two runs of the same
+setting reproduced bit for bit (pose, shape and loss); writes the same as JSON. Run it alone on
+the machine.
 """
 from __future__ import annotations
 
 import argparse
-import glob
-import json
 import statistics
 import sys
 import tempfile
@@ -22,12 +21,11 @@ from pathlib import Path
 
 
 def _results(folder: Path) -> dict:
-    out = {}
-    for f in glob.glob(str(folder / "L*" / "*.json")):
-        r = json.loads(Path(f).read_text())
-        if r.get("status") == "ok":
-            out[Path(f).parent.name + "/" + Path(f).name] = (r["R"], r["latent"], r["instance_scale"], r["loss"])
-    return out
+    """{(subset, name): (R, latent, instance scale, loss, seconds)} of the images that ran."""
+    from ntdm.evaluation.run import load_results
+
+    return {(r["subset"], r["name"]): (r["R"], r["latent"], r["instance_scale"], r["loss"], r["time_s"])
+            for r in load_results(folder) if r.get("status") == "ok"}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -50,6 +48,10 @@ def main(argv: list[str] | None = None) -> int:
     levels = tuple(v for v in args.levels.split(",") if v)
     rows, found = [], {}
     with tempfile.TemporaryDirectory() as tmp:
+        # untimed: the first image compiles the kernels and reads the maps, which would go to the first run
+        infer_dataset(args.demo / "data", Path(tmp) / "warm-up", trained, shapes, s.inference_config(), backend="mitsuba",
+                      subsets=levels[:1], split="val", limit=1, seed=0, export_mesh=False, progress=False,
+                      search_dir=args.demo / "train" / "search_maps")
         for run, threads in (("1a", 1), ("all a", None), ("1b", 1), ("all b", None)):
             out = Path(tmp) / run.replace(" ", "_")
             t = time.perf_counter()
@@ -57,11 +59,12 @@ def main(argv: list[str] | None = None) -> int:
                           backend="mitsuba", subsets=levels, split="val", limit=args.images, seed=0,
                           export_mesh=False, progress=False, search_dir=args.demo / "train" / "search_maps")
             wall = time.perf_counter() - t
-            times = [json.loads(Path(f).read_text())["time_s"] for f in glob.glob(str(out / "L*" / "*.json"))]
             found[run] = _results(out)
+            times = [v[4] for v in found[run].values()]
             rows.append({"run": run, "render_threads": threads, "images": len(times),
                          "median_s_per_image": statistics.median(times), "wall_s": wall})
-    same = {name: sum(found[a][k] == found[b].get(k) for k in found[a])
+    # the same prediction: pose, shape and loss (the seconds differ by nature)
+    same = {name: sum(found[a][k][:4] == found[b][k][:4] for k in found[a] if k in found[b])
             for name, (a, b) in {"one thread": ("1a", "1b"), "all cores": ("all a", "all b")}.items()}
     print("| run | render_threads | images | median s / image | wall s |\n|---|---|---|---|---|")
     for r in rows:
