@@ -35,7 +35,10 @@ checks, :func:`setting`) and implements ``render``. ``similarity`` then comes fr
 composition (:func:`compose_similarity`) and ``gbuffer`` from ``render``; a backend overrides
 them with fused passes where it has them (both built-in backends do). The base class gives the
 shared checks (:meth:`BackendRenderer.check_inputs`, a texture check cached per tensor version)
-and the batching helpers (:func:`split_batch`, :func:`join_batch`).
+and the batching helpers (:func:`split_batch`, :func:`join_batch`). Optional, for a backend
+that samples: ``reseed(seed)`` (restart the sample sequence) and ``common_samples()`` (a
+context in which every call draws the same samples; :func:`common_samples` is a no-op without
+it), and ``torch_threads`` (the torch threads its render loops want, :func:`torch_threads_for`).
 """
 from __future__ import annotations
 
@@ -44,7 +47,7 @@ import math
 import numbers
 import weakref
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager, nullcontext
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Callable, ClassVar, NamedTuple, Protocol
 
@@ -102,16 +105,8 @@ class Renderer(Protocol):
 
 
 @contextmanager
-def torch_threads_for(renderer) -> Iterator[None]:
-    """Run a render loop of ``renderer`` with the torch intra-op threads it asks for
-    (``renderer.torch_threads``; None, the default, leaves them as they are), restored after.
-
-    The Mitsuba backend on the CPU asks for one: Dr.Jit's worker threads keep spinning for a while
-    after each kernel, and a small multi-threaded torch op issued then (a 1216 x 3 by 3 x 3 matmul
-    between two renders) waited ~2.7 ms for its second thread instead of taking 0.07 ms; an
-    optimisation step interleaves dozens of them with the kernels.
-    """
-    n = getattr(renderer, "torch_threads", None)
+def torch_threads(n: int | None) -> Iterator[None]:
+    """Run with ``n`` torch intra-op threads (None: leave them as they are), restored after."""
     before = torch.get_num_threads()
     if n is None or n == before:
         yield
@@ -121,6 +116,27 @@ def torch_threads_for(renderer) -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(before)
+
+
+def torch_threads_for(renderer) -> AbstractContextManager[None]:
+    """Run a render loop of ``renderer`` with the torch intra-op threads it asks for
+    (``renderer.torch_threads``; None, the default, leaves them as they are), restored after.
+
+    The Mitsuba backend on the CPU asks for one: Dr.Jit's worker threads keep spinning for a while
+    after each kernel, and a small multi-threaded torch op issued then (a 1216 x 3 by 3 x 3 matmul
+    between two renders) waited ~2.7 ms for its second thread instead of taking 0.07 ms; an
+    optimisation step interleaves dozens of them with the kernels. (The Mitsuba verbs and their
+    backward passes also run their own torch ops on one thread; a loop still gains for the torch
+    ops it runs between them.)
+    """
+    return torch_threads(getattr(renderer, "torch_threads", None))
+
+
+def common_samples(renderer) -> AbstractContextManager[None]:
+    """The renderer's ``common_samples()`` (every call inside draws the same samples: the Mitsuba
+    backend), or nothing to do for a backend without sampling noise (raster)."""
+    fn = getattr(renderer, "common_samples", None)
+    return fn() if fn is not None else nullcontext()
 
 
 @contextmanager

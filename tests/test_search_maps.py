@@ -7,17 +7,20 @@ so the bound is 1e-4 relative. For Mitsuba with the same samples (one seed, no m
 which is at least the max of the average: the cached loss can only be higher, and only at pixels
 whose samples disagree on FG/BG (measured 5e-4 mean, 2e-3 max on this scene).
 """
+from dataclasses import replace
+
 import pytest
 import torch
 from _inference_fixtures import EllipsoidShapes, make_scene, smooth_texture
 
 from ntdm.camera import Camera
 from ntdm.inference.config import InferenceConfig
-from ntdm.inference.fit import initial_search, search_from_maps
+from ntdm.inference.fit import initial_search, rerank_search, score_hypotheses, search_from_maps
 from ntdm.inference.init_grid import initial_latents, pose_grid
 from ntdm.inference.objective import Target, augment_texture
 from ntdm.inference.pipeline import Renderers
 from ntdm.inference.search_maps import SearchMapStore, maps_seed
+from ntdm.renderer import common_samples
 
 H, W, FOCAL = 32, 40, 180.0
 GRID = dict(n_azimuth=12, n_elevation=2, n_theta=1)
@@ -159,3 +162,63 @@ def test_random_latents_come_from_a_pool_of_seeded_draws(shapes):
     assert len(per_image) == 6 and not per_image & distinct
     with pytest.raises(ValueError, match="random_pool"):
         InferenceConfig(latent_init="random", random_pool=-1)
+
+
+def test_common_samples_repeat_one_seed_and_leave_the_sequence_alone(shapes):
+    """Inside ``common_samples`` every call draws the samples of the renderer's seed, and the
+    calls after it draw what they would have drawn without it."""
+    tex = smooth_texture(16)
+    cam = _camera()
+    verts = shapes(shapes.one_hot(2))
+
+    def render(r):
+        with torch.no_grad():
+            return r.render(verts, shapes.faces, shapes.template, tex, cam).mask
+
+    a, b = Renderers("mitsuba", seed=5).get(H, W), Renderers("mitsuba", seed=5).get(H, W)
+    first, second = render(b), render(b)  # b: the plain sequence of seed 5
+    assert not torch.equal(first, second)  # the sequence moves: the rim pixels' samples differ
+    with common_samples(a):
+        inside = [render(a) for _ in range(3)]
+    assert all(torch.equal(x, first) for x in inside)  # every call: the samples of seed 5
+    assert torch.equal(render(a), first)  # and the sequence did not move
+    assert torch.equal(render(a), second)
+
+
+@pytest.mark.parametrize("backend", ["mitsuba", "raster"])
+def test_rerank_gives_the_direct_losses_and_choice(shapes, backend):
+    """The cached search's re-rank (float16 maps on a margin, the renderers' own sampling)
+    re-scores its best hypotheses exactly as the direct search scores them, whatever they are
+    batched with, and so picks the direct search's best hypothesis."""
+    rs = Renderers(backend)
+    tex = smooth_texture(16)
+    target = _target(rs.get(H, W), shapes, tex)
+    cfg = InferenceConfig(**GRID, search_rerank=6, init_batch=5)
+    cam = _camera((1.0, -2.0))
+    poses, latents = torch.stack(pose_grid(cfg), -1), initial_latents(shapes, "onehot")
+    maps = rs.search_store(cfg).get("car", shapes, tex, cam, poses, latents, cfg.distance)
+    renderer, aug = rs.get(H, W), augment_texture(tex)
+    cached = search_from_maps(maps, target, cam, cfg)
+    direct, _, _ = initial_search(renderer, shapes, aug, target, cam, cfg)
+    reranked, _, _ = rerank_search(renderer, shapes, aug, target, cam, cfg, cached)
+    top = torch.topk(cached[0].reshape(-1), 6, largest=False).indices
+    assert torch.allclose(reranked.reshape(-1)[top], direct.reshape(-1)[top], rtol=1e-6, atol=0)
+    rest = torch.ones(direct.numel(), dtype=torch.bool)
+    rest[top] = False
+    assert torch.equal(reranked.reshape(-1)[rest], cached[0].reshape(-1)[rest])  # the others keep the maps' losses
+    assert int(reranked.argmin()) == int(direct.argmin())
+    # the same hypotheses alone, in another order and batch size: the same losses
+    again = score_hypotheses(renderer, shapes, aug, target, cam, replace(cfg, init_batch=2), poses, latents,
+                             top.flip(0))
+    assert torch.allclose(again.flip(0), direct.reshape(-1)[top], rtol=1e-6, atol=0)
+
+
+def test_rerank_zero_is_the_maps_alone(shapes):
+    rs = Renderers("raster")
+    tex = smooth_texture(16)
+    target = _target(rs.get(H, W), shapes, tex)
+    cfg = InferenceConfig(**GRID, search_rerank=0)
+    maps = rs.search_store(cfg).get("car", shapes, tex, _camera(), torch.stack(pose_grid(cfg), -1),
+                                    initial_latents(shapes, "onehot"), cfg.distance)
+    cached = search_from_maps(maps, target, _camera(), cfg)
+    assert rerank_search(rs.get(H, W), shapes, augment_texture(tex), target, _camera(), cfg, cached) is cached

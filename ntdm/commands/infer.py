@@ -72,6 +72,9 @@ def add_inference_args(p: argparse.ArgumentParser) -> None:
                    help="initial search from pre-rendered maps (cached, default) or by rendering every hypothesis "
                         "for every image (direct, the reference)")
     p.add_argument("--search-dtype", choices=("float16", "float32"), default=None, help="storage of the search maps")
+    p.add_argument("--search-rerank", type=int, default=None, metavar="N",
+                   help="render the N best hypotheses of the cached search again as the direct search does and "
+                        "rank them by those losses (default 4; 0 = the maps alone)")
     p.add_argument("--size-prior", type=float, default=None,
                    help="weight of the prior log(d/5)^2 + mean(log s'^2) against swelling fits "
                         "(CPU default 0.2, --paper 0)")
@@ -87,7 +90,7 @@ def add_inference_args(p: argparse.ArgumentParser) -> None:
 def config_from_args(args: argparse.Namespace) -> InferenceConfig:
     base = InferenceConfig() if args.paper else cpu_config()
     changes = {k: getattr(args, k) for k in ("steps", "lr", "init_batch", "latent_init", "loss_mode", "clutter",
-                                             "classify", "prune_top", "feature_stride", "starts", "search", "search_dtype",
+                                             "classify", "prune_top", "feature_stride", "starts", "search", "search_dtype", "search_rerank",
                                              "converge_window", "converge_tol", "size_prior",
                                              "random_pool", "render_threads") if getattr(args, k) is not None}
     if args.grid is not None:

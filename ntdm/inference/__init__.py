@@ -6,7 +6,8 @@ The path of data (one image; :func:`infer_image`):
    of the background bank -> a :class:`Target` (:mod:`ntdm.inference.objective`);
 2. the initial search over the pose grid x start latents (:mod:`ntdm.inference.init_grid`),
    scored from pre-rendered maps (:mod:`ntdm.inference.search_maps`, the default) or by direct
-   renders (:func:`initial_search`), with the one :class:`Objective` that every stage uses;
+   renders (:func:`initial_search`), with the one :class:`Objective` that every stage uses; the
+   cached search's best hypotheses re-scored as the direct search scores them (:func:`rerank_search`);
 3. Adam on camera pose, latent and instance scale for the best starts of every candidate class,
    batched, with a convergence stop (:func:`optimize_many`, :mod:`ntdm.inference.fit`);
 4. the class by the lowest loss (``--classify separate``) or by every class's mesh under the best
@@ -28,6 +29,8 @@ from ntdm.inference.fit import (
     initial_search,
     optimize,
     optimize_many,
+    rerank_search,
+    score_hypotheses,
     search_from_maps,
     shared_pose_losses,
     starting_points,
@@ -69,6 +72,8 @@ __all__ = [
     "parse_shard",
     "pose_grid",
     "render_search_maps",
+    "rerank_search",
+    "score_hypotheses",
     "score_search_maps",
     "search_from_maps",
     "search_latents",

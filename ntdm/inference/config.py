@@ -38,6 +38,15 @@ class InferenceConfig:
     # "direct": render every hypothesis for every image (the reference). latent_init="random"
     # with random_pool=0 draws new latents per image, so it always searches directly.
     search: str = "cached"
+    # The cached search's exact re-rank: the search_rerank best hypotheses by the maps are
+    # rendered again as the direct search renders them (the same objective, the same samples:
+    # ntdm.renderer.common_samples) and ranked by those losses, so the cached search picks what
+    # the direct one picks whenever the direct search's best is among them (the maps' float16
+    # values and, for Mitsuba, their max of the pixel average against the direct search's
+    # per-sample max break near-ties differently). 0 = rank by the maps alone. On the demo model's
+    # 32 val images of L0 + L3, the same class and pose within 2 degrees as the direct search:
+    # 0: 28/32, 2: 30/32, 4 and 8: 32/32, at 0.05 / 0.14 / 0.20 / 0.20 s of search per image.
+    search_rerank: int = 4
     # Dr.Jit CPU threads while inferring with the Mitsuba backend (None: all cores). With one,
     # the gradients' scatter-adds run in a fixed order, so the llvm variant's fits reproduce bit
     # for bit; with two, the float order of the adds varies and a 30-step fit moves by a median
@@ -114,9 +123,9 @@ class InferenceConfig:
             raise ValueError(f"size_prior: expected >= 0, got {self.size_prior}")
         if self.random_pool < 0:
             raise ValueError(f"random_pool: expected >= 0 draws (0: a fresh draw per image), got {self.random_pool}")
-        if self.search_margin < 0 or self.converge_window < 0:
-            raise ValueError(f"search_margin and converge_window: expected >= 0, got {self.search_margin}, "
-                             f"{self.converge_window}")
+        if self.search_margin < 0 or self.converge_window < 0 or self.search_rerank < 0:
+            raise ValueError(f"search_margin, converge_window and search_rerank: expected >= 0, got "
+                             f"{self.search_margin}, {self.converge_window}, {self.search_rerank}")
         for name in ("n_azimuth", "n_elevation", "n_theta", "init_batch", "starts", "search_chunk"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")

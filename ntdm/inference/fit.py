@@ -24,7 +24,7 @@ from ntdm.camera import Camera, pose_rotation, rotation_error
 from ntdm.inference.config import InferenceConfig
 from ntdm.inference.init_grid import initial_latents, pose_grid, search_latents
 from ntdm.inference.objective import LossParts, Objective, Target, augment_texture
-from ntdm.renderer import Renderer, torch_threads_for
+from ntdm.renderer import Renderer, common_samples, torch_threads_for
 
 
 @dataclass
@@ -70,28 +70,42 @@ def initial_search(renderer: Renderer, model, texture_aug: Tensor, target: Targe
     (a, e, t) [P, 3], latents [k, K]).
 
     ``camera0`` supplies the principal point, focal and size of the feature map (its angles are
-    ignored). Hypotheses go through the renderer ``cfg.init_batch`` at a time as a batch.
+    ignored). Hypotheses go through the renderer ``cfg.init_batch`` at a time as a batch, all
+    with the same samples (:func:`score_hypotheses`).
     """
+    dev = camera0.principal.device
+    poses = torch.stack([x.to(dev) for x in pose_grid(cfg)], -1)
+    latents = search_latents(model, cfg, generator).to(dev)
+    P, k = poses.shape[0], latents.shape[0]
+    losses = score_hypotheses(renderer, model, texture_aug, target, camera0, cfg, poses, latents,
+                              torch.arange(P * k))
+    return losses.reshape(P, k), poses, latents
+
+
+def score_hypotheses(renderer: Renderer, model, texture_aug: Tensor, target: Target, camera0: Camera,
+                     cfg: InferenceConfig, poses: Tensor, latents: Tensor, index: Tensor) -> Tensor:
+    """Objectives [n] of the search hypotheses ``index`` [n] (flat: ``pose * k + latent`` of poses
+    [P, 3], latents [k, K]) at distance ``cfg.distance`` and scale 1, rendered ``cfg.init_batch``
+    at a time. Every render draws the same samples (ntdm.renderer.common_samples), so a
+    hypothesis gets the same loss in the direct search and in a re-rank, whatever else is
+    rendered with it."""
     objective = Objective.from_config(target, cfg)
     dev = camera0.principal.device
-    az, el, th = (x.to(dev) for x in pose_grid(cfg))
-    latents = search_latents(model, cfg, generator).to(dev)
-    P, k = az.shape[0], latents.shape[0]
-    with torch.no_grad(), torch_threads_for(renderer):
+    poses, latents, index = poses.to(dev), latents.to(dev), index.to(torch.long).cpu()
+    k = latents.shape[0]
+    losses = torch.empty(index.shape[0])
+    with torch.no_grad(), torch_threads_for(renderer), common_samples(renderer):
         verts_k = model(latents, torch.ones(k, 3, device=dev))  # [k, V, 3]
-        pose_idx = torch.arange(P).repeat_interleave(k)
-        lat_idx = torch.arange(k).repeat(P)
-        losses = torch.empty(P * k)
-        for start in range(0, P * k, cfg.init_batch):
-            sl = slice(start, min(start + cfg.init_batch, P * k))
-            pi, li = pose_idx[sl], lat_idx[sl]
+        for start in range(0, index.shape[0], cfg.init_batch):
+            sl = slice(start, min(start + cfg.init_batch, index.shape[0]))
+            pi, li = index[sl] // k, index[sl] % k
             n = pi.shape[0]
-            cam = Camera(az[pi], el[pi], th[pi], torch.full((n,), cfg.distance, device=dev),
+            cam = Camera(poses[pi, 0], poses[pi, 1], poses[pi, 2], torch.full((n,), cfg.distance, device=dev),
                          camera0.principal.expand(n, 2), camera0.height, camera0.width, camera0.focal)
             out = objective(renderer, verts_k[li], model.faces, model.template, texture_aug, cam,
                             torch.ones(n, 3, device=dev), latents[li], foreground=False)
             losses[sl] = out.total.reshape(n).cpu()
-    return losses.reshape(P, k), torch.stack([az, el, th], -1), latents
+    return losses
 
 
 def converged(losses: list[float], window: int, tol: float) -> bool:
@@ -244,6 +258,21 @@ def search_from_maps(maps, target: Target, camera0: Camera, cfg: InferenceConfig
     maps (ntdm.inference.search_maps) that serve ``camera0``: the same Objective, scored on the maps."""
     losses = Objective.from_config(target, cfg).score_maps(maps, camera0.principal, cfg.search_chunk).total
     return losses, maps.poses, maps.latents
+
+
+def rerank_search(renderer: Renderer, model, texture_aug: Tensor, target: Target, camera0: Camera,
+                  cfg: InferenceConfig, search: tuple[Tensor, Tensor, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
+    """A search's (losses [P, k], poses, latents) with the losses of its ``cfg.search_rerank``
+    best hypotheses replaced by the direct search's (:func:`score_hypotheses`): the cached
+    search's exact re-rank (InferenceConfig.search_rerank). The other entries keep their losses."""
+    losses, poses, latents = search
+    n = min(int(cfg.search_rerank), losses.numel())
+    if n == 0:
+        return search
+    flat = losses.reshape(-1).clone()
+    top = torch.topk(flat, n, largest=False).indices
+    flat[top] = score_hypotheses(renderer, model, texture_aug, target, camera0, cfg, poses, latents, top)
+    return flat.reshape(losses.shape), poses, latents
 
 
 def fit_categories(renderer: Renderer, models: dict, textures: dict[str, Tensor], target: Target, camera0: Camera,

@@ -26,7 +26,14 @@ from ntdm.camera import Camera, pose_rotation
 from ntdm.device import camera_to
 from ntdm.features.backbone import upsample_features
 from ntdm.inference.config import InferenceConfig
-from ntdm.inference.fit import CategoryFit, fit_categories, initial_search, search_from_maps, shared_pose_losses
+from ntdm.inference.fit import (
+    CategoryFit,
+    fit_categories,
+    initial_search,
+    rerank_search,
+    search_from_maps,
+    shared_pose_losses,
+)
 from ntdm.inference.init_grid import pose_grid, search_latents
 from ntdm.inference.objective import Target, augment_texture
 from ntdm.renderer import GBuffer, Renderer, make_renderer
@@ -172,7 +179,10 @@ def _search(renderers: Renderers, renderer: Renderer, model, texture: Tensor, ta
     latents = search_latents(model, cfg, generator)
     maps = renderers.search_store(cfg, search_dir).get(category, model, texture, cam_f, poses, latents,
                                                        cfg.distance)
-    return search_from_maps(maps, target, cam_f, cfg), "cached"
+    found = search_from_maps(maps, target, cam_f, cfg)
+    if cfg.search_rerank:
+        found = rerank_search(renderer, model, augment_texture(texture), target, cam_f, cfg, found)
+    return found, "cached"
 
 
 def image_masks(renderer: Renderer, fit: CategoryFit, model, camera: Camera,

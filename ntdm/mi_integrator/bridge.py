@@ -34,6 +34,7 @@ from torch import Tensor
 
 from ntdm.mi_integrator.integrator import NTDMFeatureIntegrator, PixelWeights, Shading, stored_channels
 from ntdm.mi_integrator.scene import MeshScene, dr, mi, to_float
+from ntdm.renderer import torch_threads
 from ntdm.variant import check_device
 
 TEXEL_DTYPES = ("float16", "float32")
@@ -59,6 +60,13 @@ class RenderJob:
         """Give the (shared) scene this job's intrinsics and vertices."""
         self.scene.set_intrinsics(self.focal, self.principal)
         self.scene.set_vertices(verts_flat)
+
+
+def render_torch_threads() -> int | None:
+    """The torch intra-op threads for torch work between Dr.Jit kernels: one on the CPU
+    (``llvm``: Dr.Jit's spinning workers hold the cores; see ntdm.renderer.torch_threads_for),
+    None (leave them) on a GPU. The verbs and the backward passes run their torch ops under it."""
+    return 1 if mi.variant().startswith("llvm") else None
 
 
 def _torch(x, shape) -> Tensor:
@@ -180,6 +188,11 @@ class _FeatureImage(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, grad: Tensor):
+        with torch_threads(render_torch_threads()):
+            return _FeatureImage._backward(ctx, grad)
+
+    @staticmethod
+    def _backward(ctx, grad: Tensor):
         job: RenderJob = ctx.job
         C = grad.shape[-1] - 1
         g_feat, g_mask = grad[..., :C].float(), grad[..., C].float()
@@ -211,6 +224,11 @@ class _SimilarityImage(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, grad: Tensor):
+        with torch_threads(render_torch_threads()):
+            return _SimilarityImage._backward(ctx, grad)
+
+    @staticmethod
+    def _backward(ctx, grad: Tensor):
         (gain,) = ctx.saved_tensors
         job: RenderJob = ctx.job
         graph, ctx.graph = ctx.graph, None

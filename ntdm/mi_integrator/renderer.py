@@ -13,6 +13,9 @@ textures from the G-buffer).
 """
 from __future__ import annotations
 
+import functools
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import torch
@@ -40,6 +43,7 @@ from ntdm.renderer import (
     render_background,
     setting,
     split_batch,
+    torch_threads,
 )
 from ntdm.shading import TEMPERATURE, bin_rotations, vertex_normals
 from ntdm.variant import check_device
@@ -67,6 +71,17 @@ class MitsubaSettings(BackendSettings):
     vary_seed: bool = setting(True, BOOL)
 
 
+def _verb_threads(verb):
+    """Run a verb's torch work with the renderer's torch threads (one on the CPU: see
+    :attr:`MitsubaRenderer.torch_threads`), so a caller's plain loop gets what
+    ntdm.renderer.torch_threads_for gives inference's loops, at least inside the calls."""
+    @functools.wraps(verb)
+    def run(self, *args, **kwargs):
+        with torch_threads(self.torch_threads):
+            return verb(self, *args, **kwargs)
+    return run
+
+
 class MitsubaRenderer(BackendRenderer):
     """Renderer protocol of ntdm.renderer on Mitsuba 3 (``make_renderer("mitsuba", H, W, **settings)``)."""
 
@@ -76,7 +91,7 @@ class MitsubaRenderer(BackendRenderer):
     def torch_threads(self) -> int | None:
         """On the CPU Dr.Jit's threads use the cores: render loops run torch on one thread
         (ntdm.renderer.torch_threads_for); on a GPU torch's threads are left alone."""
-        return 1 if mi.variant().startswith("llvm") else None
+        return bridge.render_torch_threads()
 
     def __init__(self, height: int, width: int, settings: MitsubaSettings | None = None, **settings_fields):
         super().__init__(height, width, settings, **settings_fields)
@@ -91,6 +106,7 @@ class MitsubaRenderer(BackendRenderer):
         self._temperature_dr = None if isinstance(T, Tensor) else dr.opaque(mi.Float, float(T), 1)
         self._calls = 0
         self._seed0 = int(self.settings.seed)
+        self._common: int | None = None  # the seed of every call inside common_samples()
 
     # ---- Per-call preparation ----
 
@@ -101,7 +117,25 @@ class MitsubaRenderer(BackendRenderer):
         self._seed0 = int(seed)
         self._calls = 0
 
+    @contextmanager
+    def common_samples(self) -> Iterator[None]:
+        """Every call inside draws the same samples, those of the last seed given to
+        :meth:`reseed` (else ``settings.seed``), and does not move the sequence of the calls after
+        (common random numbers). A search renders every hypothesis with them, so that two
+        hypotheses' losses differ by their geometry, not by their sampling noise, and a hypothesis
+        scores the same whichever search renders it and in whatever batch."""
+        if self._common is not None:  # nested: keep the outer one's
+            yield
+            return
+        self._common = self._seed0 & 0x7FFFFFFF
+        try:
+            yield
+        finally:
+            self._common = None
+
     def _next_seed(self) -> int:
+        if self._common is not None:
+            return self._common
         seed = self._seed0 + (self._calls if self.settings.vary_seed else 0)
         self._calls += 1
         return int(seed) & 0x7FFFFFFF
@@ -164,6 +198,7 @@ class MitsubaRenderer(BackendRenderer):
 
     # ---- The three verbs ----
 
+    @_verb_threads
     def render(self, verts: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
                background: Tensor | None = None) -> RenderOutput:
         """Feature image [C, H, W] (``background`` off the object, default 0), coverage and G-buffer."""
@@ -180,6 +215,7 @@ class MitsubaRenderer(BackendRenderer):
             outputs.append(RenderOutput(img[..., :C].permute(2, 0, 1), img[..., C], g.uv, g.normal, g.depth, g.face))
         return join_batch(outputs, B)
 
+    @_verb_threads
     def similarity(self, verts: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
                    feature_map: Tensor, background: Tensor, mode: str = "max",
                    foreground: bool = True) -> SimilarityOutput:
@@ -206,6 +242,7 @@ class MitsubaRenderer(BackendRenderer):
             outputs.append(SimilarityOutput(score, fg, out[..., 1], 1.0 - score.mean()))
         return join_batch(outputs, B)
 
+    @_verb_threads
     def gbuffer(self, verts: Tensor, faces: Tensor, uv: Tensor, camera: Camera) -> GBuffer:
         """Pixel-centre uv, object-frame normal, depth, face and hit (no gradients)."""
         B = self.check_inputs(verts, faces, uv, camera)
