@@ -328,6 +328,40 @@ class TensorMemo:
         self._stamps, self._extra, self.value = tuple(TensorStamp(t) for t in tensors), extra, value
         return value
 
+    @property
+    def gone(self) -> bool:
+        """One of the tensors it was stored for no longer exists (it can never hold again)."""
+        return any(st.gone for st in self._stamps)
+
+
+class TensorCache:
+    """Values derived from one tensor each, for up to ``capacity`` tensors at once (the least
+    recently used goes first): :class:`TensorMemo` for a loop that alternates between a few
+    tensors, e.g. the fits of several categories, each step rendering every category's texture.
+    An entry is reused while its tensor is the same, unchanged tensor (:class:`TensorStamp`) and
+    dropped once that tensor is gone."""
+
+    def __init__(self, capacity: int) -> None:
+        if capacity < 1:
+            raise ValueError(f"capacity: expected >= 1, got {capacity}")
+        self.capacity = int(capacity)
+        self._entries: list[tuple[TensorStamp, Any, Any]] = []
+
+    def get(self, tensor: Tensor, make: Callable[[], Any], extra=None):
+        """The value for ``tensor`` (and the plain key ``extra``), made by ``make()`` when not held."""
+        for i, (stamp, ex, value) in enumerate(self._entries):
+            if ex == extra and stamp.matches(tensor):
+                self._entries.append(self._entries.pop(i))
+                return value
+        self._entries = [e for e in self._entries if not e[0].gone]
+        value = make()
+        self._entries.append((TensorStamp(tensor), extra, value))
+        del self._entries[:-self.capacity]
+        return value
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
 
 class CheckOnce:
     """A value check of tensors (e.g. :func:`check_texture`), remembering the last arguments it
@@ -337,20 +371,25 @@ class CheckOnce:
     x 128 values; a 128 x 80 x 100 feature map, ~10 ms per call), and inference renders one
     texture and one feature map hundreds of times: the tensor arguments are checked again only
     when one is another tensor or was changed in place (:class:`TensorMemo`), or when the other
-    arguments differ.
+    arguments differ. The last ``capacity`` argument sets that passed are remembered, so a loop
+    alternating between a few textures (the fits of several categories) scans each once.
     """
 
-    def __init__(self, check) -> None:
+    def __init__(self, check, capacity: int = 16) -> None:
         self._check = check
-        self._valid = TensorMemo()
+        self._capacity = int(capacity)
+        self._valid: list[TensorMemo] = []
 
     def __call__(self, *args) -> None:
         tensors = tuple(a for a in args if isinstance(a, Tensor))
         rest = tuple(a for a in args if not isinstance(a, Tensor))
-        if self._valid.holds(tensors, rest):
+        if any(m.holds(tensors, rest) for m in self._valid):
             return
         self._check(*args)
-        self._valid.store(tensors, True, rest)
+        memo = TensorMemo()
+        memo.store(tensors, True, rest)
+        kept = [m for m in self._valid if not m.gone]
+        self._valid = kept[max(0, len(kept) - self._capacity + 1):] + [memo]
 
 
 class TextureCheck(CheckOnce):

@@ -19,6 +19,18 @@ camera geometry; a later process reads them from disk), and for each path the se
 category, the median time of one Adam step, the steps used, and the total per image (median of
 ``--images`` images with different true poses; the direct path's total runs ``--direct-steps``
 steps and adds the rest as median steps, so the paper's 300 steps need not run on a CPU).
+
+``--demo RUN`` (a finished ``ntdm demo`` folder) adds, in the same run, whether the new path
+predicts what the direct path does on real images: the demo's own inference settings
+(``DemoSettings().inference_config()``, one Dr.Jit thread) over the demo's ``val`` images of
+every level, once with the cached search and once with ``search="direct"`` (the reference),
+then per image the same class and a rotation between the two poses below 2 degrees
+(scripts/compare_runs.py). The two result folders go under ``--agreement-dir`` (default
+``RUN/bench_agreement``) and resume like any ``ntdm infer`` output; ``--agreement-limit N``
+takes the first N images per level.
+
+    python scripts/bench_infer.py --json out.json [--backends mitsuba,raster] [--settings demo,paper]
+                                  [--demo runs/demo [--agreement-limit N]]
 """
 from __future__ import annotations
 
@@ -174,6 +186,10 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", default=None, help="JSON file for the rows")
+    p.add_argument("--demo", default=None, help="a finished ntdm demo folder: also measure cached vs direct "
+                                                "agreement on its val images")
+    p.add_argument("--agreement-dir", default=None, help="where the two inference runs go (default DEMO/bench_agreement)")
+    p.add_argument("--agreement-limit", type=int, default=None, help="first N val images per level")
     args = p.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -191,12 +207,49 @@ def main(argv=None) -> int:
               f"{r['k']} | {r['maps_s']:.1f} | {r['step_s']:.3f} | {r['direct_search_s']:.2f} / "
               f"{r['direct_total_s']:.1f} | {r['new_search_s']:.3f} / {r['new_steps_used']:.0f} / "
               f"{r['new_total_s']:.2f} | {r['speedup']:.1f}x |")
+    result = {"rows": rows, "threads": torch.get_num_threads(), "seed": args.seed,
+              "categories_per_image": args.categories}
+    if args.demo:
+        agreement = cached_vs_direct(args.demo, args.agreement_dir, args.agreement_limit, args.seed)
+        result["agreement"] = agreement
+        print("\n| val subset | images | same class and pose within 2 deg as direct | median gap deg "
+              "| median s / image cached | direct |")
+        print("|---|---|---|---|---|---|")
+        for sub, m in agreement["subsets"].items():
+            print(f"| {sub} | {m['n']} | {round(m['agree'] * m['n'])} ({100 * m['agree']:.1f} %) | "
+                  f"{m['median_gap_deg']:.2f} | {m['median_time_a_s']:.2f} | {m['median_time_b_s']:.2f} |")
     if args.json:
         from ntdm.io import write_json
 
-        write_json(args.json, {"rows": rows, "threads": torch.get_num_threads(), "seed": args.seed,
-                               "categories_per_image": args.categories})
+        write_json(args.json, result)
     return 0
+
+
+def cached_vs_direct(demo: str, out: str | None, limit: int | None, seed: int) -> dict:
+    """Infer the demo's val images with its settings, cached and direct; compare_runs' answer."""
+    import os
+    from pathlib import Path
+
+    from ntdm.demo import DemoSettings
+    from ntdm.inference.batch import infer_dataset, load_models
+
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from compare_runs import compare
+
+    root = Path(demo)
+    settings = DemoSettings()
+    trained, shapes = load_models(root / "train", root / "shapes")
+    out_root = Path(out) if out else root / "bench_agreement"
+    cfg = settings.inference_config()
+    folders = {}
+    for search in ("cached", "direct"):
+        folders[search] = out_root / search
+        infer_dataset(root / "data", folders[search], trained, shapes, replace(cfg, search=search),
+                      settings.backend, tuple(settings.levels), "val", limit=limit, seed=seed,
+                      export_mesh=False, progress=True, search_dir=root / "train" / "search_maps")
+    res = compare(str(folders["cached"]), str(folders["direct"]))
+    res["config"] = cfg.to_dict()
+    return res
 
 
 if __name__ == "__main__":

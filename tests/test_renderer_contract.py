@@ -307,3 +307,88 @@ def test_render_loops_run_torch_on_the_threads_the_backend_asks_for():
             assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(before)
+
+
+def test_mitsuba_verbs_and_their_backward_run_torch_on_one_cpu_thread(monkeypatch):
+    """Inside render / similarity and their backward passes torch runs on the backend's one CPU
+    thread (what torch_threads_for gives a loop), and the caller's setting is restored after."""
+    from ntdm.mi_integrator import bridge
+
+    seen = []
+    for name in ("feature_image", "similarity_image", "_attached_vjp", "_backward"):
+        real = getattr(bridge, name)
+
+        def spy(*args, _real=real, _name=name, **kwargs):
+            seen.append((_name, torch.get_num_threads()))
+            return _real(*args, **kwargs)
+
+        monkeypatch.setattr(bridge, name, spy)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        s = _scene()
+        r = make_renderer("mitsuba", H, W)
+        verts = s["verts"].clone().requires_grad_(True)
+        r.render(verts, s["faces"], s["uv"], s["texture"], _camera()).features.sum().backward()
+        assert torch.get_num_threads() == 2
+        out = r.similarity(verts, s["faces"], s["uv"], s["texture"], _camera(), s["feature_map"], s["background"])
+        out.loss.backward()
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+    names = {n for n, _ in seen}
+    assert {"feature_image", "similarity_image", "_attached_vjp", "_backward"} <= names
+    assert all(threads == 1 for _, threads in seen), seen
+
+
+def test_a_tensor_cache_holds_several_tensors_and_forgets_changed_or_gone_ones():
+    from ntdm.renderer import TensorCache
+
+    cache, made = TensorCache(2), []
+
+    def get(t, extra=None):
+        return cache.get(t, lambda: made.append(t) or len(made), extra)
+
+    a, b, c = torch.zeros(3), torch.ones(3), torch.full((3,), 2.0)
+    assert [get(a), get(b), get(a), get(b)] == [1, 2, 1, 2]  # alternating: each made once
+    assert get(a, extra="x") == 3  # another plain key is another entry
+    assert get(a) == 4  # capacity 2: (a, no key) was the least recently used, so it went
+    assert get(b) == 5
+    b.add_(1)
+    assert get(b) == 6  # changed in place: made again
+    del c
+    assert len(cache) == 2
+
+
+def test_mitsuba_converts_each_of_alternating_textures_once(monkeypatch):
+    """The fits of several categories alternate between their textures every step: each is
+    converted to texels once (a paper-size texture takes longer than a render), and its values
+    checked once."""
+    from ntdm.mi_integrator import bridge
+
+    conversions, checks = [], []
+    real_texels = bridge.texels
+    monkeypatch.setattr(bridge, "texels", lambda t, *a: conversions.append(t) or real_texels(t, *a))
+    real_check = contract.check_texture
+    monkeypatch.setattr(contract, "check_texture", lambda t, *a: checks.append(t) or real_check(t, *a))
+    s = _scene()
+    r = make_renderer("mitsuba", H, W)
+    textures = [s["texture"], torch.flip(s["texture"], [0]).contiguous()]
+    with torch.no_grad():
+        outs = [r.render(s["verts"], s["faces"], s["uv"], textures[i % 2], _camera()).features for i in range(6)]
+    assert len(conversions) == 2 and len(checks) == 2
+    assert not torch.allclose(outs[0], outs[1])  # the two textures do render differently
+
+
+def test_augmented_textures_are_made_once_per_texture_version():
+    from ntdm.inference.objective import augment_texture
+
+    t = torch.randn(7, 4, 4, 3)
+    a = augment_texture(t)
+    assert augment_texture(t) is a and a.shape == (7, 4, 4, 4)
+    assert torch.equal(a[..., :3], t) and bool((a[..., 3] == 0).all())
+    t.mul_(2)
+    b = augment_texture(t)
+    assert b is not a and torch.equal(b[..., :3], t)
+    g = torch.randn(7, 4, 4, 3, requires_grad=True)
+    assert augment_texture(g) is not augment_texture(g)  # the caller's graph, every call

@@ -45,7 +45,8 @@ class InferenceConfig:
     # values and, for Mitsuba, their max of the pixel average against the direct search's
     # per-sample max break near-ties differently). 0 = rank by the maps alone. On the demo model's
     # 32 val images of L0 + L3, the same class and pose within 2 degrees as the direct search:
-    # 0: 28/32, 2: 30/32, 4 and 8: 32/32, at 0.05 / 0.14 / 0.20 / 0.20 s of search per image.
+    # 0: 28/32, 2: 30/32, 4 and 8: 32/32, at 0.05 / 0.14 / 0.20 / 0.20 s of search per image; on
+    # the other 32 (L1 + L2, which chose nothing) 4: 32/32, 0: 27/32.
     search_rerank: int = 4
     # Dr.Jit CPU threads while inferring with the Mitsuba backend (None: all cores). With one,
     # the gradients' scatter-adds run in a fixed order, so the llvm variant's fits reproduce bit

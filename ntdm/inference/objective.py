@@ -43,7 +43,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from ntdm.camera import Camera
-from ntdm.renderer import Renderer
+from ntdm.renderer import Renderer, TensorCache
 
 
 def clutter_scores(feature_map: Tensor, bank: Tensor, mode: str = "max") -> Tensor:
@@ -136,9 +136,21 @@ class Target:
         return self.feature_map.shape[2]
 
 
+_AUGMENTED = TensorCache(16)
+
+
 def augment_texture(texture: Tensor) -> Tensor:
-    """``[Theta, 0]``: a texture [b, q, q, C] with a zero channel appended -> [b, q, q, C + 1]."""
-    return torch.cat([texture, texture.new_zeros(*texture.shape[:-1], 1)], -1)
+    """``[Theta, 0]``: a texture [b, q, q, C] with a zero channel appended -> [b, q, q, C + 1].
+
+    The same tensor is returned for the same unchanged texture (up to 16 textures): the search,
+    the fits and the shared-pose scores of every image render one augmented texture per category,
+    which the Mitsuba backend then converts to texels once (0.2 s to augment and 0.5-1.3 s to
+    convert a paper-size texture). So the result is shared: do not modify it in place. A texture
+    that requires grad gets a new tensor every call (its graph is the caller's)."""
+    def make() -> Tensor:
+        return torch.cat([texture, texture.new_zeros(*texture.shape[:-1], 1)], -1)
+
+    return make() if texture.requires_grad else _AUGMENTED.get(texture, make)
 
 
 class LossParts(NamedTuple):

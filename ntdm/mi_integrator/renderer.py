@@ -37,6 +37,7 @@ from ntdm.renderer import (
     GBuffer,
     RenderOutput,
     SimilarityOutput,
+    TensorCache,
     TensorMemo,
     check_mode,
     join_batch,
@@ -82,6 +83,9 @@ def _verb_threads(verb):
     return run
 
 
+TEXEL_CACHE = 16  # textures held as texels at once (NeMo's benchmark has 12 categories)
+
+
 class MitsubaRenderer(BackendRenderer):
     """Renderer protocol of ntdm.renderer on Mitsuba 3 (``make_renderer("mitsuba", H, W, **settings)``)."""
 
@@ -97,7 +101,10 @@ class MitsubaRenderer(BackendRenderer):
         super().__init__(height, width, settings, **settings_fields)
         self.integrator = NTDMFeatureIntegrator(mi.Properties())
         self._scene: MeshScene | None = None
-        self._texels = TensorMemo()  # the texture as Dr.Jit texels, converted once per version
+        # The textures as Dr.Jit texels, converted once per version (a paper-size texture takes
+        # 0.5-1.3 s, longer than a render): several at once, for fits of several categories whose
+        # steps alternate between their textures.
+        self._texels = TensorCache(TEXEL_CACHE)
         self._pw = TensorMemo()  # the feature map's and background's pixel weights
         T = self.settings.temperature
         # A float temperature: one constant tensor and one opaque Dr.Jit copy (a kernel parameter,
@@ -151,10 +158,8 @@ class MitsubaRenderer(BackendRenderer):
         return self._scene
 
     def _texels_for(self, texture: Tensor):
-        # Converting a paper-size texture (7*256*256*128 floats) takes longer than a render: once per version.
-        if not self._texels.holds((texture,)):
-            self._texels.store((texture,), bridge.texels(texture, self.settings.texel_dtype))
-        return self._texels.value
+        return self._texels.get(texture, lambda: bridge.texels(texture, self.settings.texel_dtype),
+                                self.settings.texel_dtype)
 
     def _pixel_weights(self, feature_map: Tensor, background: Tensor, use_max: bool):
         """(f [H, W, C], offset f.beta [H, W], gain [H, W], their PixelWeights), converted once per
