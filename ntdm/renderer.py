@@ -335,32 +335,34 @@ class TensorMemo:
 
 
 class TensorCache:
-    """Values derived from one tensor each, for up to ``capacity`` tensors at once (the least
-    recently used goes first): :class:`TensorMemo` for a loop that alternates between a few
-    tensors, e.g. the fits of several categories, each step rendering every category's texture.
-    An entry is reused while its tensor is the same, unchanged tensor (:class:`TensorStamp`) and
-    dropped once that tensor is gone."""
+    """Values derived from a tensor (or a tuple of tensors) each, for up to ``capacity`` of them
+    at once (the least recently used goes first): :class:`TensorMemo` for a loop that alternates
+    between a few tensors, e.g. the fits of several categories, each step rendering every
+    category's texture. An entry is reused while its tensors are the same, unchanged tensors
+    (:class:`TensorStamp`) and dropped once one of them is gone."""
 
     def __init__(self, capacity: int) -> None:
         if capacity < 1:
             raise ValueError(f"capacity: expected >= 1, got {capacity}")
         self.capacity = int(capacity)
-        self._entries: list[tuple[TensorStamp, Any, Any]] = []
+        self._memos: list[TensorMemo] = []
 
-    def get(self, tensor: Tensor, make: Callable[[], Any], extra=None):
-        """The value for ``tensor`` (and the plain key ``extra``), made by ``make()`` when not held."""
-        for i, (stamp, ex, value) in enumerate(self._entries):
-            if ex == extra and stamp.matches(tensor):
-                self._entries.append(self._entries.pop(i))
-                return value
-        self._entries = [e for e in self._entries if not e[0].gone]
+    def get(self, tensors: Tensor | tuple, make: Callable[[], Any], extra=None):
+        """The value for ``tensors`` (and the plain key ``extra``), made by ``make()`` when not
+        held (nothing is stored when ``make`` raises)."""
+        key = tensors if isinstance(tensors, tuple) else (tensors,)
+        for i, memo in enumerate(self._memos):
+            if memo.holds(key, extra):
+                self._memos.append(self._memos.pop(i))
+                return memo.value
         value = make()
-        self._entries.append((TensorStamp(tensor), extra, value))
-        del self._entries[:-self.capacity]
+        memo = TensorMemo()
+        memo.store(key, value, extra)
+        self._memos = ([m for m in self._memos if not m.gone] + [memo])[-self.capacity:]
         return value
 
     def __len__(self) -> int:
-        return len(self._entries)
+        return len(self._memos)
 
 
 class CheckOnce:
@@ -371,25 +373,19 @@ class CheckOnce:
     x 128 values; a 128 x 80 x 100 feature map, ~10 ms per call), and inference renders one
     texture and one feature map hundreds of times: the tensor arguments are checked again only
     when one is another tensor or was changed in place (:class:`TensorMemo`), or when the other
-    arguments differ. The last ``capacity`` argument sets that passed are remembered, so a loop
-    alternating between a few textures (the fits of several categories) scans each once.
+    arguments differ. The last ``capacity`` argument sets that passed are remembered
+    (:class:`TensorCache`), so a loop alternating between a few textures (the fits of several
+    categories) scans each once.
     """
 
     def __init__(self, check, capacity: int = 16) -> None:
         self._check = check
-        self._capacity = int(capacity)
-        self._valid: list[TensorMemo] = []
+        self._valid = TensorCache(capacity)
 
     def __call__(self, *args) -> None:
         tensors = tuple(a for a in args if isinstance(a, Tensor))
         rest = tuple(a for a in args if not isinstance(a, Tensor))
-        if any(m.holds(tensors, rest) for m in self._valid):
-            return
-        self._check(*args)
-        memo = TensorMemo()
-        memo.store(tensors, True, rest)
-        kept = [m for m in self._valid if not m.gone]
-        self._valid = kept[max(0, len(kept) - self._capacity + 1):] + [memo]
+        self._valid.get(tensors, lambda: self._check(*args) or True, rest)
 
 
 class TextureCheck(CheckOnce):

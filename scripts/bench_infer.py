@@ -21,8 +21,8 @@ category, the median time of one Adam step, the steps used, and the total per im
 steps and adds the rest as median steps, so the paper's 300 steps need not run on a CPU).
 
 ``--demo RUN`` (a finished ``ntdm demo`` folder) adds, in the same run, whether the new path
-predicts what the direct path does on real images: the demo's own inference settings
-(``DemoSettings().inference_config()``, one Dr.Jit thread) over the demo's ``val`` images of
+predicts what the direct path does on real images: the settings the demo ran with
+(``ntdm.demo.finished_demo_settings``, its Dr.Jit threads included) over the demo's ``val`` images of
 every level, once with the cached search and once with ``search="direct"`` (the reference),
 then per image the same class and a rotation between the two poses below 2 degrees
 (scripts/compare_runs.py). The two result folders go under ``--agreement-dir`` (default
@@ -230,14 +230,14 @@ def cached_vs_direct(demo: str, out: str | None, limit: int | None, seed: int) -
     import os
     from pathlib import Path
 
-    from ntdm.demo import DemoSettings
+    from ntdm.demo import finished_demo_settings
     from ntdm.inference.batch import infer_dataset, load_models
 
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     from compare_runs import compare
 
     root = Path(demo)
-    settings = DemoSettings()
+    settings, _ = finished_demo_settings(root)
     trained, shapes = load_models(root / "train", root / "shapes")
     out_root = Path(out) if out else root / "bench_agreement"
     cfg = settings.inference_config()

@@ -180,9 +180,7 @@ def _search(renderers: Renderers, renderer: Renderer, model, texture: Tensor, ta
     maps = renderers.search_store(cfg, search_dir).get(category, model, texture, cam_f, poses, latents,
                                                        cfg.distance)
     found = search_from_maps(maps, target, cam_f, cfg)
-    if cfg.search_rerank:
-        found = rerank_search(renderer, model, augment_texture(texture), target, cam_f, cfg, found)
-    return found, "cached"
+    return rerank_search(renderer, model, augment_texture(texture), target, cam_f, cfg, found), "cached"
 
 
 def image_masks(renderer: Renderer, fit: CategoryFit, model, camera: Camera,
