@@ -29,7 +29,7 @@ def main(argv=None) -> int:
     ap.add_argument("--level", type=int, default=3, help="icosphere level of the mesh")
     ap.add_argument("--channels", type=int, default=8)
     ap.add_argument("--spp", type=int, default=16)
-    ap.add_argument("--sppp", type=int, default=8)
+    ap.add_argument("--sppp", type=float, default=8)
     ap.add_argument("--grad-seeds", type=int, default=8)
     ap.add_argument("--fd-spp", type=int, default=256)
     ap.add_argument("--fd-seeds", type=int, default=2)

@@ -55,7 +55,9 @@ BAD_SETTINGS = [
     ("raster", "sigma", 0.0), ("raster", "gamma", float("inf")), ("raster", "faces_per_pixel", 0),
     ("raster", "supersample", 1.5), ("raster", "soft", 1), ("raster", "chunk", True),
     ("raster", "temperature", torch.ones(2)), ("raster", "temperature", float("nan")),
-    ("mitsuba", "spp", 0), ("mitsuba", "sppp", -1), ("mitsuba", "seed", 0.5), ("mitsuba", "vary_seed", "yes"),
+    ("mitsuba", "spp", 0), ("mitsuba", "sppp", -1), ("mitsuba", "sppp", -0.5), ("mitsuba", "sppp", float("nan")),
+    ("mitsuba", "sppp", True), ("mitsuba", "stratify_silhouette", 1),
+    ("mitsuba", "seed", 0.5), ("mitsuba", "vary_seed", "yes"),
     ("mitsuba", "temperature", torch.tensor(-1.0)), ("mitsuba", "temperature", 0),
 ]
 

@@ -38,5 +38,5 @@ def register(sub) -> None:
     p.add_argument("--width", type=int, default=100)
     p.add_argument("--channels", type=int, default=16)
     p.add_argument("--spp", type=int, default=16, help="interior samples per pixel")
-    p.add_argument("--sppp", type=int, default=8, help="silhouette samples per pixel")
+    p.add_argument("--sppp", type=float, default=8, help="silhouette samples per pixel (fractions allowed)")
     p.set_defaults(func=_run)

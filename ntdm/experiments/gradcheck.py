@@ -128,7 +128,7 @@ def loss_value(renderer, p: dict, problem: Problem, verts: torch.Tensor, camera:
     raise ValueError(f"--loss: expected features or similarity, got {problem.loss!r}")
 
 
-def check_param(backend: str, problem: Problem, p: dict, name: str, *, spp: int, sppp: int, grad_seeds: int,
+def check_param(backend: str, problem: Problem, p: dict, name: str, *, spp: int, sppp: float, grad_seeds: int,
                 fd_spp: int, fd_seeds: int, step: float, settings: dict | None = None, grad_nodes: int = 1) -> dict:
     """Gradient vs finite difference of one parameter: grad, grad_se, fd, fd_se, rel_err.
 

@@ -54,7 +54,7 @@ def signed_colours(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
 
 
 def render_check(out: str, seed: int = 0, height: int = 80, width: int = 100, channels: int = 16,
-                 spp: int = 16, sppp: int = 8, fd_spp: int = 256, step: float = 2e-2) -> dict:
+                 spp: int = 16, sppp: float = 8, fd_spp: int = 256, step: float = 2e-2) -> dict:
     """Render, check d L / d scale against finite differences, write PNGs + summary.json to ``out``."""
     torch.manual_seed(seed)
     os.makedirs(out, exist_ok=True)

@@ -51,7 +51,7 @@ class RenderJob:
     background: Tensor  # [C]
     seed: int
     spp: int
-    sppp: int
+    sppp: float
     focal: float
     principal: tuple[float, float]
     gbuffer: dict | None = None  # filled by the forward passes: the pixel-centre G-buffer, same vertices
@@ -216,7 +216,7 @@ class _SimilarityImage(torch.autograd.Function):
         ctx.graph = (img, job.scene.state) if keep else None
         img = dr.detach(img)
         with dr.suspend_grad():
-            job.gbuffer = _gbuffer(job, pw) if foreground else None
+            job.gbuffer = {"foreground": _foreground(job, pw)} if foreground else None
         ctx.save_for_backward(gain)
         ctx.like = (torch.empty_like(verts_cam), torch.empty_like(rotations), torch.empty_like(temperature))
         ctx.job, ctx.pw, ctx.dots = job, pw, dots
@@ -251,8 +251,8 @@ def similarity_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor, tempe
     Dr.Jit copy is ``job.shading.temperature``).
 
     weights [H, W, C], offset [H, W], gain [H, W] (torch, constants). ``foreground``: also set
-    ``job.gbuffer`` with the foreground decision ``hit & (w.F' > c)`` at the pixel centres (a
-    G-buffer pass), else ``job.gbuffer = None``. ``pw``: the same inputs already converted by
+    ``job.gbuffer = {"foreground": ...}``, the decision ``hit & (w.F' > c)`` at the pixel centres
+    (one pixel-centre pass, none of the G-buffer's other attributes), else ``job.gbuffer = None``. ``pw``: the same inputs already converted by
     :func:`pixel_weights` (e.g. cached for a feature map).
 
     ``attached_forward`` (when an input requires grad): render the attached pass in the forward
@@ -279,6 +279,12 @@ def gbuffer_arrays(job: RenderJob, verts_cam: Tensor, rotations: Tensor, pw: Pix
     _setup(job, verts_cam.detach(), rotations.detach(), attach=False,
            normals_cam=None if normals_cam is None else normals_cam.detach())
     return _gbuffer(job, pw)
+
+
+def _foreground(job: RenderJob, pw: PixelWeights) -> Tensor:
+    """The pixel-centre foreground decision [H, W] of the scene as it is (bool)."""
+    fg = job.integrator.render_foreground(job.scene.scene, job.scene.sensor, pw)
+    return _torch(fg, (job.scene.height, job.scene.width))
 
 
 def _gbuffer(job: RenderJob, pw: PixelWeights | None = None) -> dict:

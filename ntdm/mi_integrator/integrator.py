@@ -12,9 +12,14 @@
      - 4
      - interior (continuous) samples per pixel
    * - ``sppp``
-     - int
-     - 1
-     - primarily-visible silhouette samples per pixel (0 drops the silhouette term)
+     - float
+     - 0.5
+     - primarily-visible silhouette samples per pixel of the image, fractions allowed (0 drops
+       the silhouette term); ``round(H * W * sppp)`` samples in all
+   * - ``stratify``
+     - bool
+     - true
+     - stratify the silhouette samples over the silhouette (see :meth:`NTDMFeatureIntegrator._silhouette`)
 
 What it renders, for a triangle mesh in the camera frame and the per-call inputs held in a
 :class:`Shading` (texture ``Theta[b, q, q, C]``, background vector ``beta``, per-vertex surface
@@ -123,6 +128,14 @@ def hit_normal(sh: Shading, prim: mi.UInt32, b1: mi.Float, b2: mi.Float, active:
     return dr.normalize(mi.Vector3f(*_interp(sh.normals, 3, sh.faces, prim, b1, b2, active)))
 
 
+def silhouette_samples(height: int, width: int, sppp: float) -> int:
+    """The silhouette pass's sample count for ``sppp`` samples per pixel of a ``height x width``
+    image: ``round(H * W * sppp)``, at least one unless ``sppp`` is 0."""
+    if sppp <= 0:
+        return 0
+    return max(1, int(round(height * width * float(sppp))))
+
+
 def stored_channels(channels: int) -> int:
     """Channels of the texels and pixel weights as the integrator stores them: up to PACKET as
     they are, more rounded up to a multiple of PACKET with zero channels (bridge.pad_channels),
@@ -142,6 +155,7 @@ def channel_block(channels: int) -> int:
 # renders C + 1 channels (the clutter channel), so C is padded to whole packets rather than looped
 # over its divisors (129 has none).
 PACKET = 8
+ONE_BELOW = 1.0 - 2.0 ** -24  # the largest float32 below 1
 
 
 def _packet(source, index: mi.UInt32, k: int, active: mi.Bool) -> mi.ArrayXf:
@@ -212,12 +226,13 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
     def __init__(self, props=mi.Properties()):
         super().__init__(props)
         self.spp = int(props.get("spp", 4))
-        self.sppp = int(props.get("sppp", 1))
+        self.sppp = float(props.get("sppp", 0.5))
+        self.stratify = bool(props.get("stratify", True))
         self.proj_detail = mi.ad.ProjectiveDetail(self)
         self.shading: Shading | None = None  # set per call by the bridge
 
     def to_string(self) -> str:
-        return f"NTDMFeatureIntegrator[spp={self.spp}, sppp={self.sppp}]"
+        return f"NTDMFeatureIntegrator[spp={self.spp}, sppp={self.sppp}, stratify={self.stratify}]"
 
     # ---- Ray generation shared by the passes ----
 
@@ -352,7 +367,7 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
             return mi.TensorXf(buf, shape=(H, W, K))
 
     def render_weighted(self, scene: mi.Scene, sensor: mi.Sensor, pw: PixelWeights, seed: int,
-                        spp: int | None = None, sppp: int | None = None,
+                        spp: int | None = None, sppp: float | None = None,
                         dots: Compacted | None = None) -> tuple[mi.TensorXf, Compacted]:
         """The fused integrand and the coverage ``[H, W, 2]``, attached to the vertex positions
         (interior + primarily visible silhouette terms) and to ``Shading.rotations``.
@@ -375,26 +390,40 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
         image = self._splat(W * H, pix, [value, dr.select(hit, 1.0, 0.0)], 1.0 / spp)
 
         # ---- Primarily visible silhouette (discontinuous) term ----
-        if sppp > 0 and len(scene.silhouette_shapes()) > 0:
-            image += self._silhouette(scene, sensor, pw, seed, sppp)
+        n_sil = silhouette_samples(H, W, sppp)
+        if n_sil > 0 and len(scene.silhouette_shapes()) > 0:
+            image += self._silhouette(scene, sensor, pw, seed, n_sil)
         return mi.TensorXf(image, shape=(H, W, 2)), dots
 
-    def _silhouette(self, scene: mi.Scene, sensor: mi.Sensor, pw: PixelWeights, seed: int, sppp: int) -> mi.Float:
+    def _silhouette(self, scene: mi.Scene, sensor: mi.Sensor, pw: PixelWeights, seed: int,
+                    n_samples: int) -> mi.Float:
         """Projective estimate of the boundary derivative of every pixel average; zero primal value.
 
         For a silhouette point with value jump ``dL = L_inside - L_outside`` (both channels) the
-        pixel derivative is ``dL * (dx/dtheta . n) * J / pdf`` averaged over ``H*W*sppp`` samples
-        per unit film area; the film has ``H*W`` pixels, hence the ``1 / sppp``.
+        pixel derivative is ``dL * (dx/dtheta . n) * J / pdf`` averaged over ``n_samples`` samples
+        per unit film area; the film has ``H*W`` pixels, hence the factor ``H*W / n_samples``.
+
+        With :attr:`stratify` the first sample dimension, which Mitsuba's sampler maps through the
+        cumulative distribution of the silhouette edges (weighted by length), is stratified: sample
+        ``i`` draws it uniformly in ``[i, i+1) / n``. Every edge then gets its expected share of
+        the samples up to one, instead of a multinomial draw of them (unbiased: each stratum is
+        sampled with density ``n`` over its ``1/n``), and consecutive lanes lie on the same or
+        neighbouring edges, so their texel gathers share cache lines. scripts/silhouette_noise.py
+        measures what this does to the estimator's noise.
         """
         sh = self.shading
         W, H = (int(s) for s in sensor.film().crop_size())
-        n_samples = W * H * sppp
         with dr.suspend_grad():
             self.proj_detail.init_primarily_visible_silhouette(scene, sensor)
             # A stream of its own: the same seed must not reuse the interior pass's numbers.
+            lane = dr.arange(mi.UInt32, n_samples)
             rng = mi.PCG32(size=n_samples, initstate=dr.opaque(mi.UInt64, seed ^ 0x5BD1E995),
-                           initseq=mi.UInt64(dr.arange(mi.UInt32, n_samples)) + (1 << 32))
-            sample2 = mi.Point2f(rng.next_float32(), rng.next_float32())
+                           initseq=mi.UInt64(lane) + (1 << 32))
+            u = rng.next_float32()
+            if self.stratify:
+                # float32 (i + u) / n may round up to 1 for the last stratum: keep it below 1.
+                u = dr.minimum((mi.Float(lane) + u) * (1.0 / n_samples), ONE_BELOW)
+            sample2 = mi.Point2f(u, rng.next_float32())
             ss = self.proj_detail.sample_primarily_visible_silhouette(scene, mi.Point3f(0.0), sample2, True)
             active = ss.is_valid() & (ss.pdf > 0)
             J = self.proj_detail.sensor_jacobian(sensor, ss)
@@ -430,7 +459,7 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
         motion = dr.dot(ss.shape.differential_motion(dr.detach(si), active), ss.n)
         motion = motion - dr.detach(motion)
         values = [dL * weight * motion for dL in delta]
-        return self._splat(W * H, pix, values, 1.0 / sppp, active)
+        return self._splat(W * H, pix, values, W * H / n_samples, active)
 
     def render_gbuffer(self, scene: mi.Scene, sensor: mi.Sensor, pw: PixelWeights | None = None) -> dict:
         """Pixel-centre G-buffer (camera frame), detached: hit, uv, normal, depth, face and, given
@@ -450,11 +479,25 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
                 "face": dr.select(hit, mi.Int32(si.prim_index), -1),
             }
             if pw is not None:
-                plain = PixelWeights(pw.weights, pw.offset, dr.full(mi.Float, 1.0, dr.width(pw.gain)), False)
-                score, _ = self._weighted(sh, plain, pix, hit, si.prim_index, si.uv.x, si.uv.y, -ray.d)
-                out["foreground"] = hit & (score > dr.gather(mi.Float, pw.offset, pix))
+                out["foreground"] = self._foreground(sh, pw, pix, hit, si, -ray.d)
             dr.eval(out)
             return out
+
+    def render_foreground(self, scene: mi.Scene, sensor: mi.Sensor, pw: PixelWeights) -> mi.Bool:
+        """The foreground decision of :meth:`render_gbuffer` alone (what the similarity verb
+        returns), without the G-buffer's other attributes: flat [H*W] in pixel order, detached."""
+        with dr.suspend_grad():
+            ray, pix = self._primary_rays(sensor, 1, 0, jitter=False)
+            si = scene.ray_intersect(ray, RAY_FLAGS, True)
+            fg = self._foreground(self.shading, pw, pix, si.is_valid(), si, -ray.d)
+            dr.eval(fg)
+            return fg
+
+    def _foreground(self, sh: Shading, pw: PixelWeights, pix: mi.UInt32, hit: mi.Bool, si, d: mi.Vector3f) -> mi.Bool:
+        """``hit & (w.F' > c)`` per lane: the object explains the pixel better than the background."""
+        plain = PixelWeights(pw.weights, pw.offset, dr.full(mi.Float, 1.0, dr.width(pw.gain)), False)
+        score, _ = self._weighted(sh, plain, pix, hit, si.prim_index, si.uv.x, si.uv.y, d)
+        return hit & (score > dr.gather(mi.Float, pw.offset, pix))
 
     # ---- Mitsuba's integrator interface (primal only) ----
 

@@ -28,7 +28,7 @@ from ntdm.mi_integrator.scene import MeshScene, canonical_camera_scene, dr, mi, 
 from ntdm.renderer import (
     BOOL,
     INT,
-    NON_NEGATIVE_INT,
+    NON_NEGATIVE_NUMBER,
     ONE_OF,
     POSITIVE_INT,
     POSITIVE_SCALAR,
@@ -55,8 +55,13 @@ class MitsubaSettings(BackendSettings):
     """Settings of the Mitsuba backend.
 
     spp: interior samples per pixel (the pixel average and its continuous derivative);
-    sppp: primarily visible silhouette samples per pixel (0 drops the silhouette term, which makes
-    the gradients wrong: for tests and ablations only); temperature: the view-bin softmax T (a
+    sppp: primarily visible silhouette samples per pixel of the image, ``round(H * W * sppp)`` in
+    all, fractions allowed (0 drops the silhouette term, which makes the gradients wrong: for tests
+    and ablations only). The default 0.5, stratified, is about as noisy as 1 independent sample
+    per pixel, and either is far below the noise of the interior term at spp 4
+    (scripts/silhouette_noise.py measures both).
+    stratify_silhouette: stratify those samples over the silhouette's edges (else independent);
+    temperature: the view-bin softmax T (a
     float, or a one-element tensor, which then gets gradients); seed: the first seed; vary_seed:
     a new seed per call (independent noise for optimisation), else every call reuses ``seed``
     (common random numbers, e.g. for finite differences); texel_dtype: how the integrator stores
@@ -65,7 +70,8 @@ class MitsubaSettings(BackendSettings):
     """
 
     spp: int = setting(4, POSITIVE_INT)
-    sppp: int = setting(1, NON_NEGATIVE_INT)
+    sppp: float = setting(0.5, NON_NEGATIVE_NUMBER)
+    stratify_silhouette: bool = setting(True, BOOL)
     texel_dtype: str = setting("float16", ONE_OF(bridge.TEXEL_DTYPES))
     temperature: float | Tensor = setting(TEMPERATURE, POSITIVE_SCALAR)
     seed: int = setting(0, INT)
@@ -100,6 +106,7 @@ class MitsubaRenderer(BackendRenderer):
     def __init__(self, height: int, width: int, settings: MitsubaSettings | None = None, **settings_fields):
         super().__init__(height, width, settings, **settings_fields)
         self.integrator = NTDMFeatureIntegrator(mi.Properties())
+        self.integrator.stratify = bool(self.settings.stratify_silhouette)
         self._scene: MeshScene | None = None
         # The textures as Dr.Jit texels, converted once per version (a paper-size texture takes
         # 0.5-1.3 s, longer than a render): several at once, for fits of several categories whose
@@ -187,7 +194,7 @@ class MitsubaRenderer(BackendRenderer):
         )
         principal = tuple(float(x) for x in camera.principal.detach().cpu().reshape(2))
         return bridge.RenderJob(self.integrator, scene, shading, background.detach().float(), self._next_seed(),
-                                int(self.settings.spp), int(self.settings.sppp), float(camera.focal), principal)
+                                int(self.settings.spp), float(self.settings.sppp), float(camera.focal), principal)
 
     @staticmethod
     def _camera_frame(verts: Tensor, camera: Camera, n_bins: int) -> tuple[Tensor, Tensor, Tensor]:
