@@ -188,7 +188,11 @@ class Camera:
         """Object points [..., N, 3] -> camera space ``R (X - C)`` [..., N, 3] (looks down -z)."""
         R = self.rotation()
         C = self.center()
-        return (points - C.unsqueeze(-2)) @ R.transpose(-1, -2)
+        # Three multiply-adds per point, not a matmul: a [N, 3] x [3, 3] product is far too small
+        # for BLAS, whose parallel region with two torch threads took 1.8-8 ms (0.1 ms on one
+        # thread) when it had to wake its threads next to Dr.Jit's (scripts/bench_render.py, the
+        # backward of a plain loop); this runs on the calling thread in ~0.3 ms for 2562 points.
+        return ((points - C.unsqueeze(-2)).unsqueeze(-2) * R.unsqueeze(-3)).sum(-1)
 
     def project(self, points: Tensor) -> tuple[Tensor, Tensor]:
         """Object points [..., N, 3] -> (pixels [..., N, 2] as (col, row), depth [..., N]).

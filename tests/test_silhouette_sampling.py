@@ -6,7 +6,11 @@ estimator unbiased: the closed-form area derivative of a sphere (test_silhouette
 scene) holds for every sampler, and the silhouette term of a textured similarity gradient has the
 same mean with and without stratification, within the standard errors of 8 seeds.
 """
+import json
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -64,3 +68,24 @@ def test_stratification_keeps_the_silhouette_term_unbiased():
     sem = torch.sqrt(strat.var(0) / n + indep.var(0) / n)
     assert bool((indep.mean(0).abs() > 3 * indep.std(0) / math.sqrt(n))[[0, 1, 3]].all())  # a real signal
     assert bool((diff.abs() <= 4 * sem).all()), (diff, sem)
+
+
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "silhouette_noise.py"
+
+
+def test_the_noise_script_writes_a_row_per_sampler(tmp_path):
+    out = tmp_path / "noise.json"
+    p = subprocess.run([sys.executable, str(SCRIPT), "--seeds", "3", "--samplers", "stratified:0.5,independent:0.25",
+                        "--json", str(out)], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    res = json.loads(out.read_text())
+    assert res["seeds"] == 3 and res["params"] == ["azimuth", "elevation", "theta", "distance"]
+    assert [(r["sampler"], r["sppp"], r["samples"]) for r in res["rows"]] == [("stratified", 0.5, 4000),
+                                                                          ("independent", 0.25, 2000)]
+    for r in res["rows"]:
+        assert all(math.isfinite(x) and x > 0 for x in r["silhouette_rel_sd"] + r["total_rel_sd"])
+
+
+def test_the_noise_script_names_a_bad_sampler():
+    p = subprocess.run([sys.executable, str(SCRIPT), "--samplers", "sobol:1"], capture_output=True, text=True)
+    assert p.returncode == 2 and "--samplers: expected items like stratified:0.5" in p.stderr
