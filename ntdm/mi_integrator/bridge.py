@@ -252,8 +252,9 @@ def similarity_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor, tempe
 
     weights [H, W, C], offset [H, W], gain [H, W] (torch, constants). ``foreground``: also set
     ``job.gbuffer = {"foreground": ...}``, the decision ``hit & (w.F' > c)`` at the pixel centres
-    (one pixel-centre pass, none of the G-buffer's other attributes), else ``job.gbuffer = None``. ``pw``: the same inputs already converted by
-    :func:`pixel_weights` (e.g. cached for a feature map).
+    (one pixel-centre pass, none of the G-buffer's other attributes), else ``job.gbuffer = None``.
+    ``pw``: the same inputs already converted by :func:`pixel_weights` (e.g. cached for a feature
+    map).
 
     ``attached_forward`` (when an input requires grad): render the attached pass in the forward
     and traverse its graph in the backward, which is right when nothing renders into this job's
