@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -73,14 +74,19 @@ def run(args: list[str], cwd: Path, watch: Path) -> float:
 
 def run_killed(args: list[str], cwd: Path, watch: Path, work_s: float, rng: random.Random) -> float:
     """Start, wait for the stage's first output file, SIGKILL after a random fraction of its
-    working time; a run that finished first is repeated with an earlier kill. Returns the delay."""
-    for attempt in range(4):
-        delay = rng.uniform(0.1, 0.8) * work_s / (2 ** attempt)
+    working time; a run that finished first is repeated, from an empty output folder, with a kill
+    drawn inside the working time that run took (the machine's speed varies between runs: the
+    reference's working time alone once put every kill of a retry past the end). Returns the
+    delay."""
+    for attempt in range(6):
+        delay = rng.uniform(0.1, 0.8) * work_s / (2 ** max(0, attempt - 1))
         p = _start(args, cwd)
         t0 = time.monotonic()
         while p.poll() is None and not _files(watch) and time.monotonic() - t0 < TIMEOUT:
             time.sleep(0.02)
-        time.sleep(delay)
+        first = time.monotonic()
+        while p.poll() is None and time.monotonic() - first < delay:
+            time.sleep(0.01)
         if p.poll() is None:
             n = len(_files(watch))
             p.send_signal(signal.SIGKILL)
@@ -90,8 +96,10 @@ def run_killed(args: list[str], cwd: Path, watch: Path, work_s: float, rng: rand
                   f"{len(hidden(watch))} temporaries left")
             return delay
         p.wait()
-        for f in sorted(_files(watch), reverse=True):  # finished before the kill: start afresh
-            (watch / f).unlink()
+        err = p.stderr.read().decode()
+        assert p.returncode == 0, err
+        work_s = min(work_s, time.monotonic() - first)  # finished this long after its first file
+        shutil.rmtree(watch, ignore_errors=True)  # start afresh, as the uninterrupted run did
     pytest.fail(f"ntdm {args[0]} always finished before the kill")
 
 
