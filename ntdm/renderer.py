@@ -220,8 +220,12 @@ def _is_int(v) -> bool:
     return isinstance(v, numbers.Integral) and not isinstance(v, bool)
 
 
+def _is_finite_number(v) -> bool:
+    return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
+
+
 def _is_positive(v) -> bool:
-    return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v) and v > 0
+    return _is_finite_number(v) and v > 0
 
 
 def _is_positive_scalar(v) -> bool:
@@ -236,8 +240,7 @@ POSITIVE_INT = Check(lambda v: _is_int(v) and v >= 1, "a positive int")
 NON_NEGATIVE_INT = Check(lambda v: _is_int(v) and v >= 0, "an int >= 0")
 OPTIONAL_POSITIVE_INT = Check(lambda v: v is None or (_is_int(v) and v >= 1), "a positive int or None")
 POSITIVE_NUMBER = Check(_is_positive, "a positive finite number")
-NON_NEGATIVE_NUMBER = Check(lambda v: isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
-                            and v >= 0, "a finite number >= 0")
+NON_NEGATIVE_NUMBER = Check(lambda v: _is_finite_number(v) and v >= 0, "a finite number >= 0")
 POSITIVE_SCALAR = Check(_is_positive_scalar,
                         "a positive finite number, or a one-element floating-point tensor holding one")
 

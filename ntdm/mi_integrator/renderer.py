@@ -57,9 +57,9 @@ class MitsubaSettings(BackendSettings):
     spp: interior samples per pixel (the pixel average and its continuous derivative);
     sppp: primarily visible silhouette samples per pixel of the image, ``round(H * W * sppp)`` in
     all, fractions allowed (0 drops the silhouette term, which makes the gradients wrong: for tests
-    and ablations only). The default 0.5, stratified, is about as noisy as 1 independent sample
-    per pixel, and either is far below the noise of the interior term at spp 4
-    (scripts/silhouette_noise.py measures both).
+    and ablations only). The default 0.5, stratified, is 0.85-1.36x as noisy as 1 independent
+    sample per pixel (per pose parameter, two scenes), and either is far below the noise of the
+    interior term at spp 4 (scripts/silhouette_noise.py measures both).
     stratify_silhouette: stratify those samples over the silhouette's edges (else independent);
     temperature: the view-bin softmax T (a
     float, or a one-element tensor, which then gets gradients); seed: the first seed; vary_seed:
@@ -105,8 +105,11 @@ class MitsubaRenderer(BackendRenderer):
 
     def __init__(self, height: int, width: int, settings: MitsubaSettings | None = None, **settings_fields):
         super().__init__(height, width, settings, **settings_fields)
-        self.integrator = NTDMFeatureIntegrator(mi.Properties())
-        self.integrator.stratify = bool(self.settings.stratify_silhouette)
+        props = mi.Properties()
+        props["spp"] = int(self.settings.spp)
+        props["sppp"] = float(self.settings.sppp)
+        props["stratify"] = bool(self.settings.stratify_silhouette)
+        self.integrator = NTDMFeatureIntegrator(props)
         self._scene: MeshScene | None = None
         # The textures as Dr.Jit texels, converted once per version (a paper-size texture takes
         # 0.5-1.3 s, longer than a render): several at once, for fits of several categories whose
