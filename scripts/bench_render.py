@@ -49,6 +49,35 @@ CONFIGS = {
 }
 
 
+def scene(name: str, seed: int = 0, dev=None) -> dict:
+    """The benchmark scene of config ``name`` on torch device ``dev``: an ellipsoid (the
+    icosphere scaled by 0.6, 0.45, 0.35: ``verts``, with ``template`` and ``faces``), a random unit
+    texture [bins, q, q, C], a random unit feature map [C, H, W], background ``beta`` [C], loss
+    weights ``w`` [C, H, W] (drawn in that order from ``seed``) and the camera at distance 5,
+    focal so that a 0.6 radius spans 80 % of the height."""
+    import torch
+    import torch.nn.functional as F
+
+    from ntdm.camera import Camera
+    from ntdm.device import camera_to
+    from ntdm.template import icosphere
+
+    c = CONFIGS[name]
+    H, W, C = c["H"], c["W"], c["C"]
+    g = torch.Generator().manual_seed(seed)
+    template, faces = icosphere(c["level"])
+    texture = F.normalize(torch.randn(c["bins"], c["q"], c["q"], C, generator=g), dim=-1)
+    fmap = F.normalize(torch.randn(C, H, W, generator=g), dim=0)
+    beta = F.normalize(torch.randn(C, generator=g), dim=0)
+    w = torch.randn(C, H, W, generator=g)
+    cam = Camera.from_pose(0.5, 0.2, 0.05, 5.0, H, W, focal=0.8 * H / 2 / (0.6 / 5.0))
+    out = {"template": template, "faces": faces, "texture": texture, "fmap": fmap, "beta": beta, "w": w}
+    out = {k: v.to(dev) for k, v in out.items()}
+    out["verts"] = out["template"] * torch.tensor([0.6, 0.45, 0.35], device=out["template"].device)
+    out["camera"] = camera_to(cam, dev) if dev is not None else cam
+    return out
+
+
 def worker(name: str, backend: str, iters: int, settings: dict, seed: int = 0, device: str = "auto",
            render_loop: bool = False) -> dict:
     """Time one config in this process (the first call included); ``render_loop``: inside
@@ -57,12 +86,9 @@ def worker(name: str, backend: str, iters: int, settings: dict, seed: int = 0, d
     import contextlib
 
     import torch
-    import torch.nn.functional as F
 
-    from ntdm.camera import Camera
-    from ntdm.device import camera_to, resolve_device
+    from ntdm.device import resolve_device
     from ntdm.renderer import make_renderer, torch_threads_for
-    from ntdm.template import icosphere
 
     dev = resolve_device(device)
     if backend == "mitsuba":
@@ -72,16 +98,10 @@ def worker(name: str, backend: str, iters: int, settings: dict, seed: int = 0, d
     torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
     c = CONFIGS[name]
     H, W, C = c["H"], c["W"], c["C"]
-    g = torch.Generator().manual_seed(seed)
-    template, faces = icosphere(c["level"])
-    texture = F.normalize(torch.randn(c["bins"], c["q"], c["q"], C, generator=g), dim=-1).to(dev)
-    fmap = F.normalize(torch.randn(C, H, W, generator=g), dim=0).to(dev)
-    beta = F.normalize(torch.randn(C, generator=g), dim=0).to(dev)
-    w = torch.randn(C, H, W, generator=g).to(dev)
-    cam = camera_to(Camera.from_pose(0.5, 0.2, 0.05, 5.0, H, W, focal=0.8 * H / 2 / (0.6 / 5.0)), dev)
+    sc = scene(name, seed, dev)
+    template, faces, texture, fmap, beta, w, cam, base = (
+        sc[k] for k in ("template", "faces", "texture", "fmap", "beta", "w", "camera", "verts"))
     r = make_renderer(backend, H, W, **settings)
-    template, faces = template.to(dev), faces.to(dev)
-    base = template * torch.tensor([0.6, 0.45, 0.35], device=dev)
 
     def sync() -> None:
         if dev.type == "cuda":

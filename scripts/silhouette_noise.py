@@ -1,10 +1,10 @@
 #!/usr/bin/env python
 """Noise of the Mitsuba backend's pose gradients, split into the silhouette and the interior term.
 
-The scene of scripts/bench_render.py at the paper's default (80x100, C = 128, b = 7, q = 256,
-2562-vertex ellipsoid, spp 4): the similarity loss of a feature map rendered at a nearby pose
-(with noise added), differentiated w.r.t. the camera's azimuth, elevation, in-plane rotation and
-distance, once per seed. The silhouette term of a gradient is the gradient minus that of the same
+The scene of scripts/bench_render.py at the paper's default (``bench_render.scene``: 80x100,
+C = 128, b = 7, q = 256, 2562-vertex ellipsoid, spp 4): the similarity loss of a feature map
+rendered at the scene's pose (with noise added), at a nearby pose, differentiated w.r.t. the
+camera's azimuth, elevation, in-plane rotation and distance, once per seed. The silhouette term of a gradient is the gradient minus that of the same
 seed with ``sppp = 0`` (the interior samples are the same: the silhouette pass has a random
 stream of its own). For each sampler (``--samplers``: ``stratified`` or ``independent``, each
 with an ``sppp``), it reports the relative standard deviation over the seeds (sd / |mean|) of the
@@ -25,6 +25,7 @@ import sys
 import time
 
 PARAMS = ("azimuth", "elevation", "theta", "distance")
+SCENE = "paper_default_similarity"  # scripts/bench_render.py's scene at the paper's default
 SAMPLERS = "independent:1,stratified:1,independent:0.5,stratified:0.5,stratified:0.25"
 
 
@@ -41,26 +42,23 @@ def _parse_samplers(text: str) -> list[tuple[str, float]]:
 def measure(samplers: list[tuple[str, float]], seeds: int) -> dict:
     import torch
     import torch.nn.functional as F
+    from bench_render import CONFIGS, scene
 
     from ntdm.camera import Camera
     from ntdm.mi_integrator.integrator import silhouette_samples
     from ntdm.renderer import make_renderer
-    from ntdm.template import icosphere
     from ntdm.variant import select_variant_for_device
 
     select_variant_for_device(torch.device("cpu"))
     torch.set_num_threads(1)
-    H, W, C, b, q = 80, 100, 128, 7, 256
-    g = torch.Generator().manual_seed(0)
-    template, faces = icosphere(4)
-    texture = F.normalize(torch.randn(b, q, q, C, generator=g), dim=-1)
-    beta = F.normalize(torch.randn(C, generator=g), dim=0)
-    focal = 0.8 * H / 2 / (0.6 / 5.0)
-    verts = template * torch.tensor([0.6, 0.45, 0.35])
-    with torch.no_grad():  # the target: the object at a nearby pose, with noise
+    H, W = CONFIGS[SCENE]["H"], CONFIGS[SCENE]["W"]
+    sc = scene(SCENE)
+    template, faces, texture, beta, verts = (sc[k] for k in ("template", "faces", "texture", "beta", "verts"))
+    focal = sc["camera"].focal
+    g = torch.Generator().manual_seed(1)
+    with torch.no_grad():  # the target: the object at the scene's pose, with noise
         reference = make_renderer("mitsuba", H, W, spp=64, sppp=0, vary_seed=False)
-        target = reference.render(verts, faces, template, texture,
-                                  Camera.from_pose(0.5, 0.2, 0.05, 5.0, H, W, focal=focal), background=beta).features
+        target = reference.render(verts, faces, template, texture, sc["camera"], background=beta).features
         target = F.normalize(target + 0.3 * torch.randn(target.shape, generator=g), dim=0)
 
     def gradient(renderer) -> tuple[torch.Tensor, float]:
