@@ -156,6 +156,14 @@ def channel_block(channels: int) -> int:
 # over its divisors (129 has none).
 PACKET = 8
 ONE_BELOW = 1.0 - 2.0 ** -24  # the largest float32 below 1
+# How the feature pass adds samples into its image: atomic additions in place. Dr.Jit's automatic
+# choice on the CPU gives each worker thread its own zeroed copy of the target and adds the copies
+# up after the kernel; for the feature image (H x W x (C + 1) floats, 4 MB at the paper default)
+# that is a memset, a copy and a reduction of several times the image per scatter: 8 more kernel
+# launches and ~3 ms more kernel time per forward+backward (about 5 % of it). Sums agree to float
+# rounding, and their order was thread-dependent either way (two Dr.Jit threads). The two-channel
+# splats of the fused passes (16 000 floats) keep the automatic choice: no faster so.
+SPLAT = dr.ReduceMode.Direct
 
 
 def _packet(source, index: mi.UInt32, k: int, active: mi.Bool) -> mi.ArrayXf:
@@ -331,7 +339,7 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
             K = C + 1
             scale = 1.0 / spp
             buf = dr.zeros(mi.Float, W * H * K)
-            dr.scatter_reduce(dr.ReduceOp.Add, buf, dr.select(hit, 1.0, 0.0) * scale, pix * K + C)
+            dr.scatter_reduce(dr.ReduceOp.Add, buf, dr.select(hit, 1.0, 0.0) * scale, pix * K + C, mode=SPLAT)
             dr.eval(hit, si.prim_index, si.uv, ray.d)  # one intersection kernel (see _weighted)
             lanes = compact(hit)
             if lanes.count:
@@ -349,7 +357,8 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
                         F = term if F is None else F + term
                     for c in range(k):
                         channel = i * k + c
-                        dr.scatter_reduce(dr.ReduceOp.Add, buf, F[c] * scale, pix_h * K + channel, channel < C)
+                        dr.scatter_reduce(dr.ReduceOp.Add, buf, F[c] * scale, pix_h * K + channel, channel < C,
+                                          mode=SPLAT)
                     return (i + 1,)
 
                 if blocks == 1:
@@ -359,11 +368,13 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
                                   label="ntdm_features")
             # The background, times each pixel's share of missed samples (1 - coverage).
             miss = dr.zeros(mi.Float, W * H)
-            dr.scatter_reduce(dr.ReduceOp.Add, miss, dr.select(hit, 0.0, scale), pix)
+            dr.scatter_reduce(dr.ReduceOp.Add, miss, dr.select(hit, 0.0, scale), pix, mode=SPLAT)
             entry = dr.arange(mi.UInt32, W * H * C)
             p, c = entry // C, entry % C
+            # Every entry once: no two lanes meet, so no atomics and no per-thread copies.
             dr.scatter_reduce(dr.ReduceOp.Add, buf,
-                              dr.gather(mi.Float, miss, p) * dr.gather(mi.Float, sh.background, c), p * K + c)
+                              dr.gather(mi.Float, miss, p) * dr.gather(mi.Float, sh.background, c), p * K + c,
+                              mode=dr.ReduceMode.NoConflicts)
             return mi.TensorXf(buf, shape=(H, W, K))
 
     def render_weighted(self, scene: mi.Scene, sensor: mi.Sensor, pw: PixelWeights, seed: int,
