@@ -159,10 +159,11 @@ ONE_BELOW = 1.0 - 2.0 ** -24  # the largest float32 below 1
 # How the feature pass adds samples into its image: atomic additions in place. Dr.Jit's automatic
 # choice on the CPU gives each worker thread its own zeroed copy of the target and adds the copies
 # up after the kernel; for the feature image (H x W x (C + 1) floats, 4 MB at the paper default)
-# that is a memset, a copy and a reduction of several times the image per scatter: 8 more kernel
-# launches and ~3 ms more kernel time per forward+backward (about 5 % of it). Sums agree to float
-# rounding, and their order was thread-dependent either way (two Dr.Jit threads). The two-channel
-# splats of the fused passes (16 000 floats) keep the automatic choice: no faster so.
+# that is a memset, a copy and a reduction of several times the image per scatter (8 MB zeroed per
+# scatter here): 8 more kernel launches and 2-4 ms more kernel time per forward+backward, though
+# the wall clock of scripts/bench_render.py did not move beyond its noise in 7 alternated pairs.
+# Sums agree to float rounding, and their order was thread-dependent either way (two Dr.Jit
+# threads). The two-channel splats of the fused passes (16 000 floats) keep the automatic choice.
 SPLAT = dr.ReduceMode.Direct
 
 
