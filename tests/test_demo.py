@@ -271,3 +271,39 @@ def test_oracle_fits_classify_every_wrong_pose_by_the_losses_it_reports(demo, tm
     assert oracle._verdict(math.radians(40), 0.5, 0.4) == "search"
     assert oracle._verdict(math.radians(40), 0.4, 0.4) == "model"
     assert oracle._verdict(math.radians(10), 0.4, 0.1) == "right"
+
+
+def test_amodal_area_counts_the_mask_pixels_of_each_image(demo, tmp_path, capsys):
+    """scripts/amodal_area.py on the finished demo: each image's ratio is its predicted amodal
+    PNG's pixel count over the annotation's amodal pixel count (counted here with PIL and numpy,
+    not the package's readers), and each summary row is the median / shares of its images."""
+    import importlib.util
+    from pathlib import Path
+
+    from PIL import Image
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "amodal_area.py"
+    spec = importlib.util.spec_from_file_location("amodal_area", path)
+    area = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(area)
+    out, _ = demo
+    js = tmp_path / "a.json"
+    assert area.main([str(out / "infer"), "--data", str(out / "data"), "--split", "test", "--json", str(js),
+                      "--png", str(tmp_path / "a.png")]) == 0
+    assert (tmp_path / "a.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    res = json.loads(js.read_text())
+    gt = _ground_truth(out / "data")
+    assert len(res["images"]) == len(gt) == 4
+    for im in res["images"]:
+        rec = json.loads((out / "infer" / "L0" / (im["name"].replace("/", "_") + ".json")).read_text())
+        pred = int((np.asarray(Image.open(out / "infer" / "L0" / rec["amodal_mask"])) > 0).sum())
+        true = int(np.asarray(gt[im["name"]]["amodal_mask"]).astype(bool).sum())
+        assert im["ratio"] == pytest.approx(pred / true, rel=1e-12)
+        assert im["category"] == gt[im["name"]]["category"] and im["predicted"] == rec["category"]
+    for row in res["rows"]:
+        x = [i["ratio"] for i in res["images"] if i["category"] == row["category"] and
+             (row["classified"] == "all" or (i["predicted"] == i["category"]) == (row["classified"] == "right"))]
+        assert row["n"] == len(x) and row["median"] == pytest.approx(float(np.median(x)))
+        assert row["above_2"] == pytest.approx(float(np.mean(np.array(x) > 2)))
+    assert area.main([str(tmp_path / "nothing"), "--data", str(out / "data")]) == 2
+    assert "no result JSONs" in capsys.readouterr().err
