@@ -28,6 +28,7 @@ VARIANTS = {
     "starts-3": {"starts": 3},
     "stride-4": {"feature_stride": 4},
     "steps-60": {"steps": 60},
+    "coverage-cost": {"coverage_cost": True},
 }
 
 

@@ -66,6 +66,9 @@ def add_inference_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--starts", type=int, default=None,
                    help="optimise from the N best initial poses at least 45 degrees apart (default 1)")
     p.add_argument("--prune-top", type=int, default=None, help="fit only the N categories with the best initial loss")
+    p.add_argument("--coverage-cost", action=argparse.BooleanOptionalAction, default=None,
+                   help="compare categories by their losses plus the chance gain of the pixels they cover "
+                        "(ntdm.inference.coverage; the fits are unchanged; CPU default on, --paper off)")
     p.add_argument("--grid", type=_grid, default=None, metavar="AxExT",
                    help="initial pose grid: azimuths x elevations x in-plane rotations (default 12x4x3)")
     p.add_argument("--search", choices=SEARCH_MODES, default=None,
@@ -97,6 +100,8 @@ def config_from_args(args: argparse.Namespace) -> InferenceConfig:
         changes.update(zip(("n_azimuth", "n_elevation", "n_theta"), args.grid))
     if args.fix_shape:
         changes["fix_shape"] = True
+    if args.coverage_cost is not None:
+        changes["coverage_cost"] = bool(args.coverage_cost)
     if args.optimize_principal:
         changes["optimize_principal"] = True
     return InferenceConfig.from_dict({**base.to_dict(), **changes})

@@ -93,6 +93,11 @@ class InferenceConfig:
     # under the best fit's camera, lowest loss wins. Both are computed and reported; this picks
     # the result's `category` (ntdm.inference.pipeline.infer_image).
     classify: str = "separate"
+    # Charge each category, when categories are compared (the pruning after the search and the
+    # choice among the fitted ones), the chance gain of the pixels it covers
+    # (ntdm.inference.coverage): Eq. 6 pays a covered clutter pixel max(f.F' - c, 0) >= 0, so a
+    # bulkier model wins under occlusion. The fits themselves are unchanged. "max" loss mode only.
+    coverage_cost: bool = False
     # ---- features ----
     # Stride of the compared feature map: None = the backbone's (8), or 4 / 2 by upsampling its
     # features bilinearly (4x / 16x the pixels to render; on the demo's 128x160 crops 1.6x the
@@ -154,9 +159,12 @@ class InferenceConfig:
 
 
 def cpu_config(**overrides) -> InferenceConfig:
-    """The CPU default: the paper's 144-pose grid, 60 Adam steps instead of 300, and the size
-    prior at 0.2. On the demo model's 64 val images of L0 + L3 (30 steps) the prior left Acc
-    pi/6 as it was (53.1 / 28.1) and raised amodal IoU from 66.6 / 49.8 to 70.6 / 57.7; the
-    median amodal area over the true one at L3 fell from 1.66 to 1.31 (twice the true area or
-    more: 13 -> 7 of 32 images)."""
-    return replace(InferenceConfig(steps=60, init_batch=36, size_prior=0.2), **overrides)
+    """The CPU default: the paper's 144-pose grid, 60 Adam steps instead of 300, the size prior
+    at 0.2 and the coverage cost. On the demo model's 64 val images of L0 + L3 (30 steps) the
+    prior left Acc pi/6 as it was (53.1 / 28.1) and raised amodal IoU from 66.6 / 49.8 to
+    70.6 / 57.7; the median amodal area over the true one at L3 fell from 1.66 to 1.31 (twice the
+    true area or more: 13 -> 7 of 32 images). The coverage cost (no weight to choose), on the 64
+    val images of L0-L3 of the demo run of 0ca3db1: classification 100 / 87.5 / 81.2 / 75.0 ->
+    100 / 100 / 81.2 / 87.5, Acc pi/6 75.0 / 75.0 / 43.8 / 43.8 -> 75.0 / 81.2 / 43.8 / 50.0
+    (4 images classified right that were not, none the other way), +0.03-0.09 s per image."""
+    return replace(InferenceConfig(steps=60, init_batch=36, size_prior=0.2, coverage_cost=True), **overrides)

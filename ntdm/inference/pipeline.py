@@ -26,6 +26,7 @@ from ntdm.camera import Camera, pose_rotation
 from ntdm.device import camera_to
 from ntdm.features.backbone import upsample_features
 from ntdm.inference.config import InferenceConfig
+from ntdm.inference.coverage import best_hypothesis_cost
 from ntdm.inference.fit import (
     CategoryFit,
     fit_categories,
@@ -103,6 +104,9 @@ class ImageResult:
     gbuffer: GBuffer  # of the fitted mesh at image resolution (uv fragment for the exports)
     losses: dict[str, float]  # final loss per fitted category
     init_losses: dict[str, float]  # best initial-search loss per candidate category
+    # {category: coverage cost} added to its losses when categories were compared
+    # (InferenceConfig.coverage_cost; ntdm.inference.coverage), None when off
+    coverage_costs: dict[str, float] | None = None
     pruned: list[str] = field(default_factory=list)  # categories dropped after the first pass
     search: dict[str, str] = field(default_factory=dict)  # per category: "cached" or "direct"
     search_time_s: dict[str, float] = field(default_factory=dict)  # initial search per category
@@ -237,12 +241,17 @@ def infer_image(image: Tensor, camera: Camera, trained, shapes: dict, renderers:
                                       cfg, generator, search_dir, c)
         init_times[c] = time.perf_counter() - t
     init_losses = {c: float(s[0].min()) for c, s in searches.items()}
-    ranked = sorted(cats, key=init_losses.get)
+    # What the categories are compared by: the losses, plus each one's coverage cost if asked for.
+    costs = {c: 0.0 for c in cats}
+    if cfg.coverage_cost and cfg.loss_mode == "max":
+        costs = {c: best_hypothesis_cost(renderer, shapes[c], trained.textures[c].float(), fmap, target.clutter,
+                                         cam_f, searches[c], cfg.distance)[0] for c in cats}
+    ranked = sorted(cats, key=lambda c: init_losses[c] + costs[c])
     kept = ranked[: cfg.prune_top] if cfg.prune_top else ranked
     renderers.restart_samples()  # the fits' samples do not depend on how the search ran
     fits = fit_categories(renderer, shapes, {c: trained.textures[c].float() for c in kept}, target, cam_f, cfg,
                           {c: searches[c] for c in kept}, init_times)
-    best = min(fits, key=lambda c: fits[c].loss)
+    best = min(fits, key=lambda c: fits[c].loss + costs[c])
     fit = fits[best]
 
     h = fit.result
@@ -259,7 +268,8 @@ def infer_image(image: Tensor, camera: Camera, trained, shapes: dict, renderers:
         category=best if cfg.classify == "separate" else best_shared, fit=fit, camera=cam_img, R=R,
         T=-(R @ cam_img.center()), amodal_mask=amodal,
         visible_mask=visible, occlusion_mask=occlusion, gbuffer=gb, losses={c: f.loss for c, f in fits.items()},
-        init_losses=init_losses, pruned=[c for c in ranked if c not in kept], search=how, search_time_s=init_times,
+        init_losses=init_losses, coverage_costs=costs if cfg.coverage_cost else None,
+        pruned=[c for c in ranked if c not in kept], search=how, search_time_s=init_times,
         steps_used={c: f.steps for c, f in fits.items()}, skipped_steps={c: f.skipped_steps for c, f in fits.items()},
         time_s=time.perf_counter() - t0, feature_time_s=t_feat, classify=cfg.classify, category_separate=best,
         category_shared_pose=best_shared, shared_pose_losses=shared,
