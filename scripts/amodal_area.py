@@ -30,31 +30,22 @@ SUBSET_ORDER = ("L0", "L1", "L2", "L3")
 def area_ratios(infer_dir: str | os.PathLike, data_root: str | os.PathLike, split: str) -> list[dict]:
     """One entry per successful result under ``infer_dir/SUBSET/``: name, subset, true and
     predicted category, and predicted / true amodal area (pixels of the masks)."""
-    from ntdm.data import Pascal3DDataset
-    from ntdm.evaluation.run import load_results
+    from ntdm.evaluation.run import load_results, match_results
     from ntdm.export.results import STATUS_FAILED
     from ntdm.io import read_mask_png
 
-    by_subset: dict[str, list[dict]] = {}
-    for r in load_results(infer_dir):
-        if r["status"] != STATUS_FAILED:
-            by_subset.setdefault(r["subset"], []).append(r)
+    ok = [r for r in load_results(infer_dir) if r["status"] != STATUS_FAILED]
     out = []
-    for subset, recs in by_subset.items():
-        ds = Pascal3DDataset(data_root, split=split, subset=subset)
-        index = {ds.name(k): k for k in range(len(ds))}
-        for r in recs:
-            if r["name"] not in index:
-                raise ValueError(f"result {r['name']!r} ({subset}): no such image in {data_root}/{split}")
-            item = ds[index[r["name"]]]
-            if item.get("amodal_mask") is None:
-                continue
-            true = int(item["amodal_mask"].numpy().astype(bool).sum())
-            if true == 0:
-                continue
-            pred = int(read_mask_png(r["amodal_mask"]).astype(bool).sum())
-            out.append({"name": r["name"], "subset": subset, "category": item["category"],
-                        "predicted": r["category"], "ratio": pred / true})
+    for r, ds, k in match_results(ok, data_root, split):
+        item = ds[k]
+        if item.get("amodal_mask") is None:
+            continue
+        true = int(item["amodal_mask"].numpy().astype(bool).sum())
+        if true == 0:
+            continue
+        pred = int(read_mask_png(r["amodal_mask"]).astype(bool).sum())
+        out.append({"name": r["name"], "subset": ds.subset, "category": item["category"],
+                    "predicted": r["category"], "ratio": pred / true})
     if not out:
         raise ValueError(f"{infer_dir}: no successful result with a ground-truth amodal mask")
     return out

@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 from dataclasses import asdict
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
@@ -62,43 +63,50 @@ def failure_score(ds, index: int, masks: bool = True, pose: bool = True, classif
                               amodal=has, visible=has)
 
 
-def score_results(results: list[dict], data_root: str | os.PathLike, split: str = "val") -> list[ImageScore]:
-    """Compare each result with its ground-truth item (matched by subset and name); a failed
-    result scores as :func:`failure_score` (its image is not read)."""
+def match_results(results: list[dict], data_root: str | os.PathLike, split: str = "val") -> Iterator[tuple]:
+    """(result, data set of its subset, index of its item) for every result, matched by subset and
+    name, a subset at a time; raises ValueError naming a result whose image is not in the data."""
     from ntdm.data import Pascal3DDataset
 
     by_subset: dict[str, list[dict]] = {}
     for r in results:
         by_subset.setdefault(r["subset"], []).append(r)
-    scores = []
     for subset, recs in by_subset.items():
         ds = Pascal3DDataset(data_root, split=split, subset=subset)
         index = {ds.name(k): k for k in range(len(ds))}
         for r in recs:
             if r["name"] not in index:
                 raise ValueError(f"result {r['name']!r} ({subset}): no such image in {data_root}/{split}")
-            k = index[r["name"]]
-            if r["status"] == STATUS_FAILED:
-                scores.append(failure_score(ds, k))
-                continue
-            item = ds[k]
-            R_gt = pose_rotation(item["azimuth"], item["elevation"], item["theta"]).double().numpy()
-            err = float(pose_errors(np.asarray(r["R"], dtype=np.float64)[None], R_gt[None])[0])
-            amodal = read_mask_png(r["amodal_mask"])
-            a_iou = v_iou = None
-            if item.get("amodal_mask") is not None:
-                gt_amodal = item["amodal_mask"].numpy().astype(bool)
-                a_iou = mask_iou(amodal, gt_amodal)
-                if r.get("visible_mask"):
-                    occ = item.get("occluder_mask")
-                    gt_vis = gt_amodal & ~occ.numpy().astype(bool) if occ is not None else gt_amodal
-                    v_iou = mask_iou(read_mask_png(r["visible_mask"]), gt_vis)
-            skipped = r.get("skipped_steps")
-            scores.append(ImageScore(r["name"], subset, item["category"], err, a_iou, v_iou,
-                                     r["category"] == item["category"], r.get("time_s"),
-                                     r["category_shared_pose"] == item["category"] if "category_shared_pose" in r
-                                     else None,
-                                     skipped_steps=None if skipped is None else int(sum(skipped.values()))))
+            yield r, ds, index[r["name"]]
+
+
+def score_results(results: list[dict], data_root: str | os.PathLike, split: str = "val") -> list[ImageScore]:
+    """Compare each result with its ground-truth item (matched by subset and name); a failed
+    result scores as :func:`failure_score` (its image is not read)."""
+    scores = []
+    for r, ds, k in match_results(results, data_root, split):
+        subset = ds.subset
+        if r["status"] == STATUS_FAILED:
+            scores.append(failure_score(ds, k))
+            continue
+        item = ds[k]
+        R_gt = pose_rotation(item["azimuth"], item["elevation"], item["theta"]).double().numpy()
+        err = float(pose_errors(np.asarray(r["R"], dtype=np.float64)[None], R_gt[None])[0])
+        amodal = read_mask_png(r["amodal_mask"])
+        a_iou = v_iou = None
+        if item.get("amodal_mask") is not None:
+            gt_amodal = item["amodal_mask"].numpy().astype(bool)
+            a_iou = mask_iou(amodal, gt_amodal)
+            if r.get("visible_mask"):
+                occ = item.get("occluder_mask")
+                gt_vis = gt_amodal & ~occ.numpy().astype(bool) if occ is not None else gt_amodal
+                v_iou = mask_iou(read_mask_png(r["visible_mask"]), gt_vis)
+        skipped = r.get("skipped_steps")
+        scores.append(ImageScore(r["name"], subset, item["category"], err, a_iou, v_iou,
+                                 r["category"] == item["category"], r.get("time_s"),
+                                 r["category_shared_pose"] == item["category"] if "category_shared_pose" in r
+                                 else None,
+                                 skipped_steps=None if skipped is None else int(sum(skipped.values()))))
     return scores
 
 
