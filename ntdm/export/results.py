@@ -41,7 +41,7 @@ JSON_FIELDS = {
     "latent": "fitted shape latent z", "instance_scale": "fitted s' [3]",
     "loss": "final reconstruction loss of the predicted category", "init_loss": "its best initial-search loss",
     "losses": "{category: final loss}", "init_losses": "{category: best initial loss}",
-    "coverage_costs": "{category: coverage cost added when categories were compared} (with --coverage-cost)",
+    "coverage_costs": "{category: coverage cost added when categories were compared} (InferenceConfig.coverage_cost on)",
     "pruned": "categories dropped after the initial search", "steps": "Adam steps at most (cfg.steps)",
     "steps_used": "{category: Adam steps run} (the convergence stop may end a fit early)",
     "skipped_steps": "{category: steps not applied because the gradient was NaN/inf}",
