@@ -70,7 +70,8 @@ def test_on_pure_clutter_the_corrected_gain_does_not_grow_with_the_covered_area(
 def test_coverage_cost_enters_the_category_comparison(monkeypatch):
     """infer_image ranks the categories by initial loss + coverage cost when asked: a cost far
     above the loss gap makes the image's own category lose the pruning, and the result records
-    the costs; without the setting the costs are not computed and the true category wins."""
+    the costs; without the setting, or under a loss mode other than "max", none is charged or
+    recorded and the true category wins."""
     from ntdm.inference.pipeline import Renderers, infer_image
     from ntdm.training.artifacts import TrainedModel
 
@@ -93,6 +94,9 @@ def test_coverage_cost_enters_the_category_comparison(monkeypatch):
                        InferenceConfig(**{**cfg.to_dict(), "coverage_cost": True}))
     assert set(real.coverage_costs) == {"car", "bus"} and all(v >= 0 for v in real.coverage_costs.values())
     assert real.category == "car"  # the true category's gains are real, not chance
+    plain_mode = infer_image(image, cam_img, trained, shapes, Renderers("raster"),
+                             InferenceConfig(**{**cfg.to_dict(), "coverage_cost": True, "loss_mode": "plain"}))
+    assert plain_mode.coverage_costs is None  # the cost prices the max rule only: nothing charged
 
     calls = []
 

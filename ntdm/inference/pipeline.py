@@ -105,7 +105,8 @@ class ImageResult:
     losses: dict[str, float]  # final loss per fitted category
     init_losses: dict[str, float]  # best initial-search loss per candidate category
     # {category: coverage cost} added to its losses when categories were compared
-    # (InferenceConfig.coverage_cost; ntdm.inference.coverage), None when off
+    # (InferenceConfig.coverage_cost; ntdm.inference.coverage), None when none was charged (off,
+    # or a loss mode other than "max")
     coverage_costs: dict[str, float] | None = None
     pruned: list[str] = field(default_factory=list)  # categories dropped after the first pass
     search: dict[str, str] = field(default_factory=dict)  # per category: "cached" or "direct"
@@ -241,9 +242,11 @@ def infer_image(image: Tensor, camera: Camera, trained, shapes: dict, renderers:
                                       cfg, generator, search_dir, c)
         init_times[c] = time.perf_counter() - t
     init_losses = {c: float(s[0].min()) for c, s in searches.items()}
-    # What the categories are compared by: the losses, plus each one's coverage cost if asked for.
+    # What the categories are compared by: the losses, plus each one's coverage cost if asked for
+    # (the cost prices Eq. 6's max rule, so only that loss mode is charged, and recorded).
+    charged = cfg.coverage_cost and cfg.loss_mode == "max"
     costs = {c: 0.0 for c in cats}
-    if cfg.coverage_cost and cfg.loss_mode == "max":
+    if charged:
         costs = {c: best_hypothesis_cost(renderer, shapes[c], trained.textures[c].float(), fmap, target.clutter,
                                          cam_f, searches[c], cfg.distance)[0] for c in cats}
     ranked = sorted(cats, key=lambda c: init_losses[c] + costs[c])
@@ -268,7 +271,7 @@ def infer_image(image: Tensor, camera: Camera, trained, shapes: dict, renderers:
         category=best if cfg.classify == "separate" else best_shared, fit=fit, camera=cam_img, R=R,
         T=-(R @ cam_img.center()), amodal_mask=amodal,
         visible_mask=visible, occlusion_mask=occlusion, gbuffer=gb, losses={c: f.loss for c, f in fits.items()},
-        init_losses=init_losses, coverage_costs=costs if cfg.coverage_cost else None,
+        init_losses=init_losses, coverage_costs=costs if charged else None,
         pruned=[c for c in ranked if c not in kept], search=how, search_time_s=init_times,
         steps_used={c: f.steps for c, f in fits.items()}, skipped_steps={c: f.skipped_steps for c, f in fits.items()},
         time_s=time.perf_counter() - t0, feature_time_s=t_feat, classify=cfg.classify, category_separate=best,
