@@ -18,7 +18,10 @@ Measured per (setting, backend): ``maps_s`` (rendering the search maps, once per
 camera geometry; a later process reads them from disk), and for each path the search time per
 category, the median time of one Adam step, the steps used, and the total per image (median of
 ``--images`` images with different true poses; the direct path's total runs ``--direct-steps``
-steps and adds the rest as median steps, so the paper's 300 steps need not run on a CPU).
+steps and adds the rest as median steps, so the paper's 300 steps need not run on a CPU), and
+``cpu_share``: how busy the whole machine was while the row ran (fractions steal / busy / idle
+of all cores' time, ``ntdm.experiments.machine``; the table prints the steal, time the
+hypervisor gave other guests, which slows every timing of that row).
 
 ``--demo RUN`` (a finished ``ntdm demo`` folder) adds, in the same run, whether the new path
 predicts what the direct path does on real images: the settings the demo ran with
@@ -175,6 +178,11 @@ def bench(setting: str, backend: str, images: int, n_cat: int, direct_steps: int
     return rows
 
 
+def _steal(share: dict | None) -> str:
+    """The hypervisor's steal share of a row's run, as the table prints it."""
+    return "" if share is None else f"{100 * share['steal']:.0f} %"
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--backends", default="mitsuba,raster")
@@ -191,22 +199,26 @@ def main(argv=None) -> int:
     p.add_argument("--agreement-dir", default=None, help="where the two inference runs go (default DEMO/bench_agreement)")
     p.add_argument("--agreement-limit", type=int, default=None, help="first N val images per level")
     args = p.parse_args(argv)
+    from ntdm.experiments.machine import cpu_share, cpu_times
+
     if args.threads:
         torch.set_num_threads(args.threads)
     rows = []
     for name in args.settings.split(","):
         for backend in args.backends.split(","):
+            before = cpu_times()
             row = bench(name, backend, args.images, args.categories, args.direct_steps, args.seed)
+            row["cpu_share"] = cpu_share(before, cpu_times())  # how busy the machine was meanwhile
             rows.append(row)
             print(json.dumps(row), file=sys.stderr)
     print("| setting | backend | feature map | C | q | level | k | maps s (once) | step s | direct: search s / "
-          "total s per image | new: search s / steps used / total s per image | speed-up |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "total s per image | new: search s / steps used / total s per image | speed-up | steal |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['setting']} | {r['backend']} | {r['h']}x{r['w']} | {r['C']} | {r['q']} | {r['level']} | "
               f"{r['k']} | {r['maps_s']:.1f} | {r['step_s']:.3f} | {r['direct_search_s']:.2f} / "
               f"{r['direct_total_s']:.1f} | {r['new_search_s']:.3f} / {r['new_steps_used']:.0f} / "
-              f"{r['new_total_s']:.2f} | {r['speedup']:.1f}x |")
+              f"{r['new_total_s']:.2f} | {r['speedup']:.1f}x | {_steal(r['cpu_share'])} |")
     result = {"rows": rows, "threads": torch.get_num_threads(), "seed": args.seed,
               "categories_per_image": args.categories}
     if args.demo:

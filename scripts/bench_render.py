@@ -10,13 +10,17 @@ warm calls. Vertices change every call (as in an optimisation), the topology doe
 
 Besides the wall-clock medians it reports the medians of the process CPU time per call
 (``*_cpu_ms``, all threads, less disturbed by other load than wall time) and, for the Mitsuba
-backend, the Dr.Jit kernel launches of one warm forward+backward (``kernels_fwdbwd``).
+backend, the Dr.Jit kernel launches of one warm forward+backward (``kernels_fwdbwd``), and how
+busy the whole machine was during the timed forward+backward calls (``cpu_share_fwdbwd``:
+fractions steal / busy / idle of all cores' time, ``ntdm.experiments.machine``; printed as
+``steal``: time the hypervisor gave other guests, which slows every timing of that run).
 
     python scripts/bench_render.py --json out.json [--backend mitsuba|raster] [--compare backend] [--render-loop]
                                    [--device auto|cpu|cuda] [--configs a,b]
     JSON: {"configs": [{"name", "backend", "fwd_ms", "fwdbwd_ms", "fwd_cpu_ms", "fwdbwd_cpu_ms",
            "kernels_fwdbwd", "first_call_s", "cold_first_call_s", "spp", "sppp", "C", "H", "W",
-           "bins", "q", "mode", "iters", "device", "render_loop", "torch_threads"}], "device": "...",
+           "bins", "q", "mode", "iters", "device", "render_loop", "torch_threads",
+           "cpu_share_fwdbwd": {"steal", "busy", "idle"} | null}], "device": "...",
            "render_loop": bool}
 
 The Mitsuba backend is the default; ``--compare backend`` adds the raster backend's row for
@@ -88,6 +92,7 @@ def worker(name: str, backend: str, iters: int, settings: dict, seed: int = 0, d
     import torch
 
     from ntdm.device import resolve_device
+    from ntdm.experiments.machine import cpu_share, cpu_times
     from ntdm.renderer import make_renderer, torch_threads_for
 
     dev = resolve_device(device)
@@ -125,7 +130,9 @@ def worker(name: str, backend: str, iters: int, settings: dict, seed: int = 0, d
     with torch_threads_for(r) if render_loop else contextlib.nullcontext():
         first = call(0, True)[0]
         fwd = [call(i, False) for i in range(1, iters + 1)]
+        before = cpu_times()
         fwdbwd = [call(i, True) for i in range(1, iters + 1)]
+        share = cpu_share(before, cpu_times())  # how busy the machine was during the timed fwd+bwd calls
         kernels = None
         if backend == "mitsuba":
             import drjit as dr
@@ -144,7 +151,7 @@ def worker(name: str, backend: str, iters: int, settings: dict, seed: int = 0, d
     return {"name": name, "backend": backend, "mode": c["mode"], "fwd_ms": med(fwd, 0), "fwdbwd_ms": med(fwdbwd, 0),
             "fwd_cpu_ms": med(fwd, 1), "fwdbwd_cpu_ms": med(fwdbwd, 1), "kernels_fwdbwd": kernels,
             "first_call_s": first, "device": str(dev), "render_loop": bool(render_loop),
-            "torch_threads": threads,
+            "torch_threads": threads, "cpu_share_fwdbwd": share,
             "spp": getattr(s, "spp", None), "sppp": getattr(s, "sppp", None), "C": C, "H": H, "W": W,
             "bins": c["bins"], "q": c["q"], "vertices": int(template.shape[0]), "iters": iters}
 
@@ -212,6 +219,8 @@ def main(argv=None) -> int:
             res = run_config(name, backend, a.iters, settings if backend == a.backend else {}, a.seed, a.device,
                              a.render_loop)
             kern = f"  {res['kernels_fwdbwd']} kernels" if res.get("kernels_fwdbwd") is not None else ""
+            share = res.get("cpu_share_fwdbwd")
+            kern += f"  steal {100 * share['steal']:.0f} %" if share else ""
             print(f"{name:26s} {backend:8s} fwd {res['fwd_ms']:7.1f} ms (cpu {res['fwd_cpu_ms']:6.1f})  fwd+bwd "
                   f"{res['fwdbwd_ms']:7.1f} ms (cpu {res['fwdbwd_cpu_ms']:6.1f}){kern}  first call "
                   f"{res['first_call_s']:.2f} s (cold {res['cold_first_call_s']:.2f} s)", flush=True)
