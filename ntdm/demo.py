@@ -64,6 +64,10 @@ class DemoSettings:
     # with both cores (in a slower hour 1.02 / 0.97 against 0.83 / 0.88 s); two one-thread runs
     # gave identical results on 16 of 16 images, two two-thread runs on 0 of 16. 0 or None: all cores.
     render_threads: int | None = 1
+    # Processes inferring images side by side (ntdm.inference.workers), each on one torch thread
+    # and render_threads Dr.Jit threads: one process keeps about one core busy (Python tracing and
+    # torch bookkeeping between small renders), so on 2 cores 2 workers nearly halve inference.
+    infer_workers: int = 2
     backend: str = "mitsuba"
     # Feed-forward baselines trained and scored by default (ntdm.baselines tasks): one network with
     # both heads, a CPU stand-in for Res-Pose and Res-Class (`--compare baselines` trains those two).
@@ -81,6 +85,8 @@ class DemoSettings:
         bad = [t for t in self.baselines if t not in BASELINE_NAMES]
         if bad:
             raise ValueError(f"baselines: unknown task(s) {bad}; expected any of {sorted(BASELINE_NAMES)}")
+        if self.infer_workers < 1:
+            raise ValueError(f"infer_workers: expected >= 1, got {self.infer_workers}")
         if self.eval_split == "test" and self.test_per_level < 1 and not self.nuisances:
             raise ValueError("test_per_level: expected >= 1 when eval_split is 'test'")
 
@@ -237,7 +243,7 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
     with _stage("infer"):
         infer_dataset(data, infer_dir, trained, shapes, icfg, backend=s.backend, subsets=s.subsets,
                       split=s.eval_split, seed=seed, progress=progress, search_dir=train_dir / "search_maps",
-                      overwrite="infer" in redo)
+                      overwrite="infer" in redo, workers=s.infer_workers, model_dirs=(train_dir, shapes_dir))
     times["infer"] = time.perf_counter() - t
 
     runs = {f"NTDM ({s.backend})": infer_dir}
@@ -249,7 +255,8 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
     if s.compare:
         t = time.perf_counter()
         with _stage("compare"):
-            runs.update(_comparison_runs(out, data, trained, shapes, icfg, s, seed, progress, "compare" in redo))
+            runs.update(_comparison_runs(out, data, trained, shapes, icfg, s, seed, progress, "compare" in redo,
+                                         (train_dir, shapes_dir)))
             if "single-bin" in s.compare:
                 runs["single bin (b = 1)"] = _single_bin_run(out, data, shapes_dir, shapes, icfg, s, seed, progress,
                                                              "compare" in redo)
@@ -282,13 +289,13 @@ def _single_bin_run(out: Path, data: Path, shapes_dir: Path, shapes: dict, icfg,
     train(data, shapes_dir, train_dir, _train_config(s, seed, n_bins=1), categories=list(s.categories),
           progress=progress, overwrite=overwrite)
     return _ablation_run(out / "infer_ablations" / "single_bin", data, load_trained(train_dir), shapes, icfg,
-                         s.backend, s, seed, progress, overwrite)
+                         s.backend, s, seed, progress, overwrite, (train_dir, shapes_dir))
 
 
 def _comparison_runs(out: Path, data: Path, trained, shapes: dict, icfg, s: DemoSettings, seed: int,
-                     progress: bool, overwrite: bool) -> dict[str, Path]:
+                     progress: bool, overwrite: bool, model_dirs: tuple[Path, Path]) -> dict[str, Path]:
     """Inference with every ablation of :data:`ABLATIONS` and with the other backend, as far as
-    ``s.compare`` asks for them."""
+    ``s.compare`` asks for them; ``model_dirs``: the folders of ``trained`` and ``shapes``."""
     from dataclasses import replace
 
     other = "mitsuba" if s.backend == "raster" else "raster"
@@ -297,17 +304,19 @@ def _comparison_runs(out: Path, data: Path, trained, shapes: dict, icfg, s: Demo
         variants.append((f"NTDM ({other})", {}, other))
     return {name: _ablation_run(out / "infer_ablations" / name.replace(" ", "_").replace("/", ""), data, trained,
                                 shapes, replace(icfg, **overrides), backend or s.backend, s, seed, progress,
-                                overwrite)
+                                overwrite, model_dirs)
             for name, overrides, backend in variants}
 
 
 def _ablation_run(d: Path, data: Path, trained, shapes: dict, icfg, backend: str, s: DemoSettings, seed: int,
-                  progress: bool, overwrite: bool) -> Path:
-    """Inference of one comparison row on the demo's subsets into ``d`` (no meshes); returns ``d``."""
+                  progress: bool, overwrite: bool, model_dirs: tuple[Path, Path]) -> Path:
+    """Inference of one comparison row on the demo's subsets into ``d`` (no meshes), in
+    ``s.infer_workers`` processes that load the models from ``model_dirs``; returns ``d``."""
     from ntdm.inference.batch import infer_dataset
 
     infer_dataset(data, d, trained, shapes, icfg, backend=backend, subsets=s.subsets, split=s.eval_split,
-                  seed=seed, export_mesh=False, progress=progress, overwrite=overwrite)
+                  seed=seed, export_mesh=False, progress=progress, overwrite=overwrite, workers=s.infer_workers,
+                  model_dirs=model_dirs)
     return d
 
 

@@ -161,6 +161,45 @@ def test_infer_writes_a_consistent_result_for_every_image(pipeline):
         assert set(r["losses"]) <= set(CATS) and r["loss"] == pytest.approx(r["losses"][r["category"]])
 
 
+@pytest.mark.parametrize("backend", ["raster", "mitsuba"])
+def test_infer_in_worker_processes_gives_the_single_process_results(pipeline, tmp_path, backend):
+    from ntdm.export.results import read_result
+
+    args = ["infer", "--data", pipeline / "data", "--model", pipeline / "run", "--shapes", pipeline / "shapes",
+            *INFER, "--backend", backend, "--render-threads", "1", "--no-mesh"]
+    run_ok(*args, "--out", tmp_path / "one")
+    # 2 images: the parent infers the first (and renders the search maps), a worker process the other
+    out = run_ok(*args, "--out", tmp_path / "two", "--workers", "2")
+    assert json.loads(out.splitlines()[0])["images_done"] == 2
+    summary = json.loads((tmp_path / "two" / "summary.json").read_text())
+    assert summary["workers"] == 2 and summary["failed"] == []
+    one, two = ({p.name: read_result(p) for p in (tmp_path / d / "L0").glob("*.json")} for d in ("one", "two"))
+    assert sorted(one) == sorted(two) and len(one) == 2
+    for name in one:  # bit for bit: each image is seeded by its index, on as many torch and Dr.Jit threads
+        for key in ("category", "R", "T", "loss", "losses", "init_losses", "latent", "instance_scale", "steps_used"):
+            assert one[name][key] == two[name][key], (name, key)
+    # resumed with workers: nothing to do
+    out = run_ok(*args, "--out", tmp_path / "two", "--workers", "2")
+    assert json.loads(out.splitlines()[0])["images_skipped_existing"] == 2
+
+
+def test_a_worker_that_cannot_load_the_models_stops_the_run_naming_it(pipeline, tmp_path):
+    from ntdm.inference.batch import infer_dataset, load_models
+    from ntdm.inference.config import InferenceConfig
+
+    trained, shapes = load_models(pipeline / "run", pipeline / "shapes")
+    cfg = InferenceConfig(steps=2, init_batch=144)
+    with pytest.raises(ValueError, match="model_dirs"):
+        infer_dataset(pipeline / "data", tmp_path / "x", trained, shapes, cfg, backend="raster", workers=2)
+    with pytest.raises(RuntimeError, match=r"inference worker 0 exited with status 1 .* rerun resumes"):
+        infer_dataset(pipeline / "data", tmp_path / "out", trained, shapes, cfg, backend="raster", workers=2,
+                      model_dirs=(tmp_path / "no-such-run", pipeline / "shapes"), progress=False, export_mesh=False)
+    # the parent's image is kept: a rerun in one process resumes it
+    summary = infer_dataset(pipeline / "data", tmp_path / "out", trained, shapes, cfg, backend="raster",
+                            progress=False, export_mesh=False)
+    assert summary["images_skipped_existing"] == 1 and summary["images_done"] == 1
+
+
 def test_evaluate_scores_every_image_as_the_results_and_the_ground_truth_say(pipeline):
     from ntdm.camera import pose_rotation, rotation_error
     from ntdm.export.results import read_result

@@ -39,6 +39,16 @@ def _grid(text: str) -> tuple[int, int, int]:
     return a, e, t
 
 
+def _positive(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return n
+
+
 def add_inference_args(p: argparse.ArgumentParser) -> None:
     """The inference settings, shared by ``ntdm infer`` and ``ntdm demo``."""
     p.add_argument("--backend", choices=backends(), default="mitsuba",
@@ -126,6 +136,9 @@ def register(subparsers) -> None:
                    help="folder of the pre-rendered search maps (default MODEL/search_maps; reused across runs)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--workers", type=_positive, default=1,
+                   help="processes inferring images side by side (default 1); each runs on threads/N torch "
+                        "threads, and an image's result is the one a single process gives on as many")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--overwrite", action="store_true", help="delete this stage's outputs in OUT and recompute them (needed when OUT holds results of other settings, inputs or code)")
     add_device_argument(p)
@@ -146,7 +159,7 @@ def main(args: argparse.Namespace) -> int:
                             shard=parse_shard(args.shard), limit=args.limit, seed=args.seed,
                             export_mesh=not args.no_mesh, progress=not args.quiet,
                             search_dir=args.search_maps or Path(args.model) / "search_maps",
-                            overwrite=args.overwrite)
+                            overwrite=args.overwrite, workers=args.workers, model_dirs=(args.model, args.shapes))
     print(json.dumps({k: summary[k] for k in ("images_done", "images_skipped_existing", "images_failed",
                                               "mean_time_s", "wall_s")}))
     if summary["failed"]:

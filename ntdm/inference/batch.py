@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import time
 import zlib
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -84,7 +85,8 @@ def infer_dataset(data_root: str | os.PathLike, out_dir: str | os.PathLike, trai
                   split: str = "val", categories: list[str] | None = None, shard: tuple[int, int] = (0, 1),
                   limit: int | None = None, seed: int = 0, export_mesh: bool = True,
                   progress: bool = True, search_dir: str | os.PathLike | None = None,
-                  overwrite: bool = False) -> dict:
+                  overwrite: bool = False, workers: int = 1,
+                  model_dirs: tuple[str | os.PathLike, str | os.PathLike] | None = None) -> dict:
     """Run :func:`infer_image` on every image of ``split`` in each subset; write results under
     ``out_dir`` (see ntdm.export.results) and ``out_dir/summary[_i-of-n].json``; return the summary
     (``images_done``, ``images_skipped_existing``, ``images_failed`` and ``failed``: a list of
@@ -97,55 +99,128 @@ def infer_dataset(data_root: str | os.PathLike, out_dir: str | os.PathLike, trai
     so later runs with the same model and settings do not render them again. ``out_dir`` resumes
     (finished images are skipped) only with the same settings, inputs and code
     (ntdm.export.results.result_stage), else StaleOutputError; ``overwrite`` deletes its results first.
+
+    ``workers`` > 1 infers the images in that many processes (ntdm.inference.workers), which load
+    the models from ``model_dirs`` = (training run folder, shapes root), the folders ``trained``
+    and ``shapes`` were loaded from. Every image's result is the one a single process gives with
+    the same torch thread count: each image is seeded by its own index, and every image of a
+    parallel run, the first included, runs on ``workers_torch_threads(workers)`` torch threads.
     """
-    from tqdm import tqdm
+    from ntdm.inference.workers import run_parallel
 
-    from ntdm.data import Pascal3DDataset
-
+    if workers < 1:
+        raise ValueError(f"infer_dataset: workers: expected >= 1, got {workers}")
+    if workers > 1 and model_dirs is None:
+        raise ValueError("infer_dataset: workers > 1 needs model_dirs=(training run folder, shapes root), "
+                         "from which the worker processes load the models")
     renderers = renderers_for(trained, cfg, backend)
     out = Path(out_dir)
     stage = result_stage(out, data_root, trained, shapes, cfg, backend, split, categories, seed, subsets)
     stage.begin(overwrite)
-    done, skipped, failed, times = 0, 0, [], []
     i_shard, n_shard = shard
     t0 = time.perf_counter()
+    items = dataset_items(data_root, split, categories, subsets, limit, shard)
+    job = ImageJob(data_root, out, cfg, backend, split, categories, seed, export_mesh, search_dir)
     # One Dr.Jit thread, when asked, makes the Mitsuba fits reproducible (InferenceConfig.render_threads)
-    with drjit_threads(cfg.render_threads if backend == "mitsuba" else None):
-        for subset in subsets:
-            ds = Pascal3DDataset(data_root, split=split, categories=categories, subset=subset)
-            n = len(ds) if limit is None else min(limit, len(ds))
-            todo = [k for k in range(n) if k % n_shard == i_shard]
-            for k in tqdm(todo, desc=f"infer {subset}", disable=not progress):
-                name = ds.name(k)  # known even when the image or its annotation cannot be read
-                if result_done(result_path(out, subset, name)):
-                    skipped += 1
-                    continue
-                # One generator per image, seeded by (seed, subset, index): resumed and sharded runs
-                # give the same result for an image as a single uninterrupted run.
-                image_seed = zlib.crc32(f"{seed}/{subset}/{k}".encode())
-                g = torch.Generator().manual_seed(image_seed)
-                renderers.reseed(image_seed & 0x7FFFFFFF)  # Mitsuba's samples too
-                try:
-                    item = ds[k]  # OSError / ValueError: an unreadable image or annotation (the message names it)
-                    res = infer_image(item["image"], item["camera"], trained, shapes, renderers, cfg,
-                                      categories=categories, generator=g, search_dir=search_dir)
-                    check_finite(res)
-                except (OSError, ValueError, RuntimeError) as err:  # this image only: record it, go on
-                    write_failure(out, name, subset, err, backend, seed)
-                    failed.append({"name": name, "subset": subset, "error": str(err), "error_type": type(err).__name__})
-                    continue
-                img = (item["image"].permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
-                write_result(out, item["name"], subset, img, res, shapes[res.fit.category], backend, seed, cfg.steps,
-                             export_mesh=export_mesh)
-                done += 1
-                times.append(res.time_s)
+    with drjit_threads(job.render_threads):
+        if workers > 1:
+            records = run_parallel(job, items, trained, shapes, renderers, workers, model_dirs, progress)
+        else:
+            records = [job.run(item, trained, shapes, renderers) for item in _progress(items, progress)]
+    done = [r for r in records if r["status"] == "ok"]
+    failed = [{k: r[k] for k in ("name", "subset", "error", "error_type")} for r in records if r["status"] == "failed"]
     summary = {
-        "images_done": done, "images_skipped_existing": skipped, "images_failed": len(failed), "failed": failed,
-        "mean_time_s": float(np.mean(times)) if times else None, "wall_s": time.perf_counter() - t0,
+        "images_done": len(done), "images_skipped_existing": sum(r["status"] == "skipped" for r in records),
+        "images_failed": len(failed), "failed": failed,
+        "mean_time_s": float(np.mean([r["time_s"] for r in done])) if done else None,
+        "wall_s": time.perf_counter() - t0,
         "backend": backend, "subsets": list(subsets), "shard": f"{i_shard}/{n_shard}", "seed": seed,
-        "config": cfg.to_dict(),
+        "workers": workers, "config": cfg.to_dict(),
     }
     name = "summary.json" if n_shard == 1 else f"summary_{i_shard}-of-{n_shard}.json"
     write_json(out / name, summary)
     stage.complete()
     return summary
+
+
+def dataset_items(data_root: str | os.PathLike, split: str, categories: list[str] | None,
+                  subsets: tuple[str, ...], limit: int | None = None,
+                  shard: tuple[int, int] = (0, 1)) -> list[tuple[str, int]]:
+    """The (subset, index) of every image a run covers, in order: the first ``limit`` of each
+    subset, then those of the shard (index k goes to shard ``k mod n``)."""
+    from ntdm.data import Pascal3DDataset
+
+    i_shard, n_shard = shard
+    items = []
+    for subset in subsets:
+        n = len(Pascal3DDataset(data_root, split=split, categories=categories, subset=subset))
+        n = n if limit is None else min(limit, n)
+        items += [(subset, k) for k in range(n) if k % n_shard == i_shard]
+    return items
+
+
+def _progress(items: list, progress: bool):
+    from tqdm import tqdm
+
+    return tqdm(items, desc="infer", disable=not progress)
+
+
+@dataclass
+class ImageJob:
+    """What inferring one image of a run needs besides the models and renderers (picklable:
+    worker processes get the same job)."""
+
+    data_root: str | os.PathLike
+    out: Path
+    cfg: InferenceConfig
+    backend: str
+    split: str
+    categories: list[str] | None
+    seed: int
+    export_mesh: bool
+    search_dir: str | os.PathLike | None
+    _datasets: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_datasets": {}}  # a worker opens its own data sets
+
+    @property
+    def render_threads(self) -> int | None:
+        """Dr.Jit threads while inferring (None: leave them): the config's, for the Mitsuba backend."""
+        return self.cfg.render_threads if self.backend == "mitsuba" else None
+
+    def dataset(self, subset: str):
+        from ntdm.data import Pascal3DDataset
+
+        if subset not in self._datasets:
+            self._datasets[subset] = Pascal3DDataset(self.data_root, split=self.split, categories=self.categories,
+                                                     subset=subset)
+        return self._datasets[subset]
+
+    def run(self, item: tuple[str, int], trained, shapes: dict, renderers: Renderers) -> dict:
+        """Infer image ``item`` = (subset, index) unless its result is done; write its result (or
+        its failure) and return {"status": "ok" | "failed" | "skipped", "name", "subset",
+        "time_s", "error", "error_type"}."""
+        subset, k = item
+        ds = self.dataset(subset)
+        name = ds.name(k)  # known even when the image or its annotation cannot be read
+        rec = {"name": name, "subset": subset, "time_s": None, "error": None, "error_type": None}
+        if result_done(result_path(self.out, subset, name)):
+            return {**rec, "status": "skipped"}
+        # One generator per image, seeded by (seed, subset, index): resumed, sharded and parallel
+        # runs give the same result for an image as a single uninterrupted run.
+        image_seed = zlib.crc32(f"{self.seed}/{subset}/{k}".encode())
+        g = torch.Generator().manual_seed(image_seed)
+        renderers.reseed(image_seed & 0x7FFFFFFF)  # Mitsuba's samples too
+        try:
+            data = ds[k]  # OSError / ValueError: an unreadable image or annotation (the message names it)
+            res = infer_image(data["image"], data["camera"], trained, shapes, renderers, self.cfg,
+                              categories=self.categories, generator=g, search_dir=self.search_dir)
+            check_finite(res)
+        except (OSError, ValueError, RuntimeError) as err:  # this image only: record it, go on
+            write_failure(self.out, name, subset, err, self.backend, self.seed)
+            return {**rec, "status": "failed", "error": str(err), "error_type": type(err).__name__}
+        img = (data["image"].permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
+        write_result(self.out, data["name"], subset, img, res, shapes[res.fit.category], self.backend, self.seed,
+                     self.cfg.steps, export_mesh=self.export_mesh)
+        return {**rec, "status": "ok", "time_s": res.time_s}

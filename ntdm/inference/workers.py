@@ -1,0 +1,173 @@
+"""Inference over a data folder in several processes (``infer_dataset(..., workers=N)``,
+``ntdm infer --workers N``, ``ntdm demo --infer-workers N``).
+
+One image's inference is a sequence of small renders: on a CPU much of it is Python tracing
+Dr.Jit kernels and torch bookkeeping, which one process runs on one core at a time. Independent
+images in separate processes use the other cores. The parent infers the first image that is not
+done itself, so that the search maps it renders (``search_dir``) are on disk before the workers
+start and none renders them again; then ``N`` worker processes (``python -m
+ntdm.inference.workers JOB``: a fresh interpreter that imports nothing of the caller's script,
+so a script without a ``__main__`` guard, or read from stdin, works as in one process) load the
+models from their folders, check that they are the parent's (by content digest), and take the
+remaining images round-robin. Each worker prints one record line per image, which the parent
+reads for the progress bar and the summary; anything else a worker prints goes to the parent's
+stderr. An image a worker fails on is recorded as in a single process (its ``status: "failed"``
+JSON); a worker that dies stops the run naming it and its exit status, and the images finished
+so far are kept (a rerun resumes).
+
+Same result as one process: every image is seeded by its own (seed, subset, index) and the
+renderers are reseeded per image; every image of a parallel run, the parent's included, runs on
+:func:`workers_torch_threads` torch threads (and the config's Dr.Jit threads), so one image gives
+the same bits as in a single process run on that many torch threads.
+"""
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import pickle
+import queue as queue_module
+import subprocess
+import sys
+import tempfile
+import threading
+from pathlib import Path
+from typing import Iterator
+
+import torch
+
+RECORD = "NTDM-RECORD "  # the prefix of a worker's record lines on its stdout
+
+
+def workers_torch_threads(workers: int) -> int:
+    """torch threads of each process of a parallel run: this process's count shared by the
+    workers, at least one."""
+    return max(1, torch.get_num_threads() // max(1, workers))
+
+
+@contextlib.contextmanager
+def torch_threads(n: int) -> Iterator[None]:
+    """Run with ``n`` torch threads, restored after."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def run_parallel(job, items: list[tuple[str, int]], trained, shapes: dict, renderers, workers: int,
+                 model_dirs: tuple[str | os.PathLike, str | os.PathLike], progress: bool = True) -> list[dict]:
+    """Every item's record (``ImageJob.run``), inferred by this process (the first pending one)
+    and ``workers`` worker processes (the rest, round-robin). ``model_dirs``: the training run
+    folder and the shapes root ``trained`` and ``shapes`` came from."""
+    from tqdm import tqdm
+
+    from ntdm.export.results import result_done, result_path
+    from ntdm.fingerprint import digest
+
+    threads = workers_torch_threads(workers)
+    records: dict[tuple[str, int], dict] = {}
+    pending = []
+    for item in items:
+        if result_done(result_path(job.out, item[0], job.dataset(item[0]).name(item[1]))):
+            records[item] = job.run(item, trained, shapes, renderers)  # "skipped", without work
+        else:
+            pending.append(item)
+    bar = tqdm(total=len(items), initial=len(records), desc=f"infer ({workers} workers)", disable=not progress)
+    with torch_threads(threads):
+        if pending:  # the first pending image here: its search maps go to disk before the workers start
+            records[pending[0]] = job.run(pending[0], trained, shapes, renderers)
+            bar.update(1)
+    rest = pending[1:]
+    chunks = [rest[i::workers] for i in range(workers) if rest[i::workers]]
+    if chunks:
+        spec = {"job": job, "model_dirs": tuple(str(d) for d in model_dirs), "threads": threads,
+                "digests": (digest(trained), digest(shapes)), "device": trained.background.device.type}
+        with tempfile.TemporaryDirectory(prefix="ntdm-workers-") as tmp:
+            procs = [_start(Path(tmp) / f"worker{i}.pkl", {**spec, "items": chunk}) for i, chunk in enumerate(chunks)]
+            try:
+                _collect(procs, records, len(rest), bar)
+            finally:
+                for proc in procs:
+                    if proc.poll() is None:
+                        proc.terminate()
+                    proc.wait()
+    bar.close()
+    return [records[item] for item in items]
+
+
+def _start(spec_path: Path, spec: dict) -> subprocess.Popen:
+    """A worker process on ``spec`` (pickled to ``spec_path``); ntdm importable as in this process."""
+    import ntdm
+
+    with open(spec_path, "wb") as f:
+        pickle.dump(spec, f)
+    env = dict(os.environ)
+    root = str(Path(ntdm.__file__).resolve().parents[1])  # where this ntdm is imported from
+    env["PYTHONPATH"] = os.pathsep.join([root] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
+    return subprocess.Popen([sys.executable, "-m", "ntdm.inference.workers", str(spec_path)], env=env,
+                            stdout=subprocess.PIPE, text=True, bufsize=1)
+
+
+def _collect(procs: list[subprocess.Popen], records: dict, n: int, bar) -> None:
+    """Receive ``n`` records from the workers' stdout; a worker that exits before sending all of
+    its own stops the run (RuntimeError naming it and its exit status)."""
+    lines: queue_module.Queue = queue_module.Queue()
+
+    def read(i: int, proc: subprocess.Popen) -> None:
+        for line in proc.stdout:
+            if line.startswith(RECORD):
+                lines.put((i, json.loads(line[len(RECORD):])))
+            else:  # the worker's own output (library messages, warnings)
+                sys.stderr.write(line)
+        lines.put((i, None))  # end of its output: it has exited or is exiting
+
+    readers = [threading.Thread(target=read, args=(i, p), daemon=True) for i, p in enumerate(procs)]
+    for r in readers:
+        r.start()
+    got, open_ = 0, len(procs)
+    while got < n and open_:
+        i, msg = lines.get()
+        if msg is None:
+            open_ -= 1
+            status = procs[i].wait()
+            if status != 0:
+                raise RuntimeError(f"inference worker {i} exited with status {status} after {got} of {n} images of "
+                                   "the workers (its error is printed above); the finished images are kept, a "
+                                   "rerun resumes")
+            continue
+        records[tuple(msg["item"])] = msg["record"]
+        got += 1
+        bar.update(1)
+    if got < n:
+        raise RuntimeError(f"inference workers sent {got} of {n} records and exited; the finished images are kept, "
+                           "a rerun resumes")
+
+
+def worker_main(spec_path: str) -> int:
+    """A worker process: load the models, check they are the parent's, infer the spec's items,
+    print one record line per image."""
+    with open(spec_path, "rb") as f:
+        spec = pickle.load(f)
+    torch.set_num_threads(spec["threads"])
+    from ntdm.fingerprint import digest
+    from ntdm.inference.batch import load_models, renderers_for
+    from ntdm.renderer import drjit_threads
+
+    job = spec["job"]
+    run_dir, shapes_dir = spec["model_dirs"]
+    trained, shapes = load_models(run_dir, shapes_dir, spec["device"])
+    if (digest(trained), digest(shapes)) != tuple(spec["digests"]):
+        raise RuntimeError(f"inference worker: the models in {run_dir} and {shapes_dir} are not the ones the run "
+                           "was started with (content digests differ)")
+    renderers = renderers_for(trained, job.cfg, job.backend)
+    with drjit_threads(job.render_threads):
+        for item in spec["items"]:
+            rec = job.run(tuple(item), trained, shapes, renderers)
+            print(RECORD + json.dumps({"item": list(item), "record": rec}), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(worker_main(sys.argv[1]))
