@@ -51,6 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--variants", default="default,starts-3",
                    help=f"comma-separated, from {', '.join(VARIANTS)}")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=None,
+                   help="inference worker processes (default: the demo's infer_workers)")
     p.add_argument("--quiet", action="store_true")
     args = p.parse_args(argv)
 
@@ -82,7 +84,8 @@ def main(argv: list[str] | None = None) -> int:
         d = demo / "infer_variants" / name
         infer_dataset(data, d, trained, shapes, replace(base, **VARIANTS[name]), backend=s.backend,
                       subsets=s.subsets, split=split, seed=args.seed, export_mesh=False, progress=not args.quiet,
-                      search_dir=demo / "train" / "search_maps")  # the demo's maps, when the settings match
+                      search_dir=demo / "train" / "search_maps",  # the demo's maps, when the settings match
+                      workers=args.workers or s.infer_workers, model_dirs=(demo / "train", demo / "shapes"))
         runs[f"NTDM ({s.backend}, {name})"] = d
     if recorded.get("split", "val") == split:
         runs.update({name: _located(demo, d) for name, d in
