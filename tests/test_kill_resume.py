@@ -129,7 +129,7 @@ def _same_state(a: dict, b: dict, where: str) -> None:
 
 TIMING = ("time_s", "cpu_s", "feature_time_s", "search_time_s", "seconds", "images_per_second", "images_per_s", "images_per_cpu_s",
           "train_seconds", "train_cpu_seconds", "gbuffer_seconds", "wall_s", "mean_time_s", "resumed", "skipped", "renders",
-          "images_written", "images_done", "images_skipped_existing")
+          "images_written", "images_done", "images_skipped_existing", "workers")
 
 
 def _strip(x):
@@ -256,3 +256,38 @@ def test_infer_killed_and_resumed_equals_an_uninterrupted_run(ref, tmp_path):
     from ntdm.evaluation.run import load_results
 
     assert sorted(r["name"] for r in load_results(tmp_path / "infer")) == [f"car/car_0000{i}" for i in range(3)]
+
+
+def _workers_in(cwd: Path) -> list[int]:
+    """Pids of inference worker processes (ntdm.inference.workers) running in ``cwd``."""
+    found = []
+    for proc in Path("/proc").iterdir():
+        try:
+            cmd = (proc / "cmdline").read_bytes().split(b"\0")
+            if any(b"ntdm.inference.workers" in part for part in cmd) and Path(os.readlink(proc / "cwd")) == cwd.resolve():
+                found.append(int(proc.name))
+        except (OSError, ValueError):
+            continue
+    return found
+
+
+@pytest.mark.skipif(not Path("/proc/self/cmdline").exists(), reason="needs Linux's /proc")
+def test_infer_in_workers_killed_leaves_no_worker_and_resumes_to_the_same_results(ref, tmp_path):
+    """``ntdm infer --workers 2`` SIGKILLed: its workers end with it (none is left inferring), and
+    the rerun gives the uninterrupted one-process run's results (one torch thread each: the same bits)."""
+    a, t = ref
+    args = ["infer", "--data", str(a / "data"), "--model", str(a / "run"), "--shapes", str(a / "shapes"),
+            "--out", "infer", *INFER, "--workers", "2"]
+    p = _start(args, tmp_path)
+    deadline = time.monotonic() + TIMEOUT
+    while p.poll() is None and not _workers_in(tmp_path) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert p.poll() is None and _workers_in(tmp_path), "no worker process seen while the run was going"
+    p.send_signal(signal.SIGKILL)  # while its workers run (they start after the parent's first image)
+    p.wait()
+    deadline = time.monotonic() + 2  # SIGTERM from the kernel at once; without it a worker lives to its next image
+    while _workers_in(tmp_path) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _workers_in(tmp_path), "a worker outlived its killed parent"
+    run(args, tmp_path, tmp_path / "infer")
+    same_tree(a / "infer", tmp_path / "infer")

@@ -5,15 +5,16 @@ One image's inference is a sequence of small renders: on a CPU much of it is Pyt
 Dr.Jit kernels and torch bookkeeping, which one process runs on one core at a time. Independent
 images in separate processes use the other cores. The parent infers the first image that is not
 done itself, so that the search maps it renders (``search_dir``) are on disk before the workers
-start and none renders them again; then ``N`` worker processes (``python -m
-ntdm.inference.workers JOB``: a fresh interpreter that imports nothing of the caller's script,
+start and none renders them again; then ``N`` worker processes (``python -c BOOT JOB``, which
+runs :func:`worker_main`: a fresh interpreter that imports nothing of the caller's script,
 so a script without a ``__main__`` guard, or read from stdin, works as in one process) load the
 models from their folders, check that they are the parent's (by content digest), and take the
 remaining images round-robin. Each worker prints one record line per image, which the parent
 reads for the progress bar and the summary; anything else a worker prints goes to the parent's
 stderr. An image a worker fails on is recorded as in a single process (its ``status: "failed"``
 JSON); a worker that dies stops the run naming it and its exit status, and the images finished
-so far are kept (a rerun resumes).
+so far are kept (a rerun resumes). On Linux a worker ends with its parent (``PR_SET_PDEATHSIG``,
+set before its imports), so a killed run leaves no worker behind.
 
 Same result as one process: every image is seeded by its own (seed, subset, index) and the
 renderers are reseeded per image; every image of a parallel run, the parent's included, runs on
@@ -37,6 +38,20 @@ from typing import Iterator
 import torch
 
 RECORD = "NTDM-RECORD "  # the prefix of a worker's record lines on its stdout
+
+# A worker's first lines, before it imports anything heavy: on Linux the kernel is asked to end it
+# (SIGTERM) when its parent dies (PR_SET_PDEATHSIG = 1), so that a killed run (SIGKILL: no
+# clean-up of its own) leaves no worker inferring behind it; a parent already gone ends it at once.
+BOOT = """import sys
+if sys.platform.startswith("linux"):
+    import ctypes, os, signal
+    ctypes.CDLL(None).prctl(1, int(signal.SIGTERM))
+    if os.getppid() != int(sys.argv[2]):
+        sys.exit(1)
+sys.path.insert(0, sys.argv[3])  # the parent's ntdm, not one the working folder may hold
+from ntdm.inference.workers import worker_main
+sys.exit(worker_main(sys.argv[1]))
+"""
 
 
 def workers_torch_threads(workers: int) -> int:
@@ -103,10 +118,8 @@ def _start(spec_path: Path, spec: dict) -> subprocess.Popen:
 
     with open(spec_path, "wb") as f:
         pickle.dump(spec, f)
-    env = dict(os.environ)
     root = str(Path(ntdm.__file__).resolve().parents[1])  # where this ntdm is imported from
-    env["PYTHONPATH"] = os.pathsep.join([root] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
-    return subprocess.Popen([sys.executable, "-m", "ntdm.inference.workers", str(spec_path)], env=env,
+    return subprocess.Popen([sys.executable, "-c", BOOT, str(spec_path), str(os.getpid()), root],
                             stdout=subprocess.PIPE, text=True, bufsize=1)
 
 
@@ -167,7 +180,3 @@ def worker_main(spec_path: str) -> int:
             rec = job.run(tuple(item), trained, shapes, renderers)
             print(RECORD + json.dumps({"item": list(item), "record": rec}), flush=True)
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(worker_main(sys.argv[1]))
