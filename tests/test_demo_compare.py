@@ -12,7 +12,8 @@ from _demo_settings import TINY
 from ntdm.demo import COMPARE_ROWS, run_demo
 
 # Many more rows than the plain demo: one category and one test image per subset keep it short.
-TINY1 = replace(TINY, categories=("car",), test_per_level=1)
+# one process: the rows are the subject here (tests/test_demo.py runs the default two workers)
+TINY1 = replace(TINY, categories=("car",), test_per_level=1, infer_workers=1)
 NTDM = "NTDM (mitsuba)"  # the default backend
 TABLE3 = {"NTDM (raster)", NTDM, "w/o BG", "fix shape", "random latent init", "average latent init",
           "single bin (b = 1)", "Res-Pose", "Res-Class"}
