@@ -36,13 +36,6 @@ def _results(folder: Path) -> tuple[dict, list[float]]:
              for r in ok}, [r["time_s"] for r in ok])
 
 
-def _gap_deg(a: list, b: list) -> float:
-    """Rotation angle between two 3x3 rotations, in degrees."""
-    from ntdm.camera import rotation_error
-
-    return float(torch.rad2deg(rotation_error(torch.tensor(a), torch.tensor(b))))
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--demo", type=Path, default=Path("runs/demo"), help="a finished `ntdm demo` folder")
@@ -56,6 +49,9 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--workers: expected >= 2, got {args.workers}")
     if args.threads:
         torch.set_num_threads(args.threads)
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from compare_runs import compare
 
     from ntdm.demo import finished_demo_settings
     from ntdm.inference.batch import infer_dataset, load_models
@@ -86,12 +82,12 @@ def main(argv: list[str] | None = None) -> int:
             rows.append({"run": run, "workers": workers, "images": summary["images_done"], "wall_s": wall,
                          "images_per_s": summary["images_done"] / wall, "median_s_per_image": statistics.median(times),
                          "images_failed": summary["images_failed"]})
+        pairs = compare(str(Path(tmp) / "1a"), str(Path(tmp) / "Na"))["images"]  # one process against workers
     same = {kind: sum(found[a][k] == found[b][k] for k in found[a] if k in found[b])
             for kind, (a, b) in {"one process": ("1a", "1b"), "workers": ("Na", "Nb")}.items()}
-    shared = [k for k in found["1a"] if k in found["Na"]]
-    gaps = [_gap_deg(found["1a"][k][0], found["Na"][k][0]) for k in shared]
-    agree = {"images": len(shared), "same_class": sum(found["1a"][k][4] == found["Na"][k][4] for k in shared),
-             "within_2_deg": sum(g < 2.0 for g in gaps), "median_gap_deg": statistics.median(gaps) if gaps else None}
+    agree = {"images": len(pairs), "same_class": sum(r["same_class"] for r in pairs),
+             "within_2_deg": sum(r["pose_gap_deg"] < 2.0 for r in pairs),
+             "median_gap_deg": statistics.median(r["pose_gap_deg"] for r in pairs)}
     walls = {w: statistics.median(r["wall_s"] for r in rows if r["workers"] == w) for w in (1, args.workers)}
     speedup = walls[1] / walls[args.workers]
     print("| run | workers | images | wall s | images / s | median s / image |\n|---|---|---|---|---|---|")

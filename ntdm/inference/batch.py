@@ -119,8 +119,8 @@ def infer_dataset(data_root: str | os.PathLike, out_dir: str | os.PathLike, trai
     stage.begin(overwrite)
     i_shard, n_shard = shard
     t0 = time.perf_counter()
-    items = dataset_items(data_root, split, categories, subsets, limit, shard)
     job = ImageJob(data_root, out, cfg, backend, split, categories, seed, export_mesh, search_dir)
+    items = job.items(subsets, limit, shard)
     # One Dr.Jit thread, when asked, makes the Mitsuba fits reproducible (InferenceConfig.render_threads)
     with drjit_threads(job.render_threads):
         if workers > 1:
@@ -141,22 +141,6 @@ def infer_dataset(data_root: str | os.PathLike, out_dir: str | os.PathLike, trai
     write_json(out / name, summary)
     stage.complete()
     return summary
-
-
-def dataset_items(data_root: str | os.PathLike, split: str, categories: list[str] | None,
-                  subsets: tuple[str, ...], limit: int | None = None,
-                  shard: tuple[int, int] = (0, 1)) -> list[tuple[str, int]]:
-    """The (subset, index) of every image a run covers, in order: the first ``limit`` of each
-    subset, then those of the shard (index k goes to shard ``k mod n``)."""
-    from ntdm.data import Pascal3DDataset
-
-    i_shard, n_shard = shard
-    items = []
-    for subset in subsets:
-        n = len(Pascal3DDataset(data_root, split=split, categories=categories, subset=subset))
-        n = n if limit is None else min(limit, n)
-        items += [(subset, k) for k in range(n) if k % n_shard == i_shard]
-    return items
 
 
 def _progress(items: list, progress: bool):
@@ -197,16 +181,39 @@ class ImageJob:
                                                      subset=subset)
         return self._datasets[subset]
 
+    def items(self, subsets: tuple[str, ...], limit: int | None = None,
+              shard: tuple[int, int] = (0, 1)) -> list[tuple[str, int]]:
+        """The (subset, index) of every image a run covers, in order: the first ``limit`` of each
+        subset, then those of the shard (index k goes to shard ``k mod n``)."""
+        i_shard, n_shard = shard
+        items = []
+        for subset in subsets:
+            n = len(self.dataset(subset))
+            n = n if limit is None else min(limit, n)
+            items += [(subset, k) for k in range(n) if k % n_shard == i_shard]
+        return items
+
+    def done(self, item: tuple[str, int]) -> bool:
+        """Whether image ``item`` = (subset, index) has a finished result (ntdm.export.results.result_done)."""
+        subset, k = item
+        # the data set's name is known even when the image or its annotation cannot be read
+        return result_done(result_path(self.out, subset, self.dataset(subset).name(k)))
+
+    def record(self, item: tuple[str, int], status: str, **fields) -> dict:
+        """The record of image ``item`` that :meth:`run` returns: {"status", "name", "subset",
+        "time_s", "error", "error_type"}, those not in ``fields`` None."""
+        subset, k = item
+        return {"status": status, "name": self.dataset(subset).name(k), "subset": subset, "time_s": None,
+                "error": None, "error_type": None, **fields}
+
     def run(self, item: tuple[str, int], trained, shapes: dict, renderers: Renderers) -> dict:
         """Infer image ``item`` = (subset, index) unless its result is done; write its result (or
         its failure) and return {"status": "ok" | "failed" | "skipped", "name", "subset",
         "time_s", "error", "error_type"}."""
+        if self.done(item):
+            return self.record(item, "skipped")
         subset, k = item
         ds = self.dataset(subset)
-        name = ds.name(k)  # known even when the image or its annotation cannot be read
-        rec = {"name": name, "subset": subset, "time_s": None, "error": None, "error_type": None}
-        if result_done(result_path(self.out, subset, name)):
-            return {**rec, "status": "skipped"}
         # One generator per image, seeded by (seed, subset, index): resumed, sharded and parallel
         # runs give the same result for an image as a single uninterrupted run.
         image_seed = zlib.crc32(f"{self.seed}/{subset}/{k}".encode())
@@ -218,9 +225,9 @@ class ImageJob:
                               categories=self.categories, generator=g, search_dir=self.search_dir)
             check_finite(res)
         except (OSError, ValueError, RuntimeError) as err:  # this image only: record it, go on
-            write_failure(self.out, name, subset, err, self.backend, self.seed)
-            return {**rec, "status": "failed", "error": str(err), "error_type": type(err).__name__}
+            write_failure(self.out, ds.name(k), subset, err, self.backend, self.seed)
+            return self.record(item, "failed", error=str(err), error_type=type(err).__name__)
         img = (data["image"].permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
         write_result(self.out, data["name"], subset, img, res, shapes[res.fit.category], self.backend, self.seed,
                      self.cfg.steps, export_mesh=self.export_mesh)
-        return {**rec, "status": "ok", "time_s": res.time_s}
+        return self.record(item, "ok", time_s=res.time_s)

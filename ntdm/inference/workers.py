@@ -23,7 +23,6 @@ the same bits as in a single process run on that many torch threads.
 """
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import pickle
@@ -33,7 +32,6 @@ import sys
 import tempfile
 import threading
 from pathlib import Path
-from typing import Iterator
 
 import torch
 
@@ -60,17 +58,6 @@ def workers_torch_threads(workers: int) -> int:
     return max(1, torch.get_num_threads() // max(1, workers))
 
 
-@contextlib.contextmanager
-def torch_threads(n: int) -> Iterator[None]:
-    """Run with ``n`` torch threads, restored after."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
-
-
 def run_parallel(job, items: list[tuple[str, int]], trained, shapes: dict, renderers, workers: int,
                  model_dirs: tuple[str | os.PathLike, str | os.PathLike], progress: bool = True) -> list[dict]:
     """Every item's record (``ImageJob.run``), inferred by this process (the first pending one)
@@ -78,17 +65,12 @@ def run_parallel(job, items: list[tuple[str, int]], trained, shapes: dict, rende
     folder and the shapes root ``trained`` and ``shapes`` came from."""
     from tqdm import tqdm
 
-    from ntdm.export.results import result_done, result_path
     from ntdm.fingerprint import digest
+    from ntdm.renderer import torch_threads
 
     threads = workers_torch_threads(workers)
-    records: dict[tuple[str, int], dict] = {}
-    pending = []
-    for item in items:
-        if result_done(result_path(job.out, item[0], job.dataset(item[0]).name(item[1]))):
-            records[item] = job.run(item, trained, shapes, renderers)  # "skipped", without work
-        else:
-            pending.append(item)
+    records = {item: job.record(item, "skipped") for item in items if job.done(item)}
+    pending = [item for item in items if item not in records]
     bar = tqdm(total=len(items), initial=len(records), desc=f"infer ({workers} workers)", disable=not progress)
     with torch_threads(threads):
         if pending:  # the first pending image here: its search maps go to disk before the workers start
