@@ -1,6 +1,8 @@
 #!/usr/bin/env python
 """Do two inference runs predict the same? For every image both result folders hold: the same
-class, and the rotation between their poses below ``--deg`` degrees. Prints a Markdown table per
+class, and the rotation between their poses below ``--deg`` degrees (an image that failed in one
+run counts as a disagreement, failed in both as an agreement; ``failed_a`` / ``failed_b`` count
+them). Prints a Markdown table per
 subset and writes JSON (``--json``); e.g. the search from pre-rendered maps against the direct
 search on the same images:
 
@@ -23,6 +25,7 @@ def compare(run_a: str, run_b: str, deg: float = 2.0) -> dict:
 
     from ntdm.camera import rotation_error
     from ntdm.evaluation.run import load_results
+    from ntdm.export.results import STATUS_FAILED
 
     a = {(r["subset"], r["name"]): r for r in load_results(run_a)}
     b = {(r["subset"], r["name"]): r for r in load_results(run_b)}
@@ -32,17 +35,24 @@ def compare(run_a: str, run_b: str, deg: float = 2.0) -> dict:
     rows = []
     for key in common:
         ra, rb = a[key], b[key]
-        gap = math.degrees(float(rotation_error(torch.tensor(ra["R"], dtype=torch.float64),
-                                                torch.tensor(rb["R"], dtype=torch.float64))))
-        same_class = ra["category"] == rb["category"]
+        failed_a, failed_b = ra.get("status") == STATUS_FAILED, rb.get("status") == STATUS_FAILED
+        if failed_a or failed_b:  # a failed image has no pose: the runs agree only if both failed
+            gap, same_class = (0.0 if failed_a and failed_b else math.pi), failed_a and failed_b
+            gap = math.degrees(gap)
+        else:
+            gap = math.degrees(float(rotation_error(torch.tensor(ra["R"], dtype=torch.float64),
+                                                    torch.tensor(rb["R"], dtype=torch.float64))))
+            same_class = ra["category"] == rb["category"]
         rows.append({"subset": key[0], "name": key[1], "same_class": same_class, "pose_gap_deg": gap,
-                     "agree": same_class and gap < deg, "time_a_s": ra.get("time_s"), "time_b_s": rb.get("time_s")})
+                     "agree": same_class and gap < deg, "failed_a": failed_a, "failed_b": failed_b,
+                     "time_a_s": ra.get("time_s"), "time_b_s": rb.get("time_s")})
     by_subset = {}
     for sub in sorted({r["subset"] for r in rows}) + ["all"]:
         rs = [r for r in rows if sub in ("all", r["subset"])]
         by_subset[sub] = {"n": len(rs), "agree": float(np.mean([r["agree"] for r in rs])),
                           "same_class": float(np.mean([r["same_class"] for r in rs])),
                           "median_gap_deg": statistics.median(r["pose_gap_deg"] for r in rs),
+                          "failed_a": sum(r["failed_a"] for r in rs), "failed_b": sum(r["failed_b"] for r in rs),
                           "median_time_a_s": statistics.median(r["time_a_s"] or 0.0 for r in rs),
                           "median_time_b_s": statistics.median(r["time_b_s"] or 0.0 for r in rs)}
     return {"run_a": run_a, "run_b": run_b, "deg": deg, "subsets": by_subset, "images": rows}

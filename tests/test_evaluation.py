@@ -234,3 +234,40 @@ def test_evaluate_hand_built_results_against_hand_computed_metrics(tmp_path):
     per_image = json.loads((tmp_path / "eval" / "per_image.json").read_text())
     assert sorted((r["name"], r["failed"]) for r in per_image["NTDM"]) == [
         ("aeroplane/a0", False), ("aeroplane/a1", True), ("car/c0", False), ("car/c1", False), ("car/c2", True)]
+
+
+def test_compare_runs_counts_failed_images_as_disagreements(tmp_path):
+    """scripts/compare_runs.compare: same class and pose within --deg agree; an image failed in one
+    run disagrees (no pose to compare), failed in both agrees; counts of the failed per run."""
+    import importlib.util
+    from pathlib import Path
+
+    from ntdm.export.results import result_path, write_failure
+    from ntdm.io import write_json
+
+    spec = importlib.util.spec_from_file_location(
+        "compare_runs", Path(__file__).resolve().parents[1] / "scripts" / "compare_runs.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    R0 = np.eye(3)
+
+    def ok(run, name, deg, cat="car"):
+        write_json(result_path(run, "L0", name), {"format_version": 1, "status": "ok", "name": name, "subset": "L0",
+                                                  "category": cat, "R": _rotated(deg, R0).tolist(),
+                                                  "amodal_mask": "x.png", "time_s": 1.0})
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    ok(a, "car/i0", 0.0), ok(b, "car/i0", 1.0)               # agree (1 degree)
+    ok(a, "car/i1", 0.0), ok(b, "car/i1", 3.0)               # pose apart
+    ok(a, "car/i2", 0.0), ok(b, "car/i2", 0.0, "aeroplane")  # class apart
+    ok(a, "car/i3", 0.0)
+    write_failure(b, "car/i3", "L0", RuntimeError("boom"), "raster", 0)  # failed in b only
+    for run in (a, b):
+        write_failure(run, "car/i4", "L0", RuntimeError("boom"), "raster", 0)  # failed in both
+    res = mod.compare(str(a), str(b), deg=2.0)
+    agree = {r["name"]: r["agree"] for r in res["images"]}
+    assert agree == {"car/i0": True, "car/i1": False, "car/i2": False, "car/i3": False, "car/i4": True}
+    m = res["subsets"]["all"]
+    assert m["n"] == 5 and m["agree"] == pytest.approx(2 / 5) and (m["failed_a"], m["failed_b"]) == (1, 2)
+    gaps = {r["name"]: r["pose_gap_deg"] for r in res["images"]}
+    assert gaps["car/i0"] == pytest.approx(1.0, abs=1e-6) and gaps["car/i3"] == pytest.approx(180.0)
