@@ -49,6 +49,12 @@ class DemoSettings:
     shape_level: int = 3  # icosphere level of the template (the paper: 4)
     train_epochs: int = 10
     feature_dim: int = 32  # backbone/texture channels (the paper: 128); the renderers' cost grows with it
+    # Occlusion augmentation of the training images (TrainConfig.occlusion: the probability per
+    # image and step; 0 = the paper's unoccluded training) and the band of the silhouette's
+    # covered fraction (TrainConfig.occlusion_band)
+    train_occlusion: float = 0.0
+    train_occlusion_min: float = 0.2
+    train_occlusion_max: float = 0.7
     infer_steps: int = 30
     init_batch: int = 48
     # The search from pre-rendered maps costs next to nothing per image, the Adam steps dominate:
@@ -276,7 +282,8 @@ def _train_config(s: DemoSettings, seed: int, **changes):
     from ntdm.training import FAST, TrainConfig
 
     return TrainConfig(seed=seed).replace(**{**FAST, "epochs": s.train_epochs, "renderer": s.backend,
-                                             "feature_dim": s.feature_dim, **changes})
+                                             "feature_dim": s.feature_dim, "occlusion": s.train_occlusion,
+                                             "occlusion_band": (s.train_occlusion_min, s.train_occlusion_max), **changes})
 
 
 def _single_bin_run(out: Path, data: Path, shapes_dir: Path, shapes: dict, icfg, s: DemoSettings, seed: int,

@@ -198,3 +198,29 @@ def test_ddp_with_two_processes_matches_one_process(tmp_path):
     assert torch.allclose(a[2], b[2], atol=1e-5)
     assert [e["loss"] for e in a[3]] == pytest.approx([e["loss"] for e in b[3]], rel=1e-4)
     assert ddp["correspondence_acc"] == pytest.approx(single["correspondence_acc"], abs=0.02)
+
+
+def test_occlusion_augmentation_trains_on_the_occluded_images_and_views():
+    """A step with ``occlusion`` > 0 is the step without it on the images and views that
+    ntdm.training.occlusion makes of them (same samples, same texture update)."""
+    from ntdm.training.occlusion import occlude_training_image
+
+    tr, _, shapes = scene()
+    cfg = config(occlusion=1.0, occlusion_band=(0.3, 0.6))
+    views = prepare_views(tr, shapes, "raster", cfg)
+    item_cat = [CATS.index(it["category"]) for it in tr]
+    idx = [0, 3, 4, 7]
+    images = [tr[i]["image"] for i in idx]
+    plain = Trainer(cfg.replace(occlusion=0.0), list(CATS))
+    aug = Trainer(cfg, list(CATS))
+    aug.load_state_dict(plain.state_dict())
+    made = [occlude_training_image(im, views[i], cfg.fragment_stride, 1.0, cfg.occlusion_band, cfg.seed, 2, i)
+            for im, i in zip(images, idx)]
+    assert all(r > 0 for _, _, r in made)
+    with torch.no_grad():
+        l_aug, u_aug, bg_aug = aug.forward(images, [views[i] for i in idx], [item_cat[i] for i in idx], idx, step=2)
+        l_ref, u_ref, bg_ref = plain.forward([m[0] for m in made], [m[1] for m in made], [item_cat[i] for i in idx],
+                                             idx, step=2)
+        l_clean, u_clean, _ = plain.forward(images, [views[i] for i in idx], [item_cat[i] for i in idx], idx, step=2)
+    assert torch.equal(l_aug, l_ref) and torch.equal(u_aug.A, u_ref.A) and torch.equal(bg_aug, bg_ref)
+    assert float(u_aug.A.sum()) < float(u_clean.A.sum())  # the occluded texels got no update

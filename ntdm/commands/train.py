@@ -24,6 +24,16 @@ def _list(text: str) -> list[str]:
     return [x.strip() for x in text.split(",") if x.strip()]
 
 
+def _band(text: str) -> tuple[float, float]:
+    parts = _list(text)
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"expected LO,HI (two fractions), got {text!r}")
+    try:
+        return float(parts[0]), float(parts[1])
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LO,HI (two fractions), got {text!r}") from None
+
+
 def register(subparsers) -> None:
     d = TrainConfig()
     p = subparsers.add_parser("train", help="train the feature extractor and the neural textures",
@@ -45,10 +55,12 @@ def register(subparsers) -> None:
                       ("texture_size", int), ("n_bins", int), ("feature_dim", int), ("tau", float),
                       ("n_positive", int), ("n_negative", int), ("n_class_negative", int),
                       ("background_size", int), ("checkpoint_every", int), ("temperature", float),
-                      ("momentum", float), ("fragment_stride", int)):
+                      ("momentum", float), ("fragment_stride", int), ("occlusion", float)):
         p.add_argument("--" + name.replace("_", "-"), type=typ, default=None,
                        help=f"default {getattr(d, name)} ({FAST[name]} with --fast)" if name in FAST
                        else f"default {getattr(d, name)}")
+    p.add_argument("--occlusion-band", type=_band, default=None, metavar="LO,HI",
+                   help=f"covered fraction of the silhouette with --occlusion, default {','.join(map(str, d.occlusion_band))}")
     add_device_argument(p)
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--quiet", action="store_true", help="no progress bars")

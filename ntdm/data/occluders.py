@@ -8,6 +8,8 @@ drawn inside the level's band, and a candidate that would overshoot the band is 
 """
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import cv2
 import numpy as np
 
@@ -16,7 +18,7 @@ from ntdm.data.photos import TEXTURES, TRAIN_PHOTOS, colour_jitter, photo, proce
 BANDS = {"L1": (0.2, 0.4), "L2": (0.4, 0.6), "L3": (0.6, 0.8)}
 
 
-def _shape_mask(h: int, w: int, rng: np.random.Generator) -> np.ndarray:
+def shape_mask(h: int, w: int, rng: np.random.Generator) -> np.ndarray:
     """A random convex-ish polygon or an ellipse filling an h x w box, uint8 {0, 1}."""
     m = np.zeros((h, w), np.uint8)
     if rng.random() < 0.5:
@@ -35,20 +37,24 @@ def _patch(h: int, w: int, rng: np.random.Generator) -> tuple[np.ndarray, np.nda
     kind = rng.random()
     if kind < 0.4:  # photo patch with a rectangular or shaped outline
         pix = random_crop(photo(str(rng.choice(TRAIN_PHOTOS))), h, w, rng, 0.15)
-        mask = np.ones((h, w), np.uint8) if rng.random() < 0.5 else _shape_mask(h, w, rng)
+        mask = np.ones((h, w), np.uint8) if rng.random() < 0.5 else shape_mask(h, w, rng)
     elif kind < 0.8:
         pix = procedural_texture(h, w, rng)
-        mask = _shape_mask(h, w, rng)
+        mask = shape_mask(h, w, rng)
     else:
         pix = random_crop(photo(str(rng.choice(TEXTURES))), h, w, rng, 0.2)
         pix = (pix * rng.uniform(0.3, 1.0, 3)[None, None]).astype(np.uint8)
-        mask = _shape_mask(h, w, rng)
+        mask = shape_mask(h, w, rng)
     return colour_jitter(pix, rng, 0.5), mask.astype(bool)
 
 
 def occlude(image: np.ndarray, amodal: np.ndarray, band: tuple[float, float], rng: np.random.Generator,
-            max_tries: int = 400) -> tuple[np.ndarray, np.ndarray, float]:
+            max_tries: int = 400, patch: Callable[[int, int, np.random.Generator], tuple[np.ndarray, np.ndarray]] = _patch,
+            ) -> tuple[np.ndarray, np.ndarray, float]:
     """Paste occluders until the covered fraction of ``amodal`` lies in ``band`` = (lo, hi).
+
+    ``patch(h, w, rng)`` draws one occluder (h x w x 3 uint8 pixels, h x w bool mask); the default
+    is the benchmark's mix above (training's occlusion augmentation passes its own).
 
     Returns (occluded image HxWx3 uint8, occluder mask HxW bool, covered fraction). Raises
     RuntimeError when the band cannot be reached (an empty or 1-pixel object).
@@ -75,7 +81,7 @@ def occlude(image: np.ndarray, amodal: np.ndarray, band: tuple[float, float], rn
         w = max(4, int(bw * scale * rng.uniform(0.6, 1.4)))
         k = int(rng.integers(rows.size))
         y0, x0 = rows[k] - h // 2, cols[k] - w // 2
-        pix, m = _patch(h, w, rng)
+        pix, m = patch(h, w, rng)
         ys, xs = slice(max(y0, 0), min(y0 + h, H)), slice(max(x0, 0), min(x0 + w, W))
         m = m[ys.start - y0: ys.stop - y0, xs.start - x0: xs.stop - x0]
         new = occ.copy()

@@ -38,12 +38,23 @@ class TrainConfig:
     background_margin: int = 16
     max_extent: float = MAX_EXTENT
     fragment_stride: int = STRIDE  # uv fragment resolution; < 8 upsamples the features bilinearly first
+    # Occlusion augmentation (ntdm.training.occlusion): the probability that a training image is
+    # covered by occluders at a step, and the band of its silhouette's covered fraction. 0: the
+    # paper's unoccluded training.
+    occlusion: float = 0.0
+    occlusion_band: tuple[float, float] = (0.2, 0.7)
     renderer: str = "mitsuba"  # G-buffer backend ("raster": the rasterizer)
     freeze_bn: bool = True
     checkpoint_every: int = 50  # steps; a checkpoint is also written after every epoch
     seed: int = 0
 
     def __post_init__(self) -> None:
+        self.occlusion_band = tuple(float(x) for x in self.occlusion_band)  # a list after a JSON round trip
+        if not 0.0 <= self.occlusion <= 1.0:
+            raise ValueError(f"occlusion: expected a probability in [0, 1], got {self.occlusion}")
+        lo, hi = self.occlusion_band if len(self.occlusion_band) == 2 else (-1.0, -1.0)
+        if not 0.0 <= lo < hi <= 1.0:
+            raise ValueError(f"occlusion_band: expected (lo, hi) with 0 <= lo < hi <= 1, got {self.occlusion_band}")
         if self.fragment_stride not in (1, 2, 4, 8):
             raise ValueError(f"fragment_stride: expected 1, 2, 4 or 8 (a divisor of the backbone stride), "
                              f"got {self.fragment_stride}")

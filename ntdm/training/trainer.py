@@ -15,6 +15,9 @@ One step, for a batch of images of known category, CAD index and pose:
 5. momentum update of the textures with the batch's surface features; off-object pixels enter the
    background FIFO.
 
+With ``TrainConfig.occlusion > 0`` the images are first covered by occluders
+(ntdm.training.occlusion), and the fragments they touch leave the hit mask of steps 3-5.
+
 Before the first step :func:`initial_textures` sets the textures by an E-step of the initial
 backbone; :func:`run_epochs` then runs the epochs from wherever a resumed trainer stands.
 
@@ -45,6 +48,7 @@ from ntdm.training.checkpoint import save_checkpoint
 from ntdm.training.config import TrainConfig
 from ntdm.training.distributed import Distributed, share
 from ntdm.training.loss import contrastive_loss
+from ntdm.training.occlusion import occlude_training_image
 from ntdm.training.sampling import random_subset, step_generator, texel_uv, uv_to_sphere
 from ntdm.training.textures import NeuralTextures
 from ntdm.training.views import View
@@ -165,6 +169,10 @@ class Trainer:
         self.model.train()
         if cfg.freeze_bn:
             _freeze_batchnorm(self.model)
+        if cfg.occlusion > 0:
+            pairs = [occlude_training_image(im, v, cfg.fragment_stride, cfg.occlusion, cfg.occlusion_band, cfg.seed,
+                                            step, item)[:2] for im, v, item in zip(images, views, items)]
+            images, views = [p[0] for p in pairs], [p[1] for p in pairs]
         feats = self._features(images, views)
         update = self.textures.new_update()
         losses, bg = [], []
