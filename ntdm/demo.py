@@ -55,6 +55,9 @@ class DemoSettings:
     train_occlusion: float = 0.0
     train_occlusion_min: float = 0.2
     train_occlusion_max: float = 0.7
+    # The training's seed (backbone heads, textures, batches, samples); None: the demo's --seed,
+    # which also seeds the data. Another value retrains on the same data: the spread of training.
+    train_seed: int | None = None
     infer_steps: int = 30
     init_batch: int = 48
     # The search from pre-rendered maps costs next to nothing per image, the Adam steps dominate:
@@ -281,6 +284,7 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
 def _train_config(s: DemoSettings, seed: int, **changes):
     from ntdm.training import FAST, TrainConfig
 
+    seed = seed if s.train_seed is None else s.train_seed
     return TrainConfig(seed=seed).replace(**{**FAST, "epochs": s.train_epochs, "renderer": s.backend,
                                              "feature_dim": s.feature_dim, "occlusion": s.train_occlusion,
                                              "occlusion_band": (s.train_occlusion_min, s.train_occlusion_max), **changes})

@@ -243,6 +243,22 @@ def test_compare_row_groups_are_checked_on_the_command_line_and_in_the_settings(
         DemoSettings(compare=("everything",))
 
 
+def test_training_settings_reach_the_train_config():
+    """The demo's training knobs (--train-seed, --train-occlusion[-min|-max]) end up in its
+    TrainConfig; without them the training is the demo's seed and the paper's unoccluded one."""
+    from ntdm.cli import build_parser
+    from ntdm.demo import _train_config
+
+    cfg = _train_config(DemoSettings(), seed=4)
+    assert (cfg.seed, cfg.occlusion) == (4, 0.0)
+    args = build_parser().parse_args(["demo", "--train-seed", "7", "--train-occlusion", "0.25",
+                                      "--train-occlusion-min", "0.1", "--train-occlusion-max", "0.4"])
+    s = DemoSettings(train_seed=args.train_seed, train_occlusion=args.train_occlusion,
+                     train_occlusion_min=args.train_occlusion_min, train_occlusion_max=args.train_occlusion_max)
+    cfg = _train_config(s, seed=4)
+    assert (cfg.seed, cfg.occlusion, cfg.occlusion_band) == (7, 0.25, (0.1, 0.4))
+
+
 def test_oracle_fits_classify_every_wrong_pose_by_the_losses_it_reports(demo, tmp_path):
     """scripts/oracle_fits.py on the finished demo: one row per validation image, the oracle fit
     starts at the true pose (so it ends near it after the few steps here), and every verdict is
