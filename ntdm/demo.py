@@ -51,10 +51,14 @@ class DemoSettings:
     feature_dim: int = 32  # backbone/texture channels (the paper: 128); the renderers' cost grows with it
     # Occlusion augmentation of the training images (TrainConfig.occlusion: the probability per
     # image and step; 0 = the paper's unoccluded training) and the band of the silhouette's
-    # covered fraction (TrainConfig.occlusion_band)
-    train_occlusion: float = 0.0
-    train_occlusion_min: float = 0.2
-    train_occlusion_max: float = 0.7
+    # covered fraction (TrainConfig.occlusion_band). Chosen on the 192 val images (four settings
+    # against none; the README's "Occlusion augmentation, measured"): 0.25 and 10-40 % gave Acc
+    # pi/6 L0-L3 62.5 / 52.1 / 35.4 / 47.9 against 70.8 / 68.8 / 41.7 / 27.1 (a second training
+    # seed without it: 66.7 / 58.3 / 41.7 / 14.6); on the 384 test images 70.8 / 60.4 / 44.8 / 38.5
+    # against 74.0 / 64.6 / 54.2 / 24.0: heavy occlusion bought with some of L2.
+    train_occlusion: float = 0.25
+    train_occlusion_min: float = 0.1
+    train_occlusion_max: float = 0.4
     # The training's seed (backbone heads, textures, batches, samples); None: the demo's --seed,
     # which also seeds the data. Another value retrains on the same data: the spread of training.
     train_seed: int | None = None

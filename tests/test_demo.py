@@ -245,12 +245,14 @@ def test_compare_row_groups_are_checked_on_the_command_line_and_in_the_settings(
 
 def test_training_settings_reach_the_train_config():
     """The demo's training knobs (--train-seed, --train-occlusion[-min|-max]) end up in its
-    TrainConfig; without them the training is the demo's seed and the paper's unoccluded one."""
+    TrainConfig; without them the training is the demo's seed with its occlusion augmentation
+    (0.25, 10-40 %), and --train-occlusion 0 is the paper's unoccluded training."""
     from ntdm.cli import build_parser
     from ntdm.demo import _train_config
 
     cfg = _train_config(DemoSettings(), seed=4)
-    assert (cfg.seed, cfg.occlusion) == (4, 0.0)
+    assert (cfg.seed, cfg.occlusion, cfg.occlusion_band) == (4, 0.25, (0.1, 0.4))
+    assert _train_config(DemoSettings(train_occlusion=0.0), seed=4).occlusion == 0.0
     args = build_parser().parse_args(["demo", "--train-seed", "7", "--train-occlusion", "0.25",
                                       "--train-occlusion-min", "0.1", "--train-occlusion-max", "0.4"])
     s = DemoSettings(train_seed=args.train_seed, train_occlusion=args.train_occlusion,
