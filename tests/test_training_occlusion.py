@@ -2,8 +2,8 @@
 removes from the view, and that its draws are reproducible and off by default."""
 from __future__ import annotations
 
-import json
 import dataclasses
+import json
 
 import numpy as np
 import pytest
