@@ -54,7 +54,7 @@ class DemoSettings:
     # covered fraction (TrainConfig.occlusion_band). Chosen on the 192 val images (four settings
     # against none; the README's "Occlusion augmentation, measured"): 0.25 and 10-40 % gave Acc
     # pi/6 L0-L3 62.5 / 52.1 / 35.4 / 47.9 against 70.8 / 68.8 / 41.7 / 27.1 (a second training
-    # seed without it: 66.7 / 58.3 / 41.7 / 14.6); on the 384 test images 70.8 / 60.4 / 44.8 / 38.5
+    # seed without it: 66.7 / 58.3 / 41.7 / 14.6); on the 384 test images 70.8 / 60.4 / 44.8 / 39.6
     # against 74.0 / 64.6 / 54.2 / 24.0: heavy occlusion bought with some of L2.
     train_occlusion: float = 0.25
     train_occlusion_min: float = 0.1
