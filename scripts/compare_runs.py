@@ -37,8 +37,8 @@ def compare(run_a: str, run_b: str, deg: float = 2.0) -> dict:
         ra, rb = a[key], b[key]
         failed_a, failed_b = ra.get("status") == STATUS_FAILED, rb.get("status") == STATUS_FAILED
         if failed_a or failed_b:  # a failed image has no pose: the runs agree only if both failed
-            gap, same_class = (0.0 if failed_a and failed_b else math.pi), failed_a and failed_b
-            gap = math.degrees(gap)
+            same_class = failed_a and failed_b
+            gap = 0.0 if same_class else 180.0
         else:
             gap = math.degrees(float(rotation_error(torch.tensor(ra["R"], dtype=torch.float64),
                                                     torch.tensor(rb["R"], dtype=torch.float64))))
