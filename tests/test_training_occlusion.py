@@ -40,24 +40,23 @@ def test_probability_zero_returns_the_inputs_untouched():
 
 def test_an_occluded_image_loses_exactly_the_touched_fragments():
     img, v = _image(), _view()
-    seen = 0
     for step in range(6):
         out, v2, ratio = occlude_training_image(img, v, S, 1.0, (0.3, 0.6), 0, step, 2)
         assert 0.3 <= ratio <= 0.6
-        seen += 1
         changed = (out != img).any(0)  # occluder pixels that differ from the image (all but ties)
         touched = F.max_pool2d(changed.float()[None, None], S)[0, 0] > 0
         assert not bool((v2.hit & touched).any()), "a fragment with an occluder pixel stayed a positive"
         assert bool((v2.hit <= v.hit).all())
         removed = v.hit & ~v2.hit
-        # the covered fraction of the silhouette's pixels is what left it, up to the fragments an
-        # occluder only partly covers (every removed fragment has at least one occluder pixel)
-        assert int(removed.sum()) >= ratio * int(v.hit.sum()) * 0.9
+        # The silhouette here is the hit mask's S x S blocks (H, W are multiples of S) and every
+        # covered pixel lies in a removed fragment, so covered pixels <= removed * S^2: the removed
+        # fragments are at least the covered fraction of the hit fragments (more where an occluder
+        # covers a fragment only partly).
+        assert int(removed.sum()) >= ratio * int(v.hit.sum()) - 1e-9
         assert bool((v2.alpha[~v2.hit] == 0).all()) and torch.equal(v2.alpha[v2.hit], v.alpha[v2.hit])
         assert torch.equal(v2.uv, v.uv)
         # the pasted pixels are uint8 levels, like the loader's
         assert torch.allclose(out * 255, (out * 255).round(), atol=1e-4)
-    assert seen == 6
 
 
 def test_draws_depend_on_seed_step_and_item_only():
