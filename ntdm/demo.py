@@ -100,6 +100,7 @@ class DemoSettings:
             raise ValueError(f"baselines: unknown task(s) {bad}; expected any of {sorted(BASELINE_NAMES)}")
         if self.infer_workers < 1:
             raise ValueError(f"infer_workers: expected >= 1, got {self.infer_workers}")
+        _train_config(self, 0)  # TrainConfig checks the training knobs now, not after data and shapes
         if self.eval_split == "test" and self.test_per_level < 1 and not self.nuisances:
             raise ValueError("test_per_level: expected >= 1 when eval_split is 'test'")
 
