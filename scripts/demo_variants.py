@@ -25,7 +25,9 @@ VARIANTS = {
     "default": {},  # the demo's own settings on the validation images: the row the others pair with
     "clutter-max": {"clutter": "max"},
     "clutter-mean": {"clutter": "mean"},
+    "starts-2": {"starts": 2},
     "starts-3": {"starts": 3},
+    "flip": {"flip_start": True},
     "stride-4": {"feature_stride": 4},
     "steps-60": {"steps": 60},
     "coverage-cost": {"coverage_cost": True},

@@ -1,12 +1,14 @@
 """Adam fits of many starts at once (ntdm.inference.fit.optimize_many): batched equals
-sequential, the convergence stop, the size prior."""
+sequential, the convergence stop, the size prior, the flip start."""
+import math
+
 import pytest
 import torch
 from _inference_fixtures import EllipsoidShapes, make_scene, smooth_texture
 
-from ntdm.camera import Camera
+from ntdm.camera import Camera, pose_rotation, rotation_error
 from ntdm.inference.config import InferenceConfig
-from ntdm.inference.fit import FitProblem, Hypothesis, _Adam, _batched_loss, converged, optimize_many
+from ntdm.inference.fit import FitProblem, Hypothesis, _Adam, _batched_loss, converged, fit_categories, optimize_many
 from ntdm.inference.objective import Objective, Target, augment_texture
 from ntdm.inference.pipeline import Renderers
 
@@ -113,3 +115,25 @@ def test_each_image_restarts_the_mitsuba_sample_sequence():
     late = rs.get(12, 16)  # built after the reseed: starts there too
     assert [early._next_seed() for _ in range(3)] == [1234, 1235, 1236]
     assert [late._next_seed() for _ in range(2)] == [1234, 1235]
+
+
+def test_the_flip_start_recovers_a_search_that_picked_the_mirror(shapes, scene):
+    """The search's best hypothesis is the true pose's azimuth mirror (a + pi): a fit from it
+    stays there; with flip_start the mirror of that start (the true grid pose) is fitted beside
+    it and, ending at the lower loss, wins, its search loss recorded as the fit's initial one."""
+    r, tex, target = scene
+    a, e, t = 1.0, 0.35, 0.15  # _camera()'s pose
+    poses = torch.tensor([[a + math.pi, e, t], [a, e, t], [2.5, 0.0, 0.0]])
+    search = (torch.tensor([[0.0], [1.0], [2.0]]), poses, shapes.one_hot(2).reshape(1, -1))
+    camera0 = Camera.from_pose(a, e, t, 5.0, H, W, focal=FOCAL)
+    truth = pose_rotation(a, e, t)
+    errors, fits = {}, {}
+    for flip in (False, True):
+        cfg = InferenceConfig(steps=30, flip_start=flip)
+        fit = fit_categories(r, {"car": shapes}, {"car": tex}, target, camera0, cfg, {"car": search})["car"]
+        h = fit.result
+        errors[flip] = math.degrees(float(rotation_error(pose_rotation(h.azimuth, h.elevation, h.theta), truth)))
+        fits[flip] = fit
+    assert errors[False] > 90 and errors[True] < 5, errors
+    assert fits[True].loss < fits[False].loss
+    assert float(fits[True].start.azimuth) == pytest.approx(a) and fits[True].init_loss == 1.0

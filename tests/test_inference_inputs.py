@@ -100,3 +100,34 @@ def test_starting_points_skip_poses_close_to_a_better_one():
     assert min(float(rotation_error(R[i], R[j])) for i in range(3) for j in range(i)) >= math.pi / 4
     with pytest.raises(ValueError, match="starts"):
         InferenceConfig(starts=0)
+
+
+def test_flip_points_add_the_mirror_grid_pose_with_its_best_latent():
+    import math
+
+    from ntdm.camera import pose_rotation, rotation_error
+    from ntdm.inference.fit import flip_points, starting_points
+    from ntdm.inference.init_grid import pose_grid
+
+    az, el, th = pose_grid(InferenceConfig())  # 12 azimuths: a + pi is a grid azimuth
+    poses = torch.stack([az, el, th], -1)
+    losses = torch.linspace(0, 1, 144 * 2).reshape(144, 2)
+    (start,) = starting_points(losses, poses, 1)
+    a, e, t = poses[start[0]]
+    mirror = pose_rotation(a + math.pi, e, t)
+    j = next(i for i in range(144) if float(rotation_error(pose_rotation(*poses[i]), mirror)) < 1e-6)
+    losses[j, 1] = -1.0  # the mirror pose's best latent is its second
+    assert flip_points(losses, poses, [start]) == [(j, 1)]
+    # a start that already is the mirror gets no second copy of it, nor of the pose it mirrors
+    assert flip_points(losses, poses, [start, (j, 1)]) == []
+
+
+def test_infer_flip_start_flag():
+    from ntdm.cli import build_parser
+    from ntdm.commands.infer import config_from_args
+
+    parse = build_parser().parse_args
+    base = ["infer", "--data", "D", "--model", "M", "--shapes", "S", "--out", "O"]
+    assert not config_from_args(parse(base)).flip_start
+    assert config_from_args(parse(base + ["--flip-start"])).flip_start
+    assert not config_from_args(parse(base + ["--flip-start", "--no-flip-start"])).flip_start

@@ -75,6 +75,9 @@ def add_inference_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--optimize-principal", action="store_true")
     p.add_argument("--starts", type=int, default=None,
                    help="optimise from the N best initial poses at least 45 degrees apart (default 1)")
+    p.add_argument("--flip-start", action=argparse.BooleanOptionalAction, default=None,
+                   help="also fit each start's azimuth mirror (a + pi) and keep the lower final loss "
+                        "(twice the fits; against the search's front/back confusions)")
     p.add_argument("--prune-top", type=int, default=None, help="fit only the N categories with the best initial loss")
     p.add_argument("--coverage-cost", action=argparse.BooleanOptionalAction, default=None,
                    help="compare categories by their losses plus the chance gain of the pixels they cover "
@@ -110,6 +113,8 @@ def config_from_args(args: argparse.Namespace) -> InferenceConfig:
         changes.update(zip(("n_azimuth", "n_elevation", "n_theta"), args.grid))
     if args.fix_shape:
         changes["fix_shape"] = True
+    if args.flip_start is not None:
+        changes["flip_start"] = bool(args.flip_start)
     if args.coverage_cost is not None:
         changes["coverage_cost"] = bool(args.coverage_cost)
     if args.optimize_principal:

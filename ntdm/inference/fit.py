@@ -253,6 +253,26 @@ def starting_points(losses: Tensor, poses: Tensor, n: int, min_separation: float
     return picked
 
 
+def flip_points(losses: Tensor, poses: Tensor, picked: list[tuple[int, int]],
+                min_separation: float = math.pi / 4) -> list[tuple[int, int]]:
+    """For each picked (pose, latent) start, the grid pose nearest its azimuth flip (a + pi, the
+    same elevation and in-plane angle) with that pose's best latent: the front/back mirror the
+    coarse search confuses with it (InferenceConfig.flip_start). A flip within ``min_separation``
+    radians of a start already picked (or of another flip) is left out. losses [P, k], poses
+    (a, e, t) [P, 3] in radians; returns the added (pose, latent) indices."""
+    R = pose_rotation(poses[:, 0], poses[:, 1], poses[:, 2])  # [P, 3, 3]
+    taken = [pi for pi, _ in picked]
+    added: list[tuple[int, int]] = []
+    for pi, _ in picked:
+        a, e, t = poses[pi]
+        target = pose_rotation((a + math.pi).reshape(1), e.reshape(1), t.reshape(1))[0]
+        pj = int(torch.argmin(rotation_error(R, target.expand_as(R))))
+        if all(float(rotation_error(R[pj], R[q])) >= min_separation for q in taken):
+            added.append((pj, int(torch.argmin(losses[pj]))))
+            taken.append(pj)
+    return added
+
+
 def search_from_maps(maps, target: Target, camera0: Camera, cfg: InferenceConfig) -> tuple[Tensor, Tensor, Tensor]:
     """:func:`initial_search`'s (losses [P, k], poses [P, 3], latents [k, K]) from pre-rendered
     maps (ntdm.inference.search_maps) that serve ``camera0``: the same Objective, scored on the maps."""
@@ -278,7 +298,8 @@ def rerank_search(renderer: Renderer, model, texture_aug: Tensor, target: Target
 def fit_categories(renderer: Renderer, models: dict, textures: dict[str, Tensor], target: Target, camera0: Camera,
                    cfg: InferenceConfig, searches: dict[str, tuple[Tensor, Tensor, Tensor]],
                    init_times: dict[str, float] | None = None) -> dict[str, CategoryFit]:
-    """Adam from the ``cfg.starts`` best well-separated hypotheses of each category's search, all
+    """Adam from the ``cfg.starts`` best well-separated hypotheses of each category's search (and,
+    with ``cfg.flip_start``, their azimuth flips: :func:`flip_points`), all
     categories and starts in one :func:`optimize_many`; per category the start with the lowest
     final loss wins. ``textures`` are the plain [b, q, q, C] textures; ``searches`` the initial
     search results per category."""
@@ -287,7 +308,10 @@ def fit_categories(renderer: Renderer, models: dict, textures: dict[str, Tensor]
     augmented = {c: augment_texture(textures[c]) for c in searches}
     dev = camera0.principal.device
     for c, (losses, poses, latents) in searches.items():
-        for pi, li in starting_points(losses, poses.cpu(), cfg.starts):
+        points = starting_points(losses, poses.cpu(), cfg.starts)
+        if cfg.flip_start:
+            points += flip_points(losses, poses.cpu(), points)
+        for pi, li in points:
             a, e, t = poses[pi].to(dev)
             start = Hypothesis(a.clone(), e.clone(), t.clone(), torch.tensor(cfg.distance, device=dev),
                                camera0.principal.clone(), latents[li].to(dev).clone(), torch.ones(3, device=dev))
