@@ -248,6 +248,7 @@ def test_training_settings_reach_the_train_config():
     TrainConfig; without them the training is the demo's seed with its occlusion augmentation
     (0.25, 10-40 %), and --train-occlusion 0 is the paper's unoccluded training."""
     from ntdm.cli import build_parser
+    from ntdm.commands.demo import settings_from_args
     from ntdm.demo import _train_config
 
     cfg = _train_config(DemoSettings(), seed=4)
@@ -257,9 +258,7 @@ def test_training_settings_reach_the_train_config():
         DemoSettings(train_occlusion_min=0.5, train_occlusion_max=0.2)
     args = build_parser().parse_args(["demo", "--train-seed", "7", "--train-occlusion", "0.25",
                                       "--train-occlusion-min", "0.1", "--train-occlusion-max", "0.4"])
-    s = DemoSettings(train_seed=args.train_seed, train_occlusion=args.train_occlusion,
-                     train_occlusion_min=args.train_occlusion_min, train_occlusion_max=args.train_occlusion_max)
-    cfg = _train_config(s, seed=4)
+    cfg = _train_config(settings_from_args(args), seed=4)
     assert (cfg.seed, cfg.occlusion, cfg.occlusion_band) == (7, 0.25, (0.1, 0.4))
 
 

@@ -74,17 +74,25 @@ def _rows(text: str) -> tuple[str, ...]:
         raise argparse.ArgumentTypeError(str(err)) from None
 
 
-def main(args: argparse.Namespace) -> int:
-    import torch
+def settings_from_args(args: argparse.Namespace):
+    """The DemoSettings of a parsed ``ntdm demo`` command line: the defaults, with every field the
+    command line set (a flag is named like its field)."""
+    from ntdm.demo import DemoSettings
 
-    from ntdm.demo import DemoSettings, run_demo
-    from ntdm.evaluation.tables import occlusion_table
-
-    torch.set_num_threads(max(1, torch.get_num_threads()))
     changes = {f.name: getattr(args, f.name) for f in fields(DemoSettings) if getattr(args, f.name, None) is not None}
     if args.compare is not None:
         changes["compare"] = args.compare
-    res = run_demo(args.out, args.seed, replace(DemoSettings(), **changes), progress=not args.quiet,
+    return replace(DemoSettings(), **changes)
+
+
+def main(args: argparse.Namespace) -> int:
+    import torch
+
+    from ntdm.demo import run_demo
+    from ntdm.evaluation.tables import occlusion_table
+
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+    res = run_demo(args.out, args.seed, settings_from_args(args), progress=not args.quiet,
                    device=args.device, overwrite=args.overwrite)
     print(occlusion_table(res["metrics"]))
     print("stage times (s): " + ", ".join(f"{k} {v:.0f}" for k, v in res["times_s"].items()))
