@@ -62,9 +62,9 @@ class InferenceConfig:
     # pose's best latent (ntdm.inference.fit.flip_points), fitted in the same batch, the lower
     # final loss kept. The coarse search sometimes picks the front/back mirror of a car whose
     # refined true pose would score clearly lower (3 of 48 clean val images, scripts/oracle_fits.py);
-    # the fit from the mirror cannot get there, a start 180 degrees away can. Doubles the fits: on the demo model's 192 val images
-    # (48 per level) Acc pi/6 +4.2 / +2.1 / +4.2 / -4.2 points L0-L3 (11 images gained, 8 lost), at
-    # 2.2x the time per image, so not the default.
+    # the fit from the mirror cannot get there, a start 180 degrees away can. Doubles the fits: on
+    # the demo model's 192 val images (48 per level) Acc pi/6 +4.2 / +2.1 / +4.2 / -4.2 points
+    # L0-L3 (11 images gained, 8 lost), at 2.2x the time per image, so not the default.
     flip_start: bool = False
     steps: int = 300
     lr: float = 0.05

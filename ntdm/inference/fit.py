@@ -308,9 +308,10 @@ def fit_categories(renderer: Renderer, models: dict, textures: dict[str, Tensor]
     augmented = {c: augment_texture(textures[c]) for c in searches}
     dev = camera0.principal.device
     for c, (losses, poses, latents) in searches.items():
-        points = starting_points(losses, poses.cpu(), cfg.starts)
+        grid = poses.cpu()
+        points = starting_points(losses, grid, cfg.starts)
         if cfg.flip_start:
-            points += flip_points(losses, poses.cpu(), points)
+            points += flip_points(losses, grid, points)
         for pi, li in points:
             a, e, t = poses[pi].to(dev)
             start = Hypothesis(a.clone(), e.clone(), t.clone(), torch.tensor(cfg.distance, device=dev),
