@@ -59,6 +59,9 @@ class DemoSettings:
     train_occlusion: float = 0.25
     train_occlusion_min: float = 0.1
     train_occlusion_max: float = 0.4
+    # Flip negatives (TrainConfig.flip_negatives): the softmax weight of each positive's hard
+    # negative under the azimuth flip of the pose; 0 trains without them.
+    train_flip_negatives: float = 0.0
     # The training's seed (backbone heads, textures, batches, samples); None: the demo's --seed,
     # which also seeds the data. Another value retrains on the same data: the spread of training.
     train_seed: int | None = None
@@ -292,7 +295,8 @@ def _train_config(s: DemoSettings, seed: int, **changes):
     seed = seed if s.train_seed is None else s.train_seed
     return TrainConfig(seed=seed).replace(**{**FAST, "epochs": s.train_epochs, "renderer": s.backend,
                                              "feature_dim": s.feature_dim, "occlusion": s.train_occlusion,
-                                             "occlusion_band": (s.train_occlusion_min, s.train_occlusion_max), **changes})
+                                             "occlusion_band": (s.train_occlusion_min, s.train_occlusion_max),
+                                             "flip_negatives": s.train_flip_negatives, **changes})
 
 
 def _single_bin_run(out: Path, data: Path, shapes_dir: Path, shapes: dict, icfg, s: DemoSettings, seed: int,

@@ -43,6 +43,10 @@ class TrainConfig:
     # paper's unoccluded training.
     occlusion: float = 0.0
     occlusion_band: tuple[float, float] = (0.2, 0.7)
+    # Flip negatives (ntdm.training.loss; not in the paper): the weight, in the softmax, of one hard
+    # negative per positive, the texel its pixel would see under the azimuth flip of the pose
+    # (a + pi), where the flip hits and that texel lies farther than tau. 0: none.
+    flip_negatives: float = 0.0
     renderer: str = "mitsuba"  # G-buffer backend ("raster": the rasterizer)
     freeze_bn: bool = True
     checkpoint_every: int = 50  # steps; a checkpoint is also written after every epoch
@@ -55,6 +59,8 @@ class TrainConfig:
         lo, hi = self.occlusion_band if len(self.occlusion_band) == 2 else (-1.0, -1.0)
         if not 0.0 <= lo < hi <= 1.0:
             raise ValueError(f"occlusion_band: expected (lo, hi) with 0 <= lo < hi <= 1, got {self.occlusion_band}")
+        if not (self.flip_negatives >= 0.0 and self.flip_negatives < float("inf")):
+            raise ValueError(f"flip_negatives: expected a finite weight >= 0, got {self.flip_negatives}")
         if self.fragment_stride not in (1, 2, 4, 8):
             raise ValueError(f"fragment_stride: expected 1, 2, 4 or 8 (a divisor of the backbone stride), "
                              f"got {self.fragment_stride}")

@@ -68,4 +68,4 @@ def occlude_training_image(image: Tensor, view: View, stride: int, probability: 
     occ_t = F.pad(occ_t, (0, max(w * stride - W, 0), 0, max(h * stride - H, 0)))[: h * stride, : w * stride]
     touched = F.max_pool2d(occ_t.float()[None, None], stride)[0, 0] > 0  # [h, w]
     keep = view.hit & ~touched.to(view.hit.device)
-    return new_image, View(view.uv, keep, view.alpha * keep[..., None].to(view.alpha.dtype)), ratio
+    return new_image, view._replace(hit=keep, alpha=view.alpha * keep[..., None].to(view.alpha.dtype)), ratio

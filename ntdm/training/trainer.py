@@ -11,7 +11,8 @@ One step, for a batch of images of known category, CAD index and pose:
    so each texel also gets its alpha);
 4. the loss (ntdm.training.loss) on ``n_positive`` random visible texels, against ``n_negative``
    random texels farther than tau, ``n_class_negative`` texels of the other categories and the
-   background bank; Adam step on the backbone;
+   background bank (and, with ``flip_negatives``, the texel each positive's pixel sees under the
+   azimuth flip of the pose); Adam step on the backbone;
 5. momentum update of the textures with the batch's surface features; off-object pixels enter the
    background FIFO.
 
@@ -43,6 +44,7 @@ from torch import Tensor, nn
 
 from ntdm.features.backbone import STRIDE, make_backbone, upsample_features
 from ntdm.image_to_surface import image_to_surface
+from ntdm.shading import polar_uv
 from ntdm.training.background import BackgroundBank
 from ntdm.training.checkpoint import save_checkpoint
 from ntdm.training.config import TrainConfig
@@ -128,10 +130,36 @@ class Trainer:
         return [f[:, : v.hit.shape[0], : v.hit.shape[1]] for f, v in zip(feats, views)]
 
     def _surface(self, f: Tensor, v: View):
-        """Surface features of one image [d, h, w]; its view coefficients ride along as channels."""
-        alpha = v.alpha.permute(2, 0, 1).to(f)  # [b, h, w]
-        return image_to_surface(torch.cat([f, alpha]), v.uv.to(f), v.hit.to(self.device),
+        """Surface features of one image [d, h, w] -> (features [q, q, d], alpha [q, q, b], flip
+        [q, q, 4 + b] or None, mask [q, q]): its view coefficients (and the flip channels of
+        :attr:`View.flip`) ride along as channels, blended like the features."""
+        d, b = f.shape[0], v.alpha.shape[-1]
+        extra = [v.alpha] if v.flip is None else [v.alpha, v.flip]
+        extra = torch.cat(extra, -1).permute(2, 0, 1).to(f)  # [b (+ 4 + b), h, w]
+        surf = image_to_surface(torch.cat([f, extra]), v.uv.to(f), v.hit.to(self.device),
                                 self.config.texture_size, self.config.max_extent)
+        x = surf.features
+        return x[..., :d], x[..., d: d + b], (None if v.flip is None else x[..., d + b:]), surf.mask
+
+    def _flip_negatives(self, pos: Tensor, flip: Tensor, tex: Tensor):
+        """The flip negative of each positive texel (TrainConfig.flip_negatives): pos [P] flat
+        texel indices, flip [q*q, 4 + b] their surface-blended flip channels, tex [b, q*q, d] ->
+        ``contrastive_loss``'s ``hard`` (alpha' [P, b], texels [P, b, d], valid [P], weight).
+
+        A texel's flip channels are the blend of its pixels' (image_to_surface); where at least
+        half of that blend hit under the flip, the sphere point is renormalised to the nearest
+        texel and the view coefficients divided by the hit share."""
+        cfg, q = self.config, self.config.texture_size
+        fl = flip[pos]
+        cover = fl[:, 3]
+        uv = polar_uv(fl[:, :3])
+        col = (uv[:, 0] * q).floor().clamp(0, q - 1)
+        row = (uv[:, 1] * q).floor().clamp(0, q - 1)
+        other = (row * q + col).long()
+        far = (self.texel_xyz[pos] - self.texel_xyz[other]).norm(dim=-1) > cfg.tau
+        valid = (cover >= 0.5) & far
+        alpha = fl[:, 4:] / cover.clamp_min(1e-6)[:, None]
+        return alpha, tex[:, other].transpose(0, 1), valid, cfg.flip_negatives
 
     def _background_sample(self, f: Tensor, v: View, g: torch.Generator) -> Tensor:
         """Up to ``background_per_image`` features of one image from pixels at least
@@ -141,7 +169,8 @@ class Trainer:
         pick = random_subset(off, self.config.background_per_image, g).to(self.device)
         return f.detach().reshape(f.shape[0], -1)[:, pick].T.cpu()
 
-    def _image_loss(self, k: int, surf_f: Tensor, surf_a: Tensor, mask: Tensor, g: torch.Generator) -> Tensor | None:
+    def _image_loss(self, k: int, surf_f: Tensor, surf_a: Tensor, mask: Tensor, g: torch.Generator,
+                    surf_flip: Tensor | None = None) -> Tensor | None:
         cfg, theta = self.config, self.textures.theta
         q = cfg.texture_size
         visible = mask.reshape(-1).nonzero()[:, 0].cpu()
@@ -159,8 +188,11 @@ class Trainer:
             per = max(1, cfg.n_class_negative // len(others))
             cls = torch.cat([theta[j].reshape(cfg.n_bins, q * q, -1)[:, torch.randint(0, q * q, (per,), generator=g)
                                                                      .to(self.device)] for j in others], 1)
+        hard = None
+        if surf_flip is not None and cfg.flip_negatives > 0:
+            hard = self._flip_negatives(pos, surf_flip.reshape(q * q, -1), tex)
         return contrastive_loss(f, a, tex[:, pos].transpose(0, 1), tex[:, neg], far, cls,
-                                self.background.bank, cfg.temperature)
+                                self.background.bank, cfg.temperature, hard)
 
     def forward(self, images: list[Tensor], views: list[View], cats: list[int], items: list[int], step: int):
         """Loss sum, texture-update sums and background samples of this process's images, with the
@@ -178,12 +210,11 @@ class Trainer:
         losses, bg = [], []
         for f, v, k, item in zip(feats, views, cats, items):
             g = step_generator(cfg.seed, step, item)
-            surf = self._surface(f, v)
-            surf_f, surf_a = surf.features[..., : cfg.feature_dim], surf.features[..., cfg.feature_dim:]
-            loss = self._image_loss(k, surf_f, surf_a, surf.mask, g)
+            surf_f, surf_a, surf_flip, mask = self._surface(f, v)
+            loss = self._image_loss(k, surf_f, surf_a, mask, g, surf_flip)
             if loss is not None:
                 losses.append(loss)
-            update.add(k, F.normalize(surf_f.detach(), dim=-1), surf_a.detach(), surf.mask)
+            update.add(k, F.normalize(surf_f.detach(), dim=-1), surf_a.detach(), mask)
             bg.append(self._background_sample(f, v, g))
         # A process whose images show no visible texel still joins DDP's gradient all-reduce.
         total = torch.stack(losses).sum() if losses else feats[0].sum() * 0.0
@@ -218,9 +249,8 @@ class Trainer:
         feats = self._features(images, views)
         bg = []
         for f, v, k, item in zip(feats, views, cats, items):
-            surf = self._surface(f, v)
-            update.add(k, F.normalize(surf.features[..., : cfg.feature_dim], dim=-1),
-                       surf.features[..., cfg.feature_dim:], surf.mask)
+            surf_f, surf_a, _, mask = self._surface(f, v)
+            update.add(k, F.normalize(surf_f, dim=-1), surf_a, mask)
             bg.append(self._background_sample(f, v, step_generator(cfg.seed, -1, item)))
         return bg
 

@@ -7,9 +7,17 @@ hit mask and the smooth shading normal; the view coefficients ``alpha_b`` (ntdm.
 direction from the surface point to the camera, i.e. minus the pixel's ray direction. Pose and
 shape are fixed during training, so every image's view is computed once and cached
 (:func:`prepare_views`).
+
+With ``TrainConfig.flip_negatives > 0`` each view also carries what the same pixels see under the
+azimuth flip of the pose (a + pi, the same elevation, in-plane angle and distance): the front/back
+mirror that render-and-compare confuses with the true pose. Per pixel, the surface point there
+(on the unit template sphere), its hit and its view coefficients; the loss turns the texel each
+positive's pixel would see under the flip into a hard negative (ntdm.training.loss).
 """
 from __future__ import annotations
 
+import math
+from dataclasses import replace
 from typing import NamedTuple
 
 import torch
@@ -19,12 +27,17 @@ from ntdm.camera import Camera
 from ntdm.device import camera_to
 from ntdm.shading import bin_rotations, view_coefficients
 from ntdm.training.config import TrainConfig
+from ntdm.training.sampling import uv_to_sphere
 
 
 class View(NamedTuple):
     uv: Tensor  # [h, w, 2] polar uv of the first hit (0 off-object)
     hit: Tensor  # [h, w] bool
     alpha: Tensor  # [h, w, b] view-bin coefficients (0 off-object)
+    # [h, w, 4 + b] under the azimuth flip of the pose: the unit-sphere point of the surface the
+    # pixel sees (3), its hit (1) and view coefficients (b), all 0 where the flip misses; None
+    # unless the training uses flip negatives.
+    flip: Tensor | None = None
 
 
 @torch.no_grad()
@@ -43,12 +56,26 @@ def surface_view(renderer, model, cad_index: int, camera: Camera, n_bins: int, v
     return View(gb.uv.float(), gb.hit.bool(), alpha.float())
 
 
+def flipped_camera(camera: Camera) -> Camera:
+    """``camera`` with its azimuth turned by pi: the pose seen from the object's other end."""
+    return replace(camera, azimuth=camera.azimuth + math.pi)
+
+
+def flip_channels(view: View) -> Tensor:
+    """The :attr:`View.flip` channels of a view rendered at the flipped pose: [h, w, 4 + b]."""
+    hit = view.hit[..., None].to(view.alpha.dtype)
+    return torch.cat([uv_to_sphere(view.uv) * hit, hit, view.alpha], -1)
+
+
 def prepare_views(dataset, shapes: dict, backend: str, config: TrainConfig, progress: bool = False,
-                  stride: int | None = None, device: torch.device | str = "cpu") -> list[View]:
+                  stride: int | None = None, device: torch.device | str = "cpu",
+                  flips: bool | None = None) -> list[View]:
     """The cached :class:`View` of every item of ``dataset`` at ``stride`` (default the config's
     fragment stride), from the ground-truth mesh and pose, rendered on ``device`` (the views
-    live there)."""
+    live there). ``flips`` (default: ``config.flip_negatives > 0``) adds each view's
+    :attr:`View.flip`, a second G-buffer at the flipped pose."""
     stride = stride or config.fragment_stride
+    flips = config.flip_negatives > 0 if flips is None else flips
     from tqdm import tqdm
 
     from ntdm.renderer import make_renderer
@@ -66,6 +93,10 @@ def prepare_views(dataset, shapes: dict, backend: str, config: TrainConfig, prog
         key = (cam.height, cam.width)
         if key not in renderers:
             renderers[key] = make_renderer(backend, cam.height, cam.width)
-        views.append(surface_view(renderers[key], shapes[item["category"]], item["cad_index"], cam,
-                                  config.n_bins, config.view_temperature, device=device))
+        args = (renderers[key], shapes[item["category"]], item["cad_index"])
+        view = surface_view(*args, cam, config.n_bins, config.view_temperature, device=device)
+        if flips:
+            mirror = surface_view(*args, flipped_camera(cam), config.n_bins, config.view_temperature, device=device)
+            view = view._replace(flip=flip_channels(mirror))
+        views.append(view)
     return views
