@@ -47,6 +47,9 @@ class DemoSettings:
     cad_per_category: int = 4
     shape_steps: int = 300
     shape_level: int = 3  # icosphere level of the template (the paper: 4)
+    # More epochs raise the held-out correspondence (16: 0.760 against 0.690) and helped on the
+    # 384 val images (Acc pi/6 L0 72.9 against 66.7) but not on the 384 test images (68.8 against
+    # 70.8): the README's "Flip negatives and more epochs, measured".
     train_epochs: int = 10
     feature_dim: int = 32  # backbone/texture channels (the paper: 128); the renderers' cost grows with it
     # Occlusion augmentation of the training images (TrainConfig.occlusion: the probability per
