@@ -148,3 +148,21 @@ def test_a_training_step_with_flip_negatives_adds_a_term_and_changes_nothing_els
     (plain, up0, bg0), (flip, up1, bg1) = results
     assert float(flip) > float(plain) + 1e-3
     assert torch.equal(up0.S, up1.S) and torch.equal(up0.A, up1.A) and torch.equal(bg0, bg1)
+
+
+def test_the_train_and_demo_command_lines_set_the_flip_weight():
+    import argparse
+
+    from ntdm.cli import build_parser
+    from ntdm.commands import train as train_cmd
+    from ntdm.commands.demo import settings_from_args
+    from ntdm.demo import DemoSettings, _train_config
+
+    parser = argparse.ArgumentParser()
+    train_cmd.register(parser.add_subparsers())
+    base = ["train", "--data", "d", "--shapes", "s", "--out", "o", "--fast"]
+    assert train_cmd.config_from_args(parser.parse_args(base)).flip_negatives == 0.0
+    assert train_cmd.config_from_args(parser.parse_args(base + ["--flip-negatives", "8"])).flip_negatives == 8.0
+    assert _train_config(DemoSettings(), seed=0).flip_negatives == 0.0
+    args = build_parser().parse_args(["demo", "--train-flip-negatives", "2.5"])
+    assert _train_config(settings_from_args(args), seed=0).flip_negatives == 2.5
