@@ -2,13 +2,32 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 
 def _run(text: str) -> tuple[str, str]:
-    if "=" in text:
-        method, path = text.split("=", 1)
-        return method, path
-    return "NTDM", text
+    """``METHOD=INFER_DIR`` (or a bare ``INFER_DIR``, method "NTDM") -> (method, dir). A name or a
+    path may itself hold "=": the split is the first "=" after which an existing folder follows
+    (the first "=" when none does, so that the missing folder is the one reported)."""
+    if "=" not in text:
+        return "NTDM", text
+    cuts = [i for i, ch in enumerate(text) if ch == "="]
+    at = next((i for i in cuts if Path(text[i + 1:]).is_dir()), cuts[0])
+    if Path(text).is_dir() and not Path(text[at + 1:]).is_dir():
+        return "NTDM", text  # a bare folder whose name holds "="
+    return text[:at], text[at + 1:]
+
+
+def _unique_methods(runs: list[tuple[str, str]]) -> dict[str, str]:
+    """{method: dir}; two folders under one method name are refused (the second would replace the
+    first)."""
+    out: dict[str, str] = {}
+    for method, path in runs:
+        if method in out:
+            raise ValueError(f"ntdm evaluate: method {method!r} is given twice ({out[method]} and {path}); "
+                             f"name each folder, e.g. {method}-a={out[method]} {method}-b={path}")
+        out[method] = path
+    return out
 
 
 def register(subparsers) -> None:
@@ -27,7 +46,7 @@ def main(args: argparse.Namespace) -> int:
     from ntdm.evaluation.run import evaluate_runs, failed_images
     from ntdm.evaluation.tables import occlusion_table
 
-    metrics = evaluate_runs(dict(args.runs), args.data, args.out, args.split, {"seed": args.seed}, seed=args.seed)
+    metrics = evaluate_runs(_unique_methods(args.runs), args.data, args.out, args.split, {"seed": args.seed}, seed=args.seed)
     print(occlusion_table(metrics))
     failed = failed_images(metrics)
     if failed:
