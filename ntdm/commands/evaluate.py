@@ -9,12 +9,12 @@ def _run(text: str) -> tuple[str, str]:
     """``METHOD=INFER_DIR`` (or a bare ``INFER_DIR``, method "NTDM") -> (method, dir). A name or a
     path may itself hold "=": the split is the first "=" after which an existing folder follows
     (the first "=" when none does, so that the missing folder is the one reported)."""
-    if "=" not in text:
-        return "NTDM", text
     cuts = [i for i, ch in enumerate(text) if ch == "="]
-    at = next((i for i in cuts if Path(text[i + 1:]).is_dir()), cuts[0])
-    if Path(text).is_dir() and not Path(text[at + 1:]).is_dir():
-        return "NTDM", text  # a bare folder whose name holds "="
+    at = next((i for i in cuts if Path(text[i + 1:]).is_dir()), None)
+    if at is None:
+        if not cuts or Path(text).is_dir():  # a bare folder (its name may hold "=")
+            return "NTDM", text
+        at = cuts[0]
     return text[:at], text[at + 1:]
 
 
