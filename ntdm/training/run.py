@@ -99,7 +99,9 @@ def train(data: str | os.PathLike, shapes: str | os.PathLike, out: str | os.Path
         save_trained(out, trainer.backbone, trainer.textures.as_dict(), trainer.background.bank,
                      config.view_temperature, STRIDE, dataclasses.asdict(config))
         # Held-out pixels are those of the stride-8 feature map, the resolution inference works at.
-        val_views = prepare_views(val_set, shape_models, config.renderer, config, progress, stride=STRIDE, device=dev)
+        # The metric reads no flip channels: no G-buffers at the flipped poses for these views.
+        val_views = prepare_views(val_set, shape_models, config.renderer, config, progress, stride=STRIDE, device=dev,
+                                  flips=False)
         corr = evaluate_correspondence(trainer.backbone, trainer.textures, val_set, val_views, config.tau, dev)
         metrics = run_metrics(trainer, corr, config, train_images=len(usable), val_images=len(val_set),
                               processes=ddp.world, gbuffer_seconds=prepare_seconds, resumed=resumed)
