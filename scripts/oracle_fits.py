@@ -13,6 +13,13 @@ decide between them. Where the pipeline's pose is wrong (error >= pi/6):
 - ``model``: the oracle's fit ends at the same or a higher loss, so the model itself prefers the
   wrong pose (features, textures or the loss), and no search can fix it.
 
+``--noise-seeds K`` asks whether the renderer's sampling noise could have decided a verdict: both
+final hypotheses are rescored under K more seeds (common samples per seed), and each row gets the
+standard deviation of the difference of the two losses over those seeds (``margin_sd``) beside the
+margin itself (``margin`` = pipeline loss - oracle loss under the first seed); a wrong pose whose
+margin is within 2 ``margin_sd`` of zero counts as ``uncertain`` in the summary (its verdict is
+kept).
+
 Prints a table per level and writes the per-image rows, and beside the JSON a bar chart of the
 verdicts per level (``oracle.png`` for ``oracle.json``). Use the ``val`` split (the demo reports
 ``test``): this chooses what to work on.
@@ -20,8 +27,10 @@ verdicts per level (``oracle.png`` for ``oracle.json``). Use the ``val`` split (
     .venv/bin/python scripts/oracle_fits.py --demo runs/demo --levels L0,L3 --json oracle.json
     .venv/bin/python scripts/oracle_fits.py --plot oracle.json   # the chart again from a JSON
     JSON: {"rows": [{"level", "category", "index", "name", "pipeline_loss", "pipeline_error_deg",
-           "oracle_loss", "oracle_error_deg", "start_error_deg", "verdict"}], "summary": {level: {...}},
-           "settings": {...}}
+           "oracle_loss", "oracle_error_deg", "start_error_deg", "verdict", "margin",
+           "margin_sd" (null without --noise-seeds), "pipeline_loss_sd", "oracle_loss_sd"}],
+           "summary": {level: {"n", "right", "search", "model", "oracle_right", "uncertain"}},
+           "noise_seeds": K, "settings": {...}}
 """
 from __future__ import annotations
 
@@ -36,6 +45,7 @@ from pathlib import Path
 import torch
 
 WRONG = math.pi / 6  # the accuracy threshold the demo reports
+UNCERTAIN_SD = 2.0  # a wrong pose's verdict is uncertain when |margin| < this many margin_sd
 
 
 def _verdict(pipeline_error: float, pipeline_loss: float, oracle_loss: float) -> str:
@@ -45,14 +55,30 @@ def _verdict(pipeline_error: float, pipeline_loss: float, oracle_loss: float) ->
     return "search" if oracle_loss < pipeline_loss else "model"
 
 
+def uncertain(row: dict) -> bool:
+    """Whether a wrong pose's verdict lies within the sampling noise: ``|margin| <
+    UNCERTAIN_SD * margin_sd`` (False for right poses and for rows without ``margin_sd``)."""
+    sd = row.get("margin_sd")
+    return row["verdict"] != "right" and sd is not None and abs(row["margin"]) < UNCERTAIN_SD * sd
+
+
+def spread(values: list[float]) -> float:
+    """The sample standard deviation of ``values`` (at least two)."""
+    m = sum(values) / len(values)
+    return math.sqrt(sum((v - m) ** 2 for v in values) / (len(values) - 1))
+
+
 def summarize(rows: list[dict]) -> dict:
-    """Per level: images, right, wrong by search, wrong by model, and the oracle fit's own accuracy."""
+    """Per level: images, right, wrong by search, wrong by model, the oracle fit's own accuracy,
+    and the wrong poses whose verdict the sampling noise could have decided (:func:`uncertain`)."""
     out: dict[str, dict] = {}
     for r in rows:
-        s = out.setdefault(r["level"], {"n": 0, "right": 0, "search": 0, "model": 0, "oracle_right": 0})
+        s = out.setdefault(r["level"], {"n": 0, "right": 0, "search": 0, "model": 0, "oracle_right": 0,
+                                        "uncertain": 0})
         s["n"] += 1
         s[r["verdict"]] += 1
         s["oracle_right"] += int(math.radians(r["oracle_error_deg"]) < WRONG)
+        s["uncertain"] += int(uncertain(r))
     return out
 
 
@@ -85,12 +111,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--split", default="val", choices=["val", "test"])
     p.add_argument("--levels", default="L0,L3", help="comma-separated subsets")
     p.add_argument("--limit", type=int, default=None, help="images per category and level (the first ones)")
+    p.add_argument("--noise-seeds", type=int, default=0, metavar="K",
+                   help="rescore both final hypotheses under K more seeds: the sampling noise of each verdict "
+                        "(0: off; at least 2)")
     p.add_argument("--json", help="write the rows and the summary here (and the chart beside it, .png)")
     p.add_argument("--plot", metavar="JSON", help="only draw the chart of a JSON this script wrote")
     args = p.parse_args(argv)
     if args.plot:
         print(plot(json.loads(Path(args.plot).read_text())["summary"], Path(args.plot).with_suffix(".png")))
         return 0
+    if args.noise_seeds == 1 or args.noise_seeds < 0:
+        p.error(f"--noise-seeds: expected 0 (off) or at least 2 seeds, got {args.noise_seeds}")
 
     from ntdm.variant import select_variant_for_device
 
@@ -144,8 +175,8 @@ def main(argv: list[str] | None = None) -> int:
                     traces = optimize_many([FitProblem(r, model, aug, target, cam_f.focal, h) for h in starts], cfg)
                 objective = Objective.from_config(target, cfg)
 
-                def rescore(h: Hypothesis) -> float:
-                    renderers.reseed(seed)  # the same samples for every hypothesis compared
+                def rescore(h: Hypothesis, k: int = 0) -> float:
+                    renderers.reseed((seed + k) & 0x7FFFFFFF)  # the same samples for every hypothesis compared
                     with torch.no_grad():
                         out = objective(r, model(h.z, h.scale), model.faces, model.template, aug,
                                         h.camera(target.height, target.width, cam_f.focal), h.scale, h.z,
@@ -159,18 +190,31 @@ def main(argv: list[str] | None = None) -> int:
                        "oracle_loss": rescore(oracle), "oracle_error_deg": error_deg(oracle, R_gt),
                        "start_error_deg": error_deg(fit.start, R_gt)}
                 row["verdict"] = _verdict(math.radians(row["pipeline_error_deg"]), row["pipeline_loss"], row["oracle_loss"])
+                row["margin"] = row["pipeline_loss"] - row["oracle_loss"]
+                row["margin_sd"] = row["pipeline_loss_sd"] = row["oracle_loss_sd"] = None
+                if args.noise_seeds:
+                    # seeds 1..K after the verdict's own seed 0 (both hypotheses under each)
+                    lp = [rescore(fit.result, k) for k in range(1, args.noise_seeds + 1)]
+                    lo = [rescore(oracle, k) for k in range(1, args.noise_seeds + 1)]
+                    row["margin_sd"] = spread([a - b for a, b in zip(lp, lo)])
+                    row["pipeline_loss_sd"], row["oracle_loss_sd"] = spread(lp), spread(lo)
                 rows.append(row)
                 print(f"{level} {cat:10s} {i:3d}  pipeline {row['pipeline_error_deg']:6.1f} deg loss {row['pipeline_loss']:.5f}"
-                      f"  oracle {row['oracle_error_deg']:6.1f} deg loss {row['oracle_loss']:.5f}  {row['verdict']}", flush=True)
+                      f"  oracle {row['oracle_error_deg']:6.1f} deg loss {row['oracle_loss']:.5f}  {row['verdict']}"
+                      + (f"  margin {row['margin']:+.5f} (sd {row['margin_sd']:.5f})" if args.noise_seeds else ""),
+                      flush=True)
     summary = summarize(rows)
-    print("\n| level | images | right | wrong: search | wrong: model | oracle fit right |\n|---|---|---|---|---|---|")
+    print("\n| level | images | right | wrong: search | wrong: model | oracle fit right | wrong, within the noise |"
+          "\n|---|---|---|---|---|---|---|")
     for lv, v in summary.items():
-        print(f"| {lv} | {v['n']} | {v['right']} | {v['search']} | {v['model']} | {v['oracle_right']} |")
+        noise = v["uncertain"] if args.noise_seeds else "-"
+        print(f"| {lv} | {v['n']} | {v['right']} | {v['search']} | {v['model']} | {v['oracle_right']} | {noise} |")
     print(f"({time.perf_counter() - t0:.0f} s)")
     if args.json:
         from ntdm.io import write_json
 
-        write_json(args.json, {"rows": rows, "summary": summary, "split": args.split, "settings": {"demo": saved}})
+        write_json(args.json, {"rows": rows, "summary": summary, "split": args.split, "noise_seeds": args.noise_seeds,
+                               "settings": {"demo": saved}})
         print(f"written: {args.json}, {plot(summary, Path(args.json).with_suffix('.png'))}")
     return 0
 
