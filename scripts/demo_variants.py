@@ -9,9 +9,12 @@ settings.json names them) when those ran on the same split, and with the feed-fo
 it trained (scored again, so they are timed too); writes
 ``DEMO/variants/{metrics.json, tables.md, accuracy_vs_occlusion.png}`` and prints the tables.
 Each variant resumes (images already done are skipped). Choose settings here, on ``val``: the
-demo reports the held-out ``test`` images.
+demo reports the held-out ``test`` images. ``--split test`` scores a setting chosen on ``val`` on
+the demo's ``test`` images, beside the demo's own test run and baselines (folders
+``DEMO/infer_variants_test/NAME``, results ``DEMO/variants_test/``).
 
     .venv/bin/python scripts/demo_variants.py --demo runs/demo --variants default,starts-3,stride-4
+    .venv/bin/python scripts/demo_variants.py --demo runs/demo --variants no-flip --split test
 """
 from __future__ import annotations
 
@@ -27,7 +30,9 @@ VARIANTS = {
     "clutter-mean": {"clutter": "mean"},
     "starts-2": {"starts": 2},
     "starts-3": {"starts": 3},
-    "flip": {"flip_start": True},
+    "flip": {"flip_start": True},  # with the CPU default's margin (0.003)
+    "flip-margin-0": {"flip_start": True, "flip_margin": 0.0},  # the lower final loss always wins
+    "no-flip": {"flip_start": False},  # the CPU default before the flip start (one start per category)
     "stride-4": {"feature_stride": 4},
     "steps-60": {"steps": 60},
     "coverage-cost": {"coverage_cost": True},
@@ -52,6 +57,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--demo", default="runs/demo", help="a finished `ntdm demo` folder")
     p.add_argument("--variants", default="default,starts-3",
                    help=f"comma-separated, from {', '.join(VARIANTS)}")
+    p.add_argument("--split", default="val", choices=("val", "test"),
+                   help="the images to score (default val, where settings are chosen; test: to report one)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=None,
                    help="inference worker processes (default: the demo's infer_workers)")
@@ -79,11 +86,12 @@ def main(argv: list[str] | None = None) -> int:
     data = demo / "data"
 
     # the variants, then the demo's own runs under the names it gave them (its settings.json) if
-    # they ran on the validation images too (the demo's default reports `test`)
-    split = "val"
+    # they ran on the same split (the demo's default reports `test`)
+    split = args.split
+    suffix = "" if split == "val" else f"_{split}"
     runs = {}
     for name in names:
-        d = demo / "infer_variants" / name
+        d = demo / f"infer_variants{suffix}" / name
         infer_dataset(data, d, trained, shapes, replace(base, **VARIANTS[name]), backend=s.backend,
                       subsets=s.subsets, split=split, seed=args.seed, export_mesh=False, progress=not args.quiet,
                       search_dir=demo / "train" / "search_maps",  # the demo's maps, when the settings match
@@ -97,13 +105,13 @@ def main(argv: list[str] | None = None) -> int:
         if (demo / "baselines" / task / "baseline.pt").is_file():
             model = load_feedforward(demo / "baselines" / task)
             extra[name] = evaluate_feedforward(model, data, s.subsets, split)  # per image: paired with NTDM's
-    metrics = evaluate_runs(runs, data, demo / "variants", split=split, settings={"seed": args.seed, "demo": saved,
+    metrics = evaluate_runs(runs, data, demo / f"variants{suffix}", split=split, settings={"seed": args.seed, "demo": saved,
                                                                      "variants": {n: VARIANTS[n] for n in names}},
                             extra=extra, seed=args.seed)
     print(occlusion_table(metrics))
     for lv in s.levels:
         print(ablation_table(metrics, lv))
-    print(f"written: {demo / 'variants'}/metrics.json, tables.md, accuracy_vs_occlusion.png")
+    print(f"written: {demo / f'variants{suffix}'}/metrics.json, tables.md, accuracy_vs_occlusion.png")
     return 0
 
 

@@ -275,8 +275,9 @@ def test_oracle_fits_classify_every_wrong_pose_by_the_losses_it_reports(demo, tm
     oracle = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(oracle)
     out, _ = demo
-    assert oracle.main(["--demo", str(out), "--levels", "L0", "--json", str(tmp_path / "o.json")]) == 0
+    assert oracle.main(["--demo", str(out), "--levels", "L0", "--noise-seeds", "3", "--json", str(tmp_path / "o.json")]) == 0
     res = json.loads((tmp_path / "o.json").read_text())
+    assert res["noise_seeds"] == 3
     assert (tmp_path / "o.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"  # the chart beside it
     rows = res["rows"]
     assert len(rows) == TINY.val_per_level * len(TINY.categories)
@@ -285,11 +286,87 @@ def test_oracle_fits_classify_every_wrong_pose_by_the_losses_it_reports(demo, tm
         wrong = r["pipeline_error_deg"] >= 30.0
         expected = ("search" if r["oracle_loss"] < r["pipeline_loss"] else "model") if wrong else "right"
         assert r["verdict"] == expected
+        assert r["margin"] == pytest.approx(r["pipeline_loss"] - r["oracle_loss"], abs=1e-12)
+        # Monte-Carlo samples (spp 4 jittered): every rescoring seed gives another loss
+        assert r["pipeline_loss_sd"] > 0 and r["oracle_loss_sd"] > 0 and r["margin_sd"] >= 0
     s = res["summary"]["L0"]
     assert s["n"] == len(rows) and s["right"] + s["search"] + s["model"] == s["n"]
+    assert s["uncertain"] == sum(r["verdict"] != "right" and abs(r["margin"]) < 2 * r["margin_sd"] for r in rows)
+    assert oracle.spread([1.0, 2.0, 3.0]) == pytest.approx(1.0)  # sample sd, n - 1
+    assert oracle.uncertain({"verdict": "model", "margin": 0.001, "margin_sd": 0.0006})
+    assert not oracle.uncertain({"verdict": "model", "margin": -0.0013, "margin_sd": 0.0006})
+    assert not oracle.uncertain({"verdict": "right", "margin": 0.0, "margin_sd": 1.0})
+    assert not oracle.uncertain({"verdict": "search", "margin": 0.0, "margin_sd": None})
+    with pytest.raises(SystemExit):  # one extra seed has no spread
+        oracle.main(["--demo", str(out), "--noise-seeds", "1"])
     assert oracle._verdict(math.radians(40), 0.5, 0.4) == "search"
     assert oracle._verdict(math.radians(40), 0.4, 0.4) == "model"
     assert oracle._verdict(math.radians(10), 0.4, 0.1) == "right"
+
+
+def test_flip_margins_recomputes_the_choice_of_a_flip_start_run(demo, tmp_path):
+    """scripts/flip_margins.py on an `ntdm infer --flip-start` run of the demo's model: at the
+    run's own margin (0) every image's pose is the one the run reported (so the accuracy is the
+    evaluation's), a margin too large for any flip to win switches no image, and the choice rule
+    on hand-made starts is choose_start's."""
+    import importlib.util
+    from pathlib import Path
+
+    from ntdm.cli import main as cli_main
+    from ntdm.evaluation.run import load_results, score_results
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "flip_margins.py"
+    spec = importlib.util.spec_from_file_location("flip_margins", path)
+    fm = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(fm)
+    out, _ = demo
+    run = tmp_path / "flip"
+    assert cli_main(["infer", "--data", str(out / "data"), "--model", str(out / "train"), "--shapes",
+                     str(out / "shapes"), "--out", str(run), "--split", "test", "--subsets", "L0", "--steps", "2",
+                     "--init-batch", "144", "--flip-start", "--render-threads", "1", "--quiet"]) == 0
+    results = load_results(run)
+    assert all(len(r["starts"][r["category"]]) == 2 for r in results)  # the pick and its flip
+    res = fm.sweep(run, out / "data", "test", [0.0, 1e9])
+    row = res["levels"]["L0"]
+    right = sum(s.pose_error < math.pi / 6 for s in score_results(results, out / "data", "test"))
+    assert row["n"] == len(results) and row["acc"][0] == right
+    assert row["switched"][0] == sum(bool(next(o for o in r["starts"][r["category"]] if o["chosen"])["flip"])
+                                     for r in results)
+    assert row["switched"][1] == 0
+    starts = [{"loss": 0.50, "flip": False, "result": [0, 0, 0, 5]}, {"loss": 0.495, "flip": True, "result": [3, 0, 0, 5]}]
+    assert fm.choose(starts, 0.0) is starts[1] and fm.choose(starts, 0.01) is starts[0]
+    two = {"starts": {"car": starts, "aeroplane": [{"loss": 0.497, "flip": False, "result": [1, 0, 0, 5]}]},
+           "coverage_costs": {"car": 0.0, "aeroplane": 0.0}}
+    assert fm.predicted(two, 0.0)[0] == "car" and fm.predicted(two, 0.01)[0] == "aeroplane"
+    assert fm.main([str(run), "--data", str(out / "data"), "--split", "test", "--margins", "0,0.01",
+                    "--json", str(tmp_path / "m.json")]) == 0
+    assert json.loads((tmp_path / "m.json").read_text())["margins"] == [0.0, 0.01]
+    with pytest.raises(SystemExit):
+        fm.main([str(run), "--data", str(out / "data"), "--margins", "-1"])
+
+
+def test_demo_variants_scores_a_variant_on_test_beside_the_demos_own_run(demo):
+    """scripts/demo_variants.py --split test: the variant's run on the demo's test images, scored
+    with the demo's own test run and the baseline it trained, all on the same images; the
+    variant's settings are the demo's with the variant's change."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "demo_variants.py"
+    spec = importlib.util.spec_from_file_location("demo_variants", path)
+    dv = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(dv)
+    out, _ = demo
+    assert dv.main(["--demo", str(out), "--variants", "no-flip", "--split", "test", "--quiet"]) == 0
+    metrics = json.loads((out / "variants_test" / "metrics.json").read_text())
+    assert set(metrics) == {"NTDM (mitsuba, no-flip)", "NTDM (mitsuba)", "Res-Pose+Class (one network)"}
+    for m in metrics.values():  # every method scored on the demo's test images
+        assert m["L0"]["n"] == TINY.test_per_level * len(TINY.categories)
+    runs = sorted((out / "infer_variants_test" / "no-flip" / "L0").glob("*.json"))
+    assert len(runs) == TINY.test_per_level * len(TINY.categories)
+    for j in runs:  # one start per category, as the variant asks
+        r = json.loads(j.read_text())
+        assert all(len(v) == 1 for v in r["starts"].values())
 
 
 def test_amodal_area_counts_the_mask_pixels_of_each_image(demo, tmp_path, capsys):

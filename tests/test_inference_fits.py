@@ -8,7 +8,16 @@ from _inference_fixtures import EllipsoidShapes, make_scene, smooth_texture
 
 from ntdm.camera import Camera, pose_rotation, rotation_error
 from ntdm.inference.config import InferenceConfig
-from ntdm.inference.fit import FitProblem, Hypothesis, _Adam, _batched_loss, converged, fit_categories, optimize_many
+from ntdm.inference.fit import (
+    FitProblem,
+    Hypothesis,
+    _Adam,
+    _batched_loss,
+    choose_start,
+    converged,
+    fit_categories,
+    optimize_many,
+)
 from ntdm.inference.objective import Objective, Target, augment_texture
 from ntdm.inference.pipeline import Renderers
 
@@ -137,3 +146,30 @@ def test_the_flip_start_recovers_a_search_that_picked_the_mirror(shapes, scene):
     assert errors[False] > 90 and errors[True] < 5, errors
     assert fits[True].loss < fits[False].loss
     assert float(fits[True].start.azimuth) == pytest.approx(a) and fits[True].init_loss == 1.0
+    # every start's outcome is recorded: the search's pick first, its flip second, the flip chosen
+    first, second = fits[True].starts
+    assert (first["flip"], first["chosen"], second["flip"], second["chosen"]) == (False, False, True, True)
+    assert first["start"] == pytest.approx([a + math.pi, e, t]) and second["start"] == pytest.approx([a, e, t])
+    assert second["loss"] == fits[True].loss and first["loss"] > second["loss"]
+    assert [fits[False].starts[0][k] for k in ("flip", "chosen")] == [False, True] and len(fits[False].starts) == 1
+    # A margin above the flip's gain keeps the search's pick (the same fits, the other choice);
+    # one below it does not.
+    gain = first["loss"] - second["loss"]
+    for margin, flip_wins in ((gain + 1e-3, False), (gain - 1e-3, True)):
+        cfg = InferenceConfig(steps=30, flip_start=True, flip_margin=margin)
+        fit = fit_categories(r, {"car": shapes}, {"car": tex}, target, camera0, cfg, {"car": search})["car"]
+        assert [o["chosen"] for o in fit.starts] == [not flip_wins, flip_wins]
+        assert fit.loss == pytest.approx(fit.starts[int(flip_wins)]["loss"])
+        assert float(fit.start.azimuth) == pytest.approx(a if flip_wins else a + math.pi)
+
+
+def test_choose_start_counts_a_flip_the_margin_higher():
+    assert choose_start(0.49, False, 0.50, False) and not choose_start(0.50, False, 0.50, False)  # ties keep the first
+    assert choose_start(0.49, True, 0.50, False, 0.0)
+    assert not choose_start(0.495, True, 0.50, False, 0.01)  # 0.505 against 0.50
+    assert choose_start(0.485, True, 0.50, False, 0.01)  # 0.495 against 0.50
+    assert choose_start(0.495, True, 0.50, True, 0.01)  # two flips: the margin cancels
+    assert choose_start(0.505, False, 0.50, True, 0.01)  # a plain start against a flip: 0.505 < 0.51
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="flip_margin"):
+            InferenceConfig(flip_margin=bad)

@@ -131,3 +131,5 @@ def test_infer_flip_start_flag():
     assert not config_from_args(parse(base)).flip_start
     assert config_from_args(parse(base + ["--flip-start"])).flip_start
     assert not config_from_args(parse(base + ["--flip-start", "--no-flip-start"])).flip_start
+    assert config_from_args(parse(base)).flip_margin == 0.0
+    assert config_from_args(parse(base + ["--flip-start", "--flip-margin", "0.01"])).flip_margin == 0.01

@@ -76,8 +76,12 @@ def add_inference_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--starts", type=int, default=None,
                    help="optimise from the N best initial poses at least 45 degrees apart (default 1)")
     p.add_argument("--flip-start", action=argparse.BooleanOptionalAction, default=None,
-                   help="also fit each start's azimuth mirror (a + pi) and keep the lower final loss "
-                        "(twice the fits; against the search's front/back confusions)")
+                   help="also fit each start's azimuth mirror (a + pi), chosen when its final loss is lower by "
+                        "more than --flip-margin (twice the fits; against the search's front/back confusions; "
+                        "CPU default on, --paper off)")
+    p.add_argument("--flip-margin", type=float, default=None, metavar="L",
+                   help="with --flip-start: a flip's fit wins only when its final loss is lower by more than L "
+                        "(reconstruction loss; CPU default 0.003, --paper 0: the lower loss wins)")
     p.add_argument("--prune-top", type=int, default=None, help="fit only the N categories with the best initial loss")
     p.add_argument("--coverage-cost", action=argparse.BooleanOptionalAction, default=None,
                    help="compare categories by their losses plus the chance gain of the pixels they cover "
@@ -106,7 +110,8 @@ def add_inference_args(p: argparse.ArgumentParser) -> None:
 def config_from_args(args: argparse.Namespace) -> InferenceConfig:
     base = InferenceConfig() if args.paper else cpu_config()
     changes = {k: getattr(args, k) for k in ("steps", "lr", "init_batch", "latent_init", "loss_mode", "clutter",
-                                             "classify", "prune_top", "feature_stride", "starts", "search", "search_dtype", "search_rerank",
+                                             "classify", "prune_top", "feature_stride", "starts", "flip_margin", "search",
+                                             "search_dtype", "search_rerank",
                                              "converge_window", "converge_tol", "size_prior",
                                              "random_pool", "render_threads") if getattr(args, k) is not None}
     if args.grid is not None:

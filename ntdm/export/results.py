@@ -45,6 +45,8 @@ JSON_FIELDS = {
     "pruned": "categories dropped after the initial search", "steps": "Adam steps at most (cfg.steps)",
     "steps_used": "{category: Adam steps run} (the convergence stop may end a fit early)",
     "skipped_steps": "{category: steps not applied because the gradient was NaN/inf}",
+    "starts": "{category: [{start: [a, e, t], result: [a, e, t, distance], loss, flip, chosen}]}: every start "
+              "fitted, the search's best first, flip starts (--flip-start) last; the chosen one gave the result",
     "search": "{category: 'cached' (pre-rendered maps) or 'direct'}",
     "search_time_s": "{category: initial-search seconds (a first image also renders the maps)}",
     "time_s": "wall time of the image (features, search, fits, masks)", "feature_time_s": "backbone time",
@@ -100,7 +102,7 @@ def write_result(out_dir: str | os.PathLike, name: str, subset: str, image: np.n
         "init_loss": result.fit.init_loss, "losses": result.losses, "init_losses": result.init_losses,
         **({"coverage_costs": result.coverage_costs} if result.coverage_costs is not None else {}),
         "pruned": result.pruned, "steps": steps, "steps_used": result.steps_used,
-        "skipped_steps": result.skipped_steps, "search": result.search, "search_time_s": result.search_time_s,
+        "skipped_steps": result.skipped_steps, "starts": result.starts, "search": result.search, "search_time_s": result.search_time_s,
         "time_s": result.time_s, "feature_time_s": result.feature_time_s,
         **result.classification_record(), **files, "backend": backend, "seed": seed,
     }

@@ -59,13 +59,18 @@ class InferenceConfig:
     # ---- optimisation ----
     starts: int = 1  # optimise from this many best, mutually >= 45 degrees apart, initial poses; keep the best
     # Beside each start, also its azimuth flip: the grid pose nearest (a + pi, e, theta) with that
-    # pose's best latent (ntdm.inference.fit.flip_points), fitted in the same batch, the lower
-    # final loss kept. The coarse search sometimes picks the front/back mirror of a car whose
-    # refined true pose would score clearly lower (3 of 48 clean val images, scripts/oracle_fits.py);
-    # the fit from the mirror cannot get there, a start 180 degrees away can. Doubles the fits: on
-    # the demo model's 192 val images (48 per level) Acc pi/6 +4.2 / +2.1 / +4.2 / -4.2 points
-    # L0-L3 (11 images gained, 8 lost), at 2.2x the time per image, so not the default.
+    # pose's best latent (ntdm.inference.fit.flip_points), fitted in the same batch. The coarse
+    # search sometimes picks the front/back mirror of a car whose refined true pose scores one to
+    # four hundredths lower (scripts/oracle_fits.py: 4 of 48 clean val images); the fit from the
+    # mirror cannot get there, a start 180 degrees away can. Doubles the fits. Off in the paper's
+    # recipe; on, with flip_margin 0.003, in cpu_config (see there for the measurements).
     flip_start: bool = False
+    # How much lower (in reconstruction loss, 1 - mean score) a flip start's final loss must be
+    # than the chosen start's for the flip to win; 0: the lower loss wins. The model prefers the
+    # mirror of some aeroplanes by a few thousandths (the oracle fits), so with no margin the flip
+    # start loses about as many right poses as it wins back; the search's own pick carries the
+    # coarse evidence, which the margin keeps unless the flip is clearly better.
+    flip_margin: float = 0.0
     steps: int = 300
     lr: float = 0.05
     betas: tuple[float, float] = (0.4, 0.6)  # NeMo's inference Adam
@@ -147,6 +152,8 @@ class InferenceConfig:
             raise ValueError(f"steps: expected >= 0, got {self.steps}")
         if self.render_threads is not None and self.render_threads < 1:
             raise ValueError(f"render_threads: expected None or >= 1, got {self.render_threads}")
+        if not (math.isfinite(self.flip_margin) and self.flip_margin >= 0):
+            raise ValueError(f"flip_margin: expected a finite number >= 0, got {self.flip_margin}")
         if self.prune_top is not None and self.prune_top < 1:
             raise ValueError(f"prune_top: expected None or >= 1, got {self.prune_top}")
 
@@ -174,5 +181,11 @@ def cpu_config(**overrides) -> InferenceConfig:
     true area or more: 13 -> 7 of 32 images). The coverage cost (no weight to choose), on the 64
     val images of L0-L3 of the demo run of 0ca3db1: classification 100 / 87.5 / 81.2 / 75.0 ->
     100 / 100 / 81.2 / 87.5, Acc pi/6 75.0 / 75.0 / 43.8 / 43.8 -> 75.0 / 81.2 / 43.8 / 50.0
-    (4 images classified right that were not, none the other way), +0.03-0.09 s per image."""
-    return replace(InferenceConfig(steps=60, init_batch=36, size_prior=0.2, coverage_cost=True), **overrides)
+    (4 images classified right that were not, none the other way), +0.03-0.09 s per image.
+    The flip start with a margin of 0.003, chosen on the 384 val images (96 per level) of the
+    demo's recipe from one --flip-start run rescored under each margin (scripts/flip_margins.py):
+    Acc pi/6 66.7 / 60.4 / 42.7 / 45.8 (no flip start) -> 72.9 / 65.6 / 47.9 / 45.8 (margin 0:
+    74.0 / 66.7 / 45.8 / 40.6); on the 384 test images 70.8 / 60.4 / 44.8 / 39.6 -> 75.0 / 61.5 /
+    44.8 / 40.6, at about twice the fitting time (README, "A flip start with a margin")."""
+    return replace(InferenceConfig(steps=60, init_batch=36, size_prior=0.2, coverage_cost=True, flip_start=True,
+                                   flip_margin=0.003), **overrides)

@@ -62,6 +62,10 @@ class CategoryFit:
     skipped_steps: int = 0  # of those, steps whose gradient was NaN/inf and was not applied
     init_time_s: float = 0.0
     time_s: float = 0.0
+    # Every start fitted for this category, in the order fitted (the search's best first, flip
+    # starts last): {"start": [a, e, t], "result": [a, e, t, distance] (radians, object units),
+    # "loss": final reconstruction loss, "flip": bool, "chosen": bool}
+    starts: list[dict] = field(default_factory=list)
 
 
 def initial_search(renderer: Renderer, model, texture_aug: Tensor, target: Target, camera0: Camera,
@@ -295,14 +299,22 @@ def rerank_search(renderer: Renderer, model, texture_aug: Tensor, target: Target
     return flat.reshape(losses.shape), poses, latents
 
 
+def choose_start(loss: float, flip: bool, best_loss: float, best_flip: bool, flip_margin: float = 0.0) -> bool:
+    """Whether a start's final ``loss`` beats the best so far (``best_loss``): lower, with every
+    flip start's loss counted ``flip_margin`` higher (InferenceConfig.flip_margin). Ties keep the
+    best so far, which was fitted first (the search's own pick comes first)."""
+    return loss + flip_margin * flip < best_loss + flip_margin * best_flip
+
+
 def fit_categories(renderer: Renderer, models: dict, textures: dict[str, Tensor], target: Target, camera0: Camera,
                    cfg: InferenceConfig, searches: dict[str, tuple[Tensor, Tensor, Tensor]],
                    init_times: dict[str, float] | None = None) -> dict[str, CategoryFit]:
     """Adam from the ``cfg.starts`` best well-separated hypotheses of each category's search (and,
     with ``cfg.flip_start``, their azimuth flips: :func:`flip_points`), all
     categories and starts in one :func:`optimize_many`; per category the start with the lowest
-    final loss wins. ``textures`` are the plain [b, q, q, C] textures; ``searches`` the initial
-    search results per category."""
+    final loss wins, a flip start's loss counted ``cfg.flip_margin`` higher (:func:`choose_start`).
+    ``textures`` are the plain [b, q, q, C] textures; ``searches`` the initial search results per
+    category. Every start's outcome is in ``CategoryFit.starts``."""
     t0 = time.perf_counter()
     problems, owner = [], []
     augmented = {c: augment_texture(textures[c]) for c in searches}
@@ -310,32 +322,41 @@ def fit_categories(renderer: Renderer, models: dict, textures: dict[str, Tensor]
     for c, (losses, poses, latents) in searches.items():
         grid = poses.cpu()
         points = starting_points(losses, grid, cfg.starts)
-        if cfg.flip_start:
-            points += flip_points(losses, grid, points)
-        for pi, li in points:
+        flips = flip_points(losses, grid, points) if cfg.flip_start else []
+        for k, (pi, li) in enumerate(points + flips):
             a, e, t = poses[pi].to(dev)
             start = Hypothesis(a.clone(), e.clone(), t.clone(), torch.tensor(cfg.distance, device=dev),
                                camera0.principal.clone(), latents[li].to(dev).clone(), torch.ones(3, device=dev))
             problems.append(FitProblem(renderer, models[c], augmented[c], target, camera0.focal, start))
-            owner.append((c, pi, li))
+            owner.append((c, pi, li, k >= len(points)))
     traces = optimize_many(problems, cfg)
     objective = Objective.from_config(target, cfg)
     fits: dict[str, CategoryFit] = {}
+    outcomes: dict[str, list[dict]] = {}  # every start's outcome per category
+    best: dict[str, dict] = {}  # the chosen one
     with torch.no_grad():
-        for (c, pi, li), prob, tr in zip(owner, problems, traces):
-            model, h = models[c], tr.result
+        for (c, pi, li, flip), prob, tr in zip(owner, problems, traces):
+            model, h, st = models[c], tr.result, prob.start
             verts = model(h.z, h.scale)
             out = objective(renderer, verts, model.faces, model.template, augmented[c],
                             h.camera(target.height, target.width, camera0.focal), h.scale, h.z)
-            if c in fits and float(out.reconstruction) >= fits[c].loss:
+            loss = float(out.reconstruction)
+            outcome = {"start": [float(st.azimuth), float(st.elevation), float(st.theta)],
+                       "result": [float(h.azimuth), float(h.elevation), float(h.theta), float(h.distance)],
+                       "loss": loss, "flip": flip, "chosen": False}
+            outcomes.setdefault(c, []).append(outcome)
+            if c in best and not choose_start(loss, flip, best[c]["loss"], best[c]["flip"], cfg.flip_margin):
                 continue
-            parts = {"total": float(out.total), "reconstruction": float(out.reconstruction),
+            if c in best:
+                best[c]["chosen"] = False
+            outcome["chosen"], best[c] = True, outcome
+            parts = {"total": float(out.total), "reconstruction": loss,
                      **{name: float(t) for name, t in out.terms.items()}}
             fits[c] = CategoryFit(
-                category=c, start=prob.start, result=h, init_loss=float(searches[c][0][pi, li]),
-                loss=float(out.reconstruction), losses=tr.losses, loss_parts=parts, verts=verts.detach(),
+                category=c, start=st, result=h, init_loss=float(searches[c][0][pi, li]),
+                loss=loss, losses=tr.losses, loss_parts=parts, verts=verts.detach(),
                 foreground=out.foreground.detach(), coverage=out.coverage.detach(), steps=len(tr.losses),
-                skipped_steps=tr.skipped_steps,
+                skipped_steps=tr.skipped_steps, starts=outcomes[c],
             )
     fit_time = (time.perf_counter() - t0) / max(1, len(fits))  # the joint loop's time, shared out
     for c, f in fits.items():

@@ -113,6 +113,7 @@ class ImageResult:
     search_time_s: dict[str, float] = field(default_factory=dict)  # initial search per category
     steps_used: dict[str, int] = field(default_factory=dict)  # Adam steps per fitted category
     skipped_steps: dict[str, int] = field(default_factory=dict)  # of those, not applied (NaN/inf gradient)
+    starts: dict[str, list[dict]] = field(default_factory=dict)  # per fitted category: CategoryFit.starts
     time_s: float = 0.0
     feature_time_s: float = 0.0
     classify: str = "separate"  # the rule that gave ``category``
@@ -274,6 +275,7 @@ def infer_image(image: Tensor, camera: Camera, trained, shapes: dict, renderers:
         init_losses=init_losses, coverage_costs=costs if charged else None,
         pruned=[c for c in ranked if c not in kept], search=how, search_time_s=init_times,
         steps_used={c: f.steps for c, f in fits.items()}, skipped_steps={c: f.skipped_steps for c, f in fits.items()},
+        starts={c: f.starts for c, f in fits.items()},
         time_s=time.perf_counter() - t0, feature_time_s=t_feat, classify=cfg.classify, category_separate=best,
         category_shared_pose=best_shared, shared_pose_losses=shared,
     )

@@ -1,0 +1,111 @@
+#!/usr/bin/env python
+"""Which ``--flip-margin``? Pose accuracy of one ``--flip-start`` run under every margin, recomputed.
+
+A run with ``ntdm infer --flip-start`` records every start it fitted (the result JSON's
+``starts``: the search's pick first, flip starts last, each with its final pose and loss). The
+fits do not depend on the margin, only the choice among them does
+(``ntdm.inference.fit.choose_start``), so one run answers for every margin: per image, per fitted
+category, the start the margin would choose; then the category by the lowest chosen loss plus its
+coverage cost (the ``separate`` rule of ``ntdm infer``); then that start's pose against the
+annotation. Choose the margin on a ``val`` run; report on ``test``.
+
+    .venv/bin/python scripts/flip_margins.py runs/X/infer_flip --data runs/X/data --split val \\
+        --margins 0,0.002,0.005,0.01,0.02 --json margins.json
+    JSON: {"margins": [...], "levels": {level: {"n", "acc": [per margin], "flips": [per margin],
+           "switched": [per margin: images whose chosen start is a flip]}}, "infer_dir", "split"}
+
+``flips``: poses more than 2.5 rad (143 degrees) from the truth, the front/back mirrors.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+WRONG = math.pi / 6  # the accuracy threshold the demo reports
+FLIP = 2.5  # rad: a pose error beyond this is a front/back mirror
+
+
+def choose(starts: list[dict], margin: float) -> dict:
+    """The start ``ntdm.inference.fit.fit_categories`` chooses under ``margin``: the first, replaced
+    by each later one that :func:`~ntdm.inference.fit.choose_start` prefers."""
+    from ntdm.inference.fit import choose_start
+
+    best = starts[0]
+    for s in starts[1:]:
+        if choose_start(s["loss"], s["flip"], best["loss"], best["flip"], margin):
+            best = s
+    return best
+
+
+def predicted(result: dict, margin: float) -> tuple[str, dict]:
+    """(category, chosen start) of a result under ``margin``: per fitted category its chosen start,
+    the category by the lowest chosen loss plus its coverage cost (0 when none was charged)."""
+    costs = result.get("coverage_costs") or {}
+    chosen = {c: choose(s, margin) for c, s in result["starts"].items()}
+    cat = min(chosen, key=lambda c: chosen[c]["loss"] + costs.get(c, 0.0))
+    return cat, chosen[cat]
+
+
+def sweep(infer_dir: Path, data: Path, split: str, margins: list[float]) -> dict:
+    """Per level: images, and per margin the accuracy within pi/6, the mirrors, the switched images."""
+
+    from ntdm.camera import pose_rotation
+    from ntdm.evaluation.metrics import pose_errors
+    from ntdm.evaluation.run import load_results, match_results
+
+    results = [r for r in load_results(infer_dir) if r.get("status", "ok") == "ok"]
+    missing = [r["name"] for r in results if "starts" not in r]
+    if missing:
+        raise SystemExit(f"{infer_dir}: {len(missing)} results without 'starts' (e.g. {missing[0]}): "
+                         "rerun `ntdm infer --flip-start` with this version")
+    levels: dict[str, dict] = {}
+    for r, ds, k in match_results(results, data, split):
+        item = ds[k]
+        R_gt = pose_rotation(item["azimuth"], item["elevation"], item["theta"]).double().numpy()
+        row = levels.setdefault(ds.subset, {"n": 0, "acc": [0] * len(margins), "flips": [0] * len(margins),
+                                            "switched": [0] * len(margins)})
+        row["n"] += 1
+        for i, m in enumerate(margins):
+            _, s = predicted(r, m)
+            a, e, t = s["result"][:3]
+            R = pose_rotation(a, e, t).double().numpy()
+            err = float(pose_errors(R[None], R_gt[None])[0])
+            row["acc"][i] += int(err < WRONG)
+            row["flips"][i] += int(err > FLIP)
+            row["switched"][i] += int(s["flip"])
+    return {"margins": margins, "levels": dict(sorted(levels.items())), "infer_dir": str(infer_dir), "split": split}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("infer_dir", type=Path, help="an `ntdm infer --flip-start` result folder")
+    p.add_argument("--data", type=Path, required=True, help="its data root (the ground truth)")
+    p.add_argument("--split", default="val", choices=("train", "val", "test"))
+    p.add_argument("--margins", default="0,0.002,0.005,0.01,0.02",
+                   help="comma-separated margins (reconstruction loss), each >= 0")
+    p.add_argument("--json", help="write the table here")
+    args = p.parse_args(argv)
+    try:
+        margins = [float(x) for x in args.margins.split(",") if x.strip()]
+    except ValueError:
+        p.error(f"--margins: expected comma-separated numbers, got {args.margins!r}")
+    if not margins or any(not math.isfinite(m) or m < 0 for m in margins):
+        p.error(f"--margins: expected finite numbers >= 0, got {args.margins!r}")
+    out = sweep(args.infer_dir, args.data, args.split, margins)
+    print("| level | images | " + " | ".join(f"margin {m:g}: right / mirrors / switched" for m in margins) + " |")
+    print("|---|---|" + "---|" * len(margins))
+    for lv, row in out["levels"].items():
+        cells = [f"{100 * a / row['n']:.1f} % ({a}) / {f} / {s}" for a, f, s in zip(row["acc"], row["flips"], row["switched"])]
+        print(f"| {lv} | {row['n']} | " + " | ".join(cells) + " |")
+    if args.json:
+        from ntdm.io import write_json
+
+        write_json(args.json, out)
+        print(f"written: {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
