@@ -114,15 +114,16 @@ def _timed_steps(fn, n: int) -> float:
 
 def configs(setting: str):
     """(new, direct) InferenceConfig of a setting. demo: the demo's own settings (cached search on
-    the 24-azimuth grid, only the best category fitted, convergence stop) against the path before
-    (direct search on the 12-azimuth grid, every category fitted, all steps); paper: InferenceConfig()
-    against the same with the direct search and no convergence stop."""
+    the 24-azimuth grid, only the best category fitted, each start with its flip, convergence
+    stop) against the path before (direct search on the 12-azimuth grid, every category fitted
+    from one start, all steps); paper: InferenceConfig() against the same with the direct search
+    and no convergence stop."""
     from ntdm.demo import DemoSettings
     from ntdm.inference.config import InferenceConfig
 
     if setting == "demo":
         new = DemoSettings().inference_config()
-        return new, replace(new, search="direct", converge_window=0, n_azimuth=12, prune_top=None)
+        return new, replace(new, search="direct", converge_window=0, n_azimuth=12, prune_top=None, flip_start=False)
     new = InferenceConfig(steps=SETTINGS[setting]["steps"])
     return new, replace(new, search="direct", converge_window=0)
 
