@@ -26,6 +26,18 @@ def cli_args(s: DemoSettings) -> list[str]:
     return out
 
 
+def _script(name: str):
+    """scripts/NAME.py loaded as a module (the scripts are not a package)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
@@ -267,13 +279,7 @@ def test_oracle_fits_classify_every_wrong_pose_by_the_losses_it_reports(demo, tm
     starts at the true pose (so it ends near it after the few steps here), and every verdict is
     the one its own row's numbers give (a wrong pose is a search failure exactly when the oracle
     fit's loss, rescored under the same samples, is lower)."""
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "scripts" / "oracle_fits.py"
-    spec = importlib.util.spec_from_file_location("oracle_fits", path)
-    oracle = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(oracle)
+    oracle = _script("oracle_fits")
     out, _ = demo
     assert oracle.main(["--demo", str(out), "--levels", "L0", "--noise-seeds", "3", "--json", str(tmp_path / "o.json")]) == 0
     res = json.loads((tmp_path / "o.json").read_text())
@@ -309,16 +315,10 @@ def test_flip_margins_recomputes_the_choice_of_a_flip_start_run(demo, tmp_path):
     run's own margin (0) every image's pose is the one the run reported (so the accuracy is the
     evaluation's), a margin too large for any flip to win switches no image, and the choice rule
     on hand-made starts is choose_start's."""
-    import importlib.util
-    from pathlib import Path
-
     from ntdm.cli import main as cli_main
     from ntdm.evaluation.run import load_results, score_results
 
-    path = Path(__file__).resolve().parents[1] / "scripts" / "flip_margins.py"
-    spec = importlib.util.spec_from_file_location("flip_margins", path)
-    fm = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(fm)
+    fm = _script("flip_margins")
     out, _ = demo
     run = tmp_path / "flip"
     assert cli_main(["infer", "--data", str(out / "data"), "--model", str(out / "train"), "--shapes",
@@ -349,13 +349,7 @@ def test_demo_variants_scores_a_variant_on_test_beside_the_demos_own_run(demo):
     """scripts/demo_variants.py --split test: the variant's run on the demo's test images, scored
     with the demo's own test run and the baseline it trained, all on the same images; the
     variant's settings are the demo's with the variant's change."""
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "scripts" / "demo_variants.py"
-    spec = importlib.util.spec_from_file_location("demo_variants", path)
-    dv = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(dv)
+    dv = _script("demo_variants")
     out, _ = demo
     assert dv.main(["--demo", str(out), "--variants", "no-flip", "--split", "test", "--quiet"]) == 0
     metrics = json.loads((out / "variants_test" / "metrics.json").read_text())
@@ -373,15 +367,9 @@ def test_amodal_area_counts_the_mask_pixels_of_each_image(demo, tmp_path, capsys
     """scripts/amodal_area.py on the finished demo: each image's ratio is its predicted amodal
     PNG's pixel count over the annotation's amodal pixel count (counted here with PIL and numpy,
     not the package's readers), and each summary row is the median / shares of its images."""
-    import importlib.util
-    from pathlib import Path
-
     from PIL import Image
 
-    path = Path(__file__).resolve().parents[1] / "scripts" / "amodal_area.py"
-    spec = importlib.util.spec_from_file_location("amodal_area", path)
-    area = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(area)
+    area = _script("amodal_area")
     out, _ = demo
     js = tmp_path / "a.json"
     assert area.main([str(out / "infer"), "--data", str(out / "data"), "--split", "test", "--json", str(js),

@@ -128,8 +128,11 @@ def test_infer_flip_start_flag():
 
     parse = build_parser().parse_args
     base = ["infer", "--data", "D", "--model", "M", "--shapes", "S", "--out", "O"]
-    assert not config_from_args(parse(base)).flip_start
-    assert config_from_args(parse(base + ["--flip-start"])).flip_start
+    cpu = config_from_args(parse(base))  # the CPU default: the flip start with its margin
+    assert cpu.flip_start and cpu.flip_margin == 0.003
+    paper = config_from_args(parse(base + ["--paper"]))
+    assert not paper.flip_start and paper.flip_margin == 0.0
+    assert config_from_args(parse(base + ["--paper", "--flip-start"])).flip_start
+    assert not config_from_args(parse(base + ["--no-flip-start"])).flip_start
     assert not config_from_args(parse(base + ["--flip-start", "--no-flip-start"])).flip_start
-    assert config_from_args(parse(base)).flip_margin == 0.0
-    assert config_from_args(parse(base + ["--flip-start", "--flip-margin", "0.01"])).flip_margin == 0.01
+    assert config_from_args(parse(base + ["--flip-margin", "0.01"])).flip_margin == 0.01
