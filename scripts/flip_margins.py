@@ -97,7 +97,8 @@ def main(argv: list[str] | None = None) -> int:
     print("| level | images | " + " | ".join(f"margin {m:g}: right / mirrors / switched" for m in margins) + " |")
     print("|---|---|" + "---|" * len(margins))
     for lv, row in out["levels"].items():
-        cells = [f"{100 * a / row['n']:.1f} % ({a}) / {f} / {s}" for a, f, s in zip(row["acc"], row["flips"], row["switched"])]
+        cells = [f"{100 * a / row['n']:.1f} % ({a}) / {f} / {s}"
+                 for a, f, s in zip(row["acc"], row["flips"], row["switched"])]
         print(f"| {lv} | {row['n']} | " + " | ".join(cells) + " |")
     if args.json:
         from ntdm.io import write_json

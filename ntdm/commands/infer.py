@@ -110,8 +110,8 @@ def add_inference_args(p: argparse.ArgumentParser) -> None:
 def config_from_args(args: argparse.Namespace) -> InferenceConfig:
     base = InferenceConfig() if args.paper else cpu_config()
     changes = {k: getattr(args, k) for k in ("steps", "lr", "init_batch", "latent_init", "loss_mode", "clutter",
-                                             "classify", "prune_top", "feature_stride", "starts", "flip_margin", "search",
-                                             "search_dtype", "search_rerank",
+                                             "classify", "prune_top", "feature_stride", "starts", "flip_margin",
+                                             "search", "search_dtype", "search_rerank",
                                              "converge_window", "converge_tol", "size_prior",
                                              "random_pool", "render_threads") if getattr(args, k) is not None}
     if args.grid is not None:
