@@ -186,7 +186,7 @@ def cpu_config(**overrides) -> InferenceConfig:
     demo's recipe from one --flip-start run rescored under each margin (scripts/flip_margins.py):
     Acc pi/6 66.7 / 60.4 / 42.7 / 45.8 (no flip start) -> 72.9 / 65.6 / 47.9 / 45.8 (margin 0:
     74.0 / 66.7 / 45.8 / 40.6); on the 384 test images 70.8 / 60.4 / 44.8 / 38.5 -> 75.0 / 61.5 /
-    44.8 / 40.6. The fits double: scripts/bench_infer.py's demo row 0.71 -> 2.68 s per image, the
+    44.8 / 40.6. The fits double: scripts/bench_infer.py's demo row 0.71 -> 1.39 s per image, the
     demo's inference stage 99 -> 114 s (README, "A flip start with a margin")."""
     return replace(InferenceConfig(steps=60, init_batch=36, size_prior=0.2, coverage_cost=True, flip_start=True,
                                    flip_margin=0.003), **overrides)
