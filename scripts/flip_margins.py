@@ -28,15 +28,11 @@ FLIP = 2.5  # rad: a pose error beyond this is a front/back mirror
 
 
 def choose(starts: list[dict], margin: float) -> dict:
-    """The start ``ntdm.inference.fit.fit_categories`` chooses under ``margin``: the first, replaced
-    by each later one that :func:`~ntdm.inference.fit.choose_start` prefers."""
-    from ntdm.inference.fit import choose_start
+    """The start ``ntdm.inference.fit.fit_categories`` chooses under ``margin``
+    (:func:`~ntdm.inference.fit.chosen_start`)."""
+    from ntdm.inference.fit import chosen_start
 
-    best = starts[0]
-    for s in starts[1:]:
-        if choose_start(s["loss"], s["flip"], best["loss"], best["flip"], margin):
-            best = s
-    return best
+    return starts[chosen_start(starts, margin)]
 
 
 def predicted(result: dict, margin: float) -> tuple[str, dict]:

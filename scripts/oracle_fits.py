@@ -37,6 +37,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import statistics
 import sys
 import time
 import zlib
@@ -63,9 +64,8 @@ def uncertain(row: dict) -> bool:
 
 
 def spread(values: list[float]) -> float:
-    """The sample standard deviation of ``values`` (at least two)."""
-    m = sum(values) / len(values)
-    return math.sqrt(sum((v - m) ** 2 for v in values) / (len(values) - 1))
+    """The sample standard deviation of ``values`` (at least two; n - 1 in the denominator)."""
+    return statistics.stdev(values)
 
 
 def summarize(rows: list[dict]) -> dict:

@@ -10,6 +10,7 @@ from dataclasses import fields
 import numpy as np
 import pytest
 from _demo_settings import TINY
+from _scripts import load_script
 
 from ntdm.demo import DemoSettings, run_demo
 
@@ -24,18 +25,6 @@ def cli_args(s: DemoSettings) -> list[str]:
         if v != getattr(default, f.name):
             out += ["--" + f.name.replace("_", "-"), ",".join(v) if isinstance(v, tuple) else str(v)]
     return out
-
-
-def _script(name: str):
-    """scripts/NAME.py loaded as a module (the scripts are not a package)."""
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 @pytest.fixture(scope="module")
@@ -279,7 +268,7 @@ def test_oracle_fits_classify_every_wrong_pose_by_the_losses_it_reports(demo, tm
     starts at the true pose (so it ends near it after the few steps here), and every verdict is
     the one its own row's numbers give (a wrong pose is a search failure exactly when the oracle
     fit's loss, rescored under the same samples, is lower)."""
-    oracle = _script("oracle_fits")
+    oracle = load_script("oracle_fits")
     out, _ = demo
     assert oracle.main(["--demo", str(out), "--levels", "L0", "--noise-seeds", "3", "--json", str(tmp_path / "o.json")]) == 0
     res = json.loads((tmp_path / "o.json").read_text())
@@ -318,7 +307,7 @@ def test_flip_margins_recomputes_the_choice_of_a_flip_start_run(demo, tmp_path):
     from ntdm.cli import main as cli_main
     from ntdm.evaluation.run import load_results, score_results
 
-    fm = _script("flip_margins")
+    fm = load_script("flip_margins")
     out, _ = demo
     run = tmp_path / "flip"
     assert cli_main(["infer", "--data", str(out / "data"), "--model", str(out / "train"), "--shapes",
@@ -349,7 +338,7 @@ def test_demo_variants_scores_a_variant_on_test_beside_the_demos_own_run(demo):
     """scripts/demo_variants.py --split test: the variant's run on the demo's test images, scored
     with the demo's own test run and the baseline it trained, all on the same images; the
     variant's settings are the demo's with the variant's change."""
-    dv = _script("demo_variants")
+    dv = load_script("demo_variants")
     out, _ = demo
     assert dv.main(["--demo", str(out), "--variants", "no-flip", "--split", "test", "--quiet"]) == 0
     metrics = json.loads((out / "variants_test" / "metrics.json").read_text())
@@ -369,7 +358,7 @@ def test_amodal_area_counts_the_mask_pixels_of_each_image(demo, tmp_path, capsys
     not the package's readers), and each summary row is the median / shares of its images."""
     from PIL import Image
 
-    area = _script("amodal_area")
+    area = load_script("amodal_area")
     out, _ = demo
     js = tmp_path / "a.json"
     assert area.main([str(out / "infer"), "--data", str(out / "data"), "--split", "test", "--json", str(js),

@@ -239,16 +239,12 @@ def test_evaluate_hand_built_results_against_hand_computed_metrics(tmp_path):
 def test_compare_runs_counts_failed_images_as_disagreements(tmp_path):
     """scripts/compare_runs.compare: same class and pose within --deg agree; an image failed in one
     run disagrees (no pose to compare), failed in both agrees; counts of the failed per run."""
-    import importlib.util
-    from pathlib import Path
+    from _scripts import load_script
 
     from ntdm.export.results import result_path, write_failure
     from ntdm.io import write_json
 
-    spec = importlib.util.spec_from_file_location(
-        "compare_runs", Path(__file__).resolve().parents[1] / "scripts" / "compare_runs.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script("compare_runs")
     R0 = np.eye(3)
 
     def ok(run, name, deg, cat="car"):

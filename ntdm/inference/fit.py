@@ -306,13 +306,24 @@ def choose_start(loss: float, flip: bool, best_loss: float, best_flip: bool, fli
     return loss + flip_margin * flip < best_loss + flip_margin * best_flip
 
 
+def chosen_start(outcomes: list[dict], flip_margin: float = 0.0) -> int:
+    """Index of the start that wins among ``outcomes`` (``CategoryFit.starts`` entries, in the
+    order fitted; each with "loss" and "flip"): the first, replaced by every later one that
+    :func:`choose_start` prefers."""
+    best = 0
+    for i, o in enumerate(outcomes[1:], 1):
+        if choose_start(o["loss"], o["flip"], outcomes[best]["loss"], outcomes[best]["flip"], flip_margin):
+            best = i
+    return best
+
+
 def fit_categories(renderer: Renderer, models: dict, textures: dict[str, Tensor], target: Target, camera0: Camera,
                    cfg: InferenceConfig, searches: dict[str, tuple[Tensor, Tensor, Tensor]],
                    init_times: dict[str, float] | None = None) -> dict[str, CategoryFit]:
     """Adam from the ``cfg.starts`` best well-separated hypotheses of each category's search (and,
     with ``cfg.flip_start``, their azimuth flips: :func:`flip_points`), all
     categories and starts in one :func:`optimize_many`; per category the start with the lowest
-    final loss wins, a flip start's loss counted ``cfg.flip_margin`` higher (:func:`choose_start`).
+    final loss wins, a flip start's loss counted ``cfg.flip_margin`` higher (:func:`chosen_start`).
     ``textures`` are the plain [b, q, q, C] textures; ``searches`` the initial search results per
     category. Every start's outcome is in ``CategoryFit.starts``."""
     t0 = time.perf_counter()
@@ -331,33 +342,32 @@ def fit_categories(renderer: Renderer, models: dict, textures: dict[str, Tensor]
             owner.append((c, pi, li, k >= len(points)))
     traces = optimize_many(problems, cfg)
     objective = Objective.from_config(target, cfg)
-    fits: dict[str, CategoryFit] = {}
-    outcomes: dict[str, list[dict]] = {}  # every start's outcome per category
-    best: dict[str, dict] = {}  # the chosen one
+    outcomes: dict[str, list[dict]] = {}  # every start's outcome per category, in the order fitted
+    finals: dict[str, list[tuple]] = {}  # and what its CategoryFit would hold
     with torch.no_grad():
         for (c, pi, li, flip), prob, tr in zip(owner, problems, traces):
             model, h, st = models[c], tr.result, prob.start
             verts = model(h.z, h.scale)
             out = objective(renderer, verts, model.faces, model.template, augmented[c],
                             h.camera(target.height, target.width, camera0.focal), h.scale, h.z)
-            loss = float(out.reconstruction)
-            outcome = {"start": [float(st.azimuth), float(st.elevation), float(st.theta)],
-                       "result": [float(h.azimuth), float(h.elevation), float(h.theta), float(h.distance)],
-                       "loss": loss, "flip": flip, "chosen": False}
-            outcomes.setdefault(c, []).append(outcome)
-            if c in best and not choose_start(loss, flip, best[c]["loss"], best[c]["flip"], cfg.flip_margin):
-                continue
-            if c in best:
-                best[c]["chosen"] = False
-            outcome["chosen"], best[c] = True, outcome
-            parts = {"total": float(out.total), "reconstruction": loss,
-                     **{name: float(t) for name, t in out.terms.items()}}
-            fits[c] = CategoryFit(
-                category=c, start=st, result=h, init_loss=float(searches[c][0][pi, li]),
-                loss=loss, losses=tr.losses, loss_parts=parts, verts=verts.detach(),
-                foreground=out.foreground.detach(), coverage=out.coverage.detach(), steps=len(tr.losses),
-                skipped_steps=tr.skipped_steps, starts=outcomes[c],
-            )
+            outcomes.setdefault(c, []).append({
+                "start": [float(st.azimuth), float(st.elevation), float(st.theta)],
+                "result": [float(h.azimuth), float(h.elevation), float(h.theta), float(h.distance)],
+                "loss": float(out.reconstruction), "flip": flip, "chosen": False})
+            finals.setdefault(c, []).append((pi, li, st, tr, verts, out))
+    fits: dict[str, CategoryFit] = {}
+    for c, starts in outcomes.items():
+        k = chosen_start(starts, cfg.flip_margin)
+        starts[k]["chosen"] = True
+        pi, li, st, tr, verts, out = finals[c][k]
+        parts = {"total": float(out.total), "reconstruction": starts[k]["loss"],
+                 **{name: float(t) for name, t in out.terms.items()}}
+        fits[c] = CategoryFit(
+            category=c, start=st, result=tr.result, init_loss=float(searches[c][0][pi, li]),
+            loss=starts[k]["loss"], losses=tr.losses, loss_parts=parts, verts=verts.detach(),
+            foreground=out.foreground.detach(), coverage=out.coverage.detach(), steps=len(tr.losses),
+            skipped_steps=tr.skipped_steps, starts=starts,
+        )
     fit_time = (time.perf_counter() - t0) / max(1, len(fits))  # the joint loop's time, shared out
     for c, f in fits.items():
         f.init_time_s = (init_times or {}).get(c, 0.0)
