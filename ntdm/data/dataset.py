@@ -26,7 +26,11 @@ from ntdm.camera import Camera
 from ntdm.data.annotations import AnnotationError, read_annotation
 
 LEVELS = ("L0", "L1", "L2", "L3")
-SPLITS = ("train", "val", "test")  # test: held out, laid out as val
+# test: held out, laid out as val; shift / shiftval: the domain-shift pipeline's (ntdm.data.generate).
+# The order fixes each split's seed stream (ntdm.data.generate): append only.
+SPLITS = ("train", "val", "test", "shift", "shiftval")
+EVALUATION_SPLITS = SPLITS[1:]
+SHIFT_SPLITS = ("shift", "shiftval")
 IMAGE_EXTENSIONS = (".JPEG", ".jpg", ".jpeg", ".png", ".JPG", ".PNG")
 
 
@@ -74,7 +78,8 @@ class Pascal3DDataset(Dataset):
 
     Args:
         root: the data set root (holding ``train/`` and ``val/``; ``CAD/`` beside them).
-        split: "train", "val" or "test" (a held-out split laid out as val, see ntdm.data.generate).
+        split: one of :data:`SPLITS`: "train", "val", "test" (a held-out split laid out as val), or
+            the domain-shift splits "shift" and "shiftval" (ntdm.data.generate).
         categories: list of category names; None = every category found in ``{split}/lists``.
         subset: "L0".."L3" (occlusion level) or an OOD nuisance name.
 

@@ -2,29 +2,39 @@
 
 ``generate(out, Settings(...))`` writes::
 
-    out/CAD/{category}/{cad_index:02d}.off               procedural CAD models (ntdm.data.cad)
+    out/CAD/{category}/{cad_index:02d}.off               procedural CAD models (ntdm.data.cad), and
+    out/CAD/{category}/subtypes.json                     each index's subtype and role
     out/train/{images,annotations,lists}/{category}/     training images (L0, training CADs)
     out/val/{images,annotations,lists}/{category}/       L0 validation images, and the OOD
                                                          subsets (lists/{category}_{nuisance}.txt)
     out/val/{...}/{category}FGL{k}_BGL{k}/               occlusion levels L1-L3
     out/test/{...}                                       a held-out test split laid out as val
                                                          (``test_per_level``, ``test_per_nuisance``)
+    out/shift/{...}, out/shiftval/{...}                  the domain-shift splits, laid out as val
+                                                         (``shift_per_level``, ``shiftval_per_level``)
     out/manifest.json                                    settings, counts, timing
     out/.ntdm-stage.json                                 the stage record (ntdm.fingerprint)
 
-Two evaluation splits are drawn the same way from independent seeds: tune settings on ``val``,
-report on ``test`` (its images chose nothing). Test images are named ``{category}_test_{i}``
-so that results of the two splits can never be matched to each other's annotations.
+Evaluation splits, each from its own seeds: tune settings on ``val``, report on ``test`` (its
+images chose nothing). ``shift`` and ``shiftval`` are drawn by a second, independent image
+pipeline (ntdm.data.shift: its own integrator, materials, lights, backgrounds and occluders,
+sharing no asset with the training pipeline of ntdm.data.synth): ``shiftval`` is for choices that
+concern domain shift, ``shift`` only reports. Images are named ``{category}_{split}_{i}`` outside
+``val`` so that results of two splits can never be matched to each other's annotations.
 
-As in Occluded PASCAL3D+, levels L1-L3 are the L0 validation images with occluders pasted on,
-so each validation render gives one image per level. OOD subsets (as OOD-CV): ``shape`` uses
-the held-out CAD instances (the last ``heldout_cad`` indices, never in train or L0-L3),
-``pose`` elevations of 50-80 degrees or in-plane rotations of 20-45 degrees (training:
-elevation -15..45, |theta| <= 10), ``texture`` materials never used in training, ``context``
-held-out background photos and textures, ``weather`` fog / rain / snow / low light.
+As in Occluded PASCAL3D+, levels L1-L3 of the training pipeline are the L0 validation images with
+occluders pasted on, so each validation render gives one image per level; the shift pipeline
+places 3D occluders in the scene and renders each level. OOD subsets (as OOD-CV): ``shape`` uses
+the held-out instances of the training subtypes, ``subtype`` the held-out subtypes (both never in
+shape fitting, training or L0-L3: ntdm.data.cad.CadLayout), ``pose`` elevations of 50-80 degrees
+or in-plane rotations of 20-45 degrees (training: elevation -15..45, |theta| <= 10), ``texture``
+materials never used in training, ``context`` held-out background photos and textures,
+``weather`` fog / rain / snow / low light.
 
 Every image's randomness comes from its own generator seeded by (seed, split, category, subset,
-index), so the output does not depend on the number of workers or on resuming. A job whose
+index, seed family), so the output does not depend on the number of workers or on resuming. The
+seed family (:data:`SEED_FAMILY`) moves when the data format does, so that no image of a new
+format repeats a pose or look of an older split that was scored before. A job whose
 annotation files all exist is skipped (files are written atomically, annotations last), so an
 interrupted run resumes where it stopped. A run on an existing folder must ask for its settings
 (more images, categories, levels or nuisances may be asked: :data:`GROWABLE`) and run the same
@@ -43,14 +53,23 @@ from pathlib import Path
 
 import numpy as np
 
-from ntdm.data.cad import CATEGORIES, build_cad_model, write_off
-from ntdm.data.dataset import LEVELS, SPLITS, subset_folder
+from ntdm.data.cad import (
+    CATEGORIES,
+    ROLE_HELDOUT_INSTANCE,
+    ROLE_HELDOUT_SUBTYPE,
+    ROLE_TRAIN,
+    CadLayout,
+    build_cad_model,
+    write_cad_folder,
+)
+from ntdm.data.dataset import EVALUATION_SPLITS, LEVELS, SHIFT_SPLITS, SPLITS, subset_folder
 from ntdm.data.occluders import BANDS, occlude
 from ntdm.data.ood import WEATHER
 from ntdm.io import atomic_write, write_json, write_text
 
-NUISANCES = ("shape", "pose", "texture", "context", "weather")
-FORMAT_VERSION = 1
+NUISANCES = ("shape", "subtype", "pose", "texture", "context", "weather")
+FORMAT_VERSION = 2
+SEED_FAMILY = 2  # appended to every image's seed; moves with FORMAT_VERSION (module doc)
 TRAIN_ELEVATION = (-15.0, 45.0)  # degrees; the OOD "pose" subset lies outside
 TRAIN_THETA = 10.0  # degrees, |theta| bound in training
 
@@ -67,8 +86,14 @@ class Settings:
     val_per_nuisance: int = 4
     test_per_level: int = 0  # held-out test images per category (each in every level), drawn as val's
     test_per_nuisance: int = 0
-    cad_per_category: int = 5
-    heldout_cad: int = 1  # the last indices, used only by the OOD "shape" subset
+    shift_per_level: int = 0  # domain-shift images per category (each in every level), reported only
+    shiftval_per_level: int = 0  # the domain-shift choice split, from other seeds
+    # CAD models (ntdm.data.cad.CadLayout): training instances per subtype, held-out instances per
+    # subtype (OOD "shape"), held-out subtypes (OOD "subtype"), the number of training subtypes
+    instances: int = 2
+    heldout_instances: int = 1
+    heldout_subtypes: int = 1
+    train_subtypes: int | None = None
     height: int = 192
     width: int = 256
     focal: float = 850.0  # focal * viewport of the crop, pixels (NeMo: 3000 for ~270x700 crops)
@@ -88,38 +113,42 @@ class Settings:
         if bad:
             raise ValueError(f"nuisances: expected a subset of {list(NUISANCES)}, got {list(self.nuisances)}")
         for name in ("per_category", "val_per_level", "val_per_nuisance", "test_per_level", "test_per_nuisance",
-                     "heldout_cad"):
+                     "shift_per_level", "shiftval_per_level"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}: expected >= 0, got {getattr(self, name)}")
-        if self.cad_per_category - self.heldout_cad < 1:
-            raise ValueError(f"cad_per_category ({self.cad_per_category}) must exceed heldout_cad ({self.heldout_cad})")
-        if "shape" in self.nuisances and self.heldout_cad < 1:
-            raise ValueError("heldout_cad: the 'shape' nuisance needs at least one held-out CAD model")
+        self.layout.validate(self.categories)
+        if "shape" in self.nuisances and self.heldout_instances < 1:
+            raise ValueError("heldout_instances: the 'shape' nuisance needs at least one held-out instance per subtype")
+        if "subtype" in self.nuisances and self.heldout_subtypes < 1:
+            raise ValueError("heldout_subtypes: the 'subtype' nuisance needs at least one held-out subtype")
         if self.height < 16 or self.width < 16 or self.focal <= 0 or self.spp < 1:
             raise ValueError(f"height/width (>= 16), focal (> 0), spp (>= 1): got {self.height}, {self.width}, "
                              f"{self.focal}, {self.spp}")
 
     @property
-    def train_cads(self) -> list[int]:
-        return list(range(1, self.cad_per_category - self.heldout_cad + 1))
+    def layout(self) -> CadLayout:
+        """Which CAD instances of which subtypes the data set builds (ntdm.data.cad.CadLayout)."""
+        return CadLayout(self.instances, self.heldout_instances, self.heldout_subtypes, self.train_subtypes)
 
-    @property
-    def heldout_cads(self) -> list[int]:
-        return list(range(self.cad_per_category - self.heldout_cad + 1, self.cad_per_category + 1))
+    def cads(self, category: str, kind: str) -> list[int]:
+        """The CAD indices a job of ``kind`` draws from: held-out instances for the OOD "shape"
+        subset, held-out subtypes for "subtype", the training instances for everything else."""
+        role = {"shape": ROLE_HELDOUT_INSTANCE, "subtype": ROLE_HELDOUT_SUBTYPE}.get(kind, ROLE_TRAIN)
+        return self.layout.indices(category, role)
 
 
 @dataclass(frozen=True)
 class Job:
     """One render: a training image, a validation image (written in every level), or an OOD image."""
 
-    split: str  # "train", "val" or "test"
+    split: str  # one of ntdm.data.dataset.SPLITS
     category: str
-    kind: str  # "train", "val" (an image of every level, in the val or the test split) or a nuisance name
+    kind: str  # "train", "val" (an image of every level, in an evaluation split) or a nuisance name
     index: int
 
     @property
     def name(self) -> str:
-        tag = "test_" if self.split == "test" else ""
+        tag = "" if self.split in ("train", "val") else f"{self.split}_"
         stem = f"{self.category}_{tag}{self.index:05d}"
         return stem if self.kind in ("train", "val") else f"{self.category}_{tag}{self.kind}_{self.index:05d}"
 
@@ -150,7 +179,9 @@ def jobs(settings: Settings) -> list[Job]:
     for cat in settings.categories:
         out += [Job("train", cat, "train", i) for i in range(settings.per_category)]
         for split, per_level, per_nuisance in (("val", settings.val_per_level, settings.val_per_nuisance),
-                                               ("test", settings.test_per_level, settings.test_per_nuisance)):
+                                               ("test", settings.test_per_level, settings.test_per_nuisance),
+                                               ("shift", settings.shift_per_level, 0),
+                                               ("shiftval", settings.shiftval_per_level, 0)):
             if settings.levels:
                 out += [Job(split, cat, "val", i) for i in range(per_level)]
             for n in settings.nuisances:
@@ -160,16 +191,15 @@ def jobs(settings: Settings) -> list[Job]:
 
 def _rng(settings: Settings, job: Job) -> np.random.Generator:
     kinds = ("train", "val") + NUISANCES
-    # SPLITS' order fixes each split's seed stream (append only): old data sets stay the same.
-    return np.random.default_rng([settings.seed, SPLITS.index(job.split),
-                                  CATEGORIES.index(job.category), kinds.index(job.kind), job.index])
+    return np.random.default_rng([settings.seed, SPLITS.index(job.split), CATEGORIES.index(job.category),
+                                  kinds.index(job.kind), job.index, SEED_FAMILY])
 
 
 def plan(settings: Settings, job: Job) -> Plan:
     """The job's pose, CAD instance and seeds (PASCAL3D+-like: azimuth uniform, elevation mostly
     -10..40 degrees, small theta; the "pose" nuisance goes outside that range)."""
     rng = _rng(settings, job)
-    cads = settings.heldout_cads if job.kind == "shape" else settings.train_cads
+    cads = settings.cads(job.category, job.kind)
     cad = int(cads[int(rng.integers(len(cads)))])
     az = float(rng.uniform(0.0, 2.0 * math.pi))
     el = float(np.clip(rng.normal(12.0, 12.0), *TRAIN_ELEVATION))
@@ -221,7 +251,7 @@ def _write_jpeg(path: Path, image: np.ndarray, quality: int) -> None:
 
 # ---- Worker side ----
 
-_CAD_CACHE: dict = {}
+_CAD_CACHE: dict = {}  # (category, cad_index, layout, seed) -> CadModel, per worker
 
 
 def _worker_init() -> None:
@@ -252,8 +282,6 @@ def run_job(args: tuple[str, Settings, Job]) -> dict:
     from ntdm.camera import Camera
     from ntdm.data.annotations import write_annotation
     from ntdm.data.ood import apply_weather
-    from ntdm.data.photos import background
-    from ntdm.data.synth import draw_look, synthesize
 
     out, settings, job = Path(args[0]), args[1], args[2]
     p = plan(settings, job)
@@ -262,33 +290,54 @@ def run_job(args: tuple[str, Settings, Job]) -> dict:
     if is_done(out, settings, job):
         record["skipped"] = True
         return record
-    key = (job.category, p.cad_index, settings.seed)
+    key = (job.category, p.cad_index, settings.layout, settings.seed)
     if key not in _CAD_CACHE:
-        _CAD_CACHE[key] = build_cad_model(job.category, p.cad_index, settings.seed)
+        _CAD_CACHE[key] = build_cad_model(job.category, p.cad_index, settings.seed, settings.layout)
     model = _CAD_CACHE[key]
     rng = np.random.default_rng(p.seed)
     H, W = settings.height, settings.width
     camera = Camera.from_pose(p.azimuth, p.elevation, p.theta, 5.0, H, W, focal=settings.focal, principal=p.principal)
-    look = draw_look(rng, novel_materials=job.kind == "texture", view_dir=camera.center().numpy())
-    bg = background(H, W, rng, heldout=job.kind == "context")
-    image, amodal = synthesize(model, camera, bg, look, rng, settings.spp, p.seed)
+    subsets = [subset for _, subset in job.outputs(settings)]
+    if job.split in SHIFT_SPLITS:
+        from ntdm.data.shift import render_levels
+
+        amodal, levels = render_levels(model, camera, subsets, rng, p.seed)
+    else:
+        amodal, levels = _training_pipeline_levels(model, camera, job, subsets, rng, settings.spp, p.seed)
     common = dict(name=job.name, category=job.category, cad_index=p.cad_index, azimuth=p.azimuth,
                   elevation=p.elevation, theta=p.theta, focal_px=settings.focal, principal=p.principal,
                   image_size=(H, W), amodal_mask=amodal)
     record["occlusion"] = {}
+    nuisance = "iid" if job.kind in ("train", "val") else job.kind
+    extra = {"weather": p.extra["weather"]} if job.kind == "weather" else None
     for folder, subset in job.outputs(settings):
-        img_path, ann_path = _paths(out, job, folder)
-        img, occ = image, None
-        if subset in BANDS:
-            img, occ, ratio = _occlude_with_retries(image, amodal, subset, p.seed)
+        img, occ, ratio = levels[subset]
+        if occ is not None:
             record["occlusion"][subset] = ratio
         if job.kind == "weather":
             img = apply_weather(img, p.extra["weather"], rng)
-        nuisance = "iid" if job.kind in ("train", "val") else job.kind
-        extra = {"weather": p.extra["weather"]} if job.kind == "weather" else None
+        img_path, ann_path = _paths(out, job, folder)
         _write_jpeg(img_path, img, settings.jpeg_quality)
         write_annotation(ann_path, occluder_mask=occ, nuisance=nuisance, extra=extra, **common)
     return record
+
+
+def _training_pipeline_levels(model, camera, job: Job, subsets: list[str], rng: np.random.Generator, spp: int,
+                              seed: int) -> tuple[np.ndarray, dict]:
+    """The training pipeline (ntdm.data.synth) for one job: the amodal mask [H, W] bool and
+    {subset: (image HxWx3 uint8, occluder mask or None, covered fraction)}; levels L1-L3 are the
+    rendered image with 2D occluders pasted on (ntdm.data.occluders)."""
+    from ntdm.data.photos import background
+    from ntdm.data.synth import draw_look, synthesize
+
+    look = draw_look(rng, novel_materials=job.kind == "texture", view_dir=camera.center().numpy())
+    bg = background(camera.height, camera.width, rng, heldout=job.kind == "context")
+    image, amodal = synthesize(model, camera, bg, look, rng, spp, seed)
+    levels = {}
+    for subset in subsets:
+        levels[subset] = (_occlude_with_retries(image, amodal, subset, seed) if subset in BANDS
+                          else (image, None, 0.0))
+    return amodal, levels
 
 
 # ---- Main side ----
@@ -301,7 +350,7 @@ def _settings_json(settings: Settings) -> dict:
 # finished image valid (each is seeded by its own name); the lists are written anew at the end.
 GROWABLE = ("per_category", "val_per_level", "val_per_nuisance", "test_per_level", "test_per_nuisance",
             "categories", "levels", "nuisances")
-OWNED = ("CAD", "train", "val", "test", "manifest.json")
+OWNED = ("CAD",) + SPLITS + ("manifest.json",)
 
 
 def data_stage(out: str | os.PathLike, settings: Settings):
@@ -315,18 +364,18 @@ def data_stage(out: str | os.PathLike, settings: Settings):
 def write_lists(out: Path, settings: Settings, records: list[dict]) -> dict:
     """NeMo lists (``lists/{folder}/mesh{NN}.txt`` per CAD index, ``lists/{cat}_{nuisance}.txt``); returns counts."""
     by_list: dict[Path, list[str]] = {}
-    counts: dict[str, dict[str, int]] = {"train": {}, "val": {}}
-    evaluation = ["val"] + (["test"] if settings.test_per_level or settings.test_per_nuisance else [])
-    if "test" in evaluation:
-        counts["test"] = {}
+    evaluation = [e for e in EVALUATION_SPLITS if e == "val" or any(r["split"] == e for r in records)]
+    counts: dict[str, dict[str, int]] = {split: {} for split in ["train"] + evaluation}
+    with_nuisances = [e for e in evaluation if e not in SHIFT_SPLITS]
     for cat in settings.categories:
         level_folders = [subset_folder(cat, lv) for lv in settings.levels]
+        n_cad = len(settings.layout.entries(cat))
         for split, folders in [("train", [cat])] + [(e, level_folders) for e in evaluation]:
             for folder in folders:
-                for i in range(1, settings.cad_per_category + 1):
+                for i in range(1, n_cad + 1):
                     by_list.setdefault(out / split / "lists" / folder / f"mesh{i:02d}.txt", [])
         for n in settings.nuisances:
-            for split in evaluation:
+            for split in with_nuisances:
                 by_list.setdefault(out / split / "lists" / f"{cat}_{n}.txt", [])
     for r in sorted(records, key=lambda r: r["name"]):
         for folder in r["outputs"]:
@@ -361,8 +410,7 @@ def generate(out: str | os.PathLike, settings: Settings, workers: int = 2, progr
     write_json(out / "manifest.json", {"format_version": FORMAT_VERSION, "status": "in progress",
                                          "settings": _settings_json(settings)})
     for cat in settings.categories:
-        for i in range(1, settings.cad_per_category + 1):
-            write_off(build_cad_model(cat, i, settings.seed).mesh, out / "CAD" / cat / f"{i:02d}.off")
+        write_cad_folder(out / "CAD", cat, settings.layout, settings.seed)
     todo = jobs(settings)
     args = [(str(out), settings, j) for j in todo]
     t0 = time.time()
@@ -396,8 +444,9 @@ def generate(out: str | os.PathLike, settings: Settings, workers: int = 2, progr
         "images_per_second": round(n_images / elapsed, 3) if rendered and elapsed > 0 else None,
         "workers": workers,
         "occlusion_ratio_range": {lv: [round(min(v), 4), round(max(v), 4)] for lv, v in occ.items() if v},
-        "train_cad_indices": settings.train_cads,
-        "heldout_cad_indices": settings.heldout_cads,
+        "cad": {cat: {role: settings.layout.indices(cat, role)
+                      for role in (ROLE_TRAIN, ROLE_HELDOUT_INSTANCE, ROLE_HELDOUT_SUBTYPE)}
+                for cat in settings.categories},
         "camera": {"focal_px": settings.focal, "height": settings.height, "width": settings.width,
                    "distance": 5.0, "note": "annotation focal = 1, viewport = focal_px"},
     }

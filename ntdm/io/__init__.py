@@ -4,7 +4,8 @@
   ``write_png``), mask PNGs, and readers of torch files that name the file when it is corrupt
   (``load_torch_file``, ``load_state``, ``CorruptFileError``).
 - :mod:`ntdm.io.mesh`: the one triangle-mesh reader and writer (``load_mesh``, ``save_mesh``;
-  .off/.obj/.ply/.stl) and the CAD folder layouts (``find_cad_categories``, ``list_mesh_files``).
+  .off/.obj/.ply/.stl) and the CAD folder layouts (``find_cad_categories``, ``list_mesh_files``,
+  ``read_cad_subtypes``).
 
 Two modules rather than one file: together they are about 370 lines of two unrelated concerns
 (byte-safe writing vs. mesh parsing), and only the second needs trimesh.
@@ -19,8 +20,17 @@ from ntdm.io.files import (
                            write_png,
                            write_text,
 )
-from ntdm.io.mesh import MESH_SUFFIXES, find_cad_categories, list_mesh_files, load_mesh, save_mesh
+from ntdm.io.mesh import (
+    CAD_ROLES,
+    MESH_SUFFIXES,
+    SUBTYPES_FILE,
+    find_cad_categories,
+    list_mesh_files,
+    load_mesh,
+    read_cad_subtypes,
+    save_mesh,
+)
 
-__all__ = ["MESH_SUFFIXES", "CorruptFileError", "atomic_write", "find_cad_categories", "list_mesh_files",
-           "load_mesh", "load_state", "load_torch_file", "read_mask_png", "save_mesh", "write_json", "write_png",
+__all__ = ["CAD_ROLES", "MESH_SUFFIXES", "SUBTYPES_FILE", "CorruptFileError", "atomic_write", "find_cad_categories", "list_mesh_files",
+           "load_mesh", "load_state", "load_torch_file", "read_cad_subtypes", "read_mask_png", "save_mesh", "write_json", "write_png",
            "write_text"]

@@ -119,6 +119,39 @@ def find_cad_categories(cad_dir: str | os.PathLike) -> dict[str, list[Path]]:
     return found
 
 
+SUBTYPES_FILE = "subtypes.json"  # our own extra beside a category's CAD files (real PASCAL3D+ has none)
+CAD_ROLES = ("train", "heldout_instance", "heldout_subtype")
+
+
+def read_cad_subtypes(category_dir: str | os.PathLike) -> list[dict] | None:
+    """The subtype record of a category's CAD folder (``CAD/{category}/subtypes.json``, written by
+    ``ntdm make-data``), or None when there is none (real PASCAL3D+: every CAD model is its own
+    subtype and may be trained on).
+
+    Returns one dict per CAD index in order: ``{"cad_index": int, "subtype": str, "role": str}``,
+    role one of :data:`CAD_ROLES` (only "train" models may reach shape fitting and training).
+    Raises :class:`CorruptFileError` naming the file and field when the record is malformed.
+    """
+    import json
+
+    path = Path(category_dir) / SUBTYPES_FILE
+    if not path.is_file():
+        return None
+    try:
+        record = json.loads(path.read_text())
+        models = record["models"]
+    except (ValueError, KeyError, TypeError) as err:
+        raise CorruptFileError(f"{path}: expected JSON with a 'models' list ({type(err).__name__}: {err})") from None
+    out = []
+    for k, m in enumerate(models, 1):
+        if not isinstance(m, dict) or m.get("cad_index") != k or not isinstance(m.get("subtype"), str) \
+                or m.get("role") not in CAD_ROLES:
+            raise CorruptFileError(f"{path}: field 'models[{k - 1}]': expected {{'cad_index': {k}, 'subtype': "
+                                   f"str, 'role': one of {CAD_ROLES}}}, got {m!r}")
+        out.append({"cad_index": k, "subtype": m["subtype"], "role": m["role"]})
+    return out
+
+
 # ---- helpers ----
 
 def _check_suffix(path: Path) -> str:

@@ -1,0 +1,227 @@
+"""The categories that have one design so far (bus, train, boat, bottle, chair, dining table,
+sofa, tv monitor, bicycle, motorbike), each with random proportions per instance; the bicycle's
+first instance is the real bicycle mesh that pybullet ships.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from ntdm.data.cad.primitives import Part, box, cylinder, ellipsoid, hull, legs, segment, tyre
+
+
+def bus(rng: np.random.Generator) -> list[Part]:
+    L, W = 1.0, rng.uniform(0.22, 0.28)
+    H = rng.uniform(0.26, 0.36)
+    r = rng.uniform(0.045, 0.06)
+    z0 = r * 0.8
+    parts = [(box([W, L, H], [0, 0, z0 + H / 2]), "body")]
+    band_h = H * rng.uniform(0.3, 0.4)
+    parts.append((box([W * 1.03, L * 0.96, band_h], [0, 0.01, z0 + H * 0.62]), "glass"))
+    parts.append((box([W * 0.9, 0.01, H * 0.35], [0, -L / 2 - 0.003, z0 + H * 0.65]), "glass"))
+    axles = [-0.32, 0.3] if rng.random() < 0.6 else [-0.32, 0.22, 0.36]
+    for y in axles:
+        for sx in (-1, 1):
+            parts.append((cylinder(r, 0.04, [sx * (W / 2 - 0.01), y * L, r], "x"), "trim"))
+    return parts
+
+
+def train(rng: np.random.Generator) -> list[Part]:
+    n = int(rng.integers(1, 4))
+    W = rng.uniform(0.16, 0.22)
+    H = rng.uniform(0.2, 0.28)
+    gap = 0.02
+    car_len = (1.0 - gap * (n - 1)) / n
+    parts = []
+    for i in range(n):
+        y = -0.5 + car_len / 2 + i * (car_len + gap)
+        parts.append((box([W, car_len, H], [0, y, 0.06 + H / 2]), "body"))
+        parts.append((box([W * 1.02, car_len * 0.85, H * 0.25], [0, y, 0.06 + H * 0.7]), "glass"))
+        for dy in (-0.3, 0.3):
+            parts.append((box([W * 0.9, car_len * 0.2, 0.07], [0, y + dy * car_len, 0.035]), "trim"))
+        if i < n - 1:
+            parts.append((box([W * 0.4, gap * 1.5, H * 0.5], [0, y + car_len / 2 + gap / 2, 0.06 + H * 0.4]), "trim"))
+    nose = hull([[sx * W / 2, -0.5 - 0.001, 0.06 + z] for sx in (-1, 1) for z in (0, H * 0.6)]
+                 + [[sx * W / 2, -0.5 + 0.08, 0.06 + H] for sx in (-1, 1)])
+    parts.append((nose, "glass"))
+    return parts
+
+
+def boat(rng: np.random.Generator) -> list[Part]:
+    L, W = 1.0, rng.uniform(0.25, 0.38)
+    D = rng.uniform(0.1, 0.16)
+    bow = rng.uniform(0.15, 0.3)
+    deck = [[sx * W / 2, y, D] for sx in (-1, 1) for y in (L / 2, -L / 2 + bow)] + [[0, -L / 2, D * 1.15]]
+    keel = [[sx * W * 0.25, y, 0.0] for sx in (-1, 1) for y in (L / 2 * 0.95, -L / 2 + bow * 1.3)]
+    parts = [(hull(deck + keel), "body")]
+    cab_l = rng.uniform(0.2, 0.35)
+    cab_h = rng.uniform(0.08, 0.15)
+    cy = rng.uniform(0.0, 0.2)
+    parts.append((box([W * 0.6, cab_l, cab_h], [0, cy, D + cab_h / 2 - 0.005]), "glass"))
+    if rng.random() < 0.5:
+        parts.append((cylinder(0.012, rng.uniform(0.25, 0.4), [0, cy - 0.05, D + 0.15], "z"), "metal"))
+    return parts
+
+
+def bottle(rng: np.random.Generator) -> list[Part]:
+    R = rng.uniform(0.13, 0.22)
+    body_h = rng.uniform(0.45, 0.65)
+    neck_r = R * rng.uniform(0.25, 0.4)
+    shoulder = rng.uniform(0.1, 0.2)
+    top = 1.0
+    profile = [[0, 0], [R * 0.95, 0], [R, 0.02], [R, body_h], [neck_r, body_h + shoulder],
+               [neck_r, top - 0.06], [neck_r * 1.15, top - 0.06], [neck_r * 1.15, top], [0, top]]
+    body = trimesh.creation.revolve(np.array(profile), sections=32)
+    cap = cylinder(neck_r * 1.2, 0.07, [0, 0, top - 0.03], "z", sections=24)
+    label = cylinder(R * 1.01, body_h * 0.4, [0, 0, body_h * 0.5], "z", sections=32)
+    return [(body, "glass"), (cap, "trim"), (label, "body")]
+
+
+def chair(rng: np.random.Generator) -> list[Part]:
+    S = rng.uniform(0.4, 0.5)  # seat width and depth
+    seat_h = rng.uniform(0.4, 0.5)
+    t = rng.uniform(0.03, 0.05)
+    back_h = rng.uniform(0.4, 0.55)
+    parts = legs(S / 2 - t, S / 2 - t, seat_h, t, "metal", rng.random() < 0.5)
+    parts.append((box([S, S, 0.05], [0, 0, seat_h + 0.025]), "body"))
+    tilt = rng.uniform(0.0, 0.08)
+    back = hull([[sx * S / 2, S / 2 - 0.04 + dy, seat_h + 0.04] for sx in (-1, 1) for dy in (0, 0.04)]
+                 + [[sx * S / 2 * 0.95, S / 2 - 0.04 + tilt + dy, seat_h + back_h] for sx in (-1, 1) for dy in (0, 0.04)])
+    parts.append((back, "body"))
+    if rng.random() < 0.4:
+        for sx in (-1, 1):
+            parts.append((box([0.04, S * 0.8, 0.04], [sx * S / 2, 0, seat_h + 0.22]), "metal"))
+            parts.append((box([0.03, 0.03, 0.2], [sx * S / 2, -S * 0.35, seat_h + 0.11]), "metal"))
+    return parts
+
+
+def diningtable(rng: np.random.Generator) -> list[Part]:
+    L = 1.0
+    W = rng.uniform(0.5, 0.8)
+    H = rng.uniform(0.55, 0.7)
+    top_t = rng.uniform(0.03, 0.06)
+    parts = [(box([W, L, top_t], [0, 0, H - top_t / 2]), "body")]
+    if rng.random() < 0.75:
+        t = rng.uniform(0.04, 0.07)
+        parts += legs(W / 2 - t, L / 2 - t, H - top_t + 0.001, t, "metal", rng.random() < 0.4)
+        parts.append((box([W - 2 * t, L - 2 * t, 0.06], [0, 0, H - top_t - 0.03]), "body"))
+    else:
+        parts.append((cylinder(0.05, H, [0, 0, H / 2], "z"), "metal"))
+        parts.append((box([W * 0.6, L * 0.6, 0.04], [0, 0, 0.02]), "metal"))
+    return parts
+
+
+def sofa(rng: np.random.Generator) -> list[Part]:
+    L = 1.0  # along x: sofas are wide; the front faces -y
+    D = rng.uniform(0.4, 0.55)
+    seat_h = rng.uniform(0.2, 0.28)
+    back_h = rng.uniform(0.25, 0.4)
+    arm_w = rng.uniform(0.06, 0.12)
+    arm_h = rng.uniform(0.12, 0.22)
+    parts = [(box([L, D, seat_h], [0, 0, 0.04 + seat_h / 2]), "body"),
+             (box([L, D * 0.25, back_h + seat_h], [0, D * 0.375, 0.04 + (back_h + seat_h) / 2]), "body")]
+    for sx in (-1, 1):
+        parts.append((box([arm_w, D, seat_h + arm_h], [sx * (L / 2 - arm_w / 2), 0, 0.04 + (seat_h + arm_h) / 2]), "body"))
+    n = int(rng.integers(2, 4))
+    cw = (L - 2 * arm_w) / n
+    for i in range(n):
+        x = -L / 2 + arm_w + cw * (i + 0.5)
+        parts.append((box([cw * 0.97, D * 0.72, 0.06], [x, -D * 0.12, 0.04 + seat_h + 0.025]), "trim"))
+    parts += legs(L / 2 - 0.05, D / 2 - 0.05, 0.045, 0.04, "metal")
+    return parts
+
+
+def tvmonitor(rng: np.random.Generator) -> list[Part]:
+    Wd = 1.0
+    Hs = Wd * rng.uniform(0.55, 0.8)
+    T = rng.uniform(0.04, 0.12)
+    neck_h = rng.uniform(0.08, 0.2)
+    parts = [(box([Wd, T, Hs], [0, 0, neck_h + Hs / 2]), "body"),
+             (box([Wd * 0.92, 0.01, Hs * 0.88], [0, -T / 2 - 0.004, neck_h + Hs / 2]), "glass")]
+    if rng.random() < 0.6:
+        parts.append((box([Wd * 0.5, T * 1.2, Hs * 0.6], [0, T * 0.5, neck_h + Hs / 2]), "body"))
+    parts.append((box([0.06, 0.04, neck_h + 0.01], [0, T * 0.3, neck_h / 2]), "metal"))
+    parts.append((box([Wd * rng.uniform(0.3, 0.5), 0.25, 0.02], [0, 0.0, 0.01]), "metal"))
+    return parts
+
+
+def two_wheeler(rng: np.random.Generator, motor: bool) -> list[Part]:
+    r = rng.uniform(0.15, 0.19) if not motor else rng.uniform(0.14, 0.17)
+    tube = 0.012 if not motor else rng.uniform(0.03, 0.045)
+    wb = 1.0 - 2 * r - 2 * tube  # wheel base so that the length is about 1
+    yf, yr = -wb / 2, wb / 2
+    parts = [(tyre(r, tube, [0, y, r + tube]), "trim") for y in (yf, yr)]
+    hub = r + tube
+    if motor:
+        parts.append((ellipsoid([0.09, 0.26, 0.1], [0, 0.0, hub + 0.12]), "body"))
+        parts.append((box([0.12, 0.3, 0.05], [0, 0.12, hub + 0.2]), "trim"))
+        parts.append((ellipsoid([0.08, 0.12, 0.1], [0, -0.05, hub - 0.02]), "metal"))
+        parts.append((segment([0, yf, hub], [0, yf + 0.12, hub + 0.35], 0.02), "metal"))
+        parts.append((segment([-0.2, yf + 0.12, hub + 0.35], [0.2, yf + 0.12, hub + 0.35], 0.015), "metal"))
+        parts.append((segment([0, yr, hub], [0, 0.1, hub + 0.05], 0.025), "metal"))
+    else:
+        seat_z = hub + rng.uniform(0.3, 0.38)
+        head = [0, yf + 0.1, hub + rng.uniform(0.32, 0.38)]
+        crank = [0, 0.02, hub]
+        seat = [0, yr - 0.18, seat_z]
+        for a, b in ((head, crank), (crank, seat), (seat, head), (crank, [0, yr, hub]), (seat, [0, yr, hub]),
+                     ([0, yf, hub], head)):
+            parts.append((segment(a, b, 0.014), "body"))
+        parts.append((segment([-0.18, head[1] + 0.03, head[2] + 0.05], [0.18, head[1] + 0.03, head[2] + 0.05], 0.011), "metal"))
+        parts.append((segment(head, [0, head[1] + 0.03, head[2] + 0.05], 0.012), "metal"))
+        parts.append((box([0.07, 0.16, 0.03], [0, seat[1], seat_z + 0.02]), "trim"))
+        for y in (yf, yr):
+            parts.append((cylinder(0.02, 0.05, [0, y, hub], "x"), "metal"))
+            for ang in np.linspace(0, math.pi, 4, endpoint=False):
+                d = np.array([0, math.cos(ang), math.sin(ang)]) * r
+                parts.append((segment(np.array([0, y, hub]) - d, np.array([0, y, hub]) + d, 0.004, sections=6), "metal"))
+    return parts
+
+
+def pybullet_bicycle() -> list[tuple[trimesh.Trimesh, str]]:
+    """The real bicycle mesh that pybullet ships (``pybullet_data/bicycle/bike.urdf``), assembled
+    at its rest pose with pybullet's own forward kinematics.
+
+    The URDF's left frame half is a mirrored copy of the right one with inverted winding (not
+    watertight), so it is rebuilt by mirroring the right half. The bike rides along +x; it is
+    turned so that its front faces -y (PASCAL3D+).
+    """
+    import pybullet as pb
+    import pybullet_data
+
+    folder = Path(pybullet_data.getDataPath()) / "bicycle"
+    cid = pb.connect(pb.DIRECT)
+    try:
+        body = pb.loadURDF(str(folder / "bike.urdf"), physicsClientId=cid)
+        visuals = pb.getVisualShapeData(body, physicsClientId=cid)
+        links = {j: pb.getLinkState(body, j, computeForwardKinematics=True, physicsClientId=cid)[4:6]
+                 for j in range(pb.getNumJoints(body, physicsClientId=cid))}
+    finally:
+        pb.disconnect(cid)
+    links[-1] = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))  # the base link frame (loaded at the origin)
+
+    def pose(pos, quat) -> np.ndarray:
+        x, y, z, w = quat
+        T = trimesh.transformations.quaternion_matrix([w, x, y, z])
+        T[:3, 3] = pos
+        return T
+
+    roles = {"frame": "body", "handlebar": "metal", "wheel": "trim"}
+    parts = []
+    for v in visuals:
+        name = Path(v[4].decode() if isinstance(v[4], bytes) else v[4]).name
+        if name == "frame_scaled_left.stl":
+            mesh = trimesh.load(folder / "files" / "frame_scaled_right.stl", force="mesh")
+            mesh.apply_transform(np.diag([1.0, 1.0, -1.0, 1.0]))  # trimesh re-winds faces on a mirror
+        else:
+            mesh = trimesh.load(folder / "files" / name, force="mesh")
+        mesh.apply_scale(v[3])
+        mesh.apply_transform(pose(*links[v[1]]) @ pose(v[5], v[6]))
+        parts.append((mesh, next(r for k, r in roles.items() if k in name)))
+    turn = trimesh.transformations.rotation_matrix(-math.pi / 2, [0, 0, 1])  # +x (front) -> -y
+    for m, _ in parts:
+        m.apply_transform(turn)
+    return parts
