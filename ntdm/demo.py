@@ -35,8 +35,13 @@ class DemoSettings:
     val_per_level: int = 8  # per category
     test_per_level: int = 16  # per category
     eval_split: str = "test"
-    nuisances: tuple[str, ...] = ()  # OOD subsets (shape, pose, texture, context, weather): Table 2 columns
-    val_per_nuisance: int = 4  # per category (val and test alike)
+    # OOD subsets (shape, subtype, pose, texture, context, weather): Table 2 columns. "shape": held-out
+    # instances of the training subtypes; "subtype": the held-out subtype (ntdm.data.cad.CadLayout).
+    nuisances: tuple[str, ...] = ("shape", "subtype")
+    val_per_nuisance: int = 8  # per category (val and test alike)
+    # The domain-shift split (a second image pipeline, ntdm.data.shift), reported beside the test
+    # split: images per category, each in every level; 0 = none.
+    shift_per_level: int = 16
     # Crop size: with stride-8 features a 128x160 crop leaves an aeroplane (5-9 % of the crop) a
     # few dozen feature cells, too few for its correspondences; 192x240 was chosen on the
     # validation images (the README's demo section has the measurement).
@@ -44,7 +49,12 @@ class DemoSettings:
     width: int = 240
     focal: float = 840.0  # keeps the object at the same relative size as the generator's default
     spp: int = 4
-    cad_per_category: int = 4
+    # CAD models (ntdm.data.cad.CadLayout): training instances per subtype, held-out instances per
+    # subtype, held-out subtypes (the catalogue's last), training subtypes (None: all the others)
+    instances: int = 2
+    heldout_instances: int = 1
+    heldout_subtypes: int = 1
+    train_subtypes: int | None = None
     shape_steps: int = 300
     shape_level: int = 3  # icosphere level of the template (the paper: 4)
     # More epochs raise the held-out correspondence (16: 0.760 against 0.690) and helped on the
@@ -62,6 +72,9 @@ class DemoSettings:
     train_occlusion: float = 0.25
     train_occlusion_min: float = 0.1
     train_occlusion_max: float = 0.4
+    # Photometric randomisation of the training images (TrainConfig.photometric): the probability
+    # per image and step; 0 trains on the images as rendered.
+    train_photometric: float = 0.0
     # Flip negatives (TrainConfig.flip_negatives): the softmax weight of each positive's hard
     # negative under the azimuth flip of the pose; 0 trains without them.
     train_flip_negatives: float = 0.0
@@ -109,6 +122,8 @@ class DemoSettings:
         _train_config(self, 0)  # TrainConfig checks the training knobs now, not after data and shapes
         if self.eval_split == "test" and self.test_per_level < 1 and not self.nuisances:
             raise ValueError("test_per_level: expected >= 1 when eval_split is 'test'")
+        if self.shift_per_level < 0:
+            raise ValueError(f"shift_per_level: expected >= 0, got {self.shift_per_level}")
 
     def inference_config(self) -> "InferenceConfig":
         """The demo's inference settings: the CPU default with its steps, batch size, grid and pruning."""
@@ -153,7 +168,8 @@ ABLATIONS = (
 # The demo's stages and those whose outputs each reads: overwriting a stage overwrites its readers.
 # "compare" is every --compare row (the ablation and backend runs, the b = 1 model).
 DEMO_STAGES = {"data": (), "shapes": ("data",), "train": ("data", "shapes"), "infer": ("data", "shapes", "train"),
-               "baselines": ("data",), "compare": ("data", "shapes", "train")}
+               "infer_shift": ("data", "shapes", "train"), "baselines": ("data",),
+               "compare": ("data", "shapes", "train")}
 
 
 def overwritten_stages(names: bool | Iterable[str]) -> set[str]:
@@ -235,9 +251,9 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
                             val_per_nuisance=s.val_per_nuisance if s.nuisances else 0,
                             test_per_level=s.test_per_level,
                             test_per_nuisance=s.val_per_nuisance if s.nuisances else 0,
-                            cad_per_category=s.cad_per_category,
-                            heldout_cad=1 if "shape" in s.nuisances else 0,  # the OOD "shape" subset's unseen CAD
-                            height=s.height, width=s.width,
+                            shift_per_level=s.shift_per_level, instances=s.instances,
+                            heldout_instances=s.heldout_instances, heldout_subtypes=s.heldout_subtypes,
+                            train_subtypes=s.train_subtypes, height=s.height, width=s.width,
                             focal=s.focal, spp=s.spp, seed=seed), workers=2, progress=progress,
                  overwrite="data" in redo)
     times["data"] = time.perf_counter() - t
@@ -266,11 +282,21 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
                       overwrite="infer" in redo, workers=s.infer_workers, model_dirs=(train_dir, shapes_dir))
     times["infer"] = time.perf_counter() - t
 
+    shift_dir = out / "infer_shift"
+    if s.shift_per_level:
+        t = time.perf_counter()
+        with _stage("infer_shift"):
+            infer_dataset(data, shift_dir, trained, shapes, icfg, backend=s.backend, subsets=tuple(s.levels),
+                          split="shift", seed=seed, progress=progress, search_dir=train_dir / "search_maps",
+                          overwrite="infer_shift" in redo, workers=s.infer_workers, model_dirs=(train_dir, shapes_dir))
+        times["infer_shift"] = time.perf_counter() - t
+
     runs = {f"NTDM ({s.backend})": infer_dir}
     t = time.perf_counter()
     tasks = tuple(s.baselines) + (tuple(task for task, _ in BASELINES) if "baselines" in s.compare else ())
     with _stage("baselines"):
-        extra = _baselines(out, data, s, tuple(dict.fromkeys(tasks)), seed, progress, "baselines" in redo)
+        extra, extra_shift = _baselines(out, data, s, tuple(dict.fromkeys(tasks)), seed, progress,
+                                        "baselines" in redo)
     times["baselines"] = time.perf_counter() - t
     if s.compare:
         t = time.perf_counter()
@@ -285,11 +311,20 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
     t = time.perf_counter()
     metrics = evaluate_runs(runs, data, out, split=s.eval_split, settings={"seed": seed, "demo": vars(s)},
                             extra=extra, seed=seed)
-    times["evaluate"] = time.perf_counter() - t
     paths = {"data": data, "shapes": shapes_dir, "train": train_dir, "infer": infer_dir,
              "metrics": out / "metrics.json", "tables": out / "tables.md",
              "plot": out / "accuracy_vs_occlusion.png"}
-    return {"metrics": metrics, "paths": paths, "times_s": times, "failed": failed_images(metrics)}
+    result = {"metrics": metrics, "paths": paths, "times_s": times, "failed": failed_images(metrics)}
+    if s.shift_per_level:
+        shift = evaluate_runs({f"NTDM ({s.backend})": shift_dir}, data, out / "shift", split="shift",
+                              settings={"seed": seed, "demo": vars(s)}, extra=extra_shift, seed=seed)
+        result["metrics_shift"] = shift
+        paths.update(infer_shift=shift_dir, metrics_shift=out / "shift" / "metrics.json",
+                     tables_shift=out / "shift" / "tables.md")
+        for method, n in failed_images(shift).items():
+            result["failed"][method] = result["failed"].get(method, 0) + n
+    times["evaluate"] = time.perf_counter() - t
+    return result
 
 
 def _train_config(s: DemoSettings, seed: int, **changes):
@@ -299,6 +334,7 @@ def _train_config(s: DemoSettings, seed: int, **changes):
     return TrainConfig(seed=seed).replace(**{**FAST, "epochs": s.train_epochs, "renderer": s.backend,
                                              "feature_dim": s.feature_dim, "occlusion": s.train_occlusion,
                                              "occlusion_band": (s.train_occlusion_min, s.train_occlusion_max),
+                                             "photometric": s.train_photometric,
                                              "flip_negatives": s.train_flip_negatives, **changes})
 
 
@@ -344,15 +380,18 @@ def _ablation_run(d: Path, data: Path, trained, shapes: dict, icfg, backend: str
 
 
 def _baselines(out: Path, data: Path, s: DemoSettings, tasks: tuple[str, ...], seed: int,
-               progress: bool, overwrite: bool) -> dict[str, list]:
+               progress: bool, overwrite: bool) -> tuple[dict[str, list], dict[str, list]]:
     """The feed-forward baselines of ``tasks`` (ImageNet classifiers with task heads,
     ntdm.baselines) trained for NTDM's epochs: ``{method: per-image ImageScores}`` on the subsets
-    of the evaluation split (per image, so that evaluation pairs them with NTDM's image by image)."""
+    of the evaluation split, and on the levels of the shift split (empty without one); per image,
+    so that evaluation pairs them with NTDM's image by image."""
     from ntdm.baselines import evaluate_feedforward, train_feedforward
 
-    extra = {}
+    extra, shift = {}, {}
     for task in tasks:
         model = train_feedforward(data, out / "baselines" / task, task, epochs=s.train_epochs,
                                   categories=list(s.categories), seed=seed, progress=progress, overwrite=overwrite)
         extra[BASELINE_NAMES[task]] = evaluate_feedforward(model, data, s.subsets, split=s.eval_split)
-    return extra
+        if s.shift_per_level:
+            shift[BASELINE_NAMES[task]] = evaluate_feedforward(model, data, tuple(s.levels), split="shift")
+    return extra, shift

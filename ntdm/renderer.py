@@ -8,11 +8,12 @@ pose, shape latent, scale):
 - ``render(verts, faces, uv, texture, camera, background=None) -> RenderOutput``: the feature
   image ``F`` of the textured mesh composited over the background vector, its coverage ``alpha``
   (amodal mask) and a G-buffer;
-- ``similarity(verts, faces, uv, texture, camera, feature_map, background, mode="max")
+- ``similarity(verts, faces, uv, texture, camera, feature_map, background, mode="max", margin=0)
   -> SimilarityOutput``: the per-pixel render-and-compare score of the paper's reconstruction
-  loss, ``alpha * max(f.F_obj, f.beta) + (1 - alpha) * f.beta`` (``mode="plain"``: ``f.F_obj``
-  for the max) with ``F_obj`` the object's feature, the foreground ``hit & (f.F_obj > f.beta)``
-  and the loss ``1 - mean(score)``;
+  loss, ``alpha * max(f.F_obj, f.beta - margin) + (1 - alpha) * f.beta`` (``mode="plain"``:
+  ``f.F_obj`` for the max) with ``F_obj`` the object's feature, the foreground
+  ``hit & (f.F_obj > f.beta - margin)`` and the loss ``1 - mean(score)``; ``margin`` >= 0 is what
+  a covered pixel that the background explains better costs (0: the paper's Eq. 6);
 - ``gbuffer(verts, faces, uv, camera) -> GBuffer``: uv, normal, depth, face and hit mask at the
   pixel centres (no gradients), for training and the masks.
 
@@ -99,7 +100,7 @@ class Renderer(Protocol):
 
     def similarity(self, verts: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
                    feature_map: Tensor, background: Tensor, mode: str = "max",
-                   foreground: bool = True) -> SimilarityOutput: ...
+                   foreground: bool = True, margin: float = 0.0) -> SimilarityOutput: ...
 
     def gbuffer(self, verts: Tensor, faces: Tensor, uv: Tensor, camera: Camera) -> GBuffer: ...
 
@@ -454,14 +455,14 @@ class BackendRenderer:
 
     def similarity(self, verts: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
                    feature_map: Tensor, background: Tensor, mode: str = "max",
-                   foreground: bool = True) -> SimilarityOutput:
+                   foreground: bool = True, margin: float = 0.0) -> SimilarityOutput:
         """The default: :func:`compose_similarity` of :meth:`render` (``foreground``: whether the
         caller needs the FG decision; it costs nothing extra here, so it is always computed)."""
-        check_mode(mode)
+        check_mode(mode, margin)
         self.check_feature_map(feature_map, background, self.height, self.width)
         self.check_texture(texture, feature_map.shape[0])
         return compose_similarity(self.render(verts, faces, uv, texture, camera, background), feature_map,
-                                  background, mode)
+                                  background, mode, margin)
 
     def gbuffer(self, verts: Tensor, faces: Tensor, uv: Tensor, camera: Camera) -> GBuffer:
         """The default: the G-buffer fields of :meth:`render` with a blank texture (no gradients)."""
@@ -471,29 +472,35 @@ class BackendRenderer:
 
 
 def compose_similarity(out: RenderOutput, feature_map: Tensor, background: Tensor,
-                       mode: str = "max") -> SimilarityOutput:
-    """The similarity of a render: ``score = max(f.F, c)`` (``mode="plain"``: ``f.F``) with
-    ``c = f.beta``, ``foreground = hit & (f.F > c)``, ``loss = 1 - mean(score)``.
+                       mode: str = "max", margin: float = 0.0) -> SimilarityOutput:
+    """The similarity of a render: ``score = max(f.F, c - alpha margin)`` (``mode="plain"``:
+    ``f.F``) with ``c = f.beta``, ``foreground = hit & (f.F > c - alpha margin)``,
+    ``loss = 1 - mean(score)``.
 
     A pixel of coverage ``alpha`` composites the object feature over the background,
     ``F = alpha F_obj + (1 - alpha) beta``, so for ``alpha`` in [0, 1]
-    ``alpha max(f.F_obj, c) + (1 - alpha) c = max(f.F, c)`` and ``f.F > c <=> f.F_obj > c`` where
-    ``alpha > 0``: the score of the contract from the render alone. A backend whose pixel is an
-    average of samples with their own max (Mitsuba, a supersampled raster) scores at least this
-    much (the max is convex); the two are equal in ``"plain"`` mode and wherever no pixel's samples
-    fall on both sides of ``c``.
+    ``alpha max(f.F_obj, c - m) + (1 - alpha) c = max(f.F, c - alpha m)`` and
+    ``f.F_obj > c - m <=> f.F > c - alpha m`` where ``alpha > 0``: the score of the contract from
+    the render alone. A backend whose pixel is an average of samples with their own max (Mitsuba,
+    a supersampled raster) scores at least this much (the max is convex); the two are equal in
+    ``"plain"`` mode and wherever no pixel's samples fall on both sides of ``c - m``.
     """
     f = feature_map.to(out.features)
     c = torch.einsum("chw,c->hw", f, background.to(f))  # [H, W]
     d = (f * out.features).sum(-3)  # [..., H, W]
-    score = torch.maximum(d, c) if mode == "max" else d
-    foreground = (out.face >= 0) & (d.detach() > c)
+    compete = c - out.mask * margin if margin else c
+    score = torch.maximum(d, compete) if mode == "max" else d
+    foreground = (out.face >= 0) & (d.detach() > compete.detach())
     return SimilarityOutput(score, foreground, out.mask, 1.0 - score.mean(dim=(-2, -1)))
 
 
-def check_mode(mode: str) -> None:
+def check_mode(mode: str, margin: float = 0.0) -> None:
+    """A ValueError unless ``mode`` is one of :data:`MODES` and ``margin`` a finite number >= 0
+    (used by the ``"max"`` mode only)."""
     if mode not in MODES:
         raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
+    if not (math.isfinite(margin) and margin >= 0):
+        raise ValueError(f"margin: expected a finite number >= 0, got {margin}")
 
 
 def render_background(background: Tensor | None, texture: Tensor) -> Tensor:

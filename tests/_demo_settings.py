@@ -5,5 +5,6 @@ from ntdm.demo import DemoSettings
 
 TINY = DemoSettings(categories=("car", "aeroplane"), per_category=2, levels=("L0",), val_per_level=1,
                     test_per_level=2, height=48, width=64,
-                    focal=210.0, spp=1, cad_per_category=2, shape_steps=3, shape_level=2, train_epochs=1,
+                    focal=210.0, spp=1, instances=1, heldout_instances=0, heldout_subtypes=0,
+                    train_subtypes=2, nuisances=(), shift_per_level=0, shape_steps=3, shape_level=2, train_epochs=1,
                     infer_steps=2, init_batch=144)

@@ -43,6 +43,9 @@ class EllipsoidShapes(nn.Module):
         z[cad_index - 1] = 1.0
         return z
 
+    def subtype_latents(self) -> Tensor:
+        return torch.eye(self.latent_dim)  # one CAD model per subtype
+
     def average_latent(self) -> Tensor:
         return torch.full((self.latent_dim,), 1.0 / self.latent_dim)
 

@@ -8,14 +8,16 @@ import torch
 
 from ntdm.camera import Camera
 from ntdm.data import Pascal3DDataset, load_cad_models
-from ntdm.data.generate import TRAIN_ELEVATION, TRAIN_THETA, Job, Settings, generate, plan
+from ntdm.data.cad import ROLE_HELDOUT_INSTANCE, ROLE_HELDOUT_SUBTYPE, ROLE_TRAIN
+from ntdm.data.generate import NUISANCES, TRAIN_ELEVATION, TRAIN_THETA, Job, Settings, generate, plan
 from ntdm.data.occluders import BANDS, occlude
 from ntdm.data.ood import WEATHER, apply_weather
 from ntdm.data.silhouette import iou, silhouette
 
-SETTINGS = Settings(categories=("car", "chair"), per_category=2, levels=("L0", "L1", "L2", "L3"), val_per_level=2,
-                    nuisances=("shape", "pose", "texture", "context", "weather"), val_per_nuisance=1,
-                    cad_per_category=3, heldout_cad=1, height=96, width=128, focal=425.0, spp=4, seed=7)
+SETTINGS = Settings(categories=("car", "aeroplane"), per_category=2, levels=("L0", "L1", "L2", "L3"), val_per_level=2,
+                    nuisances=NUISANCES, val_per_nuisance=1, instances=1, heldout_instances=1, heldout_subtypes=1,
+                    train_subtypes=2, height=96, width=128, focal=425.0, spp=4, seed=7)
+N_NUISANCES = len(NUISANCES)
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +63,7 @@ def test_projected_cad_mesh_reproduces_every_rendered_amodal_mask(benchmark):
                 proj = silhouette(mesh.vertices, mesh.faces, it["camera"])
                 assert iou(proj, it["amodal_mask"].numpy()) >= 0.97, it["name"]
                 n += 1
-    assert n == 2 * (2 + 4 * 2 + 5)
+    assert n == 2 * (2 + 4 * 2 + N_NUISANCES)
 
 
 def test_occlusion_ratios_fall_in_their_bands(benchmark):
@@ -89,10 +91,19 @@ def test_levels_share_the_clean_validation_renders(benchmark):
 
 def test_ood_subsets_leave_the_training_distribution(benchmark):
     out, _ = benchmark
+    layout = SETTINGS.layout
+    for cat in SETTINGS.categories:
+        train_cads = set(layout.indices(cat, ROLE_TRAIN))
+        for subset in ("L0", "L3", "pose", "texture"):
+            val = Pascal3DDataset(out, "val", [cat], subset=subset)
+            assert {val[i]["cad_index"] for i in range(len(val))} <= train_cads
+        train = Pascal3DDataset(out, "train", [cat])
+        assert {train[i]["cad_index"] for i in range(len(train))} <= train_cads
+        shape = Pascal3DDataset(out, "val", [cat], subset="shape")
+        assert {shape[i]["cad_index"] for i in range(len(shape))} <= set(layout.indices(cat, ROLE_HELDOUT_INSTANCE))
+        subtype = Pascal3DDataset(out, "val", [cat], subset="subtype")
+        assert {subtype[i]["cad_index"] for i in range(len(subtype))} <= set(layout.indices(cat, ROLE_HELDOUT_SUBTYPE))
     train = Pascal3DDataset(out, "train")
-    assert {train[i]["cad_index"] for i in range(len(train))} <= set(SETTINGS.train_cads)
-    shape = Pascal3DDataset(out, "val", subset="shape")
-    assert {shape[i]["cad_index"] for i in range(len(shape))} == set(SETTINGS.heldout_cads)
     for i in range(len(train)):
         assert math.radians(TRAIN_ELEVATION[0]) <= train[i]["elevation"] <= math.radians(TRAIN_ELEVATION[1])
         assert abs(train[i]["theta"]) <= math.radians(TRAIN_THETA) + 1e-6
@@ -105,9 +116,10 @@ def test_ood_subsets_leave_the_training_distribution(benchmark):
 def test_manifest_counts_and_resume_skips_finished_images(benchmark):
     out, manifest = benchmark
     counts = manifest["counts"]
-    assert counts["train"] == {"car": 2, "chair": 2}
-    assert counts["val"]["carFGL3_BGL3"] == 2 and counts["val"]["chair_weather"] == 1
-    assert manifest["images_written"] == 2 * (2 + 4 * 2 + 5) and manifest["renders"] == 2 * (2 + 2 + 5)
+    assert counts["train"] == {"car": 2, "aeroplane": 2}
+    assert counts["val"]["carFGL3_BGL3"] == 2 and counts["val"]["aeroplane_weather"] == 1
+    assert manifest["images_written"] == 2 * (2 + 4 * 2 + N_NUISANCES)
+    assert manifest["renders"] == 2 * (2 + 2 + N_NUISANCES)
     ann = out / "val" / "annotations" / "car" / "car_00000.npz"
     before = ann.stat().st_mtime_ns
     again = generate(out, SETTINGS, workers=1, progress=False)
@@ -154,23 +166,30 @@ def test_bad_settings_are_refused():
         Settings(categories=("spaceship",)).validate()
     with pytest.raises(ValueError, match="levels"):
         Settings(levels=("L4",)).validate()
-    with pytest.raises(ValueError, match="heldout_cad"):
-        Settings(cad_per_category=2, heldout_cad=2).validate()
+    with pytest.raises(ValueError, match="heldout_subtypes: category 'car' has 9 subtype"):
+        Settings(categories=("car",), heldout_subtypes=9).validate()
+    with pytest.raises(ValueError, match="heldout_instances"):
+        Settings(categories=("car",), nuisances=("shape",), heldout_instances=0).validate()
 
 
 def test_procedural_cars_have_a_distinct_front_and_back():
-    """The nose (-y, azimuth 0 looks at it) is lower than the boot and the cabin sits behind the
-    middle, on every instance: a front/back-symmetric car would make poses 180 degrees ambiguous."""
-    from ntdm.data.cad import build_cad_model
+    """On every car subtype the nose (-y, azimuth 0 looks at it) is lower than the tail, and the
+    cabin sits behind the middle (the pickup's is forward: its load bed marks the tail): a
+    front/back-symmetric car would make poses 180 degrees ambiguous."""
+    from ntdm.data.cad import SUBTYPES, build_instance
 
-    for i in range(1, 6):
-        m = build_cad_model("car", i, seed=0)
-        v = m.mesh.vertices
-        front, back = v[v[:, 1] < -0.45], v[v[:, 1] > 0.45]
-        assert front[:, 2].max() < back[:, 2].max() - 0.02, i
-        top = v[v[:, 2] > v[:, 2].max() - 1e-6]  # the cabin roof
-        assert top[:, 1].mean() > 0.03, i
-        assert m.mesh.is_watertight
+    for sub in SUBTYPES["car"]:
+        for i in range(3):
+            mesh, _ = build_instance("car", sub.name, i, seed=0)
+            v = mesh.vertices
+            front, back = v[v[:, 1] < -0.45], v[v[:, 1] > 0.45]
+            assert front[:, 2].max() < back[:, 2].max() - 0.02, (sub.name, i)
+            top = v[v[:, 2] > v[:, 2].max() - 1e-6]  # the cabin roof
+            if sub.name == "pickup":
+                assert back[:, 2].max() > front[:, 2].max() + 0.05
+            else:
+                assert top[:, 1].mean() > 0.03, (sub.name, i)
+            assert mesh.is_watertight
 
 
 def test_test_split_is_held_out_and_leaves_val_unchanged(benchmark, tmp_path):

@@ -94,7 +94,9 @@ def main(args: argparse.Namespace) -> int:
     torch.set_num_threads(max(1, torch.get_num_threads()))
     res = run_demo(args.out, args.seed, settings_from_args(args), progress=not args.quiet,
                    device=args.device, overwrite=args.overwrite)
-    print(occlusion_table(res["metrics"]))
+    print(f"test split:\n{occlusion_table(res['metrics'])}")
+    if "metrics_shift" in res:
+        print(f"domain-shift split (a second image pipeline):\n{occlusion_table(res['metrics_shift'])}")
     print("stage times (s): " + ", ".join(f"{k} {v:.0f}" for k, v in res["times_s"].items()))
     for k, v in res["paths"].items():
         print(f"{k:>8}: {v}")

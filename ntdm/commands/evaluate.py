@@ -36,9 +36,13 @@ def register(subparsers) -> None:
     p.add_argument("runs", nargs="+", type=_run, help="METHOD=INFER_DIR (or just INFER_DIR for NTDM)")
     p.add_argument("--data", required=True, help="data root with the ground truth")
     p.add_argument("--out", required=True, help="results folder")
-    p.add_argument("--split", default="val", choices=("train", "val", "test"))
+    p.add_argument("--split", default="val",
+                   help="the data set's split the results are of (val, test, shift, ...; the loader names them all)")
     p.add_argument("--seed", type=int, default=0,
                    help="seed of the bootstrap intervals (recorded in settings.json; the same seed, the same numbers)")
+    p.add_argument("--diagnose", action="store_true",
+                   help="also diagnose each run (ntdm.evaluation.diagnosis: amodal swelling, wrong-class margins, "
+                        "search or fit, the two class rules) into OUT/diagnosis.json")
     p.set_defaults(func=main)
 
 
@@ -51,5 +55,15 @@ def main(args: argparse.Namespace) -> int:
     failed = failed_images(metrics)
     if failed:
         print("images whose inference failed (scored as wrong): " + ", ".join(f"{m}: {n}" for m, n in failed.items()))
-    print(f"written: {args.out}/metrics.json, tables.md, per_image.json, plots")
+    if args.diagnose:
+        from ntdm.evaluation.diagnosis import diagnose, table
+        from ntdm.io import write_json
+
+        report = {}
+        for method, folder in _unique_methods(args.runs).items():
+            report[method] = diagnose(folder, args.data, args.split)
+            print(f"diagnosis of {method}:\n{table(report[method]['rows'])}")
+        write_json(Path(args.out) / "diagnosis.json", report)
+    print(f"written: {args.out}/metrics.json, tables.md, per_image.json, plots"
+          + (", diagnosis.json" if args.diagnose else ""))
     return 0

@@ -98,6 +98,9 @@ def add_inference_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--size-prior", type=float, default=None,
                    help="weight of the prior log(d/5)^2 + mean(log s'^2) against swelling fits "
                         "(CPU default 0.2, --paper 0)")
+    p.add_argument("--covered-bg-cost", type=float, default=None, metavar="M",
+                   help="what a pixel of the projected object costs when the background explains it better "
+                        "(the 'max' rule's BG pixels score c - M; 0 = the paper's Eq. 6)")
     p.add_argument("--converge-window", type=int, default=None,
                    help="convergence stop: window of steps (0 = always run --steps)")
     p.add_argument("--converge-tol", type=float, default=None,
@@ -112,7 +115,7 @@ def config_from_args(args: argparse.Namespace) -> InferenceConfig:
     changes = {k: getattr(args, k) for k in ("steps", "lr", "init_batch", "latent_init", "loss_mode", "clutter",
                                              "classify", "prune_top", "feature_stride", "starts", "flip_margin",
                                              "search", "search_dtype", "search_rerank",
-                                             "converge_window", "converge_tol", "size_prior",
+                                             "converge_window", "converge_tol", "size_prior", "covered_bg_cost",
                                              "random_pool", "render_threads") if getattr(args, k) is not None}
     if args.grid is not None:
         changes.update(zip(("n_azimuth", "n_elevation", "n_theta"), args.grid))
@@ -135,8 +138,9 @@ def register(subparsers) -> None:
     p.add_argument("--shapes", required=True, help="shape models root ({category}/model.pt)")
     p.add_argument("--out", required=True, help="result folder (SUBSET/NAME.json + PNGs + .obj); resumed with the same settings, "
                                                     "inputs and code (else see --overwrite)")
-    p.add_argument("--split", default="val", choices=("train", "val", "test"),
-                   help="data split (tune settings on val, report on test)")
+    p.add_argument("--split", default="val",
+                   help="data split: val, test, shift, shiftval (tune settings on val and shiftval, report on test "
+                        "and shift)")
     p.add_argument("--subsets", type=_list, default=["L0"], help="comma-separated: L0,L1,L2,L3 or nuisance names")
     p.add_argument("--categories", type=_list, default=None)
     p.add_argument("--limit", type=int, default=None, help="at most N images per subset")

@@ -55,7 +55,7 @@ def register(subparsers) -> None:
                       ("texture_size", int), ("n_bins", int), ("feature_dim", int), ("tau", float),
                       ("n_positive", int), ("n_negative", int), ("n_class_negative", int),
                       ("background_size", int), ("checkpoint_every", int), ("temperature", float),
-                      ("momentum", float), ("fragment_stride", int), ("occlusion", float),
+                      ("momentum", float), ("fragment_stride", int), ("occlusion", float), ("photometric", float),
                       ("flip_negatives", float)):
         p.add_argument("--" + name.replace("_", "-"), type=typ, default=None,
                        help=f"default {getattr(d, name)} ({FAST[name]} with --fast)" if name in FAST

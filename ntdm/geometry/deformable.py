@@ -61,16 +61,25 @@ class DeformableMesh(nn.Module):
 
     Buffers: ``template`` [V, 3] unit icosphere, ``faces`` [F, 3] int64 (outward winding).
     Attributes: ``latent_dim`` (K), ``category``, ``cad_names`` (the CAD model of each one-hot
-    latent, in order), ``config`` (what :meth:`load` needs to rebuild the module).
+    latent, in order), ``subtypes`` (the CAD subtypes: [(name, [1-based latent indices of its
+    instances])], default every CAD model its own subtype), ``config`` (what :meth:`load` needs to
+    rebuild the module).
     """
 
     def __init__(self, latent_dim: int, category: str = "", cad_names: list[str] | None = None,
                  level: int = DEFAULT_LEVEL, n_freqs: int = 4, hidden: int = 128, layers: int = 3,
-                 init_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)):
+                 init_scale: tuple[float, float, float] = (1.0, 1.0, 1.0),
+                 subtypes: list[tuple[str, list[int]]] | None = None):
         super().__init__()
         cad_names = list(cad_names) if cad_names is not None else [f"{i + 1:02d}" for i in range(latent_dim)]
         if len(cad_names) != latent_dim:
             raise ValueError(f"cad_names: expected {latent_dim} names (one per latent), got {len(cad_names)}")
+        subtypes = [(str(n), [int(i) for i in idx]) for n, idx in subtypes] if subtypes is not None \
+            else [(name, [k + 1]) for k, name in enumerate(cad_names)]
+        covered = sorted(i for _, idx in subtypes for i in idx)
+        if covered != list(range(1, latent_dim + 1)):
+            raise ValueError(f"subtypes: expected every latent index 1..{latent_dim} in exactly one subtype, "
+                             f"got {[(n, idx) for n, idx in subtypes]}")
         if len(init_scale) != 3 or min(init_scale) <= 0:
             raise ValueError(f"init_scale: expected 3 positive values, got {init_scale}")
         template, faces = icosphere(level)
@@ -79,8 +88,10 @@ class DeformableMesh(nn.Module):
         self.latent_dim = latent_dim
         self.category = category
         self.cad_names = cad_names
+        self.subtypes = subtypes
         self.config = {"latent_dim": latent_dim, "category": category, "cad_names": cad_names,
-                       "level": level, "n_freqs": n_freqs, "hidden": hidden, "layers": layers}
+                       "level": level, "n_freqs": n_freqs, "hidden": hidden, "layers": layers,
+                       "subtypes": [{"name": n, "latents": idx} for n, idx in subtypes]}
         self.psi = DeformationField(latent_dim, n_freqs, hidden, layers)
         self.log_scale = nn.Parameter(torch.log(torch.tensor(init_scale, dtype=torch.float32)))
 
@@ -114,6 +125,14 @@ class DeformableMesh(nn.Module):
         z[int(cad_index) - 1] = 1.0
         return z
 
+    def subtype_latents(self) -> Tensor:
+        """One latent per CAD subtype [S, K]: the mean of its instances' one-hot latents (the
+        paper's one start per ground-truth subtype; with one CAD model per subtype, its one-hot)."""
+        z = torch.zeros(len(self.subtypes), self.latent_dim, device=self.template.device)
+        for s, (_, idx) in enumerate(self.subtypes):
+            z[s, [i - 1 for i in idx]] = 1.0 / len(idx)
+        return z
+
     def average_latent(self) -> Tensor:
         """The average shape's latent ``z = 1/n`` [K]."""
         return torch.full((self.latent_dim,), 1.0 / self.latent_dim, device=self.template.device)
@@ -144,9 +163,10 @@ class DeformableMesh(nn.Module):
                 raise ValueError(f"{path}: missing field '{key}'")
         cfg = payload["config"]
         try:
+            subtypes = [(g["name"], g["latents"]) for g in cfg["subtypes"]] if "subtypes" in cfg else None
             model = cls(cfg["latent_dim"], cfg["category"], cfg["cad_names"], cfg["level"],
-                        cfg["n_freqs"], cfg["hidden"], cfg["layers"])
-        except KeyError as err:
+                        cfg["n_freqs"], cfg["hidden"], cfg["layers"], subtypes=subtypes)
+        except (KeyError, TypeError) as err:
             raise ValueError(f"{path}: config lacks field {err}") from None
         load_state(model, payload["state_dict"], path, "state_dict", fix)
         bad = [k for k, v in payload["state_dict"].items()

@@ -48,7 +48,16 @@ from ntdm.geometry.quality import (
 )
 from ntdm.geometry.regularizers import laplacian_smoothing, normal_consistency
 from ntdm.geometry.topology import MeshTopology
-from ntdm.io import atomic_write, find_cad_categories, load_mesh, load_torch_file, save_mesh, write_json
+from ntdm.io import (
+    SUBTYPES_FILE,
+    atomic_write,
+    find_cad_categories,
+    load_mesh,
+    load_torch_file,
+    read_cad_subtypes,
+    save_mesh,
+    write_json,
+)
 
 CHECKPOINT_FILE = "checkpoint.pt"
 REPORT_FILE = "report.json"
@@ -123,8 +132,11 @@ class CadTarget:
 
 def fit_category(meshes: list[trimesh.Trimesh], names: list[str], category: str, config: FitConfig,
                  seed: int = 0, checkpoint: str | Path | None = None,
-                 progress: bool = True) -> tuple[DeformableMesh, dict]:
-    """Fit one deformable mesh to a category's CAD meshes (one-hot latent k <-> meshes[k]).
+                 progress: bool = True, subtypes: list[tuple[str, list[int]]] | None = None,
+                 ) -> tuple[DeformableMesh, dict]:
+    """Fit one deformable mesh to a category's CAD meshes (one-hot latent k <-> meshes[k]);
+    ``subtypes`` groups the meshes into CAD subtypes ([(name, [1-based mesh indices])], default
+    one per mesh), which the model keeps for inference's start latents.
 
     Returns the model and its report ``{"category", "meshes": [{"name", "chamfer_rel", ...}],
     "time_s", "steps"}``. With ``checkpoint``, state is saved there every
@@ -140,7 +152,7 @@ def fit_category(meshes: list[trimesh.Trimesh], names: list[str], category: str,
     targets = [CadTarget.from_mesh(n, m, config.n_points, generator) for n, m in zip(names, meshes)]
     init_scale = _mean_half_extent(targets)
     model = DeformableMesh(len(targets), category, names, config.level, config.n_freqs, config.hidden,
-                           config.layers, init_scale)
+                           config.layers, init_scale, subtypes)
     topology = MeshTopology.from_faces(model.faces, model.template.shape[0])
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, config.steps,
@@ -239,6 +251,11 @@ def fit_shapes(cad_dir: str | Path, out: str | Path, config: FitConfig | None = 
                progress: bool = True, overwrite: bool = False) -> dict:
     """``ntdm fit-shapes``: fit every category under ``cad_dir`` and write ``out``.
 
+    A category folder with a ``subtypes.json`` (generated data, ntdm.io.read_cad_subtypes) is fitted
+    to its training instances only (the held-out instances and subtypes never reach the shape
+    model), grouped into its subtypes; without one (real PASCAL3D+) every CAD file is fitted and
+    is its own subtype.
+
     Writes ``out/{category}/model.pt + config.json``, ``out/{category}/fitted/{NAME}.obj`` (the
     one-hot shapes), ``out/{category}/report.json`` and ``out/report.json`` (all meshes, total time,
     and a per-category entry). Resuming follows ntdm.fingerprint: ``out`` must have been fitted
@@ -250,10 +267,13 @@ def fit_shapes(cad_dir: str | Path, out: str | Path, config: FitConfig | None = 
 
     config = config or FitConfig()
     out = Path(out)
-    categories = find_cad_categories(cad_dir)
+    categories, subtypes = {}, {}
+    for c, files in find_cad_categories(cad_dir).items():
+        categories[c], subtypes[c] = training_cads(files)
     names = {c: [f.stem for f in files] for c, files in categories.items()}
     digests = {c: [hashlib.sha1(f.read_bytes()).hexdigest() for f in files] for c, files in categories.items()}
-    stage = Stage(out, "fit-shapes", {"config": _result_settings(config), "seed": seed, "meshes": names},
+    stage = Stage(out, "fit-shapes", {"config": _result_settings(config), "seed": seed, "meshes": names,
+                                      "subtypes": subtypes},
                   inputs={f"CAD {c}": d for c, d in digests.items()},
                   owned=tuple(f"{c}/{f}" for c in categories for f in ("model.pt", "config.json", "fitted", REPORT_FILE,
                                                                        CHECKPOINT_FILE)) + (REPORT_FILE,))
@@ -265,7 +285,7 @@ def fit_shapes(cad_dir: str | Path, out: str | Path, config: FitConfig | None = 
         if report is None:
             meshes = [load_mesh(f) for f in files]
             model, report = fit_category(meshes, names[category], category, config, seed, cat_dir / CHECKPOINT_FILE,
-                                         progress)
+                                         progress, subtypes[category])
             model.save(cat_dir)
             for k, name in enumerate(names[category]):
                 verts = model(model.one_hot(k + 1)).detach().numpy()
@@ -282,6 +302,33 @@ def fit_shapes(cad_dir: str | Path, out: str | Path, config: FitConfig | None = 
     write_json(out / REPORT_FILE, summary)
     stage.complete()
     return summary
+
+
+def training_cads(files: list[Path]) -> tuple[list[Path], list[tuple[str, list[int]]] | None]:
+    """The CAD files of one category that shape fitting may see, and their subtypes.
+
+    files: the category's mesh files (one folder, sorted). With the folder's ``subtypes.json``:
+    the files of role "train", which must be ``01..n`` (held-out ones come after them), and
+    [(subtype, [1-based latent indices])] in order of first appearance; else all files and None.
+    """
+    if not files:
+        return files, None
+    record = read_cad_subtypes(files[0].parent)
+    if record is None:
+        return files, None
+    train = [m["cad_index"] for m in record if m["role"] == "train"]
+    where = files[0].parent / SUBTYPES_FILE
+    if train != list(range(1, len(train) + 1)):
+        raise ValueError(f"{where}: field 'models': the training CAD models must be indices 1..n, got {train}")
+    by_index = {int(f.stem): f for f in files if f.stem.isdigit()}
+    missing = [i for i in train if i not in by_index]
+    if missing:
+        raise FileNotFoundError(f"{where} names training CAD models {missing} that {files[0].parent} lacks")
+    groups: dict[str, list[int]] = {}
+    for m in record:
+        if m["role"] == "train":
+            groups.setdefault(m["subtype"], []).append(m["cad_index"])
+    return [by_index[i] for i in train], list(groups.items())
 
 
 # ---- helpers ----

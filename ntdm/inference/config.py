@@ -99,6 +99,10 @@ class InferenceConfig:
     # most object pixels even at the true pose (demo model: 0-40 % of them counted as object), which
     # flattens the loss over poses; with "mean" 20-70 % (measured with the demo's model, 8 images).
     clutter: str = "mean"
+    # What a pixel of the projected object costs when the background explains it better than the
+    # texture (the "max" rule's BG pixels inside the object score c - covered_bg_cost instead of c;
+    # ntdm.inference.objective): 0 is the paper's Eq. 6, under which covering clutter is free.
+    covered_bg_cost: float = 0.0
     # ---- classification ----
     prune_top: int | None = None  # fit only the categories with the best initial losses
     # "separate": the class whose own fit (pose and shape) ends with the lowest reconstruction
@@ -154,6 +158,11 @@ class InferenceConfig:
             raise ValueError(f"render_threads: expected None or >= 1, got {self.render_threads}")
         if not (math.isfinite(self.flip_margin) and self.flip_margin >= 0):
             raise ValueError(f"flip_margin: expected a finite number >= 0, got {self.flip_margin}")
+        if not (math.isfinite(self.covered_bg_cost) and self.covered_bg_cost >= 0):
+            raise ValueError(f"covered_bg_cost: expected a finite number >= 0, got {self.covered_bg_cost}")
+        if self.covered_bg_cost and self.loss_mode != "max":
+            raise ValueError(f"covered_bg_cost: only the 'max' loss mode charges covered background, "
+                             f"got loss_mode {self.loss_mode!r}")
         if self.prune_top is not None and self.prune_top < 1:
             raise ValueError(f"prune_top: expected None or >= 1, got {self.prune_top}")
 

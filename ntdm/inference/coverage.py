@@ -31,21 +31,23 @@ UNCOVERED = 1e-3  # a pixel with coverage below this is clutter for the estimate
 COVERED = 0.5  # ... and one above this a rendered object pixel
 
 
-def chance_gain(feature_map: Tensor, clutter: Tensor, rendered: Tensor, coverage: Tensor) -> Tensor:
-    """``gamma`` (a scalar): mean of ``max(f_p . F'_q - c_p, 0)`` over uncovered pixels p and
-    covered pixels q. feature_map f [C, H, W] (unit), clutter c [H, W], rendered F' [C, H, W],
-    coverage alpha [H, W]. 0 when either set is empty."""
+def chance_gain(feature_map: Tensor, clutter: Tensor, rendered: Tensor, coverage: Tensor,
+                margin: float = 0.0) -> Tensor:
+    """``gamma`` (a scalar): mean of ``max(f_p . F'_q - c_p, -margin)`` over uncovered pixels p and
+    covered pixels q: what covering a clutter pixel is worth under the rule with covered-background
+    cost ``margin`` (ntdm.inference.objective). feature_map f [C, H, W] (unit), clutter c [H, W],
+    rendered F' [C, H, W], coverage alpha [H, W]. 0 when either set is empty."""
     off = coverage < UNCOVERED
     on = coverage > COVERED
     if not bool(off.any()) or not bool(on.any()):
         return feature_map.new_zeros(())
     f = feature_map[:, off].T  # [n_off, C]
     F_on = rendered[:, on]  # [C, n_on]
-    return (f @ F_on - clutter[off][:, None]).clamp_min(0).mean()
+    return (f @ F_on - clutter[off][:, None]).clamp_min(-margin).mean()
 
 
 def coverage_cost(renderer: Renderer, model, texture: Tensor, feature_map: Tensor, clutter: Tensor,
-                  camera: Camera, z: Tensor) -> tuple[float, float, float]:
+                  camera: Camera, z: Tensor, margin: float = 0.0) -> tuple[float, float, float]:
     """(cost, gamma, coverage) of one category at one hypothesis: the mesh of latent ``z`` [K]
     (scale 1) under ``camera`` (feature-map size), its texture [b, q, q, C] rendered against the
     image's unit features [C, H, W] and clutter scores [H, W]; cost = gamma * coverage, coverage
@@ -54,14 +56,14 @@ def coverage_cost(renderer: Renderer, model, texture: Tensor, feature_map: Tenso
     with torch.no_grad(), torch_threads_for(renderer), common_samples(renderer):
         verts = model(z[None].to(dev), torch.ones(1, 3, device=dev))[0]
         out = renderer.render(verts, model.faces, model.template, texture, camera)
-    gamma = chance_gain(feature_map, clutter, out.features.float(), out.mask.float())
+    gamma = chance_gain(feature_map, clutter, out.features.float(), out.mask.float(), margin)
     cover = float(out.mask.float().mean())
     return float(gamma) * cover, float(gamma), cover
 
 
 def best_hypothesis_cost(renderer: Renderer, model, texture: Tensor, feature_map: Tensor, clutter: Tensor,
-                         camera0: Camera, search: tuple[Tensor, Tensor, Tensor], distance: float
-                         ) -> tuple[float, float, float]:
+                         camera0: Camera, search: tuple[Tensor, Tensor, Tensor], distance: float,
+                         margin: float = 0.0) -> tuple[float, float, float]:
     """:func:`coverage_cost` at the best hypothesis of an initial search (losses [P, k], poses
     [P, 3], latents [k, K]) at ``distance``, with ``camera0``'s principal point, focal and size."""
     losses, poses, latents = search
@@ -71,4 +73,4 @@ def best_hypothesis_cost(renderer: Renderer, model, texture: Tensor, feature_map
     a, e, t = (poses[p, n].to(dev) for n in range(3))
     cam = Camera(a, e, t, torch.tensor(float(distance), device=dev), camera0.principal, camera0.height,
                  camera0.width, camera0.focal)
-    return coverage_cost(renderer, model, texture, feature_map, clutter, cam, latents[j])
+    return coverage_cost(renderer, model, texture, feature_map, clutter, cam, latents[j], margin)

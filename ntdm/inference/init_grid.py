@@ -51,19 +51,21 @@ def search_latents(model, cfg: InferenceConfig, generator: torch.Generator | Non
 def initial_latents(model, mode: str, generator: torch.Generator | None = None) -> Tensor:
     """Shape latents [k, K] to start from.
 
-    ``onehot``: ``model.one_hot(i)`` for every CAD subtype i = 1..n (the paper's default);
-    ``average``: ``model.average_latent()`` (k = 1); ``random``: k = n random convex combinations
-    of the subtype latents (Dirichlet(1) weights), i.e. random points of the span the shape model
-    was fitted on, drawn from ``generator``.
+    ``onehot``: one per CAD subtype (the paper's default: "one-hot z_init corresponding to each
+    ground-truth subtype"), ``model.subtype_latents()``: the one-hot latent of a subtype's CAD model,
+    or the mean of its instances' when a subtype has several; ``average``: ``model.average_latent()``
+    (k = 1); ``random``: k = (number of subtypes) random convex combinations of the CAD models'
+    one-hot latents (Dirichlet(1) weights), i.e. random points of the span the shape model was
+    fitted on, drawn from ``generator``.
     """
-    n_cad = len(model.cad_names)
     if mode == "average":
         return model.average_latent().detach().reshape(1, -1).float()
-    onehots = torch.stack([model.one_hot(i).detach().reshape(-1).float() for i in range(1, n_cad + 1)])
+    subtypes = model.subtype_latents().detach().float()
     if mode == "onehot":
-        return onehots
+        return subtypes
     if mode == "random":
         # Dirichlet(1) = normalised Exp(1) draws, taken from the generator for reproducibility.
-        e = -torch.log(torch.rand(n_cad, n_cad, generator=generator).clamp_min(1e-12))
-        return (e / e.sum(-1, keepdim=True)) @ onehots
+        k, n_cad = subtypes.shape
+        e = -torch.log(torch.rand(k, n_cad, generator=generator).clamp_min(1e-12))
+        return (e / e.sum(-1, keepdim=True)).to(subtypes)
     raise ValueError(f"latent_init: expected one of onehot, average, random, got {mode!r}")

@@ -7,9 +7,15 @@ NeMo's inference and our default) or the best-matching entry of the unit backgro
 (``clutter="max"``). With ``alpha_i`` the fraction of the pixel the projected object covers and
 ``F'_i`` the rendered feature there, a loss mode (:data:`PIXEL_RULES`) scores a pixel
 
-- ``"max"`` (paper Eq. 6): ``alpha max(f.F', c) + (1 - alpha) c``. An object pixel is foreground
-  (FG) when the rendered feature matches better, ``f.F' > c``, and scores ``f.F'``; otherwise it
-  is background (BG) and scores ``c``, as do the pixels off the object.
+- ``"max"`` (paper Eq. 6): ``alpha max(f.F', c - m) + (1 - alpha) c``. An object pixel is
+  foreground (FG) when the rendered feature matches better, ``f.F' > c - m``, and scores ``f.F'``;
+  otherwise it is background (BG) and scores ``c - m``; the pixels off the object score ``c``.
+  ``m`` (``InferenceConfig.covered_bg_cost``, 0 in the paper) is what a covered pixel that the
+  background explains better costs: with ``m = 0`` covering clutter is free (an object pixel
+  never scores below ``c``), so nothing holds a fit back from swelling over background and
+  occluders; ``m > 0`` charges the coverage the image features do not support, as a prior
+  probability that a pixel of the projected object is occluded would (``m = -log(prior)`` on the
+  likelihood's scale).
 - ``"plain"``: ``alpha f.F' + (1 - alpha) c``. Every object pixel counts as FG; the pixels off
   the object keep the clutter score. (Not the paper's w/o-BG ablation: a background term remains.)
 - ``"fg-only"`` (the paper's w/o-BG ablation as written, "only pixels in FG in the
@@ -35,7 +41,7 @@ and the final re-score all call the Objective, so they all see it.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import torch
@@ -64,12 +70,13 @@ def clutter_scores(feature_map: Tensor, bank: Tensor, mode: str = "max") -> Tens
 class PixelRule:
     """How a pixel scores under one loss mode (see the module docstring).
 
-    ``compete``: an object pixel scores ``max(f.F', c)`` (the FG/BG decision) instead of ``f.F'``;
-    ``background``: the uncovered part of a pixel scores the clutter ``c`` instead of 0.
+    ``compete``: an object pixel scores ``max(f.F', c - margin)`` (the FG/BG decision) instead of
+    ``f.F'``; ``background``: the uncovered part of a pixel scores the clutter ``c`` instead of 0.
     """
 
     compete: bool
     background: bool
+    margin: float = 0.0  # the cost of a covered pixel the background wins (compete rules only)
 
     @property
     def renderer_mode(self) -> str:
@@ -83,9 +90,9 @@ class PixelRule:
     def score(self, dots: Tensor, coverage: Tensor, clutter: Tensor) -> Tensor:
         """Pixel scores from pre-rendered maps: ``dots = f.G`` [..., H, W] with ``G = alpha F'``,
         ``coverage = A = alpha`` [..., H, W], ``clutter`` the image's ``c`` [H, W]. Since
-        ``alpha >= 0``, ``alpha max(f.F', c) = max(f.G, A c)``: this is the renderers' composite."""
+        ``alpha >= 0``, ``alpha max(f.F', c - m) = max(f.G, A (c - m))``: the renderers' composite."""
         c = self.clutter(clutter)
-        obj = torch.maximum(dots, coverage * c) if self.compete else dots
+        obj = torch.maximum(dots, coverage * (c - self.margin if self.margin else c)) if self.compete else dots
         return obj + (1.0 - coverage) * c
 
 
@@ -97,11 +104,16 @@ PIXEL_RULES = {
 LOSS_MODES = tuple(PIXEL_RULES)
 
 
-def pixel_rule(loss_mode: str) -> PixelRule:
-    """The :class:`PixelRule` of a loss mode; a ValueError naming the modes otherwise."""
+def pixel_rule(loss_mode: str, margin: float = 0.0) -> PixelRule:
+    """The :class:`PixelRule` of a loss mode with the covered-background cost ``margin`` (only the
+    competing rule has one); a ValueError naming the modes otherwise."""
     if loss_mode not in PIXEL_RULES:
         raise ValueError(f"loss_mode: expected one of {LOSS_MODES}, got {loss_mode!r}")
-    return PIXEL_RULES[loss_mode]
+    rule = PIXEL_RULES[loss_mode]
+    if margin and not rule.compete:
+        raise ValueError(f"covered_bg_cost: only the 'max' loss mode has an FG/BG decision to charge, "
+                         f"got {margin} with loss_mode {loss_mode!r}")
+    return replace(rule, margin=float(margin)) if margin else rule
 
 
 class Target:
@@ -172,19 +184,20 @@ class Objective:
     0 at the search's hypotheses (distance ``distance``, scale 1).
     """
 
-    def __init__(self, target: Target, loss_mode: str = "max", size_prior: float = 0.0, distance: float = 5.0):
+    def __init__(self, target: Target, loss_mode: str = "max", size_prior: float = 0.0, distance: float = 5.0,
+                 covered_bg_cost: float = 0.0):
         if not size_prior >= 0:
             raise ValueError(f"size_prior: expected >= 0, got {size_prior}")
         self.target = target
         self.loss_mode = loss_mode
-        self.rule = pixel_rule(loss_mode)
+        self.rule = pixel_rule(loss_mode, covered_bg_cost)
         self.size_prior = float(size_prior)
         self.distance = float(distance)
 
     @staticmethod
     def from_config(target: Target, cfg) -> "Objective":
         """The objective an ``InferenceConfig`` asks for."""
-        return Objective(target, cfg.loss_mode, cfg.size_prior, cfg.distance)
+        return Objective(target, cfg.loss_mode, cfg.size_prior, cfg.distance, cfg.covered_bg_cost)
 
     def terms(self, camera: Camera, scale: Tensor | None = None, z: Tensor | None = None) -> dict[str, Tensor]:
         """The terms added to the reconstruction loss, [...] each, for hypotheses with cameras
@@ -215,7 +228,8 @@ class Objective:
         ``foreground=False``: the caller needs no FG decision (a search, an Adam step), which a
         backend may then skip (``LossParts.foreground`` None)."""
         out = renderer.similarity(verts, faces, uv, texture_aug, camera, self.target.augmented_for(self.rule),
-                                  self.target.background, mode=self.rule.renderer_mode, foreground=foreground)
+                                  self.target.background, mode=self.rule.renderer_mode, foreground=foreground,
+                                  margin=self.rule.margin)
         return self._parts(out.loss, self.terms(camera, scale, z), out.score, out.foreground, out.mask)
 
     def score_maps(self, maps, principal: Tensor, chunk: int = 64) -> LossParts:

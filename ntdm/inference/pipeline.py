@@ -249,7 +249,7 @@ def infer_image(image: Tensor, camera: Camera, trained, shapes: dict, renderers:
     costs = {c: 0.0 for c in cats}
     if charged:
         costs = {c: best_hypothesis_cost(renderer, shapes[c], trained.textures[c].float(), fmap, target.clutter,
-                                         cam_f, searches[c], cfg.distance)[0] for c in cats}
+                                         cam_f, searches[c], cfg.distance, cfg.covered_bg_cost)[0] for c in cats}
     ranked = sorted(cats, key=lambda c: init_losses[c] + costs[c])
     kept = ranked[: cfg.prune_top] if cfg.prune_top else ranked
     renderers.restart_samples()  # the fits' samples do not depend on how the search ran

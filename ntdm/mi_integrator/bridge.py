@@ -96,11 +96,11 @@ def texels(texture: Tensor, dtype: str = "float16"):
     return to_float(t, "texture")
 
 
-def pixel_weights(weights: Tensor, offset: Tensor, gain: Tensor, use_max: bool) -> PixelWeights:
+def pixel_weights(weights: Tensor, offset: Tensor, gain: Tensor, use_max: bool, margin: float = 0.0) -> PixelWeights:
     """Torch [H, W, C], [H, W], [H, W] -> the integrator's flat per-pixel inputs (``weights``
-    channel-padded like the texels)."""
+    channel-padded like the texels); ``margin``: see :class:`PixelWeights`."""
     return PixelWeights(to_float(pad_channels(weights.detach()), "weights"), to_float(offset, "offset"),
-                        to_float(gain, "gain"), bool(use_max))
+                        to_float(gain, "gain"), bool(use_max), float(margin))
 
 
 @dataclass

@@ -95,13 +95,19 @@ class PixelWeights:
     """Per-pixel inputs of the fused integrand, flat in pixel order ``row * W + col``.
 
     weights [H*W*C'] the vectors ``w_p``, padded like the texels (C' = ``stored_channels(C)``);
-    offset [H*W] the off-object values ``c_p``; gain [H*W] the factors ``g_p``; use_max: ``max(w.F', c)`` on the object instead of ``w.F'``.
+    offset [H*W] the off-object values ``c_p``; gain [H*W] the factors ``g_p``; use_max:
+    ``max(w.F', c - margin)`` on the object instead of ``w.F'``; margin >= 0 (a Python float).
     """
 
     weights: mi.Float
     offset: mi.Float
     gain: mi.Float
     use_max: bool
+    margin: float = 0.0
+
+    def compete(self, c: mi.Float) -> mi.Float:
+        """What the object's value competes with at a pixel of off-object value ``c``."""
+        return c - self.margin if self.margin else c
 
 
 # ---- Surface attributes of a hit ----
@@ -317,7 +323,7 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
             D = dr.fma(a, s, D)
         c_h = dr.gather(mi.Float, pw.offset, pix_h)
         g_h = dr.gather(mi.Float, pw.gain, pix_h)
-        on = g_h * (dr.maximum(D, c_h) if pw.use_max else D)
+        on = g_h * (dr.maximum(D, pw.compete(c_h)) if pw.use_max else D)
         # Back to every lane by a gather (not a scatter into the off-object values: a side effect
         # that the silhouette pass's AD graph read nondeterministically, before it had run).
         return dr.select(hit, dr.gather(mi.Float, on, lanes.rank, hit), off), lanes
@@ -506,10 +512,10 @@ class NTDMFeatureIntegrator(mi.ad.integrators.common.ADIntegrator):
             return fg
 
     def _foreground(self, sh: Shading, pw: PixelWeights, pix: mi.UInt32, hit: mi.Bool, si, d: mi.Vector3f) -> mi.Bool:
-        """``hit & (w.F' > c)`` per lane: the object explains the pixel better than the background."""
+        """``hit & (w.F' > c - margin)`` per lane: the object explains the pixel better than the background."""
         plain = PixelWeights(pw.weights, pw.offset, dr.full(mi.Float, 1.0, dr.width(pw.gain)), False)
         score, _ = self._weighted(sh, plain, pix, hit, si.prim_index, si.uv.x, si.uv.y, d)
-        return hit & (score > dr.gather(mi.Float, pw.offset, pix))
+        return hit & (score > pw.compete(dr.gather(mi.Float, pw.offset, pix)))
 
     # ---- Mitsuba's integrator interface (primal only) ----
 

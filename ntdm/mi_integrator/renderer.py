@@ -171,15 +171,16 @@ class MitsubaRenderer(BackendRenderer):
         return self._texels.get(texture, lambda: bridge.texels(texture, self.settings.texel_dtype),
                                 self.settings.texel_dtype)
 
-    def _pixel_weights(self, feature_map: Tensor, background: Tensor, use_max: bool):
+    def _pixel_weights(self, feature_map: Tensor, background: Tensor, use_max: bool, margin: float = 0.0):
         """(f [H, W, C], offset f.beta [H, W], gain [H, W], their PixelWeights), converted once per
         version of the feature map and background: a search renders one image many times."""
-        if not self._pw.holds((feature_map, background), bool(use_max)):
+        key = (bool(use_max), float(margin))
+        if not self._pw.holds((feature_map, background), key):
             f = feature_map.detach().float().permute(1, 2, 0)  # [H, W, C]
             offset = f @ background.detach().float()
             gain = torch.ones_like(offset)
-            self._pw.store((feature_map, background), (f, offset, gain, bridge.pixel_weights(f, offset, gain, use_max)),
-                           bool(use_max))
+            self._pw.store((feature_map, background),
+                           (f, offset, gain, bridge.pixel_weights(f, offset, gain, use_max, margin)), key)
         return self._pw.value
 
     def _job(self, verts_cam: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
@@ -233,16 +234,16 @@ class MitsubaRenderer(BackendRenderer):
     @_verb_threads
     def similarity(self, verts: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
                    feature_map: Tensor, background: Tensor, mode: str = "max",
-                   foreground: bool = True) -> SimilarityOutput:
-        """Per-pixel ``max(f.F', f.beta)`` (or ``f.F'``) on the object, ``f.beta`` off it, pixel-averaged:
+                   foreground: bool = True, margin: float = 0.0) -> SimilarityOutput:
+        """Per-pixel ``max(f.F', f.beta - margin)`` (or ``f.F'``) on the object, ``f.beta`` off it, pixel-averaged:
         the fused pass (one scalar channel; the max is taken per sample, inside the pixel average).
         ``foreground=False`` skips the pixel-centre pass of the FG decision (``foreground`` None)."""
-        check_mode(mode)
+        check_mode(mode, margin)
         B = self.check_inputs(verts, faces, uv, camera)
         self.check_feature_map(feature_map, background, self.height, self.width)
         self.check_texture(texture, feature_map.shape[0])
         check_device(feature_map, "feature_map")
-        f, offset, gain, pw = self._pixel_weights(feature_map, background, mode == "max")
+        f, offset, gain, pw = self._pixel_weights(feature_map, background, mode == "max", margin)
         outputs = []
         for v, cam in split_batch(verts, camera, B):
             v_cam, rot, _ = self._camera_frame(v, cam, texture.shape[0])

@@ -148,12 +148,12 @@ class RasterRenderer(BackendRenderer):
 
     def similarity(self, verts: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
                    feature_map: Tensor, background: Tensor, mode: str = "max",
-                   foreground: bool = True) -> SimilarityOutput:
-        """Per-pixel score ``alpha * max(f.F_obj, f.beta) + (1 - alpha) * f.beta`` and the loss: the
+                   foreground: bool = True, margin: float = 0.0) -> SimilarityOutput:
+        """Per-pixel score ``alpha * max(f.F_obj, f.beta - margin) + (1 - alpha) * f.beta`` and the loss: the
         default composition of ntdm.renderer fused, and with the max taken per sample (so with
         ``supersample > 1`` inside the pixel average). The FG decision comes out of the same pass,
         so ``foreground=False`` changes nothing."""
-        check_mode(mode)
+        check_mode(mode, margin)
         B = self.check_inputs(verts, faces, uv, camera)
         self.check_feature_map(feature_map, background, self.height, self.width)
         self.check_texture(texture, feature_map.shape[0])
@@ -171,7 +171,7 @@ class RasterRenderer(BackendRenderer):
                                                                                               dot_obj_sparse)
         dot_bg = torch.einsum("chw,c->hw", fmap, background.to(fmap))  # [H, W]
         dot_bg_s = dot_bg.repeat_interleave(s, 0).repeat_interleave(s, 1).reshape(-1).repeat(scene.batch)
-        obj_term = torch.maximum(dot_obj, dot_bg_s) if mode == "max" else dot_obj
+        obj_term = torch.maximum(dot_obj, dot_bg_s - margin if margin else dot_bg_s) if mode == "max" else dot_obj
         score_s = alpha * obj_term + (1.0 - alpha) * dot_bg_s
         grid = (scene.batch, 1, scene.height, scene.width)
         score = self._box(score_s.view(grid))[:, 0]
@@ -180,7 +180,7 @@ class RasterRenderer(BackendRenderer):
             covered = self._box((alpha * dot_obj).view(grid))[:, 0]
             f_dot_obj = covered / mask.clamp_min(1e-12)
             hit = self._gbuffer(verts, faces, uv, camera).hit
-            foreground = hit & (f_dot_obj > dot_bg)
+            foreground = hit & (f_dot_obj > dot_bg - margin)
         loss = 1.0 - score.mean(dim=(-2, -1))
         return unbatch(B, SimilarityOutput(score, foreground, mask, loss))
 

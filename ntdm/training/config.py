@@ -43,6 +43,10 @@ class TrainConfig:
     # paper's unoccluded training.
     occlusion: float = 0.0
     occlusion_band: tuple[float, float] = (0.2, 0.7)
+    # Photometric randomisation (ntdm.training.photometric): the probability that a training image
+    # passes through a random camera (white balance, exposure, contrast, saturation, gamma, blur,
+    # noise, JPEG) at a step. 0: the paper's images as they are.
+    photometric: float = 0.0
     # Flip negatives (ntdm.training.loss; not in the paper): the weight, in the softmax, of one hard
     # negative per positive, the texel its pixel would see under the azimuth flip of the pose
     # (a + pi), where the flip hits and that texel lies farther than tau. 0: none.
@@ -56,6 +60,8 @@ class TrainConfig:
         self.occlusion_band = tuple(float(x) for x in self.occlusion_band)  # a list after a JSON round trip
         if not 0.0 <= self.occlusion <= 1.0:
             raise ValueError(f"occlusion: expected a probability in [0, 1], got {self.occlusion}")
+        if not 0.0 <= self.photometric <= 1.0:
+            raise ValueError(f"photometric: expected a probability in [0, 1], got {self.photometric}")
         lo, hi = self.occlusion_band if len(self.occlusion_band) == 2 else (-1.0, -1.0)
         if not 0.0 <= lo < hi <= 1.0:
             raise ValueError(f"occlusion_band: expected (lo, hi) with 0 <= lo < hi <= 1, got {self.occlusion_band}")

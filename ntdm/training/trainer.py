@@ -17,7 +17,8 @@ One step, for a batch of images of known category, CAD index and pose:
    background FIFO.
 
 With ``TrainConfig.occlusion > 0`` the images are first covered by occluders
-(ntdm.training.occlusion), and the fragments they touch leave the hit mask of steps 3-5.
+(ntdm.training.occlusion), and the fragments they touch leave the hit mask of steps 3-5; with
+``TrainConfig.photometric > 0`` they then pass through a random camera (ntdm.training.photometric).
 
 Before the first step :func:`initial_textures` sets the textures by an E-step of the initial
 backbone; :func:`run_epochs` then runs the epochs from wherever a resumed trainer stands.
@@ -51,6 +52,7 @@ from ntdm.training.config import TrainConfig
 from ntdm.training.distributed import Distributed, share
 from ntdm.training.loss import contrastive_loss
 from ntdm.training.occlusion import occlude_training_image
+from ntdm.training.photometric import randomise_training_image
 from ntdm.training.sampling import random_subset, step_generator, texel_uv, uv_to_sphere
 from ntdm.training.textures import NeuralTextures
 from ntdm.training.views import View
@@ -205,6 +207,9 @@ class Trainer:
             pairs = [occlude_training_image(im, v, cfg.fragment_stride, cfg.occlusion, cfg.occlusion_band, cfg.seed,
                                             step, item)[:2] for im, v, item in zip(images, views, items)]
             images, views = [p[0] for p in pairs], [p[1] for p in pairs]
+        if cfg.photometric > 0:  # after the occluders: they are part of the photo the camera takes
+            images = [randomise_training_image(im, cfg.photometric, cfg.seed, step, item)
+                      for im, item in zip(images, items)]
         feats = self._features(images, views)
         update = self.textures.new_update()
         losses, bg = [], []
