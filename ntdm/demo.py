@@ -107,6 +107,13 @@ class DemoSettings:
     # NTDM's feature extractor: on the val images, pose Acc pi/6 L0 43.8 % against 18.8 % (the
     # feature extractor averaged, at chance at every level), in 249 s of training against 347-398 s.
     baselines: tuple[str, ...] = ("pose+class",)
+    # The baselines' training levers, tuned on val as NTDM's were: epochs (None: train_epochs), Adam's
+    # learning rate, and NTDM's two augmentations (probabilities per image and step; the occlusion
+    # band is NTDM's).
+    baseline_epochs: int | None = None
+    baseline_lr: float = 1e-3
+    baseline_occlusion: float = 0.0
+    baseline_photometric: float = 0.0
     # Comparison row groups of COMPARE_ROWS to run beside NTDM (Table 3); () = none
     compare: tuple[str, ...] = ()
 
@@ -389,8 +396,11 @@ def _baselines(out: Path, data: Path, s: DemoSettings, tasks: tuple[str, ...], s
 
     extra, shift = {}, {}
     for task in tasks:
-        model = train_feedforward(data, out / "baselines" / task, task, epochs=s.train_epochs,
-                                  categories=list(s.categories), seed=seed, progress=progress, overwrite=overwrite)
+        model = train_feedforward(data, out / "baselines" / task, task, epochs=s.baseline_epochs or s.train_epochs,
+                                  lr=s.baseline_lr, categories=list(s.categories), seed=seed, progress=progress,
+                                  overwrite=overwrite, occlusion=s.baseline_occlusion,
+                                  occlusion_band=(s.train_occlusion_min, s.train_occlusion_max),
+                                  photometric=s.baseline_photometric)
         extra[BASELINE_NAMES[task]] = evaluate_feedforward(model, data, s.subsets, split=s.eval_split)
         if s.shift_per_level:
             shift[BASELINE_NAMES[task]] = evaluate_feedforward(model, data, tuple(s.levels), split="shift")

@@ -22,6 +22,7 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -29,6 +30,7 @@ from torch import Tensor, nn
 from ntdm.determinism import deterministic
 from ntdm.io import atomic_write
 
+_AUGMENT_STREAM = 0xBA5E  # separates the augmentation draws from every other seeded generator
 FORMAT_VERSION = 2  # 2: the classifier trunk (1: NTDM's feature extractor, averaged)
 TASKS = ("pose", "class", "pose+class")
 
@@ -114,11 +116,16 @@ class FeedForward(nn.Module):
 @deterministic()
 def train_feedforward(data_root: str | os.PathLike, out_dir: str | os.PathLike, task: str, epochs: int = 6,
                       batch_size: int = 8, lr: float = 1e-3, categories: list[str] | None = None, seed: int = 0,
-                      progress: bool = True, overwrite: bool = False) -> FeedForward:
+                      progress: bool = True, overwrite: bool = False, occlusion: float = 0.0,
+                      occlusion_band: tuple[float, float] = (0.1, 0.4), photometric: float = 0.0) -> FeedForward:
     """Train a baseline on ``data_root``'s train split (all categories jointly); saves
     ``out_dir/baseline.pt``. A baseline of the same settings, training images and code is
     loaded instead of retrained (ntdm.fingerprint); one of others raises StaleOutputError, and
-    ``overwrite`` retrains."""
+    ``overwrite`` retrains.
+
+    ``occlusion`` / ``occlusion_band`` and ``photometric``: the augmentations NTDM's training has
+    (ntdm.training.occlusion, ntdm.training.photometric), as probabilities per image and step, so
+    that the baseline can be tuned with the same levers; 0 trains on the images as they are."""
     from torch.utils.data import DataLoader
     from tqdm import tqdm
 
@@ -129,7 +136,8 @@ def train_feedforward(data_root: str | os.PathLike, out_dir: str | os.PathLike, 
     ds = Pascal3DDataset(data_root, split="train", categories=categories, subset="L0")
     stage = Stage(Path(out_dir), "baseline", {"format_version": FORMAT_VERSION, "task": task, "epochs": epochs,
                                               "batch_size": batch_size, "lr": lr, "categories": categories,
-                                              "seed": seed},
+                                              "seed": seed, "occlusion": occlusion,
+                                              "occlusion_band": list(occlusion_band), "photometric": photometric},
                   inputs={"train images": digest([folder_identity(data_root), ds.items])}, owned=("baseline.pt",))
     before = stage.begin(overwrite)
     if before is not None and before["status"] == "complete" and path.is_file():
@@ -143,8 +151,11 @@ def train_feedforward(data_root: str | os.PathLike, out_dir: str | os.PathLike, 
                         generator=torch.Generator().manual_seed(seed))
     t0 = time.perf_counter()
     model.train()
-    for _ in tqdm(range(epochs), desc=f"baseline {task}", disable=not progress):
-        for batch in loader:
+    for epoch in tqdm(range(epochs), desc=f"baseline {task}", disable=not progress):
+        for step, batch in enumerate(loader):
+            if occlusion > 0 or photometric > 0:
+                batch = dict(batch, image=augment_images(batch, occlusion, occlusion_band, photometric,
+                                                          [seed, epoch, step]))
             opt.zero_grad(set_to_none=True)
             model.loss(batch).backward()
             opt.step()
@@ -155,6 +166,31 @@ def train_feedforward(data_root: str | os.PathLike, out_dir: str | os.PathLike, 
     atomic_write(path, lambda tmp: torch.save(payload, tmp))
     stage.complete()
     return model
+
+
+def augment_images(batch: dict, occlusion: float, band: tuple[float, float], photometric: float,
+                   key: list[int]) -> Tensor:
+    """The batch's images [B, 3, H, W], each occluded with probability ``occlusion`` (training
+    occluders over its amodal mask, covering a fraction in ``band``) and then passed through a random
+    camera with probability ``photometric``; every draw seeded by ``key`` and the image's place."""
+    from ntdm.data.occluders import occlude
+    from ntdm.training.occlusion import training_patch
+    from ntdm.training.photometric import random_camera
+
+    masks = batch.get("amodal_mask")
+    out = []
+    for k, image in enumerate(batch["image"]):
+        rng = np.random.default_rng(key + [k, _AUGMENT_STREAM])
+        pixels = (image.permute(1, 2, 0).numpy() * 255.0).round().clip(0, 255).astype(np.uint8)
+        if masks is not None and masks[k] is not None and rng.random() < occlusion:
+            try:
+                pixels = occlude(pixels, masks[k].numpy().astype(bool), band, rng, patch=training_patch)[0]
+            except RuntimeError:  # an object too small or thin for the band: left unoccluded
+                pass
+        if rng.random() < photometric:
+            pixels = random_camera(pixels, rng)
+        out.append(torch.from_numpy(np.ascontiguousarray(pixels.transpose(2, 0, 1))).float() / 255.0)
+    return torch.stack(out)
 
 
 @torch.no_grad()

@@ -89,12 +89,16 @@ def main(args: argparse.Namespace) -> int:
     import torch
 
     from ntdm.demo import run_demo
-    from ntdm.evaluation.tables import occlusion_table
+    from ntdm.evaluation.metrics import SPLITS_NUISANCE
+    from ntdm.evaluation.tables import nuisance_table, occlusion_table
 
     torch.set_num_threads(max(1, torch.get_num_threads()))
     res = run_demo(args.out, args.seed, settings_from_args(args), progress=not args.quiet,
                    device=args.device, overwrite=args.overwrite)
     print(f"test split:\n{occlusion_table(res['metrics'])}")
+    held = tuple(n for n in SPLITS_NUISANCE if any(n in m for m in res["metrics"].values()))
+    if held:
+        print(f"out-of-distribution subsets of the test split:\n{nuisance_table(res['metrics'], held)}")
     if "metrics_shift" in res:
         print(f"domain-shift split (a second image pipeline):\n{occlusion_table(res['metrics_shift'])}")
     print("stage times (s): " + ", ".join(f"{k} {v:.0f}" for k, v in res["times_s"].items()))

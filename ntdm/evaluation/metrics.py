@@ -31,7 +31,7 @@ from ntdm.camera import rotation_error_np
 from ntdm.evaluation.intervals import bootstrap, paired_difference, wilson
 
 SPLITS_OCCLUSION = ("L0", "L1", "L2", "L3")
-SPLITS_NUISANCE = ("shape", "pose", "texture", "context", "weather")
+SPLITS_NUISANCE = ("shape", "subtype", "pose", "texture", "context", "weather")  # as ntdm.data.generate.NUISANCES
 METRIC_KEYS = ("acc_pi6", "acc_pi18", "median_deg", "amodal_iou", "visible_iou", "cls_acc", "n", "n_failed",
                "skipped_steps", "s_per_image", "acc_pi6_correct_cls", "n_correct_cls", "cls_acc_shared_pose")
 # the metrics with a 95 % interval, stored as KEY_ci = [lo, hi] (None where the metric is None)
