@@ -145,3 +145,22 @@ def test_bad_settings_are_refused_by_name():
         FitConfig(steps=0)
     with pytest.raises(ValueError, match="FitConfig.w_normal"):
         FitConfig(w_normal=-1.0)
+
+
+
+def test_many_cad_models_at_once_all_get_fitted(one_thread):  # noqa: F811
+    """Sixteen cars of eight subtypes fitted together for 100 steps: the median Chamfer distance
+    falls below 2 % of the bounding-box diagonal (measured 1.2 %). With a plain softplus the last
+    hidden layer of Psi died within 20 steps of such a fit, every latent then gave one ellipsoid,
+    and the median stayed at 2.9 %."""
+    from ntdm.data.cad import SUBTYPES, build_instance
+
+    meshes = []
+    for s in SUBTYPES["car"][:8]:
+        for i in range(2):
+            m, _ = build_instance("car", s.name, i, 0)
+            meshes.append(trimesh.Trimesh(m.vertices, m.faces))
+    names = [f"{k:02d}" for k in range(1, len(meshes) + 1)]
+    _, report = fitting.fit_category(meshes, names, "car", FitConfig.fast(steps=100, level=3, n_points=256,
+                                                                         eval_samples=500), seed=0, progress=False)
+    assert float(np.median([m["chamfer_rel"] for m in report["meshes"]])) < 0.02

@@ -64,7 +64,7 @@ def test_save_load_round_trip_reproduces_the_shapes(tmp_path):
     model = _trained_like()
     model.save(tmp_path / "car")
     config = json.loads((tmp_path / "car" / "config.json").read_text())
-    assert config["format_version"] == 1 and config["cad_names"] == ["01", "02", "03"]
+    assert config["format_version"] == 2 and config["cad_names"] == ["01", "02", "03"]
     loaded = DeformableMesh.load(tmp_path / "car")
     assert loaded.category == "car" and loaded.latent_dim == 3 and loaded.cad_names == model.cad_names
     assert torch.equal(loaded.faces, model.faces)

@@ -349,7 +349,7 @@ def _settings_json(settings: Settings) -> dict:
 # Settings that may grow on resume: more images, categories, levels or nuisances leave every
 # finished image valid (each is seeded by its own name); the lists are written anew at the end.
 GROWABLE = ("per_category", "val_per_level", "val_per_nuisance", "test_per_level", "test_per_nuisance",
-            "categories", "levels", "nuisances")
+            "shift_per_level", "shiftval_per_level", "categories", "levels", "nuisances")
 OWNED = ("CAD",) + SPLITS + ("manifest.json",)
 
 

@@ -16,12 +16,13 @@ import os
 from pathlib import Path
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ntdm.io import atomic_write, load_state, load_torch_file, write_json
 from ntdm.template import DEFAULT_LEVEL, icosphere
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: the leaky softplus of DeformationField (1: softplus, whose units could die)
 MODEL_FILE = "model.pt"
 CONFIG_FILE = "config.json"
 
@@ -31,6 +32,22 @@ def positional_encoding(x: Tensor, n_freqs: int) -> Tensor:
     freqs = (2.0 ** torch.arange(n_freqs, dtype=x.dtype, device=x.device)) * math.pi
     angles = (x[..., None, :] * freqs[:, None]).flatten(-2)  # [..., n_freqs * D]
     return torch.cat([x, torch.sin(angles), torch.cos(angles)], dim=-1)
+
+
+class LeakySoftplus(nn.Module):
+    """``softplus(beta x) / beta + leak x``: smooth (no kinks in the surface) and never flat.
+
+    A plain softplus with beta = 10 is flat for inputs below about -0.5: fitting many CAD models
+    at once, Adam pushed every unit of the last hidden layer there within 20 steps, after which no
+    latent changed the shape (every subtype fitted as one ellipsoid). The leak keeps a gradient.
+    """
+
+    def __init__(self, beta: float = 10.0, leak: float = 0.01):
+        super().__init__()
+        self.beta, self.leak = beta, leak
+
+    def forward(self, x: Tensor) -> Tensor:
+        return F.softplus(x, beta=self.beta) + self.leak * x
 
 
 class DeformationField(nn.Module):
@@ -45,7 +62,7 @@ class DeformationField(nn.Module):
         dims = [3 * (1 + 2 * n_freqs) + latent_dim] + [hidden] * layers
         blocks: list[nn.Module] = []
         for d_in, d_out in zip(dims[:-1], dims[1:]):
-            blocks += [nn.Linear(d_in, d_out), nn.Softplus(beta=10.0)]  # smooth: no kinks in the surface
+            blocks += [nn.Linear(d_in, d_out), LeakySoftplus()]
         self.body = nn.Sequential(*blocks)
         self.head = nn.Linear(hidden, 3)
         nn.init.zeros_(self.head.weight)

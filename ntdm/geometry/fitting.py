@@ -87,7 +87,7 @@ class FitConfig:
         """The demo setting: a level-3 template (642 vertices), 150 steps, a narrower Psi, fewer
         samples; 13-40 CPU-seconds per category of 5 CAD models (README, "Deformable meshes")."""
         return cls(**{"steps": 150, "level": 3, "lr": 1e-2, "n_points": 2048, "hidden": 64,
-                      "eval_samples": 10000, "refresh_every": 8, **overrides})
+                      "eval_samples": 3000, "refresh_every": 8, **overrides})
 
     def __post_init__(self):
         for f in fields(self):
