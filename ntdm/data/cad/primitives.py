@@ -6,6 +6,7 @@ watertight solid.
 """
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -41,6 +42,16 @@ def segment(p0, p1, radius: float, sections: int = 12) -> trimesh.Trimesh:
     return trimesh.creation.cylinder(radius=radius, segment=np.array([p0, p1], float), sections=sections)
 
 
+def rounded_box(size, center, radius: float) -> trimesh.Trimesh:
+    """A box of extents ``size`` [3] centred at ``center`` with edges rounded by ``radius`` (a
+    cushion, a screen's case): the hull of a small ball in each corner."""
+    half = np.asarray(size, float) / 2
+    r = min(float(radius), float(half.min()))
+    ball = trimesh.creation.icosphere(subdivisions=1, radius=r).vertices
+    corners = [np.array(s) * (half - r) for s in itertools.product((-1, 1), repeat=3)]
+    return hull(np.concatenate([ball + c for c in corners]) + np.asarray(center, float))
+
+
 def ellipsoid(radii, center, subdivisions: int = 3) -> trimesh.Trimesh:
     """An ellipsoid with semi-axes ``radii`` [3] centred at ``center``."""
     m = trimesh.creation.icosphere(subdivisions=subdivisions)
@@ -50,8 +61,54 @@ def ellipsoid(radii, center, subdivisions: int = 3) -> trimesh.Trimesh:
 
 
 def hull(points) -> trimesh.Trimesh:
-    """The convex hull of points [N, 3]."""
-    return trimesh.convex.convex_hull(np.asarray(points, float))
+    """The convex hull of points [N, 3]; refuses points that are (nearly) coplanar, whose hull is
+    flat and could not be fused into a solid."""
+    pts = np.asarray(points, float)
+    m = trimesh.convex.convex_hull(pts)
+    tri = m.vertices[m.faces]
+    volume = abs(float(np.einsum("ij,ij->", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])))) / 6
+    size = float(np.ptp(pts, axis=0).max())
+    if not volume > 1e-9 * size ** 3:
+        raise ValueError(f"hull: expected points spanning a volume, got {len(pts)} (nearly) coplanar points "
+                         f"(hull volume {volume:.3g})")
+    return m
+
+
+def revolve(profile, center=(0.0, 0.0, 0.0), sections: int = 32) -> trimesh.Trimesh:
+    """A solid of revolution about the vertical axis through ``center`` (a bottle, a pedestal):
+    the side profile [(r, z), ...] runs from the axis at the bottom (r = 0) up to the axis at the
+    top; it need not be convex."""
+    m = trimesh.creation.revolve(np.asarray(profile, float), sections=sections)
+    m.apply_translation(center)
+    return m
+
+
+def arc(center, radius: float, start: float, stop: float, n: int, plane: str = "yz") -> np.ndarray:
+    """``n`` points [n, 3] on a circular arc about ``center`` from angle ``start`` to ``stop``
+    (radians) in the ``plane`` "xy", "yz" or "xz", the angle measured from the plane's first axis
+    towards its second (a mudguard, a rocker, a handle)."""
+    axes = {"xy": (0, 1), "yz": (1, 2), "xz": (0, 2)}
+    if plane not in axes:
+        raise ValueError(f"plane: expected 'xy', 'yz' or 'xz', got {plane!r}")
+    a = np.linspace(start, stop, n)
+    pts = np.tile(np.asarray(center, float), (n, 1))
+    i, j = axes[plane]
+    pts[:, i] += radius * np.cos(a)
+    pts[:, j] += radius * np.sin(a)
+    return pts
+
+
+def polyline(points, radius: float, sections: int = 12) -> list[trimesh.Trimesh]:
+    """A bent tube of ``radius`` through ``points`` [N, 3] (a handlebar, a tubular frame): one
+    segment per leg and a ball at every inner bend, so that the bends are closed."""
+    pts = np.asarray(points, float)
+    tubes = [segment(a, b, radius, sections) for a, b in zip(pts[:-1], pts[1:])]
+    balls = []
+    for p in pts[1:-1]:
+        ball = trimesh.creation.icosphere(subdivisions=1, radius=radius)
+        ball.apply_translation(p)
+        balls.append(ball)
+    return tubes + balls
 
 
 def extrude_x(profile, x0: float, x1: float) -> trimesh.Trimesh:
