@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import trimesh
+from manifold3d import Manifold, ManifoldError, Mesh, OpType
 
 from ntdm.data.cad import aeroplanes, cars, others
 from ntdm.data.cad.primitives import Part
@@ -157,13 +158,28 @@ def normalise(parts: list[Part]) -> list[Part]:
     hi = np.max([p.bounds[1] for p, _ in parts], 0)
     s = 1.0 / float((hi - lo).max())
     c = (lo + hi) / 2
-    out = []
-    for p, role in parts:
-        q = p.copy()
-        q.apply_translation(-c)
-        q.apply_scale(s)
-        out.append((q, role))
-    return out
+    return [(trimesh.Trimesh((np.asarray(p.vertices) - c) * s, np.asarray(p.faces), process=False), role)
+            for p, role in parts]
+
+
+def fuse(parts: list[Part], name: str = "the CAD model") -> trimesh.Trimesh:
+    """The boolean union (manifold3d) of closed parts: one watertight solid. Refuses a part that
+    is not a closed, outward-facing solid, since the union would silently drop or invert it."""
+    solids = []
+    for k, (mesh, role) in enumerate(parts):
+        try:
+            solid = Manifold(Mesh(vert_properties=np.asarray(mesh.vertices, np.float32),
+                                  tri_verts=np.asarray(mesh.faces, np.uint32)))
+        except ManifoldError as e:
+            raise RuntimeError(f"{name}: part {k} ({role}) is not a closed mesh: {e}") from None
+        if not solid.volume() > 0:
+            raise RuntimeError(f"{name}: part {k} ({role}) encloses no volume ({solid.volume():.3g}): flat or inside out")
+        solids.append(solid)
+    out = Manifold.batch_boolean(solids, OpType.Add).to_mesh()
+    fused = trimesh.Trimesh(out.vert_properties, out.tri_verts, process=False)
+    if not fused.is_watertight:
+        raise RuntimeError(f"{name}: the fused CAD mesh is not watertight")
+    return fused
 
 
 def build_instance(category: str, subtype: str, instance: int, seed: int) -> tuple[trimesh.Trimesh, list[Part]]:
@@ -179,10 +195,7 @@ def build_instance(category: str, subtype: str, instance: int, seed: int) -> tup
     else:
         raw = SUBTYPES[category][t].build(np.random.default_rng([seed, CATEGORIES.index(category), t, instance]))
     parts = normalise(raw)
-    fused = trimesh.boolean.union([p for p, _ in parts], engine="manifold")
-    if not fused.is_watertight:
-        raise RuntimeError(f"{category} {subtype} #{instance}: the fused CAD mesh is not watertight")
-    return fused, parts
+    return fuse(parts, f"{category} {subtype} #{instance}"), parts
 
 
 def build_cad_model(category: str, cad_index: int, seed: int, layout: CadLayout | None = None) -> CadModel:
