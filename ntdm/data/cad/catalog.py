@@ -26,7 +26,7 @@ import numpy as np
 import trimesh
 from manifold3d import Manifold, ManifoldError, Mesh, OpType
 
-from ntdm.data.cad import aeroplanes, cars, others
+from ntdm.data.cad import aeroplanes, cars, others, two_wheelers
 from ntdm.data.cad.primitives import Part
 
 ROLE_TRAIN = "train"
@@ -51,21 +51,12 @@ def _subtypes(*builders) -> tuple[Subtype, ...]:
     return tuple(Subtype(b.__name__, b) for b in builders)
 
 
-def _bicycle(rng: np.random.Generator) -> list[Part]:
-    """A diamond-frame bicycle of thin tubes."""
-    return others.two_wheeler(rng, motor=False)
-
-
-def _motorbike(rng: np.random.Generator) -> list[Part]:
-    """A motorbike with a tank, a seat and a fork."""
-    return others.two_wheeler(rng, motor=True)
-
-
 # Each category's subtypes; the last ``CadLayout.heldout_subtypes`` of them are held out.
 SUBTYPES: dict[str, tuple[Subtype, ...]] = {
     "aeroplane": _subtypes(aeroplanes.airliner, aeroplanes.fighter, aeroplanes.light_aircraft, aeroplanes.glider,
                            aeroplanes.transport, aeroplanes.biplane, aeroplanes.turboprop, aeroplanes.business_jet),
-    "bicycle": (Subtype("bicycle", _bicycle),),
+    "bicycle": _subtypes(two_wheelers.hybrid_bike, two_wheelers.mountain_bike, two_wheelers.bmx, two_wheelers.tandem,
+                         two_wheelers.city_bike, two_wheelers.road_bike),
     "boat": _subtypes(others.boat),
     "bottle": _subtypes(others.bottle),
     "bus": _subtypes(others.bus),
@@ -73,14 +64,15 @@ SUBTYPES: dict[str, tuple[Subtype, ...]] = {
                      cars.microcar, cars.wagon),
     "chair": _subtypes(others.chair),
     "diningtable": _subtypes(others.diningtable),
-    "motorbike": (Subtype("motorbike", _motorbike),),
+    "motorbike": _subtypes(two_wheelers.standard, two_wheelers.cruiser, two_wheelers.scooter, two_wheelers.dirt_bike,
+                           two_wheelers.touring_bike, two_wheelers.sport_bike),
     "sofa": _subtypes(others.sofa),
     "train": _subtypes(others.train),
     "tvmonitor": _subtypes(others.tvmonitor),
 }
 CATEGORIES = tuple(sorted(SUBTYPES))
 # Real meshes from installed packages: the first training instance of the category's first subtype.
-SHIPPED = {"bicycle": others.pybullet_bicycle}
+SHIPPED = {"bicycle": two_wheelers.pybullet_bicycle}
 
 
 @dataclass(frozen=True)

@@ -1,16 +1,12 @@
 """The categories that have one design so far (bus, train, boat, bottle, chair, dining table,
-sofa, tv monitor, bicycle, motorbike), each with random proportions per instance; the bicycle's
-first instance is the real bicycle mesh that pybullet ships.
+sofa, tv monitor), each with random proportions per instance.
 """
 from __future__ import annotations
-
-import math
-from pathlib import Path
 
 import numpy as np
 import trimesh
 
-from ntdm.data.cad.primitives import Part, box, cylinder, ellipsoid, hull, legs, segment, tyre
+from ntdm.data.cad.primitives import Part, box, cylinder, hull, legs
 
 
 def bus(rng: np.random.Generator) -> list[Part]:
@@ -145,83 +141,4 @@ def tvmonitor(rng: np.random.Generator) -> list[Part]:
         parts.append((box([Wd * 0.5, T * 1.2, Hs * 0.6], [0, T * 0.5, neck_h + Hs / 2]), "body"))
     parts.append((box([0.06, 0.04, neck_h + 0.01], [0, T * 0.3, neck_h / 2]), "metal"))
     parts.append((box([Wd * rng.uniform(0.3, 0.5), 0.25, 0.02], [0, 0.0, 0.01]), "metal"))
-    return parts
-
-
-def two_wheeler(rng: np.random.Generator, motor: bool) -> list[Part]:
-    r = rng.uniform(0.15, 0.19) if not motor else rng.uniform(0.14, 0.17)
-    tube = 0.012 if not motor else rng.uniform(0.03, 0.045)
-    wb = 1.0 - 2 * r - 2 * tube  # wheel base so that the length is about 1
-    yf, yr = -wb / 2, wb / 2
-    parts = [(tyre(r, tube, [0, y, r + tube]), "trim") for y in (yf, yr)]
-    hub = r + tube
-    if motor:
-        parts.append((ellipsoid([0.09, 0.26, 0.1], [0, 0.0, hub + 0.12]), "body"))
-        parts.append((box([0.12, 0.3, 0.05], [0, 0.12, hub + 0.2]), "trim"))
-        parts.append((ellipsoid([0.08, 0.12, 0.1], [0, -0.05, hub - 0.02]), "metal"))
-        parts.append((segment([0, yf, hub], [0, yf + 0.12, hub + 0.35], 0.02), "metal"))
-        parts.append((segment([-0.2, yf + 0.12, hub + 0.35], [0.2, yf + 0.12, hub + 0.35], 0.015), "metal"))
-        parts.append((segment([0, yr, hub], [0, 0.1, hub + 0.05], 0.025), "metal"))
-    else:
-        seat_z = hub + rng.uniform(0.3, 0.38)
-        head = [0, yf + 0.1, hub + rng.uniform(0.32, 0.38)]
-        crank = [0, 0.02, hub]
-        seat = [0, yr - 0.18, seat_z]
-        for a, b in ((head, crank), (crank, seat), (seat, head), (crank, [0, yr, hub]), (seat, [0, yr, hub]),
-                     ([0, yf, hub], head)):
-            parts.append((segment(a, b, 0.014), "body"))
-        parts.append((segment([-0.18, head[1] + 0.03, head[2] + 0.05], [0.18, head[1] + 0.03, head[2] + 0.05], 0.011), "metal"))
-        parts.append((segment(head, [0, head[1] + 0.03, head[2] + 0.05], 0.012), "metal"))
-        parts.append((box([0.07, 0.16, 0.03], [0, seat[1], seat_z + 0.02]), "trim"))
-        for y in (yf, yr):
-            parts.append((cylinder(0.02, 0.05, [0, y, hub], "x"), "metal"))
-            for ang in np.linspace(0, math.pi, 4, endpoint=False):
-                d = np.array([0, math.cos(ang), math.sin(ang)]) * r
-                parts.append((segment(np.array([0, y, hub]) - d, np.array([0, y, hub]) + d, 0.004, sections=6), "metal"))
-    return parts
-
-
-def pybullet_bicycle() -> list[tuple[trimesh.Trimesh, str]]:
-    """The real bicycle mesh that pybullet ships (``pybullet_data/bicycle/bike.urdf``), assembled
-    at its rest pose with pybullet's own forward kinematics.
-
-    The URDF's left frame half is a mirrored copy of the right one with inverted winding (not
-    watertight), so it is rebuilt by mirroring the right half. The bike rides along +x; it is
-    turned so that its front faces -y (PASCAL3D+).
-    """
-    import pybullet as pb
-    import pybullet_data
-
-    folder = Path(pybullet_data.getDataPath()) / "bicycle"
-    cid = pb.connect(pb.DIRECT)
-    try:
-        body = pb.loadURDF(str(folder / "bike.urdf"), physicsClientId=cid)
-        visuals = pb.getVisualShapeData(body, physicsClientId=cid)
-        links = {j: pb.getLinkState(body, j, computeForwardKinematics=True, physicsClientId=cid)[4:6]
-                 for j in range(pb.getNumJoints(body, physicsClientId=cid))}
-    finally:
-        pb.disconnect(cid)
-    links[-1] = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))  # the base link frame (loaded at the origin)
-
-    def pose(pos, quat) -> np.ndarray:
-        x, y, z, w = quat
-        T = trimesh.transformations.quaternion_matrix([w, x, y, z])
-        T[:3, 3] = pos
-        return T
-
-    roles = {"frame": "body", "handlebar": "metal", "wheel": "trim"}
-    parts = []
-    for v in visuals:
-        name = Path(v[4].decode() if isinstance(v[4], bytes) else v[4]).name
-        if name == "frame_scaled_left.stl":
-            mesh = trimesh.load(folder / "files" / "frame_scaled_right.stl", force="mesh")
-            mesh.apply_transform(np.diag([1.0, 1.0, -1.0, 1.0]))  # trimesh re-winds faces on a mirror
-        else:
-            mesh = trimesh.load(folder / "files" / name, force="mesh")
-        mesh.apply_scale(v[3])
-        mesh.apply_transform(pose(*links[v[1]]) @ pose(v[5], v[6]))
-        parts.append((mesh, next(r for k, r in roles.items() if k in name)))
-    turn = trimesh.transformations.rotation_matrix(-math.pi / 2, [0, 0, 1])  # +x (front) -> -y
-    for m, _ in parts:
-        m.apply_transform(turn)
     return parts
