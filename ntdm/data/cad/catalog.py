@@ -26,7 +26,7 @@ import numpy as np
 import trimesh
 from manifold3d import Manifold, ManifoldError, Mesh, OpType
 
-from ntdm.data.cad import aeroplanes, cars, others, two_wheelers
+from ntdm.data.cad import aeroplanes, boats, bottles, cars, others, two_wheelers
 from ntdm.data.cad.primitives import Part
 
 ROLE_TRAIN = "train"
@@ -57,8 +57,10 @@ SUBTYPES: dict[str, tuple[Subtype, ...]] = {
                            aeroplanes.transport, aeroplanes.biplane, aeroplanes.turboprop, aeroplanes.business_jet),
     "bicycle": _subtypes(two_wheelers.hybrid_bike, two_wheelers.mountain_bike, two_wheelers.bmx, two_wheelers.tandem,
                          two_wheelers.city_bike, two_wheelers.road_bike),
-    "boat": _subtypes(others.boat),
-    "bottle": _subtypes(others.bottle),
+    "boat": _subtypes(boats.cabin_cruiser, boats.sailboat, boats.rowboat, boats.ferry, boats.speedboat,
+                      boats.fishing_boat),
+    "bottle": _subtypes(bottles.wine_bottle, bottles.water_bottle, bottles.jug, bottles.spray_bottle,
+                        bottles.liquor_bottle, bottles.beer_bottle),
     "bus": _subtypes(others.bus),
     "car": _subtypes(cars.sedan, cars.hatchback, cars.suv, cars.minivan, cars.pickup, cars.sports, cars.jeep,
                      cars.microcar, cars.wagon),

@@ -1,10 +1,9 @@
-"""The categories that have one design so far (bus, train, boat, bottle, chair, dining table,
-sofa, tv monitor), each with random proportions per instance.
+"""The categories that have one design so far (bus, train, chair, dining table, sofa, tv
+monitor), each with random proportions per instance.
 """
 from __future__ import annotations
 
 import numpy as np
-import trimesh
 
 from ntdm.data.cad.primitives import Part, box, cylinder, hull, legs
 
@@ -44,36 +43,6 @@ def train(rng: np.random.Generator) -> list[Part]:
                  + [[sx * W / 2, -0.5 + 0.08, 0.06 + H] for sx in (-1, 1)])
     parts.append((nose, "glass"))
     return parts
-
-
-def boat(rng: np.random.Generator) -> list[Part]:
-    L, W = 1.0, rng.uniform(0.25, 0.38)
-    D = rng.uniform(0.1, 0.16)
-    bow = rng.uniform(0.15, 0.3)
-    deck = [[sx * W / 2, y, D] for sx in (-1, 1) for y in (L / 2, -L / 2 + bow)] + [[0, -L / 2, D * 1.15]]
-    keel = [[sx * W * 0.25, y, 0.0] for sx in (-1, 1) for y in (L / 2 * 0.95, -L / 2 + bow * 1.3)]
-    parts = [(hull(deck + keel), "body")]
-    cab_l = rng.uniform(0.2, 0.35)
-    cab_h = rng.uniform(0.08, 0.15)
-    cy = rng.uniform(0.0, 0.2)
-    parts.append((box([W * 0.6, cab_l, cab_h], [0, cy, D + cab_h / 2 - 0.005]), "glass"))
-    if rng.random() < 0.5:
-        parts.append((cylinder(0.012, rng.uniform(0.25, 0.4), [0, cy - 0.05, D + 0.15], "z"), "metal"))
-    return parts
-
-
-def bottle(rng: np.random.Generator) -> list[Part]:
-    R = rng.uniform(0.13, 0.22)
-    body_h = rng.uniform(0.45, 0.65)
-    neck_r = R * rng.uniform(0.25, 0.4)
-    shoulder = rng.uniform(0.1, 0.2)
-    top = 1.0
-    profile = [[0, 0], [R * 0.95, 0], [R, 0.02], [R, body_h], [neck_r, body_h + shoulder],
-               [neck_r, top - 0.06], [neck_r * 1.15, top - 0.06], [neck_r * 1.15, top], [0, top]]
-    body = trimesh.creation.revolve(np.array(profile), sections=32)
-    cap = cylinder(neck_r * 1.2, 0.07, [0, 0, top - 0.03], "z", sections=24)
-    label = cylinder(R * 1.01, body_h * 0.4, [0, 0, body_h * 0.5], "z", sections=32)
-    return [(body, "glass"), (cap, "trim"), (label, "body")]
 
 
 def chair(rng: np.random.Generator) -> list[Part]:
