@@ -26,7 +26,7 @@ import numpy as np
 import trimesh
 from manifold3d import Manifold, ManifoldError, Mesh, OpType
 
-from ntdm.data.cad import aeroplanes, boats, bottles, cars, others, two_wheelers
+from ntdm.data.cad import aeroplanes, boats, bottles, cars, others, transit, two_wheelers
 from ntdm.data.cad.primitives import Part
 
 ROLE_TRAIN = "train"
@@ -61,7 +61,8 @@ SUBTYPES: dict[str, tuple[Subtype, ...]] = {
                       boats.fishing_boat),
     "bottle": _subtypes(bottles.wine_bottle, bottles.water_bottle, bottles.jug, bottles.spray_bottle,
                         bottles.liquor_bottle, bottles.beer_bottle),
-    "bus": _subtypes(others.bus),
+    "bus": _subtypes(transit.city_bus, transit.double_decker, transit.minibus, transit.school_bus,
+                     transit.articulated_bus, transit.coach),
     "car": _subtypes(cars.sedan, cars.hatchback, cars.suv, cars.minivan, cars.pickup, cars.sports, cars.jeep,
                      cars.microcar, cars.wagon),
     "chair": _subtypes(others.chair),
@@ -69,7 +70,8 @@ SUBTYPES: dict[str, tuple[Subtype, ...]] = {
     "motorbike": _subtypes(two_wheelers.standard, two_wheelers.cruiser, two_wheelers.scooter, two_wheelers.dirt_bike,
                            two_wheelers.touring_bike, two_wheelers.sport_bike),
     "sofa": _subtypes(others.sofa),
-    "train": _subtypes(others.train),
+    "train": _subtypes(transit.commuter_train, transit.high_speed_train, transit.steam_locomotive,
+                       transit.diesel_locomotive, transit.tram),
     "tvmonitor": _subtypes(others.tvmonitor),
 }
 CATEGORIES = tuple(sorted(SUBTYPES))

@@ -1,48 +1,10 @@
-"""The categories that have one design so far (bus, train, chair, dining table, sofa, tv
-monitor), each with random proportions per instance.
+"""The categories that have one design so far (chair, dining table, sofa, tv monitor), each with random proportions per instance.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from ntdm.data.cad.primitives import Part, box, cylinder, hull, legs
-
-
-def bus(rng: np.random.Generator) -> list[Part]:
-    L, W = 1.0, rng.uniform(0.22, 0.28)
-    H = rng.uniform(0.26, 0.36)
-    r = rng.uniform(0.045, 0.06)
-    z0 = r * 0.8
-    parts = [(box([W, L, H], [0, 0, z0 + H / 2]), "body")]
-    band_h = H * rng.uniform(0.3, 0.4)
-    parts.append((box([W * 1.03, L * 0.96, band_h], [0, 0.01, z0 + H * 0.62]), "glass"))
-    parts.append((box([W * 0.9, 0.01, H * 0.35], [0, -L / 2 - 0.003, z0 + H * 0.65]), "glass"))
-    axles = [-0.32, 0.3] if rng.random() < 0.6 else [-0.32, 0.22, 0.36]
-    for y in axles:
-        for sx in (-1, 1):
-            parts.append((cylinder(r, 0.04, [sx * (W / 2 - 0.01), y * L, r], "x"), "trim"))
-    return parts
-
-
-def train(rng: np.random.Generator) -> list[Part]:
-    n = int(rng.integers(1, 4))
-    W = rng.uniform(0.16, 0.22)
-    H = rng.uniform(0.2, 0.28)
-    gap = 0.02
-    car_len = (1.0 - gap * (n - 1)) / n
-    parts = []
-    for i in range(n):
-        y = -0.5 + car_len / 2 + i * (car_len + gap)
-        parts.append((box([W, car_len, H], [0, y, 0.06 + H / 2]), "body"))
-        parts.append((box([W * 1.02, car_len * 0.85, H * 0.25], [0, y, 0.06 + H * 0.7]), "glass"))
-        for dy in (-0.3, 0.3):
-            parts.append((box([W * 0.9, car_len * 0.2, 0.07], [0, y + dy * car_len, 0.035]), "trim"))
-        if i < n - 1:
-            parts.append((box([W * 0.4, gap * 1.5, H * 0.5], [0, y + car_len / 2 + gap / 2, 0.06 + H * 0.4]), "trim"))
-    nose = hull([[sx * W / 2, -0.5 - 0.001, 0.06 + z] for sx in (-1, 1) for z in (0, H * 0.6)]
-                 + [[sx * W / 2, -0.5 + 0.08, 0.06 + H] for sx in (-1, 1)])
-    parts.append((nose, "glass"))
-    return parts
 
 
 def chair(rng: np.random.Generator) -> list[Part]:
