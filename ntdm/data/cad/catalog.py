@@ -26,7 +26,7 @@ import numpy as np
 import trimesh
 from manifold3d import Manifold, ManifoldError, Mesh, OpType
 
-from ntdm.data.cad import aeroplanes, boats, bottles, cars, others, transit, two_wheelers
+from ntdm.data.cad import aeroplanes, boats, bottles, cars, furniture, others, transit, two_wheelers
 from ntdm.data.cad.primitives import Part
 
 ROLE_TRAIN = "train"
@@ -65,11 +65,14 @@ SUBTYPES: dict[str, tuple[Subtype, ...]] = {
                      transit.articulated_bus, transit.coach),
     "car": _subtypes(cars.sedan, cars.hatchback, cars.suv, cars.minivan, cars.pickup, cars.sports, cars.jeep,
                      cars.microcar, cars.wagon),
-    "chair": _subtypes(others.chair),
-    "diningtable": _subtypes(others.diningtable),
+    "chair": _subtypes(furniture.dining_chair, furniture.office_chair, furniture.bar_stool, furniture.armchair,
+                       furniture.folding_chair, furniture.rocking_chair),
+    "diningtable": _subtypes(furniture.rectangular_table, furniture.pedestal_table, furniture.trestle_table,
+                             furniture.picnic_table, furniture.oval_table),
     "motorbike": _subtypes(two_wheelers.standard, two_wheelers.cruiser, two_wheelers.scooter, two_wheelers.dirt_bike,
                            two_wheelers.touring_bike, two_wheelers.sport_bike),
-    "sofa": _subtypes(others.sofa),
+    "sofa": _subtypes(furniture.classic_sofa, furniture.corner_sofa, furniture.chaise_longue, furniture.armless_sofa,
+                      furniture.chesterfield),
     "train": _subtypes(transit.commuter_train, transit.high_speed_train, transit.steam_locomotive,
                        transit.diesel_locomotive, transit.tram),
     "tvmonitor": _subtypes(others.tvmonitor),
