@@ -26,7 +26,7 @@ import numpy as np
 import trimesh
 from manifold3d import Manifold, ManifoldError, Mesh, OpType
 
-from ntdm.data.cad import aeroplanes, boats, bottles, cars, furniture, others, transit, two_wheelers
+from ntdm.data.cad import aeroplanes, boats, bottles, cars, furniture, screens, transit, two_wheelers
 from ntdm.data.cad.primitives import Part
 
 ROLE_TRAIN = "train"
@@ -75,7 +75,8 @@ SUBTYPES: dict[str, tuple[Subtype, ...]] = {
                       furniture.chesterfield),
     "train": _subtypes(transit.commuter_train, transit.high_speed_train, transit.steam_locomotive,
                        transit.diesel_locomotive, transit.tram),
-    "tvmonitor": _subtypes(others.tvmonitor),
+    "tvmonitor": _subtypes(screens.pedestal_screen, screens.crt_tv, screens.arm_monitor, screens.wall_tv,
+                           screens.curved_monitor, screens.feet_tv),
 }
 CATEGORIES = tuple(sorted(SUBTYPES))
 # Real meshes from installed packages: the first training instance of the category's first subtype.
