@@ -118,8 +118,9 @@ def glider(rng: np.random.Generator) -> list[Part]:
 
 
 def transport(rng: np.random.Generator) -> list[Part]:
-    """A military/cargo transport: a fat fuselage, a high straight wing with four propeller
-    engines, an upswept tail and a T-tail."""
+    """A cargo transport: a fat fuselage, a high straight wing with four propellers, a T-tail.
+
+    The tail sweeps up behind the fuselage (a loading ramp's)."""
     R, z = _u(rng, 0.075, 0.09), 0.14
     span = _u(rng, 1.05, 1.2)
     wz = z + R * 0.95

@@ -40,7 +40,7 @@ def dining_chair(rng: np.random.Generator) -> list[Part]:
 
 
 def office_chair(rng: np.random.Generator) -> list[Part]:
-    """A swivel chair: a five-star base on castors, a gas column, a padded seat and back, armrests."""
+    """A swivel chair: a five-star base on castors, a gas column, a padded seat and back, mostly armrests."""
     R = rng.uniform(0.28, 0.34)  # the star's radius
     seat_h = rng.uniform(0.45, 0.52)
     hub = np.array([0.0, 0.0, 0.09])
@@ -357,7 +357,7 @@ def armless_sofa(rng: np.random.Generator) -> list[Part]:
 
 
 def chesterfield(rng: np.random.Generator) -> list[Part]:
-    """A Chesterfield: rolled arms as high as the curved back, a deep buttoned seat, bun feet."""
+    """A Chesterfield: rolled arms as high as the curved back, deep seat cushions, bun feet."""
     L, D = 1.0, rng.uniform(0.42, 0.5)
     z0, seat_h = rng.uniform(0.04, 0.06), rng.uniform(0.2, 0.24)
     top = seat_h + rng.uniform(0.2, 0.26)  # arms and back share this height
