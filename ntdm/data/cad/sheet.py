@@ -1,79 +1,123 @@
-"""A picture sheet of the CAD catalogue: every subtype of the chosen categories, a few instances
-each, seen from the front-left (azimuth 30 degrees, elevation 20), flat-shaded.
+"""A picture sheet of the CAD catalogue: one row per category, one column per subtype, one instance
+each, seen from the front-left (azimuth 30 degrees, elevation 20) through the PASCAL3D+ camera
+(ntdm.camera) and drawn by the project's z-buffer (ntdm.raster.rasterize), flat-shaded by material
+role; held-out subtypes are framed and captioned in red.
 
-``python -m ntdm.data.cad.sheet --out subtypes.png [--categories car aeroplane] [--instances 2]``
+``python -m ntdm.data.cad.sheet --out subtypes.png [--categories car aeroplane] [--instance 0]``
 """
 from __future__ import annotations
 
 import argparse
+import math
 import os
 from pathlib import Path
 
 import numpy as np
 
 from ntdm.data.cad.catalog import CATEGORIES, SUBTYPES, build_instance
+from ntdm.data.cad.primitives import Part
 
-ROLE_COLOURS = {"body": (0.55, 0.62, 0.78), "trim": (0.15, 0.15, 0.17), "glass": (0.35, 0.55, 0.6),
-                "metal": (0.75, 0.75, 0.72)}
+ROLE_COLOURS = {"body": (0.55, 0.62, 0.78), "trim": (0.18, 0.18, 0.2), "glass": (0.35, 0.58, 0.62),
+                "metal": (0.78, 0.78, 0.74)}
+HELD_OUT_COLOUR = "#c0392b"
 
 
-def _draw(ax, parts, azimuth: float, elevation: float) -> None:
-    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+def render_parts(parts: list[Part], size: int = 160, azimuth: float = 30.0, elevation: float = 20.0,
+                 supersample: int = 3) -> np.ndarray:
+    """Flat-shaded picture [size, size, 3] uint8 (white background) of normalised parts (centred,
+    longest extent 1) seen from ``azimuth``, ``elevation`` (degrees, PASCAL3D+ convention)."""
+    import torch
 
-    light = np.array([0.3, -0.6, 0.75])
-    light /= np.linalg.norm(light)
+    from ntdm.camera import Camera
+    from ntdm.raster.rasterize import rasterize
+
+    verts, faces, colours, base = [], [], [], 0
     for mesh, role in parts:
-        tri = np.asarray(mesh.vertices)[np.asarray(mesh.faces)]
-        n = np.asarray(mesh.face_normals)
-        shade = 0.35 + 0.65 * np.clip(n @ light, 0, 1)
-        colours = np.clip(np.array(ROLE_COLOURS[role])[None] * shade[:, None], 0, 1)
-        ax.add_collection3d(Poly3DCollection(tri, facecolors=colours, edgecolors="none"))
-    ax.set_xlim(-0.5, 0.5)
-    ax.set_ylim(-0.5, 0.5)
-    ax.set_zlim(-0.5, 0.5)
-    ax.set_box_aspect((1, 1, 1))
-    ax.view_init(elev=elevation, azim=azimuth)
-    ax.set_axis_off()
+        verts.append(np.asarray(mesh.vertices))
+        faces.append(np.asarray(mesh.faces) + base)
+        base += len(mesh.vertices)
+        colours.append(np.broadcast_to(ROLE_COLOURS[role], (len(mesh.faces), 3)))
+    v, f, colour = np.concatenate(verts), np.concatenate(faces), np.concatenate(colours)
+    tri = v[f]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+    a, e = math.radians(azimuth), math.radians(elevation)
+    towards_camera = np.array([math.cos(e) * math.sin(a), -math.cos(e) * math.cos(a), math.sin(e)])
+    light = towards_camera + np.array([-0.4, 0.0, 0.8])  # a key light above the camera, to its left
+    light /= np.linalg.norm(light)
+    shade = 0.3 + 0.7 * np.clip(normal @ light, 0.0, 1.0)
+    face_rgb = np.clip(colour * shade[:, None], 0.0, 1.0)
+
+    n = size * supersample
+    distance = 4.0
+    # A unit-wide object spans 0.68 of the picture: a 1 x 1 footprint seen at 30 degrees (1.37 wide) still fits.
+    cam = Camera.from_pose(a, e, 0.0, distance, n, n, focal=0.68 * n * distance)
+    pix, depth = cam.project(torch.as_tensor(v, dtype=torch.float64))
+    frags = rasterize(pix[None].float(), depth[None].float(), torch.as_tensor(f, dtype=torch.int64), n, n)
+    face = frags.face[0].numpy()
+    img = np.ones((n, n, 3))
+    img[face >= 0] = face_rgb[face[face >= 0]]
+    img = img.reshape(size, supersample, size, supersample, 3).mean((1, 3))  # box-filter antialiasing
+    return (img * 255 + 0.5).astype(np.uint8)
 
 
-def subtype_sheet(path: str | os.PathLike, categories=("car", "aeroplane"), instances: int = 2, seed: int = 0,
-                  heldout_subtypes: int = 1) -> Path:
-    """Write the sheet (PNG) to ``path``: one row per subtype, ``instances`` columns; held-out
-    subtypes (the last ``heldout_subtypes`` of each category) are captioned so. Returns the path."""
+def subtype_sheet(path: str | os.PathLike, categories=CATEGORIES, instance: int = 0, seed: int = 0,
+                  heldout_subtypes: int = 1, cell: int = 150) -> Path:
+    """Write the sheet (PNG, 256 colours) to ``path``: a row per category, a column per subtype
+    (``instance`` of each, ``cell`` pixels square); the last ``heldout_subtypes`` subtypes of each
+    category are framed and captioned "held out". Returns the path."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from PIL import Image
 
     bad = [c for c in categories if c not in SUBTYPES]
     if bad:
         raise ValueError(f"categories: expected names from {list(CATEGORIES)}, got {bad}")
-    rows = [(c, k, s) for c in categories for k, s in enumerate(SUBTYPES[c])]
-    fig = plt.figure(figsize=(2.2 * instances, 1.9 * len(rows)))
-    for r, (cat, k, sub) in enumerate(rows):
-        held = k >= len(SUBTYPES[cat]) - heldout_subtypes
-        for i in range(instances):
-            ax = fig.add_subplot(len(rows), instances, r * instances + i + 1, projection="3d")
-            _, parts = build_instance(cat, sub.name, i, seed)
-            _draw(ax, parts, azimuth=-60.0, elevation=20.0)  # matplotlib's azimuth -60 = our front-left
-            if i == 0:
-                ax.set_title(f"{cat}: {sub.name}" + (" (held out)" if held else ""), fontsize=8, loc="left")
-    fig.subplots_adjust(0, 0, 1, 0.97, 0.02, 0.25)
+    cols = max(len(SUBTYPES[c]) for c in categories)
+    dpi = 100
+    label_w = 0.9  # inches for the row labels
+    w_in, h_in = cell / dpi, cell / dpi + 0.22  # a caption under each picture
+    fig = plt.figure(figsize=(label_w + cols * w_in, len(categories) * h_in + 0.08), dpi=dpi)  # room for the last captions
+    W, H = fig.get_size_inches()
+    for r, cat in enumerate(categories):
+        top = 1 - r * h_in / H
+        fig.text(0.08 / W, top - (cell / dpi / 2) / H, cat, fontsize=9, weight="bold", va="center", ha="left")
+        n = len(SUBTYPES[cat])
+        for k, sub in enumerate(SUBTYPES[cat]):
+            held = k >= n - heldout_subtypes
+            ax = fig.add_axes(((label_w + k * w_in) / W, top - (cell / dpi) / H, (cell / dpi) / W, (cell / dpi) / H))
+            _, parts = build_instance(cat, sub.name, instance, seed)
+            ax.imshow(render_parts(parts, size=cell), interpolation="nearest")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            for spine in ax.spines.values():
+                spine.set_visible(held)
+                spine.set_color(HELD_OUT_COLOUR)
+                spine.set_linewidth(1.5)
+            ax.set_xlabel(sub.name.replace("_", " ") + (" (held out)" if held else ""), fontsize=7, labelpad=1,
+                          color=HELD_OUT_COLOUR if held else "black")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=70)
+    tmp = path.with_suffix(".rgb.png")
+    fig.savefig(tmp, dpi=dpi, facecolor="white")
     plt.close(fig)
+    # Flat shading on white has few distinct colours: a 256-colour palette keeps the file small.
+    Image.open(tmp).convert("RGB").quantize(256, dither=Image.Dither.NONE).save(path, optimize=True)
+    tmp.unlink()
     return path
 
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", required=True, help="PNG file to write")
-    p.add_argument("--categories", nargs="+", default=["car", "aeroplane"], choices=CATEGORIES)
-    p.add_argument("--instances", type=int, default=2)
+    p.add_argument("--categories", nargs="+", default=list(CATEGORIES), choices=CATEGORIES)
+    p.add_argument("--instance", type=int, default=0, help="which instance of each subtype (0-based)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--cell", type=int, default=150, help="pixels per picture")
     args = p.parse_args(argv)
-    print(subtype_sheet(args.out, args.categories, args.instances, args.seed))
+    print(subtype_sheet(args.out, args.categories, args.instance, args.seed, cell=args.cell))
 
 
 if __name__ == "__main__":
