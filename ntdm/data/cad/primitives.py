@@ -64,14 +64,10 @@ def hull(points) -> trimesh.Trimesh:
     """The convex hull of points [N, 3]; refuses points that are (nearly) coplanar, whose hull is
     flat and could not be fused into a solid."""
     pts = np.asarray(points, float)
-    m = trimesh.convex.convex_hull(pts)
-    tri = m.vertices[m.faces]
-    volume = abs(float(np.einsum("ij,ij->", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])))) / 6
-    size = float(np.ptp(pts, axis=0).max())
-    if not volume > 1e-9 * size ** 3:
-        raise ValueError(f"hull: expected points spanning a volume, got {len(pts)} (nearly) coplanar points "
-                         f"(hull volume {volume:.3g})")
-    return m
+    spread = np.linalg.svd(pts - pts.mean(0), compute_uv=False)  # extents along the principal axes
+    if len(spread) < 3 or not spread[2] > 1e-9 * spread[0]:
+        raise ValueError(f"hull: expected points spanning a volume, got {len(pts)} (nearly) coplanar points")
+    return trimesh.convex.convex_hull(pts)
 
 
 def revolve(profile, center=(0.0, 0.0, 0.0), sections: int = 32) -> trimesh.Trimesh:
