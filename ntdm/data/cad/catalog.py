@@ -24,8 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import trimesh
+from manifold3d import Manifold, ManifoldError, Mesh, OpType
 
-from ntdm.data.cad import aeroplanes, cars, others
+from ntdm.data.cad import aeroplanes, boats, bottles, cars, furniture, screens, transit, two_wheelers
 from ntdm.data.cad.primitives import Part
 
 ROLE_TRAIN = "train"
@@ -50,36 +51,36 @@ def _subtypes(*builders) -> tuple[Subtype, ...]:
     return tuple(Subtype(b.__name__, b) for b in builders)
 
 
-def _bicycle(rng: np.random.Generator) -> list[Part]:
-    """A diamond-frame bicycle of thin tubes."""
-    return others.two_wheeler(rng, motor=False)
-
-
-def _motorbike(rng: np.random.Generator) -> list[Part]:
-    """A motorbike with a tank, a seat and a fork."""
-    return others.two_wheeler(rng, motor=True)
-
-
 # Each category's subtypes; the last ``CadLayout.heldout_subtypes`` of them are held out.
 SUBTYPES: dict[str, tuple[Subtype, ...]] = {
     "aeroplane": _subtypes(aeroplanes.airliner, aeroplanes.fighter, aeroplanes.light_aircraft, aeroplanes.glider,
                            aeroplanes.transport, aeroplanes.biplane, aeroplanes.turboprop, aeroplanes.business_jet),
-    "bicycle": (Subtype("bicycle", _bicycle),),
-    "boat": _subtypes(others.boat),
-    "bottle": _subtypes(others.bottle),
-    "bus": _subtypes(others.bus),
+    "bicycle": _subtypes(two_wheelers.hybrid_bike, two_wheelers.mountain_bike, two_wheelers.bmx, two_wheelers.tandem,
+                         two_wheelers.city_bike, two_wheelers.road_bike),
+    "boat": _subtypes(boats.cabin_cruiser, boats.sailboat, boats.rowboat, boats.ferry, boats.speedboat,
+                      boats.fishing_boat),
+    "bottle": _subtypes(bottles.wine_bottle, bottles.water_bottle, bottles.jug, bottles.spray_bottle,
+                        bottles.liquor_bottle, bottles.beer_bottle),
+    "bus": _subtypes(transit.city_bus, transit.double_decker, transit.minibus, transit.school_bus,
+                     transit.articulated_bus, transit.coach),
     "car": _subtypes(cars.sedan, cars.hatchback, cars.suv, cars.minivan, cars.pickup, cars.sports, cars.jeep,
                      cars.microcar, cars.wagon),
-    "chair": _subtypes(others.chair),
-    "diningtable": _subtypes(others.diningtable),
-    "motorbike": (Subtype("motorbike", _motorbike),),
-    "sofa": _subtypes(others.sofa),
-    "train": _subtypes(others.train),
-    "tvmonitor": _subtypes(others.tvmonitor),
+    "chair": _subtypes(furniture.dining_chair, furniture.office_chair, furniture.bar_stool, furniture.armchair,
+                       furniture.folding_chair, furniture.rocking_chair),
+    "diningtable": _subtypes(furniture.rectangular_table, furniture.pedestal_table, furniture.trestle_table,
+                             furniture.picnic_table, furniture.oval_table),
+    "motorbike": _subtypes(two_wheelers.standard, two_wheelers.cruiser, two_wheelers.scooter, two_wheelers.dirt_bike,
+                           two_wheelers.touring_bike, two_wheelers.sport_bike),
+    "sofa": _subtypes(furniture.classic_sofa, furniture.corner_sofa, furniture.chaise_longue, furniture.armless_sofa,
+                      furniture.chesterfield),
+    "train": _subtypes(transit.commuter_train, transit.high_speed_train, transit.steam_locomotive,
+                       transit.diesel_locomotive, transit.tram),
+    "tvmonitor": _subtypes(screens.pedestal_screen, screens.crt_tv, screens.arm_monitor, screens.wall_tv,
+                           screens.curved_monitor, screens.feet_tv),
 }
 CATEGORIES = tuple(sorted(SUBTYPES))
 # Real meshes from installed packages: the first training instance of the category's first subtype.
-SHIPPED = {"bicycle": others.pybullet_bicycle}
+SHIPPED = {"bicycle": two_wheelers.pybullet_bicycle}
 
 
 @dataclass(frozen=True)
@@ -157,13 +158,28 @@ def normalise(parts: list[Part]) -> list[Part]:
     hi = np.max([p.bounds[1] for p, _ in parts], 0)
     s = 1.0 / float((hi - lo).max())
     c = (lo + hi) / 2
-    out = []
-    for p, role in parts:
-        q = p.copy()
-        q.apply_translation(-c)
-        q.apply_scale(s)
-        out.append((q, role))
-    return out
+    return [(trimesh.Trimesh((np.asarray(p.vertices) - c) * s, np.asarray(p.faces), process=False), role)
+            for p, role in parts]
+
+
+def fuse(parts: list[Part], name: str = "the CAD model") -> trimesh.Trimesh:
+    """The boolean union (manifold3d) of closed parts: one watertight solid. Refuses a part that
+    is not a closed, outward-facing solid, since the union would silently drop or invert it."""
+    solids = []
+    for k, (mesh, role) in enumerate(parts):
+        try:
+            solid = Manifold(Mesh(vert_properties=np.asarray(mesh.vertices, np.float32),
+                                  tri_verts=np.asarray(mesh.faces, np.uint32)))
+        except ManifoldError as e:
+            raise RuntimeError(f"{name}: part {k} ({role}) is not a closed mesh: {e}") from None
+        if not solid.volume() > 0:
+            raise RuntimeError(f"{name}: part {k} ({role}) encloses no volume ({solid.volume():.3g}): flat or inside out")
+        solids.append(solid)
+    out = Manifold.batch_boolean(solids, OpType.Add).to_mesh()
+    fused = trimesh.Trimesh(out.vert_properties, out.tri_verts, process=False)
+    if not fused.is_watertight:
+        raise RuntimeError(f"{name}: the fused CAD mesh is not watertight")
+    return fused
 
 
 def build_instance(category: str, subtype: str, instance: int, seed: int) -> tuple[trimesh.Trimesh, list[Part]]:
@@ -179,10 +195,7 @@ def build_instance(category: str, subtype: str, instance: int, seed: int) -> tup
     else:
         raw = SUBTYPES[category][t].build(np.random.default_rng([seed, CATEGORIES.index(category), t, instance]))
     parts = normalise(raw)
-    fused = trimesh.boolean.union([p for p, _ in parts], engine="manifold")
-    if not fused.is_watertight:
-        raise RuntimeError(f"{category} {subtype} #{instance}: the fused CAD mesh is not watertight")
-    return fused, parts
+    return fuse(parts, f"{category} {subtype} #{instance}"), parts
 
 
 def build_cad_model(category: str, cad_index: int, seed: int, layout: CadLayout | None = None) -> CadModel:
