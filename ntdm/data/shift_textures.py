@@ -105,7 +105,7 @@ def _fract(x):
 # ---- Plugins ----
 
 def _vec(props, name: str, default) -> list[float]:
-    return [float(v) for v in (props.get(name) if props.has_property(name) else default)]
+    return [float(v) for v in (props.get(name) if name in props else default)]
 
 
 class _Pattern(mi.Texture):
