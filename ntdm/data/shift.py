@@ -8,13 +8,13 @@ annotation format, and nothing else:
 =============  =====================================  ==============================================
                training (ntdm.data.synth)             shift (this module)
 =============  =====================================  ==============================================
-integrator     ``path``, max depth 5                  ``direct`` (emitter + BSDF samples, MIS)
+integrator     ``path``, max depth 5                  ``direct`` (one light sample per sample)
 sampler        ``independent``, box filter            ``stratified`` / ``multijitter``, ``gaussian``
                                                       / ``tent`` filter, :data:`SPP` samples
 materials      ``principled`` per role, photo /       ``diffuse``, ``plastic``, ``roughplastic``,
-               noise textures (``bitmap``)            ``conductor``, ``roughconductor``,
-                                                      ``dielectric``, ``thindielectric`` with the
-                                                      Dr.Jit patterns of ntdm.data.shift_textures
+               noise textures (``bitmap``)            ``roughconductor``, ``roughdielectric``,
+                                                      ``dielectric`` with the Dr.Jit patterns of
+                                                      ntdm.data.shift_textures
 lights         photo ``envmap`` + ``rectangle`` area  ``directional`` sun, ``spot`` / ``point``
                                                       lamps, ``constant`` procedural sky; colour
                                                       temperatures
@@ -65,7 +65,9 @@ mi = mitsuba()
 import ntdm.data.shift_textures  # noqa: E402, F401  (registers the shift_* texture plugins)
 
 SPP = 16
-INTEGRATOR = {"type": "direct", "emitter_samples": 1, "bsdf_samples": 1}
+# Light samples only: BSDF samples (for MIS with the sky) doubled the kernel and its compile time
+# (5.7k -> 2.8k and 14k -> 5.2k operations on two scenes); smooth glass renders dark without them
+INTEGRATOR = {"type": "direct", "emitter_samples": 1, "bsdf_samples": 0}
 SAMPLERS = ("stratified", "multijitter")
 FILTERS = ("gaussian", "tent")
 TONE_CURVES = ("hable", "aces", "reinhard")

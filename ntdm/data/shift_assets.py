@@ -1,8 +1,8 @@
 """The assets of the domain-shift pipeline (ntdm.data.shift): materials, lights, backdrops, occluders.
 
 Nothing here is shared with the training pipeline (ntdm.data.synth, photos, occluders): its
-materials are Mitsuba's stock ``diffuse``, ``plastic``, ``roughplastic``, ``conductor``,
-``roughconductor``, ``dielectric`` and ``thindielectric`` BSDFs (training: ``principled``) with
+materials are Mitsuba's stock ``diffuse``, ``plastic``, ``roughplastic``, ``roughconductor``,
+``roughdielectric`` and ``dielectric`` BSDFs (training: ``principled``) with
 the procedural textures of :mod:`ntdm.data.shift_textures` (training: photos, noise, stripes,
 checker); its lights are a ``directional`` sun, ``spot`` and ``point`` lamps and a ``constant``
 procedural sky, in colour temperatures (training: a photo environment map and a rectangle area
@@ -28,8 +28,8 @@ from ntdm.data.shift_textures import PATTERNS
 BSDFS = {  # per part role of ntdm.data.cad, and for the scene around the object
     "body": ("roughplastic", "plastic", "diffuse", "roughconductor"),
     "trim": ("diffuse", "roughplastic"),
-    "glass": ("thindielectric", "dielectric", "conductor"),
-    "metal": ("conductor", "roughconductor"),
+    "glass": ("roughdielectric", "dielectric", "roughconductor"),
+    "metal": ("roughconductor",),
     "ground": ("diffuse", "roughplastic"),
     "backdrop": ("diffuse", "roughplastic"),
     "occluder": ("diffuse", "roughplastic", "plastic", "roughconductor"),
@@ -115,7 +115,8 @@ def solid(rgb) -> dict:
 def material(role: str, rng: np.random.Generator, texture: dict | None = None, kind: str | None = None) -> dict:
     """A random BSDF dict for ``role`` (a key of :data:`BSDFS`), of plugin type ``kind`` when
     given; ``texture`` (a texture dict) colours it where the BSDF has a diffuse colour, else a
-    random plain colour does."""
+    random plain colour does. Roughness stays >= 0.15: the pipeline samples lights only, and a
+    sharper lobe under the sampled sky gives fireflies."""
     kind = kind or str(rng.choice(BSDFS[role]))
     colour = texture or solid(random_colour(rng))
     if role == "trim":
@@ -126,16 +127,17 @@ def material(role: str, rng: np.random.Generator, texture: dict | None = None, k
         out = {"type": kind, "diffuse_reflectance": colour, "int_ior": float(rng.uniform(1.4, 1.65)),
                "nonlinear": bool(rng.random() < 0.5)}
         if kind == "roughplastic":
-            out.update(alpha=float(rng.uniform(0.04, 0.4)), distribution=str(rng.choice(["beckmann", "ggx"])))
+            out.update(alpha=float(rng.uniform(0.15, 0.5)), distribution=str(rng.choice(["beckmann", "ggx"])))
         return out
     if kind == "roughconductor":
-        return {"type": kind, "material": str(rng.choice(CONDUCTORS)), "alpha": float(rng.uniform(0.1, 0.5)),
+        if role == "glass":  # a dark, tinted mirror-like window
+            return {"type": kind, "material": "none", "alpha": float(rng.uniform(0.2, 0.35)),
+                    "specular_reflectance": solid(rng.uniform(0.03, 0.2, 3))}
+        return {"type": kind, "material": str(rng.choice(CONDUCTORS)), "alpha": float(rng.uniform(0.25, 0.55)),
                 "distribution": str(rng.choice(["beckmann", "ggx"]))}
-    if kind == "conductor":
-        if role == "glass":  # a tinted mirror-like window
-            return {"type": kind, "material": "none", "specular_reflectance": solid(rng.uniform(0.05, 0.3, 3))}
-        return {"type": kind, "material": str(rng.choice(CONDUCTORS))}
-    if kind in ("dielectric", "thindielectric"):
+    if kind == "roughdielectric":
+        return {"type": kind, "int_ior": float(rng.uniform(1.33, 1.6)), "alpha": float(rng.uniform(0.2, 0.4))}
+    if kind == "dielectric":  # light sampling sees only its black interior: a dark window
         return {"type": kind, "int_ior": float(rng.uniform(1.33, 1.6))}
     raise AssertionError(kind)
 
