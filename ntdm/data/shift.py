@@ -146,8 +146,8 @@ def draw_look(model: CadModel, camera: Camera, rng: np.random.Generator) -> Shif
     for role in ROLES:
         tex, kind = None, None
         if role == "body" and rng.random() < 0.55:
-            tex = assets.pattern(str(rng.choice(assets.PATTERNS[:-1])), rng, rng.uniform(3, 12),
-                                 upright=rng.random() < 0.5)
+            kinds = [p for p in assets.PATTERNS if p != "windows"]
+            tex = assets.pattern(str(rng.choice(kinds)), rng, rng.uniform(3, 12), upright=rng.random() < 0.5)
         if role == "body" and lighting in ("studio", "night"):  # a metal body would mirror the dark
             kind = str(rng.choice([k for k in assets.BSDFS["body"] if k != "roughconductor"]))
         materials[role] = assets.material(role, rng, tex, kind)
@@ -167,7 +167,8 @@ def draw_look(model: CadModel, camera: Camera, rng: np.random.Generator) -> Shif
                              else {"radius": float(rng.uniform(0.7, 1.2))})}
     fx = CameraFx(white_balance=np.array([rng.uniform(0.85, 1.15), 1.0, rng.uniform(0.85, 1.15)]),
                   key=float(rng.uniform(0.12, 0.25)), blur=float(rng.uniform(0.0, 0.9)) * camera.width / 240,
-                  vignette=float(rng.uniform(0.05, 0.45)), full_well=float(np.exp(rng.uniform(np.log(300), np.log(4000)))),
+                  vignette=float(rng.uniform(0.05, 0.45)),
+                  full_well=float(np.exp(rng.uniform(np.log(300), np.log(4000)))),
                   read_noise=float(rng.uniform(0.001, 0.01)), curve=str(rng.choice(TONE_CURVES)),
                   gamma=float(rng.uniform(2.0, 2.4)))
     return ShiftLook(materials, lighting, emitters, backdrop, ground, scenery, assets.occluder_style(rng), sampler,

@@ -2,17 +2,18 @@
 
 Nothing here is shared with the training pipeline (ntdm.data.synth, photos, occluders): its
 materials are Mitsuba's stock ``diffuse``, ``plastic``, ``roughplastic``, ``roughconductor``,
-``roughdielectric`` and ``dielectric`` BSDFs (training: ``principled``) with
-the procedural textures of :mod:`ntdm.data.shift_textures` (training: photos, noise, stripes,
-checker); its lights are a ``directional`` sun, ``spot`` and ``point`` lamps and a ``constant``
-procedural sky, in colour temperatures (training: a photo environment map and a rectangle area
-light); its backgrounds are 3D geometry in the scene (a ground plane, a back wall, building
-blocks) instead of composited photos; its occluders are 3D solids (boxes, poles, spheres, slabs,
-fences, logs and pybullet's random convex-ish blobs) instead of pasted 2D patches.
+``roughdielectric`` and ``dielectric`` BSDFs (training: ``principled``) with the procedural
+textures of :mod:`ntdm.data.shift_textures` (training: photos, noise, stripes, checker); its
+lights are a ``directional`` sun, ``spot`` and ``point`` lamps and a ``constant`` procedural sky,
+in colour temperatures (training: a photo environment map and a rectangle area light); its
+backgrounds are 3D geometry in the scene (a ground plane, a back wall, building blocks) instead
+of composited photos; its occluders are 3D solids (boxes, poles, spheres, slabs, fences, logs and
+pybullet's random blobs) instead of pasted 2D patches.
 
 Every builder takes a numpy Generator and returns Mitsuba dict fragments or trimesh meshes; the
 occluder builders return meshes in a local frame (x right, y away from the camera, z up) whose
-farthest vertex lies at distance 1 from the origin, so that ntdm.data.shift can scale them.
+farthest vertex lies at distance 1 from the origin, so that ntdm.data.shift_placement can scale
+them.
 """
 from __future__ import annotations
 
@@ -147,7 +148,8 @@ def material(role: str, rng: np.random.Generator, texture: dict | None = None, k
 def sky(rng: np.random.Generator, zenith, horizon, ground, sun_dir, glow: float, scale: float) -> dict:
     """The ``constant`` emitter with a procedural ``shift_sky`` gradient (display colours, times ``scale``)."""
     return {"type": "constant", "radiance": {
-        "type": "shift_sky", **{k: (scale * np.array(linear(c))).tolist() for k, c in zip("abc", (zenith, horizon, ground))},
+        "type": "shift_sky",
+        **{k: (scale * np.array(linear(c))).tolist() for k, c in zip("abc", (zenith, horizon, ground))},
         "sun": [float(x) for x in sun_dir], "glow": (scale * glow * kelvin(rng.uniform(3500, 6000))).tolist(),
         "exponent": float(rng.uniform(0.3, 0.8)), "glow_size": float(rng.uniform(20, 80))}}
 
@@ -176,7 +178,8 @@ def lights(kind: str, rng: np.random.Generator, view_dir: np.ndarray) -> dict:
             zenith, horizon = hsv(rng.uniform(195, 225), rng.uniform(0.4, 0.8), 0.8), hsv(200, 0.15, 0.95)
         out["sky"] = sky(rng, zenith, horizon, hsv(rng.uniform(20, 60), 0.3, 0.35), sun,
                          {"sun": 3.0, "dusk": 6.0, "overcast": 0.0}[kind],
-                         {"sun": rng.uniform(0.5, 1.0), "dusk": rng.uniform(0.4, 0.8), "overcast": rng.uniform(1.0, 1.8)}[kind])
+                         {"sun": rng.uniform(0.5, 1.0), "dusk": rng.uniform(0.4, 0.8),
+                          "overcast": rng.uniform(1.0, 1.8)}[kind])
         return out
     # lamps around the object: a key light off the viewing line, optionally a coloured fill
     v = np.asarray(view_dir, float) / np.linalg.norm(view_dir)
@@ -293,7 +296,8 @@ def blob(index: int) -> trimesh.Trimesh:
     return trimesh.load(path, force="mesh", process=False)
 
 
-def occluder(kind: str, rng: np.random.Generator, style: tuple[str, str | None]) -> list[tuple[trimesh.Trimesh, dict, bool]]:
+def occluder(kind: str, rng: np.random.Generator,
+             style: tuple[str, str | None]) -> list[tuple[trimesh.Trimesh, dict, bool]]:
     """One occluder assembly of ``kind`` (:data:`OCCLUDERS`) in the local frame (x right, y away
     from the camera, z up; farthest vertex at distance 1) in the :func:`occluder_style` ``style``:
     [(mesh, BSDF dict, smooth normals)]."""

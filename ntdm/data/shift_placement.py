@@ -136,7 +136,8 @@ def place_occluder(view: ObjectView, band: tuple[float, float], rng: np.random.G
     width = hi - lo
     kind = str(rng.choice(assets.OCCLUDERS if lo < 0.4 else SOLID_KINDS))
     parts = assets.occluder(kind, rng, style)
-    local = mi.load_dict({"type": "scene", **{f"p{i}": mi_mesh(f"p{i}", [m], None) for i, (m, _, _) in enumerate(parts)}})
+    local = mi.load_dict({"type": "scene",
+                          **{f"p{i}": mi_mesh(f"p{i}", [m], None) for i, (m, _, _) in enumerate(parts)}})
     samples = np.concatenate([trimesh.sample.sample_surface(m, 500, seed=int(rng.integers(2 ** 31)))[0]
                               for m, _, _ in parts] + [m.vertices for m, _, _ in parts])
     # ---- Where: on the line of sight through a point of the object, before its bounding box ----
