@@ -3,10 +3,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 import trimesh
 
 from ntdm.data.cad import build_cad_model, load_cad_models, write_off
-from ntdm.io import CorruptFileError, atomic_write, load_mesh, save_mesh, write_json, write_text
+from ntdm.io import CorruptFileError, atomic_write, load_mesh, save_mesh, to_list, to_numpy, write_json, write_text
 
 # ---- atomic writes ----
 
@@ -145,3 +146,16 @@ def test_mesh_path_and_argument_errors(tmp_path):
     with pytest.raises(ValueError, match=r"vertices: expected shape \[V, 3\], got \[3, 2\]"):
         save_mesh(tmp_path / "x.obj", np.zeros((3, 2)), [[0, 1, 2]])
     assert not (tmp_path / "x.off").exists() and not (tmp_path / "x.obj").exists()
+
+
+# ---- Leaving torch: ntdm.io.to_numpy / to_list ----
+
+def test_to_numpy_detaches_and_copies_off_the_device():
+    t = torch.arange(6, dtype=torch.float32).reshape(2, 3).requires_grad_(True) * 2  # Tensor.numpy() refuses it
+    a = to_numpy(t)
+    assert isinstance(a, np.ndarray) and a.dtype == np.float32 and a.tolist() == [[0, 2, 4], [6, 8, 10]]
+    assert to_list(t) == [[0.0, 2.0, 4.0], [6.0, 8.0, 10.0]] and to_list(t[1, 2]) == 10.0
+    b = to_numpy(torch.tensor([1.5, -2.25], dtype=torch.bfloat16))  # numpy has no bfloat16
+    assert b.dtype == np.float32 and b.tolist() == [1.5, -2.25]
+    x = np.ones((2, 2), np.int16)
+    assert to_numpy(x) is x and to_list(x) == [[1, 1], [1, 1]] and to_numpy(3.0) == np.float64(3.0)

@@ -3,11 +3,13 @@
 - :mod:`ntdm.io.files`: atomic writes (``atomic_write``, ``write_text``, ``write_json``,
   ``write_png``), mask PNGs, and readers of torch files that name the file when it is corrupt
   (``load_torch_file``, ``load_state``, ``CorruptFileError``).
+- :mod:`ntdm.io.tensors`: the one way a tensor leaves torch (``to_numpy``, ``to_list``: detached,
+  on the CPU), for every tensor that goes to numpy, OpenCV, trimesh, JSON or a file.
 - :mod:`ntdm.io.mesh`: the one triangle-mesh reader and writer (``load_mesh``, ``save_mesh``;
   .off/.obj/.ply/.stl) and the CAD folder layouts (``find_cad_categories``, ``list_mesh_files``).
 
-Two modules rather than one file: together they are about 370 lines of two unrelated concerns
-(byte-safe writing vs. mesh parsing), and only the second needs trimesh.
+Separate modules for unrelated concerns (byte-safe writing, mesh parsing, leaving the device);
+only the mesh module needs trimesh.
 """
 from ntdm.io.files import (
                            CorruptFileError,
@@ -20,7 +22,8 @@ from ntdm.io.files import (
                            write_text,
 )
 from ntdm.io.mesh import MESH_SUFFIXES, find_cad_categories, list_mesh_files, load_mesh, save_mesh
+from ntdm.io.tensors import to_list, to_numpy
 
 __all__ = ["MESH_SUFFIXES", "CorruptFileError", "atomic_write", "find_cad_categories", "list_mesh_files",
-           "load_mesh", "load_state", "load_torch_file", "read_mask_png", "save_mesh", "write_json", "write_png",
-           "write_text"]
+           "load_mesh", "load_state", "load_torch_file", "read_mask_png", "save_mesh", "to_list", "to_numpy",
+           "write_json", "write_png", "write_text"]
