@@ -23,8 +23,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from ntdm.device import available_device
+from ntdm.io import to_list, to_numpy
+
 FOCAL = 3000.0  # viewport (3000) * focal (1) of PASCAL3D+, in pixels
 DISTANCE = 5.0  # NeMo crops normalise every object to this distance
+TENSOR_FIELDS = ("azimuth", "elevation", "theta", "distance", "principal")
 
 
 def _as_tensor(x, like: Tensor | None = None) -> Tensor:
@@ -121,18 +125,18 @@ class Camera:
     def __post_init__(self) -> None:
         """Refuse a camera that cannot render: every message names the field, what was expected
         and what came (a handful of ``isfinite`` reductions, no copies: cheap on hot paths)."""
-        for name in ("azimuth", "elevation", "theta", "distance", "principal"):
+        for name in TENSOR_FIELDS:
             value = getattr(self, name)
             if not isinstance(value, Tensor):
                 raise ValueError(f"camera.{name}: expected a torch.Tensor, got {type(value).__name__}")
             if not value.is_floating_point():
                 raise ValueError(f"camera.{name}: expected a floating-point tensor, got {value.dtype}")
             if not value.is_meta and not bool(torch.isfinite(value.detach()).all()):
-                raise ValueError(f"camera.{name}: expected finite values, got {value.detach().tolist()}")
+                raise ValueError(f"camera.{name}: expected finite values, got {to_list(value)}")
         # Meta tensors (shapes without values, e.g. a device move checked without a device) have
         # no values to check.
         if not self.distance.is_meta and bool((self.distance.detach() <= 0).any()):
-            raise ValueError(f"camera.distance: expected positive values, got {self.distance.detach().tolist()}")
+            raise ValueError(f"camera.distance: expected positive values, got {to_list(self.distance)}")
         if self.principal.dim() < 1 or self.principal.shape[-1] != 2:
             raise ValueError(f"camera.principal: expected shape [2] or [B, 2] (px, py), got {tuple(self.principal.shape)}")
         focal = self.focal
@@ -153,21 +157,57 @@ class Camera:
         width: int,
         focal: float = FOCAL,
         principal=None,
+        device: str | torch.device | None = None,
     ) -> Camera:
-        """Build a camera from floats or tensors; ``principal`` defaults to the image centre."""
+        """Build a camera from floats or tensors.
+
+        Args:
+            azimuth, elevation, theta, distance: radians / object units, floats or tensors of
+                shape [] or [B] (tensors keep their autograd graph).
+            height, width: image size in pixels.
+            focal: pixels.
+            principal: (px, py) in pixels, [2] or [B, 2]; default the image centre.
+            device: where every field goes (``.to``, differentiable); None: the azimuth's device
+                (the CPU for a float). A CUDA device torch cannot use raises ValueError
+                (ntdm.device.available_device).
+
+        Returns:
+            The camera; floats become tensors of the azimuth's dtype (float32 for a float).
+        """
         a = _as_tensor(azimuth)
+        if device is not None:
+            a = a.to(available_device(device))
         if principal is None:
             principal = [width / 2.0, height / 2.0]
         return Camera(
             azimuth=a,
-            elevation=_as_tensor(elevation, a),
-            theta=_as_tensor(theta, a),
-            distance=_as_tensor(distance, a),
-            principal=_as_tensor(principal, a),
+            elevation=_as_tensor(elevation, a).to(a.device),
+            theta=_as_tensor(theta, a).to(a.device),
+            distance=_as_tensor(distance, a).to(a.device),
+            principal=_as_tensor(principal, a).to(a.device),
             height=int(height),
             width=int(width),
             focal=float(focal),
         )
+
+    @property
+    def device(self) -> torch.device:
+        """The device of the camera's tensors (the azimuth's; :meth:`to` puts them all there)."""
+        return self.azimuth.device
+
+    def to(self, device: str | torch.device) -> Camera:
+        """The camera with every tensor field on ``device`` (the same object when all are there).
+
+        Raises:
+            ValueError: CUDA asked for and torch cannot use it (ntdm.device.available_device).
+        """
+        dev = available_device(device)
+
+        def there(t: Tensor) -> bool:
+            return t.device.type == dev.type and (dev.index is None or t.device.index == dev.index)
+
+        moved = {name: getattr(self, name).to(dev) for name in TENSOR_FIELDS if not there(getattr(self, name))}
+        return replace(self, **moved) if moved else self
 
     @property
     def batch_shape(self) -> torch.Size:
@@ -257,4 +297,4 @@ class Camera:
 
 def rotation_error_np(R_pred: np.ndarray, R_gt: np.ndarray) -> np.ndarray:
     """NumPy twin of :func:`rotation_error` for evaluation code working on arrays."""
-    return rotation_error(torch.as_tensor(R_pred), torch.as_tensor(R_gt)).numpy()
+    return to_numpy(rotation_error(torch.as_tensor(R_pred), torch.as_tensor(R_gt)))

@@ -18,17 +18,29 @@ import torch
 import trimesh
 from torch import Tensor
 
+from ntdm.device import available_device
+
 DEFAULT_LEVEL = 4  # 2562 vertices, 5120 faces (the paper's mesh)
 
 
-def icosphere(level: int = DEFAULT_LEVEL, dtype=torch.float32) -> tuple[Tensor, Tensor]:
-    """Unit geodesic sphere: (vertices [V, 3], faces [F, 3] int64), outward (CCW) winding.
+def icosphere(level: int = DEFAULT_LEVEL, dtype: torch.dtype = torch.float32,
+              device: str | torch.device | None = None) -> tuple[Tensor, Tensor]:
+    """Unit geodesic sphere, outward (CCW) winding.
 
-    ``V = 10 * 4**level + 2``; level 4 gives 2562 vertices and 5120 faces.
+    Args:
+        level: subdivisions, 0..7: ``V = 10 * 4**level + 2`` vertices, ``F = 20 * 4**level``
+            faces (level 4: 2562 and 5120, the paper's mesh).
+        dtype: of the vertices.
+        device: of both tensors (None: the CPU); a CUDA device torch cannot use raises ValueError
+            (ntdm.device.available_device).
+
+    Returns:
+        (vertices [V, 3] ``dtype``, faces [F, 3] int64).
     """
     if level < 0 or level > 7:
         raise ValueError(f"icosphere level must be in 0..7, got {level}")
+    dev = None if device is None else available_device(device)
     mesh = trimesh.creation.icosphere(subdivisions=level, radius=1.0)
-    verts = torch.as_tensor(np.asarray(mesh.vertices), dtype=dtype)
-    faces = torch.as_tensor(np.asarray(mesh.faces), dtype=torch.int64)
+    verts = torch.as_tensor(np.asarray(mesh.vertices), dtype=dtype, device=dev)
+    faces = torch.as_tensor(np.asarray(mesh.faces), dtype=torch.int64, device=dev)
     return verts, faces

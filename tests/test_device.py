@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from ntdm.camera import Camera
-from ntdm.device import DEVICE_CHOICES, camera_to, resolve_device
+from ntdm.device import DEVICE_CHOICES, available_device, camera_to, resolve_device
 from ntdm.renderer import make_renderer
 from ntdm.template import icosphere
 from ntdm.variant import DeviceMismatchError, VariantError, check_device, select_variant, variant_for_device
@@ -76,11 +76,59 @@ def test_one_process_uses_one_variant():
 
 def test_camera_to_moves_every_tensor_field():
     cam = Camera.from_pose(0.3, 0.2, 0.1, 5.0, H, W, focal=200.0)
-    assert camera_to(cam, "cpu") is cam
-    moved = camera_to(cam, "meta")
+    assert cam.to("cpu") is cam and cam.device == torch.device("cpu")
+    moved = cam.to("meta")  # meta stands in for CUDA on a machine without a GPU
     for name in ("azimuth", "elevation", "theta", "distance", "principal"):
         assert getattr(moved, name).device.type == "meta"
     assert (moved.height, moved.width, moved.focal) == (cam.height, cam.width, cam.focal)
+    assert camera_to(cam, "meta").device.type == "meta"  # the old name is the same move
+
+
+def test_from_pose_puts_every_field_on_the_device_and_keeps_the_graph():
+    a = torch.tensor(0.3, requires_grad=True)
+    cam = Camera.from_pose(a, torch.tensor(0.2), 0.1, 5.0, H, W, focal=200.0, principal=[14.0, 11.0],
+                           device="meta")
+    assert {getattr(cam, n).device.type for n in ("azimuth", "elevation", "theta", "distance", "principal")} == {"meta"}
+    assert cam.azimuth.requires_grad  # moved with .to: still differentiable in a
+    assert Camera.from_pose(0.3, 0.2, 0.1, 5.0, H, W).device == torch.device("cpu")  # default: the CPU
+
+
+def test_icosphere_builds_on_the_device():
+    v, f = icosphere(1, device="meta")
+    assert v.device.type == f.device.type == "meta" and v.shape == (42, 3) and f.dtype == torch.int64
+    v64, _ = icosphere(1, dtype=torch.float64)
+    assert v64.device == torch.device("cpu") and v64.dtype == torch.float64
+
+
+@pytest.mark.skipif(not NO_GPU, reason="needs a machine where torch sees no GPU")
+@pytest.mark.parametrize("ask", [
+    lambda: Camera.from_pose(0.3, 0.2, 0.1, 5.0, H, W).to("cuda"),
+    lambda: Camera.from_pose(0.3, 0.2, 0.1, 5.0, H, W, device="cuda"),
+    lambda: icosphere(1, device="cuda"),
+    lambda: available_device("cuda:0"),
+])
+def test_the_public_api_refuses_cuda_without_a_gpu_with_a_value_error(ask):
+    # torch itself raises a bare AssertionError ("Torch not compiled with CUDA enabled") here
+    with pytest.raises(ValueError, match="torch sees no GPU"):
+        ask()
+
+
+def test_available_device_names_a_bad_device():
+    assert available_device("meta") == torch.device("meta")
+    with pytest.raises(ValueError, match="expected one of"):
+        available_device("gpu")
+
+
+def test_the_documented_device_example_runs_on_the_cpu():
+    """docs/conventions.md, "Devices": the code block runs as written and does what it says."""
+    text = (ROOT / "docs" / "conventions.md").read_text().split("## Devices", 1)[1]
+    code = text.split("```python\n", 1)[1].split("```", 1)[0]
+    scope: dict = {}
+    exec(compile(code, "conventions.md", "exec"), scope)  # noqa: S102 - the project's own documentation
+    out, verts, mask = scope["out"], scope["verts"], scope["mask"]
+    assert out.features.device == verts.grad.device == torch.device(scope["device"])
+    assert isinstance(mask, np.ndarray) and mask.shape == (40, 50) and 0 < mask.sum() < mask.size
+    assert float(verts.grad.abs().sum()) > 0
 
 
 # ---- Devices and dtypes through the renderers ----

@@ -28,7 +28,7 @@ import torch
 import torch.nn.functional as F
 
 from ntdm.camera import Camera, rot_x, rot_z
-from ntdm.device import camera_to, resolve_device
+from ntdm.device import resolve_device
 from ntdm.experiments.finite_diff import check_gradient
 from ntdm.experiments.scenes import constant_texture, ellipsoid, smooth_noise, smooth_texture
 from ntdm.renderer import make_renderer
@@ -114,9 +114,9 @@ def displaced(p: dict, name: str, eps: torch.Tensor, H: int, W: int) -> tuple[to
         v[p["bump"]] = v[p["bump"]] + eps * n
     else:
         raise ValueError(f"unknown parameter {name!r}; expected one of {PARAMS}")
-    camera = Camera.from_pose(cam["azimuth"] if torch.is_tensor(cam["azimuth"]) else torch.tensor(cam["azimuth"]),
-                              cam["elevation"], cam["theta"], cam["distance"], H, W, focal=p["focal"])
-    return v, camera_to(camera, v.device)
+    camera = Camera.from_pose(cam["azimuth"], cam["elevation"], cam["theta"], cam["distance"], H, W, focal=p["focal"],
+                              device=v.device)
+    return v, camera
 
 
 def loss_value(renderer, p: dict, problem: Problem, verts: torch.Tensor, camera: Camera) -> torch.Tensor:

@@ -24,7 +24,6 @@ import torch
 from torch import Tensor
 
 from ntdm.camera import Camera
-from ntdm.device import camera_to
 from ntdm.shading import bin_rotations, view_coefficients
 from ntdm.training.config import TrainConfig
 from ntdm.training.sampling import uv_to_sphere
@@ -48,7 +47,7 @@ def surface_view(renderer, model, cad_index: int, camera: Camera, n_bins: int, v
     the model's vertices' device) and living there."""
     verts = model(model.one_hot(cad_index), instance_scale)
     dev = verts.device if device is None else torch.device(device)
-    camera = camera_to(camera, dev)
+    camera = camera.to(dev)
     gb = renderer.gbuffer(verts.to(dev), model.faces.to(dev), model.template.to(dev), camera)
     to_camera = -camera.ray_directions().to(gb.normal)  # [h, w, 3], surface -> camera
     alpha = view_coefficients(gb.normal, to_camera, bin_rotations(n_bins), view_temperature)
