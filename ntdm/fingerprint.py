@@ -59,6 +59,7 @@ from pathlib import Path
 import numpy as np
 
 from ntdm.io.files import _jsonable, write_json
+from ntdm.io.tensors import to_list, to_numpy
 
 FORMAT_VERSION = 1
 STAGE_FILE = ".ntdm-stage.json"
@@ -136,12 +137,12 @@ def _feed(h, x) -> None:
         t = x.detach().cpu().contiguous()
         h.update(f"T{t.dtype}{tuple(t.shape)}".encode())
         if t.numel():
-            h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+            h.update(to_numpy(t.reshape(-1).view(torch.uint8)).tobytes())
     elif isinstance(x, np.ndarray):
         a = np.ascontiguousarray(x)
         h.update(f"A{a.dtype}{a.shape}".encode())
         if a.dtype == object:
-            _feed(h, a.tolist())
+            _feed(h, to_list(a))
         else:
             h.update(a.tobytes())
     elif isinstance(x, dict):

@@ -42,6 +42,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from ntdm.io import to_list
+
 N_BINS = 7
 TEMPERATURE = 5.0
 BIN_ANGLE = math.pi / 3
@@ -54,9 +56,9 @@ POLAR_AXIS = 1e-6
 
 def _axis_angle(axis: Tensor, angle: float) -> Tensor:
     """Rodrigues: unit axis [3] and angle -> rotation [3, 3]."""
-    x, y, z = axis.tolist()
-    K = torch.tensor([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]], dtype=torch.float64)
-    return torch.eye(3, dtype=torch.float64) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
+    x, y, z = to_list(axis)
+    K = torch.tensor([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]], dtype=torch.float64, device=axis.device)
+    return torch.eye(3, dtype=torch.float64, device=axis.device) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
 
 
 def bin_rotations(n_bins: int = N_BINS, angle: float = BIN_ANGLE) -> Tensor:

@@ -27,7 +27,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ntdm.determinism import deterministic
-from ntdm.io import atomic_write
+from ntdm.io import atomic_write, to_list, to_numpy
 
 FORMAT_VERSION = 2  # 2: the classifier trunk (1: NTDM's feature extractor, averaged)
 TASKS = ("pose", "class", "pose+class")
@@ -96,7 +96,7 @@ class FeedForward(nn.Module):
         if self.does_pose:
             targets += self.bins.encode(batch["azimuth"], batch["elevation"], batch["theta"])
         if self.does_class:
-            targets += (torch.tensor([self.categories.index(c) for c in batch["category"]]),)
+            targets += (torch.tensor([self.categories.index(c) for c in batch["category"]], device=logits[-1].device),)
         return sum(F.cross_entropy(lg, tg) for lg, tg in zip(logits, targets))
 
     @torch.no_grad()
@@ -107,7 +107,7 @@ class FeedForward(nn.Module):
             a, e, t = self.bins.decode(*(lg.argmax(-1) for lg in logits[:3]))
             out.update(azimuth=a, elevation=e, theta=t)
         if self.does_class:
-            out["category"] = [self.categories[i] for i in logits[-1].argmax(-1).tolist()]
+            out["category"] = [self.categories[i] for i in to_list(logits[-1].argmax(-1))]
         return out
 
 
@@ -189,7 +189,7 @@ def load_feedforward(run_dir: str | os.PathLike) -> FeedForward:
     path = Path(run_dir) / "baseline.pt"
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no baseline checkpoint here")
-    payload = torch.load(path, map_location="cpu", weights_only=True)
+    payload = torch.load(path, map_location="cpu", weights_only=True)  # on the CPU; model.to(device) moves it
     if payload.get("format_version") != FORMAT_VERSION:
         raise ValueError(f"{path}: format_version {payload.get('format_version')!r}, expected {FORMAT_VERSION}")
     c = payload["config"]
@@ -211,6 +211,7 @@ def evaluate_feedforward(model: FeedForward, data_root: str | os.PathLike, subse
     from ntdm.evaluation.run import failure_score
 
     scores = []
+    device = next(model.parameters()).device
     for subset in subsets:
         ds = Pascal3DDataset(data_root, split=split, subset=subset)
         for k in range(len(ds)):
@@ -220,12 +221,12 @@ def evaluate_feedforward(model: FeedForward, data_root: str | os.PathLike, subse
                 scores.append(failure_score(ds, k, masks=False, pose=model.does_pose, classifies=model.does_class))
                 continue
             t0 = time.perf_counter()
-            pred = model.predict(item["image"][None])
+            pred = model.predict(item["image"][None].to(device))
             dt = time.perf_counter() - t0
             err = correct = None
             if model.does_pose:
-                R = pose_rotation(pred["azimuth"][0], pred["elevation"][0], pred["theta"][0]).double().numpy()
-                R_gt = pose_rotation(item["azimuth"], item["elevation"], item["theta"]).double().numpy()
+                R = to_numpy(pose_rotation(pred["azimuth"][0], pred["elevation"][0], pred["theta"][0]).double())
+                R_gt = to_numpy(pose_rotation(item["azimuth"], item["elevation"], item["theta"]).double())
                 err = float(pose_errors(R[None], R_gt[None])[0])
             if model.does_class:
                 correct = pred["category"][0] == item["category"]

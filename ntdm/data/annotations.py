@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ntdm.io import atomic_write
+from ntdm.io import atomic_write, to_list
 
 DISTANCE = 5.0
 REQUIRED = ("azimuth", "elevation", "theta", "distance", "focal", "viewport", "cad_index")
@@ -77,7 +77,7 @@ def _vector(path: Path, npz, key: str, n: int) -> np.ndarray:
         raise AnnotationError(f"{path}: field {key!r}: expected {n} numbers, got dtype {v.dtype} with shape {v.shape}")
     v = v.astype(np.float64).reshape(n)
     if not np.isfinite(v).all():
-        raise AnnotationError(f"{path}: field {key!r}: expected {n} finite numbers, got {v.tolist()}")
+        raise AnnotationError(f"{path}: field {key!r}: expected {n} finite numbers, got {to_list(v)}")
     return v
 
 
@@ -87,7 +87,7 @@ def _mask(path: Path, npz, keys: tuple[str, ...], hw: tuple[int, int] | None) ->
             continue
         v = np.asarray(npz[key])
         if v.dtype == object:
-            if v.size == 1 and v.reshape(()).item() is None:
+            if v.size == 1 and v.reshape(-1)[0] is None:
                 return None  # NeMo stores a missing mask as None
             raise AnnotationError(f"{path}: field {key!r}: expected an HxW mask or None, got an object array")
         if v.ndim != 2 or (hw is not None and v.shape != tuple(hw)):
@@ -155,7 +155,7 @@ def _read_fields(path: Path, npz, keys: set, image_size: tuple[int, int] | None)
         distance = DISTANCE
         if not np.isfinite(principal).all():
             raise AnnotationError(f"{path}: fields 'principal', 'box': expected a finite principal point, "
-                                  f"got {principal.tolist()}")
+                                  f"got {to_list(principal)}")
     else:
         raise AnnotationError(f"{path}: missing field(s): expected 'px' and 'py' (crop flavour) "
                               f"or 'principal' and 'box' (original flavour)")

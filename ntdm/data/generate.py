@@ -47,7 +47,7 @@ from ntdm.data.cad import CATEGORIES, build_cad_model, write_off
 from ntdm.data.dataset import LEVELS, SPLITS, subset_folder
 from ntdm.data.occluders import BANDS, occlude
 from ntdm.data.ood import WEATHER
-from ntdm.io import atomic_write, write_json, write_text
+from ntdm.io import atomic_write, to_numpy, write_json, write_text
 
 NUISANCES = ("shape", "pose", "texture", "context", "weather")
 FORMAT_VERSION = 1
@@ -269,7 +269,7 @@ def run_job(args: tuple[str, Settings, Job]) -> dict:
     rng = np.random.default_rng(p.seed)
     H, W = settings.height, settings.width
     camera = Camera.from_pose(p.azimuth, p.elevation, p.theta, 5.0, H, W, focal=settings.focal, principal=p.principal)
-    look = draw_look(rng, novel_materials=job.kind == "texture", view_dir=camera.center().numpy())
+    look = draw_look(rng, novel_materials=job.kind == "texture", view_dir=to_numpy(camera.center()))
     bg = background(H, W, rng, heldout=job.kind == "context")
     image, amodal = synthesize(model, camera, bg, look, rng, settings.spp, p.seed)
     common = dict(name=job.name, category=job.category, cad_index=p.cad_index, azimuth=p.azimuth,

@@ -13,16 +13,17 @@ import numpy as np
 import torch
 
 from ntdm.camera import Camera
+from ntdm.io import to_numpy
 
 
 def project_vertices(vertices: np.ndarray, camera: Camera) -> np.ndarray:
     """Object points [N, 3] -> continuous image coordinates [N, 2] as (col, row), float64."""
     cam = replace(camera.detach(), **{k: getattr(camera, k).detach().double()
                                       for k in ("azimuth", "elevation", "theta", "distance", "principal")})
-    pix, depth = cam.project(torch.as_tensor(np.asarray(vertices), dtype=torch.float64))
+    pix, depth = cam.project(torch.as_tensor(np.asarray(vertices), dtype=torch.float64, device=cam.distance.device))
     if bool((depth <= 0).any()):
         raise ValueError("project_vertices: the mesh reaches behind the camera (depth <= 0)")
-    return pix.numpy()
+    return to_numpy(pix)
 
 
 def _inside(tri: np.ndarray, cc: np.ndarray, rr: np.ndarray) -> np.ndarray:

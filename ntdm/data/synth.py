@@ -31,6 +31,7 @@ from ntdm.camera import Camera
 from ntdm.data.cad import ROLES, CadModel
 from ntdm.data.photos import photo, procedural_texture, random_crop
 from ntdm.data.silhouette import planar_shadow
+from ntdm.io import to_list, to_numpy
 from ntdm.variant import mitsuba
 
 
@@ -50,8 +51,8 @@ def sensor_dict(camera: Camera, spp: int = 16) -> dict:
         raise ValueError(f"camera: expected batch shape [], got {tuple(camera.batch_shape)}")
     mi = mitsuba()
     cam = camera.detach()
-    R = cam.rotation().double().numpy()
-    C = cam.center().double().numpy()
+    R = to_numpy(cam.rotation().double())
+    C = to_numpy(cam.center().double())
     M = np.eye(4)
     M[:3, :3] = R.T @ np.diag([-1.0, 1.0, -1.0])
     M[:3, 3] = C
@@ -65,7 +66,7 @@ def sensor_dict(camera: Camera, spp: int = 16) -> dict:
         "principal_point_offset_y": (H / 2.0 - py) / H,
         "near_clip": 0.01,
         "far_clip": 1000.0,
-        "to_world": mi.ScalarTransform4f(M.tolist()),
+        "to_world": mi.ScalarTransform4f(to_list(M)),
         "film": {"type": "hdrfilm", "width": W, "height": H, "pixel_format": "rgba",
                  "rfilter": {"type": "box"}, "component_format": "float32"},
         "sampler": {"type": "independent", "sample_count": int(spp)},
@@ -125,7 +126,7 @@ def _role_bsdf(role: str, look: Look, rng: np.random.Generator) -> dict:
         if look.body_texture is not None:
             base = {"type": "bitmap", "bitmap": mi.Bitmap(look.body_texture), "raw": False}
         else:
-            base = {"type": "rgb", "value": look.body_rgb.tolist()}
+            base = {"type": "rgb", "value": to_list(look.body_rgb)}
         return {"type": "principled", "base_color": base, "roughness": look.roughness,
                 "metallic": look.metallic, "specular": 0.5, "clearcoat": float(rng.uniform(0, 0.5))}
     if role == "trim":
@@ -134,7 +135,7 @@ def _role_bsdf(role: str, look: Look, rng: np.random.Generator) -> dict:
                 "roughness": float(rng.uniform(0.5, 0.9))}
     if role == "glass":
         g = rng.uniform(0.01, 0.06, 3)
-        return {"type": "principled", "base_color": {"type": "rgb", "value": g.tolist()},
+        return {"type": "principled", "base_color": {"type": "rgb", "value": to_list(g)},
                 "roughness": float(rng.uniform(0.03, 0.15)), "specular": 1.0}
     if role == "metal":
         g = float(rng.uniform(0.3, 0.8))
@@ -180,7 +181,7 @@ def scene_dict(model: CadModel, camera: Camera, look: Look, rng: np.random.Gener
     d = look.light_dir * 4.0
     scene["light"] = {
         "type": "rectangle",
-        "to_world": mi.ScalarTransform4f().look_at(origin=d.tolist(), target=[0, 0, 0], up=[0, 0, 1]).scale([0.8, 0.8, 1]),
+        "to_world": mi.ScalarTransform4f().look_at(origin=to_list(d), target=[0, 0, 0], up=[0, 0, 1]).scale([0.8, 0.8, 1]),
         "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [look.light_power * 4.0] * 3}},
     }
     for role in ROLES:
@@ -195,8 +196,8 @@ def ray_cast_mask(scene, camera: Camera) -> np.ndarray:
     non-emitting shape of ``scene``. A plain intersection kernel, so it compiles in milliseconds."""
     mi = mitsuba()
     cam = camera.detach()
-    d = cam.ray_directions().double().numpy().reshape(-1, 3)
-    o = np.broadcast_to(cam.center().double().numpy(), d.shape)
+    d = to_numpy(cam.ray_directions().double()).reshape(-1, 3)
+    o = np.broadcast_to(to_numpy(cam.center().double()), d.shape)
     ray = mi.Ray3f(mi.Point3f(*(mi.Float(np.ascontiguousarray(o[:, k])) for k in range(3))),
                    mi.Vector3f(*(mi.Float(np.ascontiguousarray(d[:, k])) for k in range(3))))
     si = scene.ray_intersect(ray)

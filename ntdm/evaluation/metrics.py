@@ -138,7 +138,7 @@ def summarize(scores: Sequence[ImageScore], seed: int = 0) -> dict:
     out: dict = {}
     out["acc_pi6"], out["acc_pi6_ci"] = _proportion(errs < math.pi / 6)
     out["acc_pi18"], out["acc_pi18_ci"] = _proportion(errs < math.pi / 18)
-    out["median_deg"], out["median_deg_ci"] = _with_bootstrap(np.degrees(errs).tolist(), np.median, seed)
+    out["median_deg"], out["median_deg_ci"] = _with_bootstrap(list(np.degrees(errs)), np.median, seed)
     for key in ("amodal_iou", "visible_iou"):
         out[key], out[f"{key}_ci"] = _with_bootstrap([getattr(s, key) for s in scores if getattr(s, key) is not None],
                                                      np.mean, seed)

@@ -26,7 +26,7 @@ from ntdm.evaluation.metrics import (
 from ntdm.evaluation.plots import plot_nuisances, plot_occlusion
 from ntdm.evaluation.tables import occlusion_table, write_metrics
 from ntdm.export.results import STATUS_FAILED, read_result
-from ntdm.io import read_mask_png, write_json
+from ntdm.io import read_mask_png, to_numpy, write_json
 
 
 def load_results(infer_dir: str | os.PathLike) -> list[dict]:
@@ -90,16 +90,16 @@ def score_results(results: list[dict], data_root: str | os.PathLike, split: str 
             scores.append(failure_score(ds, k))
             continue
         item = ds[k]
-        R_gt = pose_rotation(item["azimuth"], item["elevation"], item["theta"]).double().numpy()
+        R_gt = to_numpy(pose_rotation(item["azimuth"], item["elevation"], item["theta"]).double())
         err = float(pose_errors(np.asarray(r["R"], dtype=np.float64)[None], R_gt[None])[0])
         amodal = read_mask_png(r["amodal_mask"])
         a_iou = v_iou = None
         if item.get("amodal_mask") is not None:
-            gt_amodal = item["amodal_mask"].numpy().astype(bool)
+            gt_amodal = to_numpy(item["amodal_mask"]).astype(bool)
             a_iou = mask_iou(amodal, gt_amodal)
             if r.get("visible_mask"):
                 occ = item.get("occluder_mask")
-                gt_vis = gt_amodal & ~occ.numpy().astype(bool) if occ is not None else gt_amodal
+                gt_vis = gt_amodal & ~to_numpy(occ).astype(bool) if occ is not None else gt_amodal
                 v_iou = mask_iou(read_mask_png(r["visible_mask"]), gt_vis)
         skipped = r.get("skipped_steps")
         scores.append(ImageScore(r["name"], subset, item["category"], err, a_iou, v_iou,

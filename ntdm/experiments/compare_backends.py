@@ -48,7 +48,7 @@ from ntdm.camera import Camera
 from ntdm.experiments.finite_diff import GradCheck, central_difference, check_gradient, vector_agreement
 from ntdm.experiments.report import markdown_report, plot_report
 from ntdm.experiments.scenes import Mesh, cad_car, constant_texture, deformed_sphere, smooth_texture, unit
-from ntdm.io import write_text
+from ntdm.io import to_list, write_text
 from ntdm.renderer import make_renderer
 from ntdm.template import icosphere
 
@@ -145,7 +145,7 @@ def scene_geometry(sc: Scene, p: Tensor, st: CompareSettings, principal: Tensor 
     u = sc.unit_angle
     verts = sc.verts * (1.0 + p[4] * sc.unit_scale) + (p[5:8, None, None] * sc.bumps).sum(0) * sc.unit_length
     if principal is None:
-        principal = torch.tensor([st.width / 2.0, st.height / 2.0])
+        principal = torch.tensor([st.width / 2.0, st.height / 2.0], device=p.device)
     cam = Camera.from_pose(a + p[0] * u, e + p[1] * u, t + p[2] * u, st.distance + p[3] * sc.unit_distance,
                            st.height, st.width, focal=st.focal, principal=principal)
     return verts, cam
@@ -173,7 +173,7 @@ def scene_loss(renderer, sc: Scene, fmap: Tensor, st: CompareSettings, p: Tensor
 def autograd_gradient(renderer, sc: Scene, fmap: Tensor, st: CompareSettings, principal: Tensor | None = None,
                       p: Tensor | None = None) -> Tensor:
     """``[8]`` float64: the renderer's gradient of the loss at ``p`` (default 0)."""
-    p = (torch.zeros(N_PARAMS) if p is None else p).detach().clone().requires_grad_(True)
+    p = (torch.zeros(N_PARAMS, device=sc.verts.device) if p is None else p).detach().clone().requires_grad_(True)
     (g,) = torch.autograd.grad(scene_loss(renderer, sc, fmap, st, p, principal), p)
     return g.double()
 
@@ -257,8 +257,8 @@ def compare_scene(sc: Scene, st: CompareSettings, r: dict) -> dict:
         },
         "grad_vs_mitsuba_fd": {"mitsuba": vector_agreement(g_m, fd_m), "raster": vector_agreement(g_r, fd_m),
                                "raster_hard_fd": vector_agreement(fd_r, fd_m)},
-        "vectors": {"params": list(PARAM_NAMES), "raster": g_r.tolist(), "raster_fd": fd_r.tolist(),
-                    "mitsuba": g_m.tolist(), "mitsuba_fd": fd_m.tolist()},
+        "vectors": {"params": list(PARAM_NAMES), "raster": to_list(g_r), "raster_fd": to_list(fd_r),
+                    "mitsuba": to_list(g_m), "mitsuba_fd": to_list(fd_m)},
     }
 
 

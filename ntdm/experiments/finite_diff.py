@@ -100,7 +100,7 @@ def vector_agreement(g: Tensor, ref: Tensor) -> dict[str, float]:
 
 def _standard_error(x: Tensor) -> Tensor:
     if len(x) < 2:
-        return torch.full(x.shape[1:], math.nan, dtype=torch.float64)
+        return torch.full(x.shape[1:], math.nan, dtype=torch.float64, device=x.device)
     return x.std(0) / math.sqrt(len(x))
 
 

@@ -22,7 +22,7 @@ import torch.nn.functional as F
 from ntdm.camera import Camera
 from ntdm.experiments.finite_diff import check_gradient
 from ntdm.experiments.scenes import deformed_sphere, smooth_texture
-from ntdm.io import write_json, write_png
+from ntdm.io import to_numpy, write_json, write_png
 from ntdm.renderer import make_renderer
 
 
@@ -37,10 +37,10 @@ def pca_colours(features: torch.Tensor, mask: torch.Tensor) -> np.ndarray:
     k = min(3, V.shape[0])
     y = (x - mean) @ V[:k].T
     if k < 3:
-        y = torch.cat([y, torch.zeros(len(y), 3 - k, dtype=y.dtype)], 1)
+        y = torch.cat([y, y.new_zeros(len(y), 3 - k)], 1)
     lo, hi = y[sel].min(0).values if int(sel.sum()) else y.min(0).values, y.max(0).values
     img = ((y - lo) / (hi - lo).clamp_min(1e-9)).clamp(0, 1) * mask.reshape(-1, 1).double()
-    return (img.reshape(H, W, 3).numpy() * 255).astype(np.uint8)
+    return (to_numpy(img.reshape(H, W, 3)) * 255).astype(np.uint8)
 
 
 def signed_colours(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -98,11 +98,11 @@ def render_check(out: str, seed: int = 0, height: int = 80, width: int = 100, ch
     g_n = (grad_v * normals).sum(-1)
     face = o.face
     hit = face >= 0
-    gimg = torch.zeros(height, width)
+    gimg = g_n.new_zeros(height, width)
     gimg[hit] = g_n[faces[face[hit]]].mean(-1)
     write_png(os.path.join(out, "features.png"), pca_colours(o.features.detach(), o.mask.detach()))
-    write_png(os.path.join(out, "mask.png"), (o.mask.detach().numpy() * 255).round().astype(np.uint8))
-    write_png(os.path.join(out, "gradient.png"), signed_colours(gimg.numpy(), hit.numpy()))
+    write_png(os.path.join(out, "mask.png"), (to_numpy(o.mask) * 255).round().astype(np.uint8))
+    write_png(os.path.join(out, "gradient.png"), signed_colours(to_numpy(gimg), to_numpy(hit)))
     summary = {
         "image": [height, width], "channels": channels, "bins": 7, "vertices": int(verts.shape[0]),
         "pose": {"azimuth": az, "elevation": el, "theta": th, "distance": 5.0, "focal": focal},

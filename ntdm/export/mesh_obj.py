@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ntdm.io import write_png, write_text
+from ntdm.io import to_numpy, write_png, write_text
 from ntdm.shading import polar_uv
 
 VISIBLE_RGB = (40, 200, 60)
@@ -32,8 +32,8 @@ def surface_labels(uv: Tensor, hit: Tensor, visible: Tensor, occluded: Tensor, s
     surf = image_to_surface(labels, uv.float(), hit.bool(), size)
     tex = np.empty((size, size, 3), np.uint8)
     tex[:] = INVISIBLE_RGB
-    feats = surf.features.numpy()
-    seen = surf.mask.numpy()
+    feats = to_numpy(surf.features)
+    seen = to_numpy(surf.mask)
     vis = seen & (feats[..., 0] >= feats[..., 1])
     tex[vis] = VISIBLE_RGB
     tex[seen & ~vis] = OCCLUDED_RGB
@@ -42,7 +42,7 @@ def surface_labels(uv: Tensor, hit: Tensor, visible: Tensor, occluded: Tensor, s
 
 def corner_uvs(template: Tensor, faces: Tensor) -> np.ndarray:
     """Per face-corner polar uv [F, 3, 2]; a face spanning the u seam has its small u's shifted by 1."""
-    uv = polar_uv(template.double()).numpy()[faces.numpy()]  # [F, 3, 2]
+    uv = to_numpy(polar_uv(template.double()))[to_numpy(faces)]  # [F, 3, 2]
     u = uv[..., 0]
     wraps = (u.max(1) - u.min(1)) > 0.5
     u[wraps] = np.where(u[wraps] < 0.5, u[wraps] + 1.0, u[wraps])
@@ -59,8 +59,8 @@ def write_textured_obj(path: str | os.PathLike, verts: Tensor, faces: Tensor, te
     write_png(tex_path, texture_rgb)
     write_text(mtl_path, f"newmtl ntdm_labels\nKa 1 1 1\nKd 1 1 1\nmap_Kd {tex_path.name}\n")
     uv = corner_uvs(template, faces).reshape(-1, 2)
-    v = verts.detach().double().numpy()
-    f = faces.numpy()
+    v = to_numpy(verts.double())
+    f = to_numpy(faces)
     lines = [f"# ntdm fitted deformable mesh: {len(v)} vertices, {len(f)} faces",
              f"mtllib {mtl_path.name}", "usemtl ntdm_labels"]
     lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in v]

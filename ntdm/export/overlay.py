@@ -5,6 +5,7 @@ import numpy as np
 import torch
 
 from ntdm.camera import Camera
+from ntdm.io import to_numpy
 
 VISIBLE_RGB = (40, 200, 60)  # green: object pixels explained by the model (FG)
 OCCLUDED_RGB = (230, 40, 40)  # red: object pixels that look like background (occluded)
@@ -31,10 +32,12 @@ def overlay_image(image: np.ndarray, visible: np.ndarray, occluded: np.ndarray, 
     out = np.ascontiguousarray(out)
     cv2.drawContours(out, contours, -1, CONTOUR_RGB, 1)
     if camera is not None:
-        pts = torch.tensor([[0.0, 0.0, 0.0]] + [list(axis_length * e) for e in np.eye(3)], dtype=torch.float32)
+        like = camera.distance
+        pts = torch.tensor([[0.0, 0.0, 0.0]] + [list(axis_length * e) for e in np.eye(3)], dtype=like.dtype,
+                           device=like.device)
         with torch.no_grad():
             pix, depth = camera.project(pts)
-        pix = pix.numpy()
+        pix = to_numpy(pix)
         if bool((depth > 0).all()) and np.isfinite(pix).all():
             o = tuple(int(round(v)) for v in pix[0])
             for k in range(3):

@@ -23,7 +23,7 @@ import numpy as np
 
 from ntdm.export.mesh_obj import surface_labels, write_textured_obj
 from ntdm.export.overlay import overlay_image
-from ntdm.io import write_json, write_png
+from ntdm.io import to_list, to_numpy, write_json, write_png
 
 FORMAT_VERSION = 1
 STATUS_OK, STATUS_FAILED = "ok", "failed"
@@ -77,13 +77,13 @@ def write_result(out_dir: str | os.PathLike, name: str, subset: str, image: np.n
     stem = json_path.with_suffix("")
     masks = {"amodal_mask": result.amodal_mask, "visible_mask": result.visible_mask,
              "occlusion_mask": result.occlusion_mask}
+    masks = {key: to_numpy(mask).astype(bool) for key, mask in masks.items()}
     files = {}
     for key, mask in masks.items():
         p = Path(f"{stem}_{key.split('_')[0]}.png")
-        write_png(p, mask.cpu().numpy().astype(bool))
+        write_png(p, mask)
         files[key] = p.name
-    over = overlay_image(image, result.visible_mask.numpy(), result.occlusion_mask.numpy(),
-                         result.amodal_mask.numpy(), result.camera)
+    over = overlay_image(image, masks["visible_mask"], masks["occlusion_mask"], masks["amodal_mask"], result.camera)
     files["overlay"] = write_png(Path(f"{stem}_overlay.png"), over).name
     files["mesh"] = None
     if export_mesh:
@@ -96,9 +96,9 @@ def write_result(out_dir: str | os.PathLike, name: str, subset: str, image: np.n
         "format_version": FORMAT_VERSION, "status": STATUS_OK, "name": name, "subset": subset,
         "category": result.category,
         "azimuth": float(h.azimuth), "elevation": float(h.elevation), "theta": float(h.theta),
-        "distance": float(h.distance), "principal": result.camera.principal.tolist(),
-        "focal": float(result.camera.focal), "R": result.R.tolist(), "T": result.T.tolist(),
-        "latent": h.z.tolist(), "instance_scale": h.scale.tolist(), "loss": result.fit.loss,
+        "distance": float(h.distance), "principal": to_list(result.camera.principal),
+        "focal": float(result.camera.focal), "R": to_list(result.R), "T": to_list(result.T),
+        "latent": to_list(h.z), "instance_scale": to_list(h.scale), "loss": result.fit.loss,
         "init_loss": result.fit.init_loss, "losses": result.losses, "init_losses": result.init_losses,
         **({"coverage_costs": result.coverage_costs} if result.coverage_costs is not None else {}),
         "pruned": result.pruned, "steps": steps, "steps_used": result.steps_used,

@@ -129,8 +129,8 @@ class DeformableMesh(nn.Module):
         write_json(directory / CONFIG_FILE, config)
 
     @classmethod
-    def load(cls, directory: str | os.PathLike, map_location: str = "cpu") -> "DeformableMesh":
-        """Rebuild a model written by :meth:`save`; raises ValueError on a wrong format."""
+    def load(cls, directory: str | os.PathLike, map_location: str | torch.device = "cpu") -> "DeformableMesh":
+        """Rebuild a model written by :meth:`save`, on ``map_location``; raises ValueError on a wrong format."""
         path = Path(directory) / MODEL_FILE
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no deformable mesh model here (expected model.pt + config.json)")
@@ -149,6 +149,7 @@ class DeformableMesh(nn.Module):
         except KeyError as err:
             raise ValueError(f"{path}: config lacks field {err}") from None
         load_state(model, payload["state_dict"], path, "state_dict", fix)
+        model.to(map_location)  # load_state copies into the CPU model: move it where the caller asked
         bad = [k for k, v in payload["state_dict"].items()
                if isinstance(v, Tensor) and v.is_floating_point() and not bool(torch.isfinite(v).all())]
         if bad:
@@ -166,8 +167,8 @@ def interpolate_latents(z_a: Tensor, z_b: Tensor, steps: int) -> Tensor:
     return (1 - t) * z_a + t * z_b
 
 
-def load_shape_models(root: str | os.PathLike, map_location: str = "cpu") -> dict[str, DeformableMesh]:
-    """Every model under ``root/{category}/model.pt`` -> {category: DeformableMesh} (sorted)."""
+def load_shape_models(root: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, DeformableMesh]:
+    """Every model under ``root/{category}/model.pt`` -> {category: DeformableMesh} (sorted), on ``map_location``."""
     root = Path(root)
     if not root.is_dir():
         raise FileNotFoundError(f"{root}: shape model folder does not exist")

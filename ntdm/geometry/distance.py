@@ -25,6 +25,8 @@ import torch
 from scipy.spatial import cKDTree
 from torch import Tensor
 
+from ntdm.io import to_numpy
+
 DEFAULT_MAX_PAIRS = 1 << 21  # point-triangle pairs per brute-force chunk (~ 200 MB of temporaries)
 BALL_GROUP = 256  # points per ball-query group of TriangleIndex.nearest
 
@@ -97,7 +99,7 @@ def brute_force_nearest(points: Tensor, triangles: Tensor,
     n_faces = triangles.shape[0]
     chunk = max(1, max_pairs // max(n_faces, 1))
     d2_out = points.new_empty(points.shape[0])
-    idx_out = torch.empty(points.shape[0], dtype=torch.int64)
+    idx_out = torch.empty(points.shape[0], dtype=torch.int64, device=points.device)
     tri = triangles[None]
     for start in range(0, points.shape[0], chunk):
         p = points[start:start + chunk, None]
@@ -142,7 +144,7 @@ class TriangleIndex:
         self.tree = None
         if self.small.numel():
             self.r_small = float(radius[self.small[0]]) * (1 + 1e-5) + 1e-7  # margin: float32 rounding
-            self.tree = cKDTree(centroid[self.small].double().numpy())
+            self.tree = cKDTree(to_numpy(centroid[self.small].double()))  # scipy: CPU; nearest() moves answers back
 
     @torch.no_grad()
     def nearest(self, points: Tensor, k: int = 16) -> Tensor:
@@ -150,31 +152,31 @@ class TriangleIndex:
         _check_points(points)
         if self.tree is None or self.small.numel() <= k:
             return brute_force_nearest(points, self.tri, self.max_pairs)[1]
-        tri, small = self.tri, self.small
-        pts = points.double().numpy()
+        tri, small, dev = self.tri, self.small, points.device
+        pts = to_numpy(points.double())
         c_dist, knn = self.tree.query(pts, k=k)
-        cand = torch.cat([small[torch.from_numpy(knn).long()], self.large.expand(points.shape[0], -1)], 1)
+        cand = torch.cat([small[torch.from_numpy(knn).long().to(dev)], self.large.expand(points.shape[0], -1)], 1)
         best_d2, best_j = point_triangle_sqdist(points[:, None], tri[cand]).min(dim=1)
         idx = cand.gather(1, best_j[:, None])[:, 0]
         best = best_d2.double().sqrt()
-        uncertain = torch.nonzero(best > torch.from_numpy(c_dist[:, -1]) - self.r_small).flatten()
+        uncertain = torch.nonzero(best > torch.from_numpy(c_dist[:, -1]).to(dev) - self.r_small).flatten()
         if uncertain.numel() == 0:
             return idx
         # ---- Ball query for the points the k candidates could not settle ----
         # In groups of points, so that the ragged candidate lists stay small in memory.
         for group in uncertain.split(BALL_GROUP):
-            balls = self.tree.query_ball_point(pts[group.numpy()], r=best[group].numpy() + self.r_small)
-            counts = torch.tensor([len(b) for b in balls], dtype=torch.int64)
-            owner = torch.repeat_interleave(torch.arange(group.numel()), counts)
-            face = small[torch.from_numpy(np.concatenate(balls).astype(np.int64))]
-            pair_d2 = torch.empty(face.shape[0], dtype=points.dtype)
+            balls = self.tree.query_ball_point(pts[to_numpy(group)], r=to_numpy(best[group]) + self.r_small)
+            counts = torch.tensor([len(b) for b in balls], dtype=torch.int64, device=dev)
+            owner = torch.repeat_interleave(torch.arange(group.numel(), device=dev), counts)
+            face = small[torch.from_numpy(np.concatenate(balls).astype(np.int64)).to(dev)]
+            pair_d2 = torch.empty(face.shape[0], dtype=points.dtype, device=dev)
             for s in range(0, face.shape[0], self.max_pairs):
                 sl = slice(s, s + self.max_pairs)
                 pair_d2[sl] = point_triangle_sqdist(points[group[owner[sl]]], tri[face[sl]])
-            ball_min = torch.full((group.numel(),), float("inf"), dtype=points.dtype)
+            ball_min = torch.full((group.numel(),), float("inf"), dtype=points.dtype, device=dev)
             ball_min.scatter_reduce_(0, owner, pair_d2, reduce="amin")
             is_min = pair_d2 <= ball_min[owner]
-            winner = torch.full((group.numel(),), tri.shape[0], dtype=torch.int64)
+            winner = torch.full((group.numel(),), tri.shape[0], dtype=torch.int64, device=dev)
             winner.scatter_reduce_(0, owner[is_min], face[is_min], reduce="amin")
             better = ball_min < best_d2[group]
             idx[group[better]] = winner[better]

@@ -48,7 +48,7 @@ from ntdm.geometry.quality import (
 )
 from ntdm.geometry.regularizers import laplacian_smoothing, normal_consistency
 from ntdm.geometry.topology import MeshTopology
-from ntdm.io import atomic_write, find_cad_categories, load_mesh, load_torch_file, save_mesh, write_json
+from ntdm.io import atomic_write, find_cad_categories, load_mesh, load_torch_file, save_mesh, to_numpy, write_json
 
 CHECKPOINT_FILE = "checkpoint.pt"
 REPORT_FILE = "report.json"
@@ -268,8 +268,8 @@ def fit_shapes(cad_dir: str | Path, out: str | Path, config: FitConfig | None = 
                                          progress)
             model.save(cat_dir)
             for k, name in enumerate(names[category]):
-                verts = model(model.one_hot(k + 1)).detach().numpy()
-                save_mesh(cat_dir / "fitted" / f"{name}.obj", verts, model.faces.numpy())
+                verts = to_numpy(model(model.one_hot(k + 1)))
+                save_mesh(cat_dir / "fitted" / f"{name}.obj", verts, to_numpy(model.faces))
             report.update(seed=seed, config=asdict(config), cad_sha1=digests[category],
                           chamfer_rel_mean=float(np.mean([m["chamfer_rel"] for m in report["meshes"]])),
                           flipped_faces_total=sum(m["flipped_faces"] for m in report["meshes"]))

@@ -51,11 +51,11 @@ def signed_volume(verts: Tensor, faces: Tensor) -> Tensor:
 def flipped_faces(verts: Tensor, faces: Tensor, topology: MeshTopology) -> Tensor:
     """Faces wound against the template (module doc): verts [V, 3] -> bool [F]."""
     if float(signed_volume(verts, faces)) < 0:
-        return torch.ones(faces.shape[0], dtype=torch.bool)
+        return torch.ones(faces.shape[0], dtype=torch.bool, device=faces.device)
     n = torch.nn.functional.normalize(face_normals(verts, faces), dim=-1, eps=1e-30)
     e = topology.edge_faces
     folded = (n[e[:, 0]] * n[e[:, 1]]).sum(-1) < 0
-    out = torch.zeros(faces.shape[0], dtype=torch.bool)
+    out = torch.zeros(faces.shape[0], dtype=torch.bool, device=faces.device)
     out[e[folded].flatten()] = True
     return out
 
@@ -78,7 +78,7 @@ def sample_surface(verts: Tensor, faces: Tensor, n: int, generator: torch.Genera
     """n points uniformly distributed over the surface area: verts [V, 3] -> [n, 3]."""
     area = face_areas(verts.detach(), faces)
     face = torch.multinomial(area / area.sum(), n, replacement=True, generator=generator)
-    r1, r2 = torch.rand(2, n, generator=generator, dtype=verts.dtype)
+    r1, r2 = torch.rand(2, n, generator=generator, dtype=verts.dtype).to(verts.device)  # the generator's draws
     s = r1.sqrt()  # uniform barycentrics: (1 - sqrt r1, sqrt r1 (1 - r2), sqrt r1 r2)
     bary = torch.stack([1 - s, s * (1 - r2), s * r2], -1)
     return (verts[faces[face]] * bary[..., None]).sum(-2)

@@ -19,7 +19,7 @@ class MeshTopology:
         """faces [F, 3] int64 of a closed 2-manifold (every edge in exactly two faces)."""
         n_faces = faces.shape[0]
         directed = torch.cat([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])  # [3F, 2]
-        owner = torch.arange(n_faces).repeat(3)
+        owner = torch.arange(n_faces, device=faces.device).repeat(3)
         key = directed.min(1).values * n_verts + directed.max(1).values
         order = torch.argsort(key, stable=True)
         key_sorted = key[order]
@@ -31,8 +31,8 @@ class MeshTopology:
         j = torch.cat([undirected[:, 1], undirected[:, 0]])
         degree = torch.bincount(i, minlength=n_verts).to(torch.float32)
         w = -1.0 / degree[i]
-        diag = torch.arange(n_verts)
+        diag = torch.arange(n_verts, device=faces.device)
         lap = torch.sparse_coo_tensor(torch.stack([torch.cat([i, diag]), torch.cat([j, diag])]),
-                                      torch.cat([w, torch.ones(n_verts)]), (n_verts, n_verts),
+                                      torch.cat([w, torch.ones(n_verts, device=faces.device)]), (n_verts, n_verts),
                                       check_invariants=True).coalesce()
         return cls(edge_faces=edge_faces, laplacian=lap)

@@ -13,6 +13,8 @@ from typing import Callable
 
 import numpy as np
 
+from ntdm.io.tensors import to_list
+
 
 def atomic_write(path: str | os.PathLike, write: Callable[[str], None], suffix: str = "") -> Path:
     """Call ``write(tmp_path)`` then move the temporary file onto ``path``; returns ``path``."""
@@ -44,7 +46,7 @@ def _jsonable(x):
     if isinstance(x, (list, tuple)):
         return [_jsonable(v) for v in x]
     if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
+        return _jsonable(to_list(x))
     if isinstance(x, (np.floating,)):
         return float(x)
     if isinstance(x, (np.integer,)):
@@ -52,7 +54,7 @@ def _jsonable(x):
     if isinstance(x, float) and not np.isfinite(x):
         return None  # JSON has no NaN/inf; None reads back as "no value"
     if hasattr(x, "tolist"):  # torch tensors
-        return _jsonable(x.tolist())
+        return _jsonable(to_list(x))
     if isinstance(x, os.PathLike):
         return os.fspath(x)
     return x

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ntdm.io.files import CorruptFileError, atomic_write, write_text
+from ntdm.io.tensors import to_list
 
 if TYPE_CHECKING:  # trimesh is imported on use: most users of ntdm.io never read a mesh
     import trimesh
@@ -130,7 +131,7 @@ def _check_suffix(path: Path) -> str:
 
 def _rows(a: np.ndarray, fmt: str, prefix: str = "") -> str:
     line = prefix + " ".join([fmt] * a.shape[1]) + "\n"
-    return "".join(line.format(*row) for row in a.tolist())
+    return "".join(line.format(*row) for row in to_list(a))
 
 
 def _content(lines: list[str]):

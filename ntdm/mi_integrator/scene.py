@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from ntdm.io import to_list, to_numpy
 from ntdm.renderer import TensorMemo
 from ntdm.variant import check_device, mitsuba
 
@@ -164,9 +165,8 @@ def to_float(t: Tensor, name: str = "tensor") -> "mi.Float":
 def canonical_camera_scene(verts_cam: Tensor, faces: Tensor, height: int, width: int, focal: float,
                            principal) -> MeshScene:
     """Build a :class:`MeshScene` from torch tensors (``principal`` as (px, py) pixels)."""
-    p = torch.as_tensor(principal).detach().cpu().double().tolist()
-    return MeshScene(verts_cam.detach().cpu().numpy(), faces.detach().cpu().numpy(), height, width, focal,
-                     (p[0], p[1]))
+    p = to_list(torch.as_tensor(principal).double())
+    return MeshScene(to_numpy(verts_cam), to_numpy(faces), height, width, focal, (p[0], p[1]))
 
 
 __all__ = ["MeshScene", "canonical_camera_scene", "sensor_dict", "make_mesh", "to_float", "x_fov_degrees", "dr"]

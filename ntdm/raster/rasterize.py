@@ -21,6 +21,8 @@ from typing import Iterator, NamedTuple
 import torch
 from torch import Tensor
 
+from ntdm.io import to_list
+
 Z_NEAR = 1e-4  # faces with a vertex closer than this (view depth, object units) are not drawn
 DEFAULT_CHUNK = 1 << 21  # face-pixel pairs per chunk: bounds the working memory (~100 MB)
 
@@ -97,7 +99,7 @@ def face_pixel_pairs(pix: Tensor, depth: Tensor, faces: Tensor, height: int, wid
         n_total = int(ends[-1])
         marks = torch.arange(chunk, max(n_total, chunk), chunk, device=ends.device)
         cuts = torch.searchsorted(ends, marks, right=False)
-        bounds = [0] + sorted(set(int(c) + 1 for c in cuts.tolist())) + [nz.numel()]
+        bounds = [0] + sorted(set(int(c) + 1 for c in to_list(cuts))) + [nz.numel()]
         for s, e in zip(bounds[:-1], bounds[1:]):
             if e <= s:
                 continue

@@ -40,5 +40,5 @@ def correspondence_hits(features: Tensor, uv: Tensor, hit: Tensor, alpha: Tensor
         correct.append(dist.gather(1, best[:, None])[:, 0] < tau)
         chance.append((dist < tau).float().mean(1))
     if not correct:
-        return torch.zeros(0, dtype=torch.bool), torch.zeros(0)
+        return torch.zeros(0, dtype=torch.bool, device=features.device), features.new_zeros(0)
     return torch.cat(correct), torch.cat(chance)

@@ -46,8 +46,8 @@ def evaluate_correspondence(backbone: nn.Module, textures: NeuralTextures, datas
         out["per_category"][c] = {"correspondence_acc": float(ok.mean()) if ok.numel() else math.nan,
                                   "chance_acc": float(chance.mean()) if chance.numel() else math.nan,
                                   "pixels": int(ok.numel())}
-    ok = torch.cat(all_ok) if all_ok else torch.zeros(0)
-    chance = torch.cat(all_chance) if all_chance else torch.zeros(0)
+    ok = torch.cat(all_ok) if all_ok else torch.zeros(0, device=device)
+    chance = torch.cat(all_chance) if all_chance else torch.zeros(0, device=device)
     out.update(correspondence_acc=float(ok.mean()) if ok.numel() else math.nan,
                chance_acc=float(chance.mean()) if chance.numel() else math.nan, pixels=int(ok.numel()))
     return out

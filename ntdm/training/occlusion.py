@@ -27,6 +27,7 @@ from torch import Tensor
 
 from ntdm.data.occluders import occlude, shape_mask
 from ntdm.data.photos import background
+from ntdm.io import to_numpy
 from ntdm.training.views import View
 
 _STREAM = 0x0CC1  # separates this generator from every other one seeded by (seed, step, item)
@@ -56,8 +57,8 @@ def occlude_training_image(image: Tensor, view: View, stride: int, probability: 
     _, H, W = image.shape
     hit = view.hit.detach().cpu()
     amodal = hit.repeat_interleave(stride, 0).repeat_interleave(stride, 1)[:H, :W]
-    amodal = F.pad(amodal, (0, W - amodal.shape[1], 0, H - amodal.shape[0])).numpy()
-    pixels = (image.detach().cpu().permute(1, 2, 0).numpy() * 255.0).round().clip(0, 255).astype(np.uint8)
+    amodal = to_numpy(F.pad(amodal, (0, W - amodal.shape[1], 0, H - amodal.shape[0])))
+    pixels = (to_numpy(image.permute(1, 2, 0)) * 255.0).round().clip(0, 255).astype(np.uint8)
     try:
         out, occ, ratio = occlude(pixels, amodal, band, rng, patch=training_patch)
     except RuntimeError:  # an object too small or too thin for the band: train on it unoccluded
