@@ -24,6 +24,12 @@ scene is shared between calls, and a Dr.Jit graph traversed after the mesh was g
 vertices (e.g. the next hypothesis of a batch) returned zero gradients: the backward pass
 therefore reuses the forward's scene state (BVH, normals) only while the scene still holds that
 forward's vertices (``MeshScene.state``), and otherwise sets them again.
+
+Two bridges run these passes (``bridge=``, :data:`BRIDGES`), with the same numbers:
+``"autograd"`` (the default), two hand-written ``torch.autograd.Function``s; ``"drwrap"``,
+``dr.wrap(source="torch", target="drjit")`` around two ``dr.CustomOp``s whose derivative is the
+same one-pass backward, so that Dr.Jit's own interop hands tensors (device, stream) between the
+two frameworks. docs/decisions/101-drwrap-bridge.md has the timings and the choice.
 """
 from __future__ import annotations
 
@@ -115,13 +121,19 @@ class _Inputs:
     temperature_grad: bool  # the temperature is attached too (it requires grad in torch)
 
 
-def _setup(job: RenderJob, verts_cam: Tensor, rotations: Tensor, attach: bool, temperature_grad: bool = False,
+def _flat(x, name: str) -> "mi.Float":
+    """A torch tensor (:func:`to_float`, device-checked) or a Dr.Jit tensor (the ``dr.wrap``
+    bridge's inputs) -> a flat, detached ``mi.Float`` of its own AD variable."""
+    return to_float(x, name) if isinstance(x, Tensor) else mi.Float(dr.detach(x.array))
+
+
+def _setup(job: RenderJob, verts_cam, rotations, attach: bool, temperature_grad: bool = False,
            normals_cam: Tensor | None = None) -> _Inputs:
-    """Give the scene ``verts_cam`` and the shading ``rotations``; AD-enabled when ``attach`` (the
-    mesh is then a silhouette shape with attached normals, ready for :func:`_attached_vjp`), the
-    shading's temperature too when ``temperature_grad``. ``normals_cam`` [V, 3] (detached passes
-    only) replaces the mesh's smooth normals."""
-    v, r = to_float(verts_cam, "verts"), to_float(rotations, "rotations")
+    """Give the scene ``verts_cam`` and the shading ``rotations`` (torch or Dr.Jit tensors);
+    AD-enabled when ``attach`` (the mesh is then a silhouette shape with attached normals, ready
+    for :func:`_attached_vjp`), the shading's temperature too when ``temperature_grad``.
+    ``normals_cam`` [V, 3] (detached passes only) replaces the mesh's smooth normals."""
+    v, r = _flat(verts_cam, "verts"), _flat(rotations, "rotations")
     t = job.shading.temperature
     if attach:
         dr.enable_grad(v, r)
@@ -134,8 +146,13 @@ def _setup(job: RenderJob, verts_cam: Tensor, rotations: Tensor, attach: bool, t
     return _Inputs(v, r, t, job.scene.state, attach, attach and temperature_grad)
 
 
-def _attached_vjp(job: RenderJob, inputs: _Inputs, pw: PixelWeights, g_cover: Tensor, like: tuple,
-                  dots: list | None = None):
+# Gradients leave the Dr.Jit passes flat, as (verts, rotations, temperature or None); each bridge
+# shapes them for its side (_torch_grads, _WrapOp._set_grads).
+FlatGrads = tuple
+
+
+def _attached_vjp(job: RenderJob, inputs: _Inputs, pw: PixelWeights, g_cover: Tensor,
+                  dots: list | None = None) -> FlatGrads:
     """Gradients w.r.t. (verts, rotations, temperature; the last None unless attached) of
     ``sum(channel 0) + sum(g_cover * coverage)`` of the attached fused integrand
     (:meth:`NTDMFeatureIntegrator.render_weighted`).
@@ -153,99 +170,216 @@ def _attached_vjp(job: RenderJob, inputs: _Inputs, pw: PixelWeights, g_cover: Te
     job.integrator.shading = replace(job.shading, rotations=inputs.rotations, temperature=inputs.temperature,
                                      normals=job.scene.vertex_normals)
     img = job.integrator.render_weighted(job.scene.scene, job.scene.sensor, pw, job.seed, job.spp, job.sppp, dots)[0]
-    return _backward(img, inputs, torch.ones_like(g_cover), g_cover, like)
+    return _backward(img, inputs, torch.ones_like(g_cover), g_cover)
 
 
-def _backward(img, inputs: _Inputs, g_value: Tensor, g_cover: Tensor, like: tuple):
+def _backward(img, inputs: _Inputs, g_value: Tensor, g_cover: Tensor) -> FlatGrads:
     """Traverse the attached image [H, W, 2] of :meth:`render_weighted` with per-pixel weights
-    (``g_value``, ``g_cover``) on its two channels; the inputs' gradients, shaped ``like``."""
+    (``g_value``, ``g_cover``) on its two channels; the inputs' gradients, flat."""
     # d/dtheta sum(img * G) with G = (g_value, g_cover) per pixel: one traversal, no reduction kernel.
     G = torch.stack([g_value, g_cover], -1).reshape(-1)
     dr.backward_from(img.array * to_float(G, "grad_output"))
-
-    def grad(x, ref: Tensor) -> Tensor:
-        return dr.grad(x).torch().reshape(ref.shape).to(ref.dtype)
-
-    v_like, r_like, t_like = like
-    g_t = grad(inputs.temperature, t_like) if inputs.temperature_grad else None
-    return grad(inputs.verts, v_like), grad(inputs.rotations, r_like), g_t
+    g_t = dr.grad(inputs.temperature) if inputs.temperature_grad else None
+    return dr.grad(inputs.verts), dr.grad(inputs.rotations), g_t
 
 
-def _needs_grad(ctx) -> bool:
-    return any(ctx.needs_input_grad[:3])
+# ---- The two verbs' passes, shared by both bridges ----
+# ``ctx`` keeps what a forward pass leaves for its backward: torch's autograd context (bridge
+# "autograd") or the Dr.Jit custom operation (bridge "drwrap").
+
+def _feature_forward(ctx, job: RenderJob, verts_cam, rotations, needs: tuple[bool, bool, bool]) -> "mi.TensorXf":
+    """The feature image [H, W, C + 1], rendered without an AD graph; sets ``job.gbuffer``."""
+    ctx.inputs = _setup(job, verts_cam, rotations, any(needs), needs[2])
+    with dr.suspend_grad():
+        img = job.integrator.render_features(job.scene.scene, job.scene.sensor, job.seed, job.spp)
+        job.gbuffer = _gbuffer(job)
+    ctx.job = job
+    return img
+
+
+def _feature_backward(ctx, grad: Tensor) -> FlatGrads:
+    """The one attached pass whose pixel weights are the incoming gradient [H, W, C + 1]."""
+    job: RenderJob = ctx.job
+    with torch_threads(render_torch_threads()):
+        C = grad.shape[-1] - 1
+        g_feat, g_mask = grad[..., :C].float(), grad[..., C].float()
+        # Off the object the feature is the background vector: its weighted value is g . beta.
+        pw = pixel_weights(g_feat, g_feat @ job.background.float(), torch.ones_like(g_mask), use_max=False)
+        return _attached_vjp(job, ctx.inputs, pw, g_mask)
+
+
+def _similarity_forward(ctx, job: RenderJob, verts_cam, rotations, pw: PixelWeights, gain: Tensor,
+                        needs: tuple[bool, bool, bool], foreground: bool, attached_forward: bool) -> "mi.TensorXf":
+    """The similarity image [H, W, 2] (detached); sets ``job.gbuffer``."""
+    ctx.inputs = _setup(job, verts_cam, rotations, any(needs), needs[2])
+    # When a gradient will be asked for, render the attached pass (interior and silhouette)
+    # now and keep its graph, so the backward pass is one traversal instead of a second render;
+    # else the detached interior pass (the silhouette term has no value, only a derivative).
+    # A Dr.Jit custom operation evaluates with AD suspended: the attached pass resumes it.
+    keep = ctx.inputs.attached and attached_forward
+    with dr.resume_grad(when=keep), dr.suspend_grad(when=not keep):
+        img, dots = job.integrator.render_weighted(job.scene.scene, job.scene.sensor, pw, job.seed, job.spp,
+                                                   job.sppp if keep else 0)
+    ctx.graph = (img, job.scene.state) if keep else None
+    with dr.suspend_grad():
+        job.gbuffer = {"foreground": _foreground(job, pw)} if foreground else None
+    ctx.job, ctx.pw, ctx.dots, ctx.gain = job, pw, dots, gain
+    return dr.detach(img)
+
+
+def _similarity_backward(ctx, grad: Tensor) -> FlatGrads:
+    """Traverse the forward's graph with the incoming gradient [H, W, 2] as pixel weights, or
+    render the attached pass again when the scene no longer holds the forward's vertices."""
+    job: RenderJob = ctx.job
+    graph, ctx.graph = ctx.graph, None
+    with torch_threads(render_torch_threads()):
+        if graph is not None and job.scene.state == graph[1]:
+            # The scene still holds this forward's vertices and its graph is unused: traverse it.
+            # Its value channel carries the forward's gain, so the incoming gradient weights it.
+            job.scene.state_consumed()
+            return _backward(graph[0], ctx.inputs, grad[..., 0].float(), grad[..., 1].float())
+        # Same samples, vertices and weights as the forward pass: its texel dot products still hold.
+        pw = replace(ctx.pw, gain=to_float(ctx.gain * grad[..., 0].float(), "grad_output"))
+        return _attached_vjp(job, ctx.inputs, pw, grad[..., 1].float(), ctx.dots)
+
+
+# ---- Bridge "autograd": hand-written torch.autograd.Functions over DLPack ----
+
+def _needs(ctx) -> tuple[bool, bool, bool]:
+    return tuple(bool(x) for x in ctx.needs_input_grad[:3])
+
+
+def _like(*tensors: Tensor) -> tuple[Tensor, ...]:
+    """Storage-free stand-ins with each tensor's shape, dtype and device (for its gradient)."""
+    return tuple(torch.empty((), dtype=t.dtype, device=t.device).expand(t.shape) for t in tensors)
+
+
+def _torch_grads(grads: FlatGrads, like: tuple[Tensor, ...]) -> tuple:
+    """Flat Dr.Jit gradients -> torch tensors shaped, typed and placed as ``like``."""
+    return tuple(None if g is None else g.torch().reshape(t.shape).to(t) for g, t in zip(grads, like))
 
 
 class _FeatureImage(torch.autograd.Function):
     @staticmethod
     def forward(ctx, verts_cam: Tensor, rotations: Tensor, temperature: Tensor, job: RenderJob) -> Tensor:
-        ctx.inputs = _setup(job, verts_cam, rotations, _needs_grad(ctx), ctx.needs_input_grad[2])
-        with dr.suspend_grad():
-            img = job.integrator.render_features(job.scene.scene, job.scene.sensor, job.seed, job.spp)
-            job.gbuffer = _gbuffer(job)
-        ctx.like = (torch.empty_like(verts_cam), torch.empty_like(rotations), torch.empty_like(temperature))
-        ctx.job = job
+        img = _feature_forward(ctx, job, verts_cam, rotations, _needs(ctx))
+        ctx.like = _like(verts_cam, rotations, temperature)
         return _torch(img, tuple(img.shape))
 
     @staticmethod
     def backward(ctx, grad: Tensor):
-        with torch_threads(render_torch_threads()):
-            return _FeatureImage._backward(ctx, grad)
-
-    @staticmethod
-    def _backward(ctx, grad: Tensor):
-        job: RenderJob = ctx.job
-        C = grad.shape[-1] - 1
-        g_feat, g_mask = grad[..., :C].float(), grad[..., C].float()
-        # Off the object the feature is the background vector: its weighted value is g . beta.
-        pw = pixel_weights(g_feat, g_feat @ job.background.float(), torch.ones_like(g_mask), use_max=False)
-        return (*_attached_vjp(job, ctx.inputs, pw, g_mask, ctx.like), None)
+        return (*_torch_grads(_feature_backward(ctx, grad), ctx.like), None)
 
 
 class _SimilarityImage(torch.autograd.Function):
     @staticmethod
     def forward(ctx, verts_cam: Tensor, rotations: Tensor, temperature: Tensor, job: RenderJob, pw: PixelWeights,
                 gain: Tensor, foreground: bool, attached_forward: bool) -> Tensor:
-        ctx.inputs = _setup(job, verts_cam, rotations, _needs_grad(ctx), ctx.needs_input_grad[2])
-        # When a gradient will be asked for, render the attached pass (interior and silhouette)
-        # now and keep its graph, so the backward pass is one traversal instead of a second render;
-        # else the detached interior pass (the silhouette term has no value, only a derivative).
-        keep = ctx.inputs.attached and attached_forward
-        with dr.suspend_grad(when=not keep):
-            img, dots = job.integrator.render_weighted(job.scene.scene, job.scene.sensor, pw, job.seed, job.spp,
-                                                       job.sppp if keep else 0)
-        ctx.graph = (img, job.scene.state) if keep else None
-        img = dr.detach(img)
-        with dr.suspend_grad():
-            job.gbuffer = {"foreground": _foreground(job, pw)} if foreground else None
-        ctx.save_for_backward(gain)
-        ctx.like = (torch.empty_like(verts_cam), torch.empty_like(rotations), torch.empty_like(temperature))
-        ctx.job, ctx.pw, ctx.dots = job, pw, dots
+        img = _similarity_forward(ctx, job, verts_cam, rotations, pw, gain, _needs(ctx), foreground,
+                                  attached_forward)
+        ctx.like = _like(verts_cam, rotations, temperature)
         return _torch(img, tuple(img.shape))
 
     @staticmethod
     def backward(ctx, grad: Tensor):
-        with torch_threads(render_torch_threads()):
-            return _SimilarityImage._backward(ctx, grad)
+        return (*_torch_grads(_similarity_backward(ctx, grad), ctx.like), *(None,) * 5)
 
-    @staticmethod
-    def _backward(ctx, grad: Tensor):
-        (gain,) = ctx.saved_tensors
-        job: RenderJob = ctx.job
-        graph, ctx.graph = ctx.graph, None
-        nothing = (None,) * 5
-        if graph is not None and job.scene.state == graph[1]:
-            # The scene still holds this forward's vertices and its graph is unused: traverse it.
-            # Its value channel carries the forward's gain, so the incoming gradient weights it.
-            job.scene.state_consumed()
-            return (*_backward(graph[0], ctx.inputs, grad[..., 0].float(), grad[..., 1].float(), ctx.like), *nothing)
-        # Same samples, vertices and weights as the forward pass: its texel dot products still hold.
-        pw = replace(ctx.pw, gain=to_float(gain * grad[..., 0].float(), "grad_output"))
-        return (*_attached_vjp(job, ctx.inputs, pw, grad[..., 1].float(), ctx.like, ctx.dots), *nothing)
+
+# ---- Bridge "drwrap": dr.wrap around Dr.Jit custom operations ----
+# dr.wrap converts the torch tensors among the arguments to Dr.Jit tensors (DLPack; AD enabled on
+# those that require grad), runs the function, converts its result back and stitches it into
+# torch's graph; torch's backward calls Dr.Jit's, which reaches the custom operation's own
+# derivative: the one-pass backward of the hand-written Functions, on the same passes.
+
+class _Held:
+    """A Python object handed through dr.wrap and dr.custom as it is: both treat a dataclass
+    (RenderJob, PixelWeights) as a tree and pass on a copy with detached fields, and the verbs must
+    see the caller's job (they leave its G-buffer there)."""
+
+    __slots__ = ("value",)
+
+    def __init__(self, value):
+        self.value = value
+
+
+class _WrapOp(dr.CustomOp):
+    """What both operations share: the inputs' shapes, the gradients handed back to Dr.Jit."""
+
+    INPUTS = ("verts", "rotations", "temperature")  # eval's argument names, as set_grad_in knows them
+
+    def _remember(self, *inputs) -> None:
+        self.shapes = tuple(tuple(x.shape) for x in inputs)
+
+    def _set_grads(self, grads: FlatGrads) -> None:
+        for name, g, shape in zip(self.INPUTS, grads, self.shapes):
+            if g is not None:
+                self.set_grad_in(name, mi.TensorXf(g, shape))
+
+    def forward(self):
+        raise NotImplementedError("the renderer bridge has reverse-mode derivatives only")
+
+
+class _FeatureOp(_WrapOp):
+    def eval(self, job: _Held, verts, rotations, temperature, needs):
+        self._remember(verts, rotations, temperature)
+        return _feature_forward(self, job.value, verts, rotations, needs)
+
+    def backward(self):
+        self._set_grads(_feature_backward(self, self.grad_out().torch()))
+
+    def name(self) -> str:
+        return "ntdm.feature_image"
+
+
+class _SimilarityOp(_WrapOp):
+    def eval(self, job: _Held, verts, rotations, temperature, pw: _Held, gain, needs, foreground, attached_forward):
+        self._remember(verts, rotations, temperature)
+        return _similarity_forward(self, job.value, verts, rotations, pw.value, gain.torch(), needs, foreground,
+                                   attached_forward)
+
+    def backward(self):
+        self._set_grads(_similarity_backward(self, self.grad_out().torch()))
+
+    def name(self) -> str:
+        return "ntdm.similarity_image"
+
+
+@dr.wrap(source="torch", target="drjit")
+def _feature_image_dr(job, verts, rotations, temperature, needs):
+    return dr.custom(_FeatureOp, job, verts, rotations, temperature, needs)
+
+
+@dr.wrap(source="torch", target="drjit")
+def _similarity_image_dr(job, verts, rotations, temperature, pw, gain, needs, foreground, attached_forward):
+    return dr.custom(_SimilarityOp, job, verts, rotations, temperature, pw, gain, needs, foreground,
+                     attached_forward)
+
+
+def _wrap_inputs(verts_cam: Tensor, rotations: Tensor, temperature: Tensor) -> tuple[Tensor, tuple[bool, ...]]:
+    """The temperature on the vertices' device (dr.wrap imports every tensor argument: a CPU one
+    would become an LLVM array beside CUDA ones) and which inputs need a gradient."""
+    check_device(verts_cam, "verts")
+    check_device(rotations, "rotations")
+    needs = tuple(torch.is_grad_enabled() and t.requires_grad for t in (verts_cam, rotations, temperature))
+    return temperature.to(verts_cam.device), needs
+
+
+# ---- Choosing a bridge ----
+
+BRIDGES = ("autograd", "drwrap")  # docs/decisions/101-drwrap-bridge.md: the default and why
+DEFAULT_BRIDGE = "autograd"
+
+
+def check_bridge(bridge: str) -> str:
+    """``bridge`` when it names one of :data:`BRIDGES`, else ValueError."""
+    if bridge not in BRIDGES:
+        raise ValueError(f"bridge: expected one of {BRIDGES}, got {bridge!r}")
+    return bridge
 
 
 def similarity_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor, temperature: Tensor, weights: Tensor,
                      offset: Tensor, gain: Tensor, use_max: bool, pw: PixelWeights | None = None,
-                     foreground: bool = True, attached_forward: bool = True) -> Tensor:
+                     foreground: bool = True, attached_forward: bool = True, bridge: str = DEFAULT_BRIDGE) -> Tensor:
     """``g max(w.F', c)`` (or ``g w.F'``) on the object, ``g c`` off it, and the coverage: [H, W, 2]
     pixel averages, differentiable in ``verts_cam``, ``rotations`` and ``temperature`` (whose
     Dr.Jit copy is ``job.shading.temperature``).
@@ -261,15 +395,27 @@ def similarity_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor, tempe
     scene in between (the graph is then unusable: the backward renders again, correctly but with
     the forward's silhouette pass wasted). False renders the attached pass in the backward only,
     right for a batch whose hypotheses are rendered one after the other before one backward.
+
+    ``bridge``: how the render meets torch's autograd, one of :data:`BRIDGES` (the same passes
+    and numbers either way).
     """
     pw = pixel_weights(weights, offset, gain, use_max) if pw is None else pw
-    return _SimilarityImage.apply(verts_cam, rotations, temperature, job, pw, gain.detach().float(), bool(foreground),
+    gain = gain.detach().float()
+    if check_bridge(bridge) == "drwrap":
+        temperature, needs = _wrap_inputs(verts_cam, rotations, temperature)
+        return _similarity_image_dr(_Held(job), verts_cam, rotations, temperature, _Held(pw), gain, needs,
+                                    bool(foreground), bool(attached_forward))
+    return _SimilarityImage.apply(verts_cam, rotations, temperature, job, pw, gain, bool(foreground),
                                   bool(attached_forward))
 
 
-def feature_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor, temperature: Tensor) -> Tensor:
+def feature_image(job: RenderJob, verts_cam: Tensor, rotations: Tensor, temperature: Tensor,
+                  bridge: str = DEFAULT_BRIDGE) -> Tensor:
     """Pixel-averaged features and coverage [H, W, C + 1], differentiable in the three tensors (as
-    :func:`similarity_image`); also sets ``job.gbuffer``."""
+    :func:`similarity_image`); also sets ``job.gbuffer``. ``bridge``: as :func:`similarity_image`."""
+    if check_bridge(bridge) == "drwrap":
+        temperature, needs = _wrap_inputs(verts_cam, rotations, temperature)
+        return _feature_image_dr(_Held(job), verts_cam, rotations, temperature, needs)
     return _FeatureImage.apply(verts_cam, rotations, temperature, job)
 
 
