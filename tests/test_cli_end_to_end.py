@@ -183,6 +183,36 @@ def test_infer_in_worker_processes_gives_the_single_process_results(pipeline, tm
     assert json.loads(out.splitlines()[0])["images_skipped_existing"] == 2
 
 
+@pytest.mark.xfail(strict=True, reason="phase 2: batch.py writes an image's results outside its per-image try, "
+                                        "which catches only OSError / ValueError / RuntimeError")
+def test_an_export_error_fails_only_its_image_and_the_run_exits_3(pipeline, tmp_path, monkeypatch):
+    """A TypeError while writing one image's results (what .numpy() on a CUDA mask raised) marks
+    that image failed, with the error and its type; the other image finishes; exit status 3."""
+    import ntdm.export.results as results
+    from ntdm.inference.batch import EXIT_IMAGES_FAILED
+
+    victim = sorted(_val_items(pipeline))[0]
+    real = results.write_png
+
+    def write_png(path, image):  # inside write_result, whichever way the batch code imports it
+        if Path(path).name.startswith(results.safe_name(victim) + "_"):
+            raise TypeError("can't convert cuda:0 device type tensor to numpy")
+        return real(path, image)
+
+    monkeypatch.setattr(results, "write_png", write_png)
+    out = tmp_path / "infer"
+    code, _ = ntdm("infer", "--data", pipeline / "data", "--model", pipeline / "run", "--shapes", pipeline / "shapes",
+                   "--out", out, *INFER)
+    assert code == EXIT_IMAGES_FAILED == 3
+    records = {r["name"]: r for r in map(results.read_result, sorted((out / "L0").glob("*.json")))}
+    assert sorted(records) == sorted(_val_items(pipeline))
+    assert records[victim]["status"] == "failed" and records[victim]["error_type"] == "TypeError"
+    assert "cuda:0" in records[victim]["error"]
+    assert all(r["status"] == "ok" for name, r in records.items() if name != victim)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["images_done"] == 1 and [f["name"] for f in summary["failed"]] == [victim]
+
+
 def test_a_worker_that_cannot_load_the_models_stops_the_run_naming_it(pipeline, tmp_path):
     from ntdm.inference.batch import infer_dataset, load_models
     from ntdm.inference.config import InferenceConfig
