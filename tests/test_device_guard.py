@@ -48,7 +48,7 @@ PHASE2: dict[tuple[str, str, str], str] = {
     ("inference/fit.py", "initial_search", "constructor"): "torch.arange(P * k, device='cpu'): indices, moved to CPU",
     ("inference/fit.py", "score_hypotheses", "constructor"): "torch.empty(n, device='cpu'): losses gathered on the CPU",
     ("inference/fit.py", "_adam_loop", "tolist"): "to_list(loss)",
-    ("inference/fit.py", "starting_points", "tolist"): "to_list(torch.argsort(...)); poses.cpu() first (no sync per pair)",
+    ("inference/fit.py", "starting_points", "tolist"): "to_list(torch.argsort(losses.reshape(-1)))",
     ("inference/objective.py", "Objective.score_maps", "constructor"): "device=rec.device (the maps' losses: CPU)",
     ("inference/search_maps.py", "render_search_maps", "constructor"): "G, A: device='cpu' (host memory); "
                                                                        "pose_idx, lat_idx: device=dev",
