@@ -154,7 +154,11 @@ class Camera:
         focal: float = FOCAL,
         principal=None,
     ) -> Camera:
-        """Build a camera from floats or tensors; ``principal`` defaults to the image centre."""
+        """Build a camera from floats or tensors; ``principal`` defaults to the image centre.
+
+        ``focal`` defaults to PASCAL3D+'s 3000 px of a full-resolution image, in which a unit
+        object at distance 5 fills any small image: :meth:`framing` chooses the focal length
+        for an image size and the fraction of it the object should fill."""
         a = _as_tensor(azimuth)
         if principal is None:
             principal = [width / 2.0, height / 2.0]
@@ -168,6 +172,57 @@ class Camera:
             width=int(width),
             focal=float(focal),
         )
+
+    @staticmethod
+    def framing(
+        extent,
+        height: int,
+        width: int,
+        fill: float = 0.5,
+        azimuth=0.0,
+        elevation=0.0,
+        theta=0.0,
+        distance=DISTANCE,
+    ) -> Camera:
+        """A camera whose focal length makes an object span ``fill`` of the image's shorter side.
+
+        The object is bounded by a sphere of radius ``r`` about its origin, which the camera looks
+        at (principal point at the image centre). Seen from distance ``d`` that sphere's outline is
+        a circle of radius ``rho = focal * r / sqrt(d^2 - r^2)`` pixels, so
+        ``focal = fill * min(height, width) / 2 * sqrt(d^2 - r^2) / r`` makes its diameter
+        ``fill * min(height, width)`` at any pose: the object itself covers that much or less.
+
+        Args:
+            extent: the bounding sphere's radius ``r`` (a positive number, object units), or the
+                object's vertices ``[V, 3]`` (tensor or array), whose largest norm is ``r``.
+            height, width: image size in pixels.
+            fill: the outline's diameter as a fraction of ``min(height, width)``, in (0, 1]
+                (0.5: a quarter of the pixels of a square image lie inside the outline's box).
+            azimuth, elevation, theta: the pose in radians (PASCAL3D+ convention, floats or
+                tensors of one batch shape).
+            distance: camera distance in object units; must exceed ``r`` (floats only when
+                ``extent`` is a radius: a batch of distances gives one focal length per image,
+                which a ``Camera`` cannot hold, so it must be a single number).
+
+        Returns:
+            A :class:`Camera` of ``height x width`` pixels with that focal length.
+        """
+        if isinstance(extent, numbers.Real) and not isinstance(extent, bool):
+            radius = float(extent)
+        else:
+            pts = _as_tensor(extent).detach()
+            if pts.dim() != 2 or pts.shape[-1] != 3 or pts.shape[0] == 0:
+                raise ValueError(f"Camera.framing: extent: expected a radius or vertices [V, 3], got shape {tuple(pts.shape)}")
+            radius = float(pts.double().norm(dim=-1).max())
+        if not math.isfinite(radius) or radius <= 0:
+            raise ValueError(f"Camera.framing: extent: expected a positive finite radius, got {radius!r}")
+        if isinstance(fill, bool) or not isinstance(fill, numbers.Real) or not 0 < fill <= 1:
+            raise ValueError(f"Camera.framing: fill: expected a number in (0, 1], got {fill!r}")
+        d = float(distance.detach()) if isinstance(distance, Tensor) and distance.numel() == 1 else distance
+        if isinstance(d, bool) or not isinstance(d, numbers.Real) or not d > radius:
+            raise ValueError(f"Camera.framing: distance: expected one number above the radius {radius:g}, got {distance!r}")
+        focal = fill * min(height, width) / 2.0 * math.sqrt(d * d - radius * radius) / radius
+        return Camera.from_pose(azimuth, elevation, theta, distance, height, width, focal=focal)
 
     @property
     def batch_shape(self) -> torch.Size:

@@ -101,10 +101,10 @@ def test_read_result_rejects_other_versions(tmp_path):
         read_result(p)
 
 
-def test_json_fields_are_documented_in_the_readme():
+def test_json_fields_are_documented_in_the_inference_guide():
     from pathlib import Path
 
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    readme = (Path(__file__).resolve().parents[1] / "docs" / "inference.md").read_text()
     for key in ("category", "azimuth", "elevation", "theta", "distance", "R", "loss", "time_s",
                 "amodal_mask", "visible_mask", "occlusion_mask"):
         assert key in JSON_FIELDS
