@@ -1,5 +1,6 @@
-# `make demo` runs the main job on built-in defaults; `make test` runs the tests.
-# Both set themselves up first (scripts/setup_env.sh: libLLVM, .venv, torch, the package).
+# `make demo` runs the main job on built-in defaults; `make test` runs the tests; `make docs` builds
+# the documentation site. All set themselves up first (scripts/setup_env.sh: libLLVM, .venv, torch,
+# the package), with the exact versions of constraints.txt (pip reads PIP_CONSTRAINT).
 # NTDM_TORCH=cpu (default) installs the CPU build of torch; NTDM_TORCH=cuda a CUDA build from
 # TORCH_INDEX (see scripts/setup_env.sh), for a machine with an NVIDIA GPU: make setup NTDM_TORCH=cuda
 VENV := .venv
@@ -10,12 +11,14 @@ ifdef TORCH_INDEX
 export TORCH_INDEX
 endif
 STAMP := $(VENV)/.ntdm-setup-$(NTDM_TORCH)
+DOCS_STAMP := $(VENV)/.ntdm-docs
 DEMO_OUT ?= runs/demo
+CONSTRAINTS := $(CURDIR)/constraints.txt
 
-.PHONY: setup demo test test-kill test-all clean
+.PHONY: setup demo test test-kill test-all docs check-wheel clean
 
-$(STAMP): pyproject.toml scripts/setup_env.sh
-	bash scripts/setup_env.sh
+$(STAMP): pyproject.toml scripts/setup_env.sh constraints.txt
+	PIP_CONSTRAINT=$(CONSTRAINTS) bash scripts/setup_env.sh
 	touch $(STAMP)
 
 setup: $(STAMP)
@@ -39,5 +42,18 @@ test-kill: $(STAMP)
 test-all: $(STAMP)
 	$(PY) -m pytest -q -m ""
 
+# The documentation site (Sphinx, docs/conf.py) into docs/_build/html; warnings are errors. The doc
+# tools are the package's `docs` extra, installed into .venv on first use.
+$(DOCS_STAMP): $(STAMP)
+	PIP_CONSTRAINT=$(CONSTRAINTS) $(PY) -m pip install -q --disable-pip-version-check -e '.[docs]'
+	touch $(DOCS_STAMP)
+
+docs: $(DOCS_STAMP)
+	$(VENV)/bin/sphinx-build -W --keep-going -q -b html docs docs/_build/html
+
+# Build the wheel, install it into a fresh venv beside an installed torch, run the README's example.
+check-wheel: $(STAMP)
+	bash scripts/check_wheel.sh
+
 clean:
-	rm -rf $(VENV) runs .pytest_cache
+	rm -rf $(VENV) runs .pytest_cache docs/_build docs/reference/_generated

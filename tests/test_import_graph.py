@@ -2,7 +2,7 @@
 
 Every top-level module or package of ``ntdm`` sits in one layer of :data:`LAYERS` (lowest first);
 an import (at module level or inside a function: a lazy import is a dependency too) may reach
-its own layer or a lower one. The order is the data path of the README's "Layout" section: files
+its own layer or a lower one. The order is the data path of the package layout in docs/concepts.md: files
 and settings at the bottom, geometry and shading, the renderer contract and its backends, data
 and features, training, inference, evaluation, the experiments and the demo that run it all,
 and the CLI on top. A new package must be placed here, which is the point: where it sits is a
@@ -18,7 +18,7 @@ import pytest
 import ntdm
 
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("_llvm", "determinism", "device", "io"),
+    ("_llvm", "determinism", "device", "extras", "io"),
     ("fingerprint", "variant", "camera"),
     ("template", "shading", "image_to_surface", "geometry"),
     ("renderer",),

@@ -90,7 +90,10 @@ def main(args: argparse.Namespace) -> int:
 
     from ntdm.demo import run_demo
     from ntdm.evaluation.tables import occlusion_table
+    from ntdm.extras import require
 
+    require("data", "ntdm demo")  # it generates its benchmark, and plots its results
+    require("plots", "ntdm demo")
     torch.set_num_threads(max(1, torch.get_num_threads()))
     res = run_demo(args.out, args.seed, settings_from_args(args), progress=not args.quiet,
                    device=args.device, overwrite=args.overwrite)

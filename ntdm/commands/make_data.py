@@ -5,6 +5,7 @@ import argparse
 import json
 
 from ntdm.data.generate import NUISANCES, Settings, generate
+from ntdm.extras import require
 
 
 def _list(text: str) -> tuple[str, ...]:
@@ -49,6 +50,7 @@ def register(subparsers) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    require("data", "ntdm make-data")
     settings = Settings(
         categories=args.categories, per_category=args.per_category, levels=args.levels,
         val_per_level=args.val_per_level, nuisances=args.nuisances, val_per_nuisance=args.val_per_nuisance,

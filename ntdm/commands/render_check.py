@@ -10,10 +10,10 @@ from __future__ import annotations
 import argparse
 import os
 
-import torch
-
 
 def _run(args: argparse.Namespace) -> int:
+    import torch
+
     from ntdm.experiments.render_check import render_check
 
     torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))

@@ -7,10 +7,12 @@ from pathlib import Path
 import numpy as np
 
 from ntdm.evaluation.metrics import SPLITS_NUISANCE, SPLITS_OCCLUSION
+from ntdm.extras import require
 from ntdm.io import atomic_write
 
 
 def _figure():
+    require("plots", "the plots of ntdm evaluate")
     import matplotlib
 
     matplotlib.use("Agg")  # files only, no display on a headless machine

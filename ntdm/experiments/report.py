@@ -68,6 +68,9 @@ def markdown_report(rep: dict) -> str:
 
 def plot_report(rep: dict, out: Path) -> None:
     """Write grad_errors.png, sigma_sweep.png and speed.png into ``out``."""
+    from ntdm.extras import require
+
+    require("plots", "the plots of ntdm compare-backends")
     import matplotlib
 
     matplotlib.use("Agg")

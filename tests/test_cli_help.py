@@ -1,0 +1,56 @@
+"""Quick help: ``ntdm --help`` imports no command module (nor torch), its summaries are the
+parsers' own, and ``ntdm COMMAND --help`` prints the parser's help, cached per source tree."""
+import argparse
+import subprocess
+import sys
+
+import pytest
+
+from ntdm import cli
+
+
+def test_summaries_are_the_registered_parsers_help():
+    parser = cli.build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    registered = {c.dest: c.help for c in sub._choices_actions}
+    assert registered == {name: summary for name, (_, summary) in cli.COMMANDS.items()}
+
+
+def test_root_help_imports_neither_torch_nor_a_command():
+    code = ("import sys, contextlib, io\nfrom ntdm import cli\n"
+            "with contextlib.redirect_stdout(io.StringIO()):\n"
+            "    try: cli.main(['--help'])\n    except SystemExit: pass\n"
+            "print(sorted(m for m in sys.modules if m == 'torch' or m.startswith('ntdm.commands')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+
+
+@pytest.mark.parametrize("command", ["evaluate", "infer"])
+def test_command_help_is_the_parsers_and_is_cached(command, tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("NTDM_CACHE_DIR", str(tmp_path))
+    parser, sub = cli._root_parser()
+    __import__(cli.COMMANDS[command][0], fromlist=["register"]).register(sub)
+    expected = sub.choices[command].format_help()
+    assert cli.main([command, "--help"]) == 0
+    assert capsys.readouterr().out == expected
+    cached = cli.help_cache_path(command)
+    assert cached.read_text() == expected
+    cached.write_text("from the cache\n")  # the second call reads it
+    assert cli.main([command, "-h"]) == 0
+    assert capsys.readouterr().out == "from the cache\n"
+
+
+def test_the_cache_key_follows_the_source(tmp_path, monkeypatch):
+    monkeypatch.setenv("NTDM_CACHE_DIR", str(tmp_path))
+    first = cli.help_cache_path("infer")
+    monkeypatch.setattr(cli.shutil, "get_terminal_size", lambda: __import__("os").terminal_size((37, 20)))
+    assert cli.help_cache_path("infer") != first
+
+
+def test_a_missing_extra_is_a_clear_error(monkeypatch, capsys):
+    import ntdm.extras
+
+    monkeypatch.setattr(ntdm.extras, "missing", lambda extra: ["pybullet"])
+    assert cli.main(["make-data", "out_never_written"]) == 2
+    err = capsys.readouterr().err
+    assert "ntdm make-data: error:" in err and "pip install 'ntdm[data]'" in err and "pybullet" in err
