@@ -32,7 +32,7 @@ demo: $(STAMP)
 # fixtures are built once; TEST_WORKERS=0 runs them in this process.
 TEST_WORKERS ?= 2
 test: $(STAMP)
-	$(VENV)/bin/ruff check ntdm tests scripts
+	$(VENV)/bin/ruff check ntdm tests scripts examples
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 # SIGKILL-and-resume tests of the CLI stages (tests/test_kill_resume.py, about 2-3 minutes).

@@ -128,8 +128,8 @@ def _rst_problems(text: str) -> list[str]:
 
     tree = publish_doctree(_ROLE.sub("`", text), settings_overrides={
         "report_level": 2, "halt_level": 5, "warning_stream": io.StringIO(), "file_insertion_enabled": False})
-    return [m.astext() for m in tree.findall(system_message)
-            if m["level"] >= 2 and not any(s in m.astext() for s in _IGNORED)]
+    messages = list(tree.findall(system_message)) + list(tree.transform_messages)  # the latter: substitutions
+    return [m.astext() for m in messages if m["level"] >= 2 and not any(s in m.astext() for s in _IGNORED)]
 
 
 def verbatim_if_invalid(app, what, name, obj, options, lines: list[str]) -> None:
