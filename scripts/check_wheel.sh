@@ -18,7 +18,7 @@ echo "[wheel] fresh venv with torch $("$PY" -c 'import torch; print(torch.__vers
 V="$work/venv/bin/python"
 torch_version=$("$PY" -c 'import torch; print(torch.__version__.split("+")[0])')
 "$V" -m pip install -q --disable-pip-version-check --no-compile "torch==$torch_version"
-before=$("$V" -c 'import torch; print(torch.__version__)')
+before=$("$V" -W ignore -c 'import torch; print(torch.__version__)')  # -W: torch warns that numpy is not there yet
 
 echo "[wheel] installing $(basename "$wheel") (core only)"
 PIP_CONSTRAINT="$PWD/constraints.txt" "$V" -m pip install -q --disable-pip-version-check --no-compile "$wheel"
