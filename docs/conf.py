@@ -133,8 +133,14 @@ def _rst_problems(text: str) -> list[str]:
 
 
 def verbatim_if_invalid(app, what, name, obj, options, lines: list[str]) -> None:
+    import inspect
+
+    origin = obj.__name__ if inspect.ismodule(obj) else getattr(obj, "__module__", None) or ""
+    if not origin.startswith("ntdm"):
+        return  # an imported name (tqdm, contextmanager, ...): not ours to judge
     if lines and _rst_problems("\n".join(lines)):
-        VERBATIM.append(name)
+        qualname = "" if inspect.ismodule(obj) else "." + getattr(obj, "__qualname__", name.rsplit(".", 1)[-1])
+        VERBATIM.append(origin + qualname)
         lines[:] = ["::", ""] + ["    " + line for line in lines] + [""]
 
 

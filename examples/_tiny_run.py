@@ -32,7 +32,7 @@ def trained_run(args) -> Path:
     generate(root / "data", Settings(categories=CATEGORIES, per_category=2, levels=("L0",), val_per_level=1,
                                      test_per_level=1, nuisances=(), val_per_nuisance=0, cad_per_category=2,
                                      height=48, width=64, focal=210.0, spp=1, seed=args.seed), workers=1, progress=False)
-    fit_shapes(root / "data" / "CAD", root / "shapes", FitConfig.fast(steps=10, level=2), seed=args.seed,
+    fit_shapes(root / "data" / "CAD", root / "shapes", FitConfig.fast(steps=10, level=2, n_points=512, eval_samples=1000), seed=args.seed,
                progress=False)
     train(root / "data", root / "shapes", root / "train",
           TrainConfig(seed=args.seed).replace(**{**FAST, "epochs": 1, "feature_dim": 16}),
