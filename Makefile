@@ -43,13 +43,14 @@ test-all: $(STAMP)
 	$(PY) -m pytest -q -m ""
 
 # The documentation site (Sphinx, docs/conf.py) into docs/_build/html; warnings are errors. The doc
-# tools are the package's `docs` extra, installed into .venv on first use.
+# tools are the package's `docs` extra, installed into .venv on first use. -E reads every page afresh:
+# autodoc does not notice a changed docstring otherwise.
 $(DOCS_STAMP): $(STAMP)
 	PIP_CONSTRAINT=$(CONSTRAINTS) $(PY) -m pip install -q --disable-pip-version-check -e '.[docs]'
 	touch $(DOCS_STAMP)
 
 docs: $(DOCS_STAMP)
-	$(VENV)/bin/sphinx-build -W --keep-going -q -b html docs docs/_build/html
+	$(VENV)/bin/sphinx-build -E -W --keep-going -q -b html docs docs/_build/html
 
 # Build the wheel, install it into a fresh venv beside an installed torch, run the README's example.
 check-wheel: $(STAMP)

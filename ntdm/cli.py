@@ -55,13 +55,14 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
 def help_cache_path(command: str) -> Path:
     """Where the help text of ``command`` is cached: ``$NTDM_CACHE_DIR`` (default
-    ``~/.cache/ntdm``) ``/cli-help/COMMAND-KEY.txt``, KEY a hash of the bytes of every ``.py`` file
-    of the package, its location, the Python version and the terminal width, so that any edit
-    of the code, another install or another width misses the cache."""
-    h = hashlib.sha256(f"{sys.version}|{Path(__file__).parent}|{shutil.get_terminal_size().columns}".encode())
+    ``~/.cache/ntdm``) ``/cli-help/COMMAND-KEY.txt``, KEY a hash of the path, size and modification
+    time of every ``.py`` file of the package (what Python's own bytecode cache checks), the Python
+    version and the terminal width, so that an edit of the code, another install or another width
+    misses the cache."""
+    h = hashlib.sha256(f"{sys.version}|{shutil.get_terminal_size().columns}".encode())
     for path in sorted(Path(__file__).parent.rglob("*.py")):
-        h.update(path.as_posix().encode())
-        h.update(path.read_bytes())
+        st = path.stat()
+        h.update(f"{path}|{st.st_size}|{st.st_mtime_ns}\n".encode())
     root = Path(os.environ.get("NTDM_CACHE_DIR") or Path.home() / ".cache" / "ntdm")
     return root / "cli-help" / f"{command}-{h.hexdigest()[:16]}.txt"
 

@@ -40,10 +40,20 @@ def test_command_help_is_the_parsers_and_is_cached(command, tmp_path, monkeypatc
     assert capsys.readouterr().out == "from the cache\n"
 
 
-def test_the_cache_key_follows_the_source(tmp_path, monkeypatch):
+def test_the_cache_key_follows_the_source_and_the_width(tmp_path, monkeypatch):
+    import os
+
     monkeypatch.setenv("NTDM_CACHE_DIR", str(tmp_path))
     first = cli.help_cache_path("infer")
-    monkeypatch.setattr(cli.shutil, "get_terminal_size", lambda: __import__("os").terminal_size((37, 20)))
+    assert cli.help_cache_path("infer") == first
+    source = cli.Path(cli.__file__)
+    st = source.stat()
+    try:
+        os.utime(source, ns=(st.st_atime_ns, st.st_mtime_ns + 1))  # as an edit would
+        assert cli.help_cache_path("infer") != first
+    finally:
+        os.utime(source, ns=(st.st_atime_ns, st.st_mtime_ns))
+    monkeypatch.setattr(cli.shutil, "get_terminal_size", lambda: os.terminal_size((37, 20)))
     assert cli.help_cache_path("infer") != first
 
 
