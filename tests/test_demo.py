@@ -312,7 +312,8 @@ def test_flip_margins_recomputes_the_choice_of_a_flip_start_run(demo, tmp_path):
     run = tmp_path / "flip"
     assert cli_main(["infer", "--data", str(out / "data"), "--model", str(out / "train"), "--shapes",
                      str(out / "shapes"), "--out", str(run), "--split", "test", "--subsets", "L0", "--steps", "2",
-                     "--init-batch", "144", "--flip-start", "--render-threads", "1", "--quiet"]) == 0
+                     "--init-batch", "144", "--flip-start", "--flip-margin", "0", "--render-threads", "1",
+                     "--quiet"]) == 0
     results = load_results(run)
     assert all(len(r["starts"][r["category"]]) == 2 for r in results)  # the pick and its flip
     res = fm.sweep(run, out / "data", "test", [0.0, 1e9])
