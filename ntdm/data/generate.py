@@ -65,7 +65,7 @@ from ntdm.data.cad import (
 from ntdm.data.dataset import EVALUATION_SPLITS, LEVELS, SHIFT_SPLITS, SPLITS, subset_folder
 from ntdm.data.occluders import BANDS, occlude
 from ntdm.data.ood import WEATHER
-from ntdm.io import atomic_write, write_json, write_text
+from ntdm.io import atomic_write, to_numpy, write_json, write_text
 
 NUISANCES = ("shape", "subtype", "pose", "texture", "context", "weather")
 FORMAT_VERSION = 2
@@ -330,7 +330,7 @@ def _training_pipeline_levels(model, camera, job: Job, subsets: list[str], rng: 
     from ntdm.data.photos import background
     from ntdm.data.synth import draw_look, synthesize
 
-    look = draw_look(rng, novel_materials=job.kind == "texture", view_dir=camera.center().numpy())
+    look = draw_look(rng, novel_materials=job.kind == "texture", view_dir=to_numpy(camera.center()))
     bg = background(camera.height, camera.width, rng, heldout=job.kind == "context")
     image, amodal = synthesize(model, camera, bg, look, rng, spp, seed)
     levels = {}

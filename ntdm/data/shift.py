@@ -59,6 +59,7 @@ from ntdm.data.shift_placement import (
     shape_id,
     view_frame,
 )
+from ntdm.io import to_numpy
 from ntdm.variant import mitsuba
 
 mi = mitsuba()
@@ -139,7 +140,7 @@ class ShiftLook:
 
 def draw_look(model: CadModel, camera: Camera, rng: np.random.Generator) -> ShiftLook:
     """Random materials per part role, lights, backdrop, sampler and camera post-process."""
-    C = camera.center().double().numpy()
+    C = to_numpy(camera.center().double())
     lighting = str(rng.choice(assets.LIGHTINGS))
     emitters = assets.lights(lighting, rng, C)
     materials = {}

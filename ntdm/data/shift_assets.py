@@ -25,6 +25,7 @@ import numpy as np
 import trimesh
 
 from ntdm.data.shift_textures import PATTERNS
+from ntdm.io import to_list
 
 BSDFS = {  # per part role of ntdm.data.cad, and for the scene around the object
     "body": ("roughplastic", "plastic", "diffuse", "roughconductor"),
@@ -80,7 +81,7 @@ def _yaw_rows(angle: float) -> dict:
 
 def _random_rows(rng: np.random.Generator) -> dict:
     q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
-    return {"rx": q[0].tolist(), "ry": q[1].tolist(), "rz": q[2].tolist()}
+    return {"rx": to_list(q[0]), "ry": to_list(q[1]), "rz": to_list(q[2])}
 
 
 def pattern(kind: str, rng: np.random.Generator, scale: float, a=None, b=None, c=None, upright: bool = True) -> dict:
@@ -91,7 +92,7 @@ def pattern(kind: str, rng: np.random.Generator, scale: float, a=None, b=None, c
     a = a or random_colour(rng)
     b = b or random_colour(rng, val=(0.05, 0.5))
     tex = {"type": f"shift_{kind}", "a": a, "b": b, "scale": float(scale), "seed": int(rng.integers(2 ** 31)),
-           "offset": rng.uniform(-10, 10, 3).tolist(),
+           "offset": to_list(rng.uniform(-10, 10, 3)),
            **(_yaw_rows(rng.uniform(0, 2 * np.pi)) if upright else _random_rows(rng))}
     if kind in ("camo", "windows"):
         tex["c"] = c or random_colour(rng)
@@ -149,8 +150,8 @@ def sky(rng: np.random.Generator, zenith, horizon, ground, sun_dir, glow: float,
     """The ``constant`` emitter with a procedural ``shift_sky`` gradient (display colours, times ``scale``)."""
     return {"type": "constant", "radiance": {
         "type": "shift_sky",
-        **{k: (scale * np.array(linear(c))).tolist() for k, c in zip("abc", (zenith, horizon, ground))},
-        "sun": [float(x) for x in sun_dir], "glow": (scale * glow * kelvin(rng.uniform(3500, 6000))).tolist(),
+        **{k: to_list(scale * np.array(linear(c))) for k, c in zip("abc", (zenith, horizon, ground))},
+        "sun": [float(x) for x in sun_dir], "glow": to_list(scale * glow * kelvin(rng.uniform(3500, 6000))),
         "exponent": float(rng.uniform(0.3, 0.8)), "glow_size": float(rng.uniform(20, 80))}}
 
 
@@ -167,8 +168,8 @@ def lights(kind: str, rng: np.random.Generator, view_dir: np.ndarray) -> dict:
         sun = _direction(az, el)
         temp = {"sun": (4800, 6500), "dusk": (2200, 3500), "overcast": (6500, 8500)}[kind]
         power = {"sun": rng.uniform(2.5, 5.0), "dusk": rng.uniform(1.5, 3.5), "overcast": rng.uniform(0.2, 0.8)}[kind]
-        out["sun"] = {"type": "directional", "direction": (-sun).tolist(),
-                      "irradiance": {"type": "shift_solid", "a": (power * kelvin(rng.uniform(*temp))).tolist()}}
+        out["sun"] = {"type": "directional", "direction": to_list(-sun),
+                      "irradiance": {"type": "shift_solid", "a": to_list(power * kelvin(rng.uniform(*temp)))}}
         if kind == "dusk":
             zenith, horizon = hsv(rng.uniform(210, 260), 0.6, 0.45), hsv(rng.uniform(10, 40), 0.7, 0.95)
         elif kind == "overcast":
@@ -189,12 +190,12 @@ def lights(kind: str, rng: np.random.Generator, view_dir: np.ndarray) -> dict:
         pos = _direction(a, np.radians(rng.uniform(20, 65))) * rng.uniform(2.5, 5.0)
         temp = rng.uniform(2800, 7500) if kind == "studio" else float(rng.choice([1900, 2700, 4000, 9000]))
         power = rng.uniform(15, 40) * (1.0 if i == 0 else 0.4)
-        colour = {"type": "shift_solid", "a": (power * kelvin(temp)).tolist()}
+        colour = {"type": "shift_solid", "a": to_list(power * kelvin(temp))}
         if rng.random() < 0.6:
             out[f"lamp{i}"] = {"type": "spot", "intensity": colour, "cutoff_angle": float(rng.uniform(25, 50)),
                                "to_world": _look_at(pos, rng.normal(0, 0.1, 3))}
         else:
-            out[f"lamp{i}"] = {"type": "point", "position": pos.tolist(), "intensity": colour}
+            out[f"lamp{i}"] = {"type": "point", "position": to_list(pos), "intensity": colour}
     dark = kind == "night"
     out["sky"] = sky(rng, hsv(rng.uniform(200, 250), 0.5, 0.15 if dark else 0.5),
                      hsv(rng.uniform(180, 260), 0.2, 0.25 if dark else 0.7), hsv(0, 0.0, 0.1), -v, 0.0,

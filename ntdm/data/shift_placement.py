@@ -28,6 +28,7 @@ from ntdm.data import shift_assets as assets
 from ntdm.data.cad import CadModel
 from ntdm.data.dataset import LEVELS
 from ntdm.data.occluders import BANDS
+from ntdm.io import to_numpy
 from ntdm.variant import mitsuba
 
 mi = mitsuba()
@@ -103,10 +104,10 @@ class ObjectView:
     def of(model: CadModel, camera: Camera) -> ObjectView:
         cam = camera.detach()
         scene = mi.load_dict({"type": "scene", "object": mi_mesh("object", [m for m, _ in model.parts], None)})
-        C = cam.center().double().numpy()
-        d = cam.ray_directions().double().numpy().reshape(-1, 3)
+        C = to_numpy(cam.center().double())
+        d = to_numpy(cam.ray_directions().double()).reshape(-1, 3)
         depth, _ = cast(scene, C, d)
-        axis = -cam.rotation().double().numpy()[2]
+        axis = -to_numpy(cam.rotation().double())[2]
         return ObjectView(cam, C, axis, d, depth, (model.mesh.bounds[0].copy(), model.mesh.bounds[1].copy()))
 
 

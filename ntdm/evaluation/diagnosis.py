@@ -23,7 +23,7 @@ import statistics
 from dataclasses import asdict, dataclass
 
 from ntdm.export.results import STATUS_FAILED
-from ntdm.io import read_mask_png
+from ntdm.io import read_mask_png, to_numpy
 
 SWELL_THRESHOLDS = (1.5, 2.0)  # area ratios counted in the summary
 
@@ -56,7 +56,7 @@ def diagnose_result(result: dict, item: dict) -> ImageDiagnosis:
     margin = losses[true] - losses[winner] if true in losses else None
     ratio = None
     if item.get("amodal_mask") is not None:
-        gt = item["amodal_mask"].numpy().astype(bool)
+        gt = to_numpy(item["amodal_mask"]).astype(bool)
         pred = read_mask_png(result["amodal_mask"]).astype(bool)
         ratio = float(pred.sum() / max(gt.sum(), 1))
     shared = result.get("category_shared_pose")

@@ -20,6 +20,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from ntdm.io import to_numpy
+
 _STREAM = 0x9A0C  # separates this generator from every other one seeded by (seed, step, item)
 
 
@@ -51,6 +53,6 @@ def randomise_training_image(image: Tensor, probability: float, seed: int, step:
     rng = np.random.default_rng([seed, step, item, _STREAM])
     if probability <= 0 or rng.random() >= probability:
         return image
-    pixels = (image.detach().cpu().permute(1, 2, 0).numpy() * 255.0).round().clip(0, 255).astype(np.uint8)
+    pixels = (to_numpy(image.permute(1, 2, 0)) * 255.0).round().clip(0, 255).astype(np.uint8)
     out = random_camera(pixels, rng)
     return torch.from_numpy(np.ascontiguousarray(out.transpose(2, 0, 1))).to(image) / 255.0

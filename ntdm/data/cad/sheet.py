@@ -16,6 +16,7 @@ import numpy as np
 
 from ntdm.data.cad.catalog import CATEGORIES, SUBTYPES, build_instance
 from ntdm.data.cad.primitives import Part
+from ntdm.io import to_numpy
 
 ROLE_COLOURS = {"body": (0.55, 0.62, 0.78), "trim": (0.18, 0.18, 0.2), "glass": (0.35, 0.58, 0.62),
                 "metal": (0.78, 0.78, 0.74)}
@@ -54,7 +55,7 @@ def render_parts(parts: list[Part], size: int = 160, azimuth: float = 30.0, elev
     cam = Camera.from_pose(a, e, 0.0, distance, n, n, focal=0.68 * n * distance)
     pix, depth = cam.project(torch.as_tensor(v, dtype=torch.float64))
     frags = rasterize(pix[None].float(), depth[None].float(), torch.as_tensor(f, dtype=torch.int64), n, n)
-    face = frags.face[0].numpy()
+    face = to_numpy(frags.face[0])
     img = np.ones((n, n, 3))
     img[face >= 0] = face_rgb[face[face >= 0]]
     img = img.reshape(size, supersample, size, supersample, 3).mean((1, 3))  # box-filter antialiasing
