@@ -30,7 +30,8 @@ def trained_run(args) -> Path:
     root = args.out / "tiny_run"
     print(f"training a tiny model in {root} (pass --run runs/demo to use the demo's)")
     generate(root / "data", Settings(categories=CATEGORIES, per_category=2, levels=("L0",), val_per_level=1,
-                                     test_per_level=1, nuisances=(), val_per_nuisance=0, cad_per_category=2,
+                                     test_per_level=1, nuisances=(), val_per_nuisance=0, instances=1,
+                                     heldout_instances=0, heldout_subtypes=0, train_subtypes=2,
                                      height=48, width=64, focal=210.0, spp=1, seed=args.seed), workers=1, progress=False)
     fit_shapes(root / "data" / "CAD", root / "shapes", FitConfig.fast(steps=10, level=2, n_points=512, eval_samples=1000), seed=args.seed,
                progress=False)

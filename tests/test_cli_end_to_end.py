@@ -24,7 +24,7 @@ from ntdm.cli import main
 
 CATS = ["aeroplane", "car"]
 DATA = ["--categories", ",".join(CATS), "--per-category", "2", "--levels", "L0", "--val-per-level", "1",
-        "--test-per-level", "1", "--nuisances", "", "--cad-per-category", "2", "--heldout-cad", "0",
+        "--test-per-level", "1", "--nuisances", "", "--instances", "1", "--heldout-instances", "0", "--heldout-subtypes", "0", "--train-subtypes", "2",
         "--size", "48x64", "--focal", "210", "--spp", "1", "--workers", "1", "--quiet"]
 FIT = ["--fast", "--steps", "3", "--level", "1", "--eval-samples", "200", "--n-points", "256", "--quiet"]
 TRAIN = ["--fast", "--epochs", "1", "--batch-size", "2", "--texture-size", "16", "--n-positive", "50",
@@ -273,7 +273,9 @@ def test_compare_backends_reports_every_scene_with_agreeing_forwards_and_gradien
         for backend in ("mitsuba", "raster"):
             assert {"rel_err", "cosine"} <= set(s["grad"][backend]), (s["name"], backend)
         assert s["mask_iou"] <= 1.0, s["name"]
-        assert s["mask_iou"] > 0.8, s["name"]  # at 24x30 the two rims differ by about a pixel ring
+        # At 24x30 the two masks differ only on the rim: a pixel-centre test against coverage > 0.5
+        assert s["mask_disagree_off_rim"] == 0, s["name"]
+        assert s["mask_iou"] > 0.6, s["name"]  # a one-pixel ring of a ~15x20 px silhouette
         # The unbiased references agree: the raster backend's hard forward, finite-differenced,
         # is within a few % of the Mitsuba FD (both estimate the same pixel-average derivative).
         assert s["grad_vs_mitsuba_fd"]["raster_hard_fd"]["rel_err"] < 0.1, s["name"]

@@ -31,7 +31,7 @@ SEED = 17  # the kill points are drawn from random.Random(SEED + stage)
 TIMEOUT = 300  # seconds any one stage may take (a hang fails the test instead of CI)
 
 DATA = ["--categories", "car", "--per-category", "4", "--levels", "L0", "--val-per-level", "3", "--nuisances", "",
-        "--cad-per-category", "2", "--heldout-cad", "0", "--size", "64x80", "--spp", "1", "--workers", "1",
+        "--instances", "1", "--heldout-instances", "0", "--heldout-subtypes", "0", "--train-subtypes", "2", "--size", "64x80", "--spp", "1", "--workers", "1",
         "--quiet", "--seed", "0"]
 FIT = ["--fast", "--steps", "100", "--level", "2", "--checkpoint-every", "5", "--eval-samples", "500",
        "--n-points", "1024", "--quiet"]

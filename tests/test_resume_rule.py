@@ -176,7 +176,7 @@ def test_the_demo_overwrites_a_stage_and_every_stage_reading_it():
 
     assert overwritten_stages(False) == set() and overwritten_stages(True) == set(DEMO_STAGES)
     assert overwritten_stages(["infer"]) == {"infer"}
-    assert overwritten_stages(["train"]) == {"train", "infer", "compare"}
+    assert overwritten_stages(["train"]) == {"train", "infer", "infer_shift", "compare"}
     assert overwritten_stages(["data"]) == set(DEMO_STAGES)
     with pytest.raises(ValueError, match=r"unknown stage\(s\) \['inference'\]"):
         overwritten_stages(["inference"])

@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Callable
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 from tqdm import tqdm
 
@@ -207,10 +208,15 @@ def forward_metrics(raster, mitsuba, sc: Scene, st: CompareSettings) -> dict:
         b = mitsuba.render(verts, sc.faces, sc.uv, sc.texture, cam, sc.background)
     ma, mb = a.mask > 0.5, b.mask > 0.5
     iou = float((ma & mb).sum()) / max(1, int((ma | mb).sum()))
+    # The rim of the raster mask: pixels within one pixel (8-neighbourhood) of its boundary, where
+    # a pixel-centre test and a coverage > 0.5 test may disagree; off it they must not.
+    m = ma[None, None].float()
+    rim = (F.max_pool2d(m, 3, 1, 1) != -F.max_pool2d(-m, 3, 1, 1))[0, 0]
     common = ma & mb
     diff = (a.features - b.features).norm(dim=0)[common]
     scale = b.features.norm(dim=0)[common].mean().clamp_min(1e-12)
-    return {"mask_iou": iou, "feat_l2": float(diff.mean()), "feat_l2_rel": float(diff.mean() / scale),
+    return {"mask_iou": iou, "mask_disagree_off_rim": int(((ma != mb) & ~rim).sum()),
+            "feat_l2": float(diff.mean()), "feat_l2_rel": float(diff.mean() / scale),
             "gbuffer_face_agreement": float((a.face == b.face).float().mean())}
 
 
