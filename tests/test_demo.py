@@ -48,6 +48,20 @@ def test_every_stage_writes_its_output(demo):
     assert res["failed"] == {}
 
 
+def test_the_shift_split_is_inferred_and_scored_for_both_methods(demo):
+    """The domain-shift split (one image per category here) runs through its own inference stage
+    and is scored for NTDM and the baseline on the same images, apart from the test split."""
+    out, res = demo
+    jsons = sorted((out / "infer_shift" / "L0").glob("*.json"))
+    assert len(jsons) == 2 and all(json.loads(j.read_text())["status"] == "ok" for j in jsons)
+    metrics = json.loads((out / "shift" / "metrics.json").read_text())
+    assert set(metrics) == {NTDM, BASE}
+    assert metrics[NTDM]["L0"]["n"] == 2 and metrics[BASE]["L0"]["n"] == 2
+    assert res["metrics_shift"][NTDM]["L0"]["n"] == 2
+    names = {json.loads(j.read_text())["name"] for j in jsons}
+    assert not names & {json.loads(j.read_text())["name"] for j in (out / "infer" / "L0").glob("*.json")}
+
+
 def _geodesic_deg(R_pred, R_gt) -> float:
     """The rotation angle of R_pred^T R_gt from its trace (not the logm the package uses)."""
     c = (np.trace(np.asarray(R_pred).T @ np.asarray(R_gt)) - 1.0) / 2.0
