@@ -72,6 +72,9 @@ def add_inference_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--feature-stride", type=int, choices=(2, 4, 8), default=None,
                    help="compare features at this stride (upsampled from the backbone's 8)")
     p.add_argument("--fix-shape", action="store_true", help="the fix-shape ablation (average latent)")
+    p.add_argument("--latent-simplex", action=argparse.BooleanOptionalAction, default=None,
+                   help="keep the shape latent a convex combination of the training CADs' latents (projected "
+                        "after every step) instead of letting it extrapolate past them (default off: the paper)")
     p.add_argument("--optimize-principal", action="store_true")
     p.add_argument("--starts", type=int, default=None,
                    help="optimise from the N best initial poses at least 45 degrees apart (default 1)")
@@ -121,6 +124,8 @@ def config_from_args(args: argparse.Namespace) -> InferenceConfig:
         changes.update(zip(("n_azimuth", "n_elevation", "n_theta"), args.grid))
     if args.fix_shape:
         changes["fix_shape"] = True
+    if args.latent_simplex is not None:
+        changes["latent_simplex"] = bool(args.latent_simplex)
     if args.flip_start is not None:
         changes["flip_start"] = bool(args.flip_start)
     if args.coverage_cost is not None:

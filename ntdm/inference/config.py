@@ -82,6 +82,10 @@ class InferenceConfig:
     converge_tol: float = 1e-3
     optimize_principal: bool = False  # principal-point offset (feature-map pixels)
     fix_shape: bool = False  # the paper's "fix shape" ablation: z = average latent, not optimised
+    # Keep z on the probability simplex (non-negative weights of the training CADs' one-hot
+    # latents, summing to 1) after every Adam step: the shape stays inside the span the shape
+    # model was fitted on instead of extrapolating past it. False: z is free (the paper).
+    latent_simplex: bool = False
     optimize_scale: bool = True  # instance scale s' (per axis, optimised in log space)
     # Size prior: Adam minimises loss + size_prior * (log(d / distance)^2 + mean(log s'^2)).
     # Eq. 6 never charges a larger silhouette (an object pixel scores max(f.F', c) >= c), so

@@ -145,6 +145,18 @@ class FitTrace:
     skipped_steps: int  # steps whose gradient was NaN/inf and so not applied
 
 
+def project_to_simplex(z: Tensor) -> Tensor:
+    """The Euclidean projection of each row of ``z`` [..., K] onto the probability simplex
+    {w : w >= 0, sum(w) = 1}: ``max(z - tau, 0)`` with the row's threshold ``tau`` found by sorting
+    (Held, Wolfe and Crowder 1974; Duchi et al. 2008). Same shape, dtype and device."""
+    u = torch.sort(z, dim=-1, descending=True).values
+    css = u.cumsum(-1) - 1.0
+    k = torch.arange(1, z.shape[-1] + 1, device=z.device, dtype=z.dtype)
+    rho = (u - css / k > 0).sum(-1, keepdim=True)  # the number of positive entries, >= 1
+    tau = css.gather(-1, rho - 1) / rho.to(z.dtype)
+    return (z - tau).clamp_min(0.0)
+
+
 class _Adam:
     """The optimiser state of one fit: its own leaf tensors, Adam and learning-rate schedule."""
 
@@ -159,6 +171,7 @@ class _Adam:
         self.optim = torch.optim.Adam(self.params, lr=cfg.lr, betas=cfg.betas)
         self.sched = torch.optim.lr_scheduler.StepLR(self.optim, step_size=max(1, cfg.steps // 3),
                                                      gamma=cfg.lr_decay)
+        self.simplex = cfg.latent_simplex and not cfg.fix_shape
         self.losses: list[float] = []
         self.skipped = 0
         self.done = cfg.steps == 0
@@ -174,6 +187,8 @@ class _Adam:
         self.optim.zero_grad(set_to_none=True)
         with torch.no_grad():  # keep the camera in front of the object
             self.angles[3].clamp_(min=0.5)
+            if self.simplex:
+                self.z.copy_(project_to_simplex(self.z))
         self.losses.append(loss)
 
     def hypothesis(self) -> Hypothesis:
