@@ -1,10 +1,12 @@
 """The end-to-end demo: data -> shapes -> training -> inference (clean and occluded) -> metrics.
 
 Every stage is the public function of its part, with CPU-sized defaults chosen so the whole run
-fits in 20 minutes on a 2-core CPU (the README gives the measured time); each stage resumes by the rule of ntdm.fingerprint (a
-second run with the same settings and code reuses finished stages; one whose settings, inputs or
-code differ stops, naming what changed and the ``--overwrite STAGE`` that recomputes it and the
-stages that read it: :data:`DEMO_STAGES`). The same stages at full size are the README's recipe.
+fits in 20 minutes on a 2-core CPU (docs/demo.md gives the measured time; each default that a
+measurement chose links its record in docs/decisions/). Each stage resumes by the rule of
+ntdm.fingerprint: a second run with the same settings and code reuses finished stages; one whose
+settings, inputs or code differ stops, naming what changed and the ``--overwrite STAGE`` that
+recomputes it and the stages that read it (:data:`DEMO_STAGES`). The same stages at full size
+are docs/demo.md's "Full-size recipe".
 """
 from __future__ import annotations
 
@@ -25,9 +27,8 @@ if TYPE_CHECKING:
 @dataclass(frozen=True)
 class DemoSettings:
     categories: tuple[str, ...] = ("car", "aeroplane")
-    # Training images per category. The number of images, not of epochs, limits the features at this
-    # size: at the same 640 steps, 64 images x 20 epochs gave a held-out correspondence accuracy of
-    # 0.40, 128 x 10 gave 0.66 (256 x 5: 0.68, 256 x 10: 0.71); 64 x 40 overfits (0.33).
+    # Training images per category: the number of images, not of epochs, limits the features at
+    # this size, and twice as many did not pay for their time: docs/decisions/011-demo-training-images.md
     per_category: int = 128
     levels: tuple[str, ...] = ("L0", "L1", "L2", "L3")  # clean and the three occlusion levels
     # Evaluation splits, drawn alike: settings are chosen on `val`; the demo reports `eval_split`,
@@ -42,9 +43,8 @@ class DemoSettings:
     # The domain-shift split (a second image pipeline, ntdm.data.shift), reported beside the test
     # split: images per category, each in every level; 0 = none.
     shift_per_level: int = 16
-    # Crop size: with stride-8 features a 128x160 crop leaves an aeroplane (5-9 % of the crop) a
-    # few dozen feature cells, too few for its correspondences; 192x240 was chosen on the
-    # validation images (the README's demo section has the measurement).
+    # Crop size: with stride-8 features a 128x160 crop leaves an aeroplane a few dozen feature
+    # cells, too few for its correspondences; 256x320 did not pay: docs/decisions/010-demo-crop-size.md
     height: int = 192
     width: int = 240
     focal: float = 840.0  # keeps the object at the same relative size as the generator's default
@@ -55,20 +55,20 @@ class DemoSettings:
     heldout_instances: int = 1
     heldout_subtypes: int = 1
     train_subtypes: int | None = None
+    # The shape fit: FitConfig.fast's level-3 template (the paper: 4) with more steps
+    # (docs/decisions/028-shape-fitting-fast.md)
     shape_steps: int = 300
-    shape_level: int = 3  # icosphere level of the template (the paper: 4)
-    # More epochs raise the held-out correspondence (16: 0.760 against 0.690) and helped on the
-    # 384 val images (Acc pi/6 L0 72.9 against 66.7) but not on the 384 test images (68.8 against
-    # 70.8): the README's "Flip negatives and more epochs, measured".
+    shape_level: int = 3  # icosphere level of the template
+    # More epochs raise the held-out correspondence but not the test accuracy
+    # (docs/decisions/020-training-epochs-and-flip-negatives.md)
     train_epochs: int = 10
-    feature_dim: int = 32  # backbone/texture channels (the paper: 128); the renderers' cost grows with it
+    # backbone/texture channels (the paper: 128); the renderers' cost grows with them, and 64 did
+    # not raise the pose accuracy (docs/decisions/021-demo-feature-channels.md)
+    feature_dim: int = 32
     # Occlusion augmentation of the training images (TrainConfig.occlusion: the probability per
     # image and step; 0 = the paper's unoccluded training) and the band of the silhouette's
-    # covered fraction (TrainConfig.occlusion_band). Chosen on the 192 val images (four settings
-    # against none; the README's "Occlusion augmentation, measured"): 0.25 and 10-40 % gave Acc
-    # pi/6 L0-L3 62.5 / 52.1 / 35.4 / 47.9 against 70.8 / 68.8 / 41.7 / 27.1 (a second training
-    # seed without it: 66.7 / 58.3 / 41.7 / 14.6); on the 384 test images 70.8 / 60.4 / 44.8 / 39.6
-    # against 74.0 / 64.6 / 54.2 / 24.0: heavy occlusion bought with some of L2.
+    # covered fraction (TrainConfig.occlusion_band): heavy occlusion bought with some of the
+    # clean and lightly occluded images (docs/decisions/007-occlusion-augmentation.md)
     train_occlusion: float = 0.25
     train_occlusion_min: float = 0.1
     train_occlusion_max: float = 0.4
@@ -76,36 +76,34 @@ class DemoSettings:
     # per image and step; 0 trains on the images as rendered.
     train_photometric: float = 0.0
     # Flip negatives (TrainConfig.flip_negatives): the softmax weight of each positive's hard
-    # negative under the azimuth flip of the pose; 0 trains without them.
+    # negative under the azimuth flip of the pose; 0 trains without them (they lowered the
+    # correspondence and left the flips: docs/decisions/020-training-epochs-and-flip-negatives.md).
     train_flip_negatives: float = 0.0
     # The training's seed (backbone heads, textures, batches, samples); None: the demo's --seed,
     # which also seeds the data. Another value retrains on the same data: the spread of training.
     train_seed: int | None = None
-    infer_steps: int = 30
+    infer_steps: int = 30  # docs/decisions/025-adam-steps-and-convergence-stop.md
     init_batch: int = 48
     # The search from pre-rendered maps costs next to nothing per image, the Adam steps dominate:
     # a finer grid (24 azimuths: 15 instead of 30 degrees apart) and fitting only the category
-    # with the best initial loss. On the 64 val images of L0 + L3 (32 each), Acc pi/6 L0 / L3:
-    # 12 azimuths, both fitted 53.1 / 28.1; 24 azimuths 59.4 / 31.2; 24 and only the best
-    # 62.5 / 31.2 (classification 96.9 / 78.1 against 93.8 / 78.1), at 42 % of the time.
+    # with the best initial loss (docs/decisions/008-demo-search-grid-and-prune-top.md).
     n_azimuth: int = 24
     prune_top: int | None = 1  # 0 or None: fit every category
     # Dr.Jit threads while inferring (InferenceConfig.render_threads): one makes the Mitsuba fits,
-    # hence the demo's numbers, reproducible bit for bit. On 16 val images (L0, L3), alternated
-    # (scripts/bench_render_threads.py): median 0.704 / 0.668 s per image against 0.736 / 0.638 s
-    # with both cores (in a slower hour 1.02 / 0.97 against 0.83 / 0.88 s); two one-thread runs
-    # gave identical results on 16 of 16 images, two two-thread runs on 0 of 16. 0 or None: all cores.
+    # hence the demo's numbers, reproducible bit for bit, at about the same time per image
+    # (docs/decisions/009-one-drjit-thread-in-inference.md). 0 or None: all cores.
     render_threads: int | None = 1
     # Processes inferring images side by side (ntdm.inference.workers), each on one torch thread
     # and render_threads Dr.Jit threads: one process keeps about one core busy (Python tracing and
-    # torch bookkeeping between small renders), so on 2 cores 2 workers nearly halve inference.
+    # torch bookkeeping between small renders), so on 2 cores 2 workers nearly halve inference
+    # (docs/decisions/022-inference-workers.md).
     infer_workers: int = 2
     backend: str = "mitsuba"
     # Feed-forward baselines trained and scored by default (ntdm.baselines tasks): one network with
     # both heads, a CPU stand-in for Res-Pose and Res-Class (`--compare baselines` trains those two).
     # Its trunk is the ImageNet classifier's (EfficientNet-Lite0 to its 1280-channel head), not
-    # NTDM's feature extractor: on the val images, pose Acc pi/6 L0 43.8 % against 18.8 % (the
-    # feature extractor averaged, at chance at every level), in 249 s of training against 347-398 s.
+    # NTDM's feature extractor, which averaged stays at chance
+    # (docs/decisions/019-joint-baseline-recipe.md).
     baselines: tuple[str, ...] = ("pose+class",)
     # The baselines' training levers, tuned on val as NTDM's were: epochs (None: train_epochs), Adam's
     # learning rate, and NTDM's two augmentations (probabilities per image and step; the occlusion

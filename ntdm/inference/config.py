@@ -37,21 +37,20 @@ class InferenceConfig:
     # exact for the raster backend, the same choice within a documented bound for Mitsuba);
     # "direct": render every hypothesis for every image (the reference). latent_init="random"
     # with random_pool=0 draws new latents per image, so it always searches directly.
+    # docs/decisions/023-cached-search-maps.md
     search: str = "cached"
     # The cached search's exact re-rank: the search_rerank best hypotheses by the maps are
     # rendered again as the direct search renders them (the same objective, the same samples:
     # ntdm.renderer.common_samples) and ranked by those losses, so the cached search picks what
     # the direct one picks whenever the direct search's best is among them (the maps' float16
     # values and, for Mitsuba, their max of the pixel average against the direct search's
-    # per-sample max break near-ties differently). 0 = rank by the maps alone. On the demo model's
-    # 32 val images of L0 + L3, the same class and pose within 2 degrees as the direct search:
-    # 0: 28/32, 2: 30/32, 4 and 8: 32/32, at 0.05 / 0.14 / 0.20 / 0.20 s of search per image; on
-    # the other 32 (L1 + L2, which chose nothing) 4: 32/32, 0: 27/32.
+    # per-sample max break near-ties differently). 0 = rank by the maps alone. 4 is the fewest
+    # that picked the direct search's hypothesis on every image: docs/decisions/012-search-rerank.md
     search_rerank: int = 4
     # Dr.Jit CPU threads while inferring with the Mitsuba backend (None: all cores). With one,
     # the gradients' scatter-adds run in a fixed order, so the llvm variant's fits reproduce bit
-    # for bit; with two, the float order of the adds varies and a 30-step fit moves by a median
-    # of ~1 degree between identical runs. No effect on the CUDA variant's atomics.
+    # for bit; with two, the float order of the adds varies and identical fits drift apart
+    # (docs/decisions/009-one-drjit-thread-in-inference.md). No effect on the CUDA variant's atomics.
     render_threads: int | None = None
     search_margin: int = 4  # feature pixels of principal-point shift the maps serve before a re-render
     search_dtype: str = "float16"  # storage of the maps ("float32" doubles their memory)
@@ -60,14 +59,14 @@ class InferenceConfig:
     starts: int = 1  # optimise from this many best, mutually >= 45 degrees apart, initial poses; keep the best
     # Beside each start, also its azimuth flip: the grid pose nearest (a + pi, e, theta) with that
     # pose's best latent (ntdm.inference.fit.flip_points), fitted in the same batch. The coarse
-    # search sometimes picks the front/back mirror of a car whose refined true pose scores one to
-    # four hundredths lower (scripts/oracle_fits.py: 4 of 48 clean val images); the fit from the
-    # mirror cannot get there, a start 180 degrees away can. Doubles the fits. Off in the paper's
-    # recipe; on, with flip_margin 0.003, in cpu_config (see there for the measurements).
+    # search sometimes picks the front/back mirror of a car whose refined true pose scores
+    # lower; the fit from the mirror cannot get there, a start 180 degrees away can. Doubles the
+    # fits. Off in the paper's recipe; on, with flip_margin 0.003, in cpu_config
+    # (docs/decisions/003-flip-start-margin.md).
     flip_start: bool = False
     # How much lower (in reconstruction loss, 1 - mean score) a flip start's final loss must be
     # than the chosen start's for the flip to win; 0: the lower loss wins. The model prefers the
-    # mirror of some aeroplanes by a few thousandths (the oracle fits), so with no margin the flip
+    # mirror of some aeroplanes by a few thousandths, so with no margin the flip
     # start loses about as many right poses as it wins back; the search's own pick carries the
     # coarse evidence, which the margin keeps unless the flip is clearly better.
     flip_margin: float = 0.0
@@ -77,7 +76,7 @@ class InferenceConfig:
     lr_decay: float = 0.2  # multiply the learning rate by this at every third of the steps
     # Convergence stop (ntdm.inference.fit.converged): a fit ends early when the mean loss of its
     # last `converge_window` steps is less than `converge_tol` below that of the window before;
-    # converge_window = 0 always runs `steps`.
+    # converge_window = 0 always runs `steps` (docs/decisions/025-adam-steps-and-convergence-stop.md).
     converge_window: int = 10
     converge_tol: float = 1e-3
     optimize_principal: bool = False  # principal-point offset (feature-map pixels)
@@ -87,7 +86,8 @@ class InferenceConfig:
     # Eq. 6 never charges a larger silhouette (an object pixel scores max(f.F', c) >= c), so
     # distance and instance scale drift to cover occluders and background; NeMo's crops put
     # every object at distance 5 and the shape model carries the category's size. The
-    # reported loss (classification) stays the reconstruction loss. 0 = the paper.
+    # reported loss (classification) stays the reconstruction loss. 0 = the paper; cpu_config's
+    # 0.2: docs/decisions/004-size-prior.md
     size_prior: float = 0.0
     # ---- loss ----
     # "max": FG/BG per pixel (paper Eq. 6); "fg-only": the paper's w/o-BG ablation (object pixels
@@ -96,8 +96,8 @@ class InferenceConfig:
     loss_mode: str = "max"
     # beta: the normalised bank mean (NeMo's inference), or per pixel the best-matching bank entry.
     # "mean" is the default: with "max" the best of ~500 background features beats the texture on
-    # most object pixels even at the true pose (demo model: 0-40 % of them counted as object), which
-    # flattens the loss over poses; with "mean" 20-70 % (measured with the demo's model, 8 images).
+    # most object pixels even at the true pose, which flattens the loss over poses
+    # (docs/decisions/006-clutter-bank-mean.md).
     clutter: str = "mean"
     # What a pixel of the projected object costs when the background explains it better than the
     # texture (the "max" rule's BG pixels inside the object score c - covered_bg_cost instead of c;
@@ -114,11 +114,12 @@ class InferenceConfig:
     # choice among the fitted ones), the chance gain of the pixels it covers
     # (ntdm.inference.coverage): Eq. 6 pays a covered clutter pixel max(f.F' - c, 0) >= 0, so a
     # bulkier model wins under occlusion. The fits themselves are unchanged. "max" loss mode only.
+    # On in cpu_config: docs/decisions/005-coverage-cost.md
     coverage_cost: bool = False
     # ---- features ----
     # Stride of the compared feature map: None = the backbone's (8), or 4 / 2 by upsampling its
-    # features bilinearly (4x / 16x the pixels to render; on the demo's 128x160 crops 1.6x the
-    # time per image for +3 / +8 points amodal IoU at L0 / L2, poses within one image: not the default).
+    # features bilinearly (4x / 16x the pixels to render, for little gain in pose: not the
+    # default; docs/decisions/021-demo-feature-channels.md).
     feature_stride: int | None = None
     # ---- renderer ----
     renderer_settings: dict = field(default_factory=dict)
@@ -183,19 +184,19 @@ class InferenceConfig:
 
 
 def cpu_config(**overrides) -> InferenceConfig:
-    """The CPU default: the paper's 144-pose grid, 60 Adam steps instead of 300, the size prior
-    at 0.2 and the coverage cost. On the demo model's 64 val images of L0 + L3 (30 steps) the
-    prior left Acc pi/6 as it was (53.1 / 28.1) and raised amodal IoU from 66.6 / 49.8 to
-    70.6 / 57.7; the median amodal area over the true one at L3 fell from 1.66 to 1.31 (twice the
-    true area or more: 13 -> 7 of 32 images). The coverage cost (no weight to choose), on the 64
-    val images of L0-L3 of the demo run of 0ca3db1: classification 100 / 87.5 / 81.2 / 75.0 ->
-    100 / 100 / 81.2 / 87.5, Acc pi/6 75.0 / 75.0 / 43.8 / 43.8 -> 75.0 / 81.2 / 43.8 / 50.0
-    (4 images classified right that were not, none the other way), +0.03-0.09 s per image.
-    The flip start with a margin of 0.003, chosen on the 384 val images (96 per level) of the
-    demo's recipe from one --flip-start run rescored under each margin (scripts/flip_margins.py):
-    Acc pi/6 66.7 / 60.4 / 42.7 / 45.8 (no flip start) -> 72.9 / 65.6 / 47.9 / 45.8 (margin 0:
-    74.0 / 66.7 / 45.8 / 40.6); on the 384 test images 70.8 / 60.4 / 44.8 / 38.5 -> 75.0 / 61.5 /
-    44.8 / 40.6. The fits double: scripts/bench_infer.py's demo row 0.71 -> 1.39 s per image, the
-    demo's inference stage 99 -> 114 s (README, "A flip start with a margin")."""
+    """The CPU default: the paper's 144-pose grid and recipe with these changes, each chosen by a
+    measurement on the demo's model (the numbers are in the decision records):
+
+    - 60 Adam steps instead of 300, with the convergence stop
+      (``docs/decisions/025-adam-steps-and-convergence-stop.md``);
+    - the size prior at 0.2: tighter amodal masks, the pose unchanged
+      (``docs/decisions/004-size-prior.md``);
+    - the coverage cost in the comparison of categories: fewer occluded objects given the bulkier
+      category (``docs/decisions/005-coverage-cost.md``);
+    - the flip start with a margin of 0.003: fewer front/back flips, at twice the fits
+      (``docs/decisions/003-flip-start-margin.md``).
+
+    ``overrides`` replace any field of the result.
+    """
     return replace(InferenceConfig(steps=60, init_batch=36, size_prior=0.2, coverage_cost=True, flip_start=True,
                                    flip_margin=0.003), **overrides)
