@@ -283,10 +283,8 @@ class Camera:
         """Object points [..., N, 3] -> camera space ``R (X - C)`` [..., N, 3] (looks down -z)."""
         R = self.rotation()
         C = self.center()
-        # Three multiply-adds per point, not a matmul: a [N, 3] x [3, 3] product is far too small
-        # for BLAS, whose parallel region with two torch threads took 1.8-8 ms (0.1 ms on one
-        # thread) when it had to wake its threads next to Dr.Jit's (scripts/bench_render.py, the
-        # backward of a plain loop); this runs on the calling thread in ~0.3 ms for 2562 points.
+        # Three multiply-adds per point, not a matmul: BLAS's parallel region waits for threads
+        # that Dr.Jit's keep busy; docs/decisions/014-torch-one-thread-in-render-loops.md
         return ((points - C.unsqueeze(-2)).unsqueeze(-2) * R.unsqueeze(-3)).sum(-1)
 
     def project(self, points: Tensor) -> tuple[Tensor, Tensor]:

@@ -124,11 +124,11 @@ def torch_threads_for(renderer) -> AbstractContextManager[None]:
     (``renderer.torch_threads``; None, the default, leaves them as they are), restored after.
 
     The Mitsuba backend on the CPU asks for one: Dr.Jit's worker threads keep spinning for a while
-    after each kernel, and a small multi-threaded torch op issued then (a 1216 x 3 by 3 x 3 matmul
-    between two renders) waited ~2.7 ms for its second thread instead of taking 0.07 ms; an
-    optimisation step interleaves dozens of them with the kernels. (The Mitsuba verbs and their
+    after each kernel, so a small multi-threaded torch op issued then waits for its second thread,
+    and an optimisation step interleaves dozens of them with the kernels (the numbers:
+    ``docs/decisions/014-torch-one-thread-in-render-loops.md``). The Mitsuba verbs and their
     backward passes also run their own torch ops on one thread; a loop still gains for the torch
-    ops it runs between them.)
+    ops it runs between them.
     """
     return torch_threads(getattr(renderer, "torch_threads", None))
 
@@ -376,7 +376,7 @@ class CheckOnce:
     passed.
 
     The finiteness scans cost more than a render at the paper's size (a texture of 7 x 256 x 256
-    x 128 values; a 128 x 80 x 100 feature map, ~10 ms per call), and inference renders one
+    x 128 values; a 128 x 80 x 100 feature map), and inference renders one
     texture and one feature map hundreds of times: the tensor arguments are checked again only
     when one is another tensor or was changed in place (:class:`TensorMemo`), or when the other
     arguments differ. The last ``capacity`` argument sets that passed are remembered

@@ -155,21 +155,18 @@ def channel_block(channels: int) -> int:
     return min(stored_channels(channels), PACKET)
 
 
-# Unrolled over all C channels, a pass at C = 128 traced ~13 000 operations per 28 texel gathers
-# (Python tracing and LLVM code generation every call, even on a kernel-cache hit); a symbolic loop
-# over packets of channels traces one packet and runs it C / PACKET times in the kernel. Inference
-# renders C + 1 channels (the clutter channel), so C is padded to whole packets rather than looped
-# over its divisors (129 has none).
+# A symbolic loop over packets of channels traces one packet and runs it C / PACKET times in the
+# kernel, where a pass unrolled over all C channels is traced and compiled anew on every call
+# (docs/decisions/027-mitsuba-speed.md). Inference renders C + 1 channels (the clutter channel),
+# so C is padded to whole packets rather than looped over its divisors (129 has none).
 PACKET = 8
 ONE_BELOW = 1.0 - 2.0 ** -24  # the largest float32 below 1
 # How the feature pass adds samples into its image: atomic additions in place. Dr.Jit's automatic
 # choice on the CPU gives each worker thread its own zeroed copy of the target and adds the copies
-# up after the kernel; for the feature image (H x W x (C + 1) floats, 4 MB at the paper default)
-# that is a memset, a copy and a reduction of several times the image per scatter (8 MB zeroed per
-# scatter here): 8 more kernel launches and 2-4 ms more kernel time per forward+backward, though
-# the wall clock of scripts/bench_render.py did not move beyond its noise in 7 alternated pairs.
-# Sums agree to float rounding, and their order was thread-dependent either way (two Dr.Jit
-# threads). The two-channel splats of the fused passes (16 000 floats) keep the automatic choice.
+# up after the kernel: for the feature image (H x W x (C + 1) floats) a memset, a copy and a
+# reduction of several times the image per scatter, for fewer kernels and no slower wall clock
+# (docs/decisions/027-mitsuba-speed.md). Sums agree to float rounding, and their order is
+# thread-dependent either way. The two-channel splats of the fused passes keep the automatic choice.
 SPLAT = dr.ReduceMode.Direct
 
 

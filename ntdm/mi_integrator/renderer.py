@@ -57,16 +57,17 @@ class MitsubaSettings(BackendSettings):
     spp: interior samples per pixel (the pixel average and its continuous derivative);
     sppp: primarily visible silhouette samples per pixel of the image, ``round(H * W * sppp)`` in
     all, fractions allowed (0 drops the silhouette term, which makes the gradients wrong: for tests
-    and ablations only). The default 0.5, stratified, is 0.85-1.36x as noisy as 1 independent
-    sample per pixel (per pose parameter, two scenes), and either is far below the noise of the
-    interior term at spp 4 (scripts/silhouette_noise.py measures both).
+    and ablations only). The default 0.5, stratified, is about as noisy as 1 independent sample
+    per pixel at half the samples, and either is far below the noise of the interior term at spp 4
+    (``docs/decisions/013-mitsuba-samples.md``).
     stratify_silhouette: stratify those samples over the silhouette's edges (else independent);
     temperature: the view-bin softmax T (a
     float, or a one-element tensor, which then gets gradients); seed: the first seed; vary_seed:
     a new seed per call (independent noise for optimisation), else every call reuses ``seed``
     (common random numbers, e.g. for finite differences); texel_dtype: how the integrator stores
     the texture, ``"float16"`` (half the memory traffic of the texel gathers, which bound a pass at
-    the paper's size; a texture beyond float16's range is kept in float32) or ``"float32"``.
+    the paper's size; a texture beyond float16's range is kept in float32;
+    ``docs/decisions/015-float16-texels.md``) or ``"float32"``.
     """
 
     spp: int = setting(4, POSITIVE_INT)
@@ -112,8 +113,8 @@ class MitsubaRenderer(BackendRenderer):
         self.integrator = NTDMFeatureIntegrator(props)
         self._scene: MeshScene | None = None
         # The textures as Dr.Jit texels, converted once per version (a paper-size texture takes
-        # 0.5-1.3 s, longer than a render): several at once, for fits of several categories whose
-        # steps alternate between their textures.
+        # longer to convert than a render; docs/decisions/027-mitsuba-speed.md): several at once,
+        # for fits of several categories whose steps alternate between their textures.
         self._texels = TensorCache(TEXEL_CACHE)
         self._pw = TensorMemo()  # the feature map's and background's pixel weights
         T = self.settings.temperature
