@@ -54,7 +54,9 @@ class InferenceConfig:
     render_threads: int | None = None
     search_margin: int = 4  # feature pixels of principal-point shift the maps serve before a re-render
     search_dtype: str = "float16"  # storage of the maps ("float32" doubles their memory)
-    search_chunk: int = 64  # hypotheses scored at once (bounds the working memory)
+    # hypotheses scored at once, which bounds the working memory
+    # (docs/decisions/030-search-maps-product-sum.md)
+    search_chunk: int = 64
     # ---- optimisation ----
     starts: int = 1  # optimise from this many best, mutually >= 45 degrees apart, initial poses; keep the best
     # Beside each start, also its azimuth flip: the grid pose nearest (a + pi, e, theta) with that

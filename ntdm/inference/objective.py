@@ -156,9 +156,10 @@ def augment_texture(texture: Tensor) -> Tensor:
 
     The same tensor is returned for the same unchanged texture (up to 16 textures): the search,
     the fits and the shared-pose scores of every image render one augmented texture per category,
-    which the Mitsuba backend then converts to texels once (0.2 s to augment and 0.5-1.3 s to
-    convert a paper-size texture). So the result is shared: do not modify it in place. A texture
-    that requires grad gets a new tensor every call (its graph is the caller's)."""
+    which the Mitsuba backend then converts to texels once (both cost more than a render at the
+    paper's size: ``docs/decisions/029-texel-cache.md``). So the result is shared: do not modify
+    it in place. A texture that requires grad gets a new tensor every call (its graph is the
+    caller's)."""
     def make() -> Tensor:
         return torch.cat([texture, texture.new_zeros(*texture.shape[:-1], 1)], -1)
 

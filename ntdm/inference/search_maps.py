@@ -193,9 +193,8 @@ def score_search_maps(maps: SearchMaps, feature_map: Tensor, clutter: Tensor, pr
         G = _window(maps.G[sl], maps, dx, dy).to(f.device)  # [n, C, H, W]
         A = _window(maps.A[sl][:, None], maps, dx, dy)[:, 0].to(f.device)  # [n, H, W]
         n = G.shape[0]
-        # A product and a reduction over C: 6x faster than einsum("nchw,chw->nhw"), which turns
-        # the chunk into per-pixel matrix-vector products (paper size, 64 hypotheses: 0.16-0.19 s
-        # against 1.1-1.2 s on this 2-core CPU)
+        # A product and a reduction over C, not einsum("nchw,chw->nhw"), which turns the chunk
+        # into per-pixel matrix-vector products: docs/decisions/030-search-maps-product-sum.md
         dots = (G * f).sum(1)
         score = rule.score(dots, A, c)
         losses[sl] = (1.0 - score.reshape(n, -1).mean(1)).cpu()

@@ -90,7 +90,7 @@ def _verb_threads(verb):
     return run
 
 
-TEXEL_CACHE = 16  # textures held as texels at once (NeMo's benchmark has 12 categories)
+TEXEL_CACHE = 16  # textures held as texels at once (NeMo's benchmark has 12): docs/decisions/029-texel-cache.md
 
 
 class MitsubaRenderer(BackendRenderer):
@@ -113,8 +113,8 @@ class MitsubaRenderer(BackendRenderer):
         self.integrator = NTDMFeatureIntegrator(props)
         self._scene: MeshScene | None = None
         # The textures as Dr.Jit texels, converted once per version (a paper-size texture takes
-        # longer to convert than a render; docs/decisions/027-mitsuba-speed.md): several at once,
-        # for fits of several categories whose steps alternate between their textures.
+        # longer to convert than a render): several at once, for fits of several categories whose
+        # steps alternate between their textures (docs/decisions/029-texel-cache.md).
         self._texels = TensorCache(TEXEL_CACHE)
         self._pw = TensorMemo()  # the feature map's and background's pixel weights
         T = self.settings.temperature
