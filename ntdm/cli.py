@@ -28,7 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "make-data": ("ntdm.commands.make_data", "generate the offline PASCAL3D+-style benchmark"),
     "infer": ("ntdm.commands.infer", "pose, shape, masks and class of every image of a data folder"),
     "evaluate": ("ntdm.commands.evaluate", "score inference results: metrics.json, tables.md, plots"),
-    "demo": ("ntdm.commands.demo", "make data, fit shapes, train, infer, evaluate (19-37 min measured on a 2-core CPU)"),
+    "demo": ("ntdm.commands.demo", "make data, fit shapes, train, infer, evaluate (minutes on a CPU: docs/demo.md)"),
     "fit-shapes": ("ntdm.commands.fit_shapes", "fit deformable meshes to CAD models"),
     "compare-backends": ("ntdm.commands.compare_backends", "compare the Mitsuba and raster backends"),
 }

@@ -16,7 +16,7 @@ def register(subparsers) -> None:
     from ntdm.device import add_device_argument
 
     p = subparsers.add_parser("demo", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
-                              help="make data, fit shapes, train, infer, evaluate (19-37 min measured on a 2-core CPU)")
+                              help="make data, fit shapes, train, infer, evaluate (minutes on a CPU: docs/demo.md)")
     p.add_argument("--out", default="runs/demo",
                    help="output folder (resumed when it exists, stage by stage, with the same settings and code)")
     p.add_argument("--seed", type=int, default=0)
