@@ -3,9 +3,8 @@
 Several torch kernels the pipeline relies on (``index_add``/``index_put`` with repeated indices,
 in the image-to-surface scatter and the soft rasteriser, and their backward passes) sum in an
 order that depends on thread scheduling when they run on several threads, so two runs with the
-same seed drift apart from the first training step on (measured: step-3 losses differ in the 7th
-digit, the trained backbone by 3e-3 after two epochs). torch's deterministic mode picks the
-order-fixed implementations (measured cost: ~6 % of training time on 2 cores).
+same seed drift apart from the first training steps on. torch's deterministic mode picks the
+order-fixed implementations, at a small cost in time (``docs/decisions/024-deterministic-training.md``).
 """
 from __future__ import annotations
 

@@ -27,7 +27,7 @@ occluders pasted on, so each validation render gives one image per level; the sh
 places 3D occluders in the scene and renders each level. OOD subsets (as OOD-CV): ``shape`` uses
 the held-out instances of the training subtypes, ``subtype`` the held-out subtypes (both never in
 shape fitting, training or L0-L3: ntdm.data.cad.CadLayout), ``pose`` elevations of 50-80 degrees
-or in-plane rotations of 20-45 degrees (training: elevation -15..45, |theta| <= 10), ``texture``
+or in-plane rotations of 20-45 degrees (training: elevation -15..45, ``|theta| <= 10``), ``texture``
 materials never used in training, ``context`` held-out background photos and textures,
 ``weather`` fog / rain / snow / low light.
 

@@ -9,9 +9,9 @@ for compositing. The amodal mask is a ray cast of the scene through the pixel ce
 background with a planar contact shadow (ntdm.data.silhouette.planar_shadow) from the area
 light's direction.
 
-Cost: every image is a new scene, so Dr.Jit compiles its path-tracing kernel anew (~1 s on this
-CPU; the principled BSDF specialises on its values, so even opaque parameters change the
-kernel), against ~0.1 s of rendering at 192x256, spp 16.
+Cost: every image is a new scene, so Dr.Jit compiles its path-tracing kernel anew (the
+principled BSDF specialises on its values, so even opaque parameters change the kernel), which
+takes longer than rendering the image at the demo's size.
 
 The sensor (:func:`sensor_dict`) reproduces :meth:`ntdm.camera.Camera.project` exactly: Mitsuba's
 camera space has +x left, +y up and looks down +z, ours +x right, +y up, looking down -z, so

@@ -1,7 +1,7 @@
 """Random test scenes of the experiments: meshes, smooth textures and smooth per-pixel fields.
 
 One generator of each kind, with the knobs the three experiments set differently (each keeps the
-scenes its README numbers were measured on):
+scenes its documented numbers were measured on, docs/silhouette-gradients.md):
 
 - meshes (``Mesh(template, faces, verts)``, longest extent ~1, centred): ``ellipsoid``,
   ``deformed_sphere`` (style "waves": render-check; "blobs": the comparison's deformed sphere),

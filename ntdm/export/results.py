@@ -5,7 +5,7 @@ last, so its presence marks the image done for resumed runs: the folder's stage 
 :func:`result_stage`, vouches for the settings it was made with) and beside it
 ``NAME_amodal.png``, ``NAME_visible.png``, ``NAME_occlusion.png`` (0/255 masks at image
 resolution), ``NAME_overlay.png`` and ``NAME_mesh.obj`` (+ ``.mtl``, ``_texture.png``).
-The JSON fields are listed in :data:`JSON_FIELDS` and in the README.
+The JSON fields are listed in :data:`JSON_FIELDS` and in docs/inference.md.
 
 An image whose inference failed gets a JSON too, ``status: "failed"`` with the error
 (:data:`FAILURE_FIELDS`, :func:`write_failure`), and no other file: evaluation counts it as a

@@ -195,12 +195,10 @@ class ResNetExt(nn.Module):
     ResNet-50).
     """
 
-    # On the CPU the convolutions run in channels-last layout, oneDNN's own: a training batch
-    # (8 x 3 x 192 x 240, forward + backward, EfficientNet-Lite0) took 0.66-0.71x the time of the
-    # default layout on a 2-core CPU; one image in eval mode about the same. The features differ
-    # by float rounding (in eval mode ~1e-6, gradients ~1e-7 relative; in train mode batch norm's
-    # batch statistics amplify the rounding of either layout to ~1e-3 of the float64 gradient).
-    # False (per instance or here): the default layout.
+    # On the CPU the convolutions run in channels-last layout, oneDNN's own, which trains faster
+    # (docs/decisions/017-channels-last-backbone.md). The features differ from the default
+    # layout's by float rounding (tests/test_backbone.py). False (per instance or here): the
+    # default layout.
     channels_last: bool = True
 
     def __init__(self, trunk: nn.Module, feature_dim: int, widths: tuple[int, int],
@@ -279,7 +277,7 @@ class ClassifierTrunk(nn.Module):
     which a global average would discard.
     """
 
-    channels_last: bool = True  # as ResNetExt.channels_last (measured there)
+    channels_last: bool = True  # as ResNetExt.channels_last (docs/decisions/017-channels-last-backbone.md)
 
     def __init__(self, trunk: nn.Module, out_dim: int, mean: tuple[float, ...], std: tuple[float, ...], name: str):
         super().__init__()

@@ -86,7 +86,8 @@ class FitConfig:
     @classmethod
     def fast(cls, **overrides) -> "FitConfig":
         """The demo setting: a level-3 template (642 vertices), 150 steps, a narrower Psi, fewer
-        samples; 13-40 CPU-seconds per category of 5 CAD models (README, "Deformable meshes")."""
+        samples; a fraction of the default's time for a coarser fit
+        (``docs/decisions/028-shape-fitting-fast.md``)."""
         return cls(**{"steps": 150, "level": 3, "lr": 1e-2, "n_points": 2048, "hidden": 64,
                       "eval_samples": 3000, "refresh_every": 8, **overrides})
 

@@ -5,9 +5,9 @@ Under the ``"max"`` rule every pixel the object covers scores ``c + max(f.F' - c
 the clutter score, and more wherever the rendered feature happens to match better than the
 clutter, even on background or an occluder. A category whose silhouette covers more pixels
 therefore collects more of these chance gains, and under occlusion a bulky model laid over
-another category's object and its occluders can win the comparison (measured in the demo: most
-heavily occluded aeroplanes called cars, their masks 1.6-23 times the true area;
-scripts/amodal_area.py).
+another category's object and its occluders can win the comparison (in the demo, heavily
+occluded aeroplanes called cars: ``docs/decisions/004-size-prior.md``; the cost's effect:
+``docs/decisions/005-coverage-cost.md``).
 
 :func:`coverage_cost` prices that chance per image: ``gamma``, the mean gain
 ``max(f_p . F'_q - c_p, 0)`` over pairs of an uncovered pixel p (image feature f_p, clutter score

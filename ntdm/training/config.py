@@ -78,10 +78,10 @@ class TrainConfig:
         return dataclasses.replace(self, **changes)
 
 
-# The CPU demo setting: ~2-3 minutes for ~3 categories x 20-40 images on 2 cores.
-# fragment_stride 4: on small crops (16x20 feature maps) thin objects such as aeroplanes have
-# almost no 2x2 on-object blocks at stride 8; a stride-4 fragment of the bilinearly upsampled
-# features covers every training image.
+# The CPU demo setting, minutes of training on 2 cores. fragment_stride 4: on small crops (16x20
+# feature maps) thin objects such as aeroplanes have almost no 2x2 on-object blocks at stride 8;
+# a stride-4 fragment of the bilinearly upsampled features covers every training image
+# (docs/decisions/018-fragment-stride-4.md).
 FAST = dict(texture_size=64, epochs=6, batch_size=4, lr=3e-4, lr_decay=0.9, n_positive=300,
             n_negative=600, n_class_negative=150, background_size=512, background_per_image=16,
             fragment_stride=4)
