@@ -12,7 +12,7 @@ separate networks where training time is short (the demo on a CPU). All train wi
 
 The trunk is the classifier's, not NTDM's feature extractor: NTDM's stride-8 upsampling stages
 and unit ``feature_dim`` features serve dense correspondences, and a global average over them
-left the demo's joint baseline at chance on pose (12.5 % Acc pi/6 at every level, format 1).
+left the demo's joint baseline at chance on pose (``docs/decisions/019-joint-baseline-recipe.md``).
 """
 from __future__ import annotations
 

@@ -35,7 +35,7 @@ from torch import Tensor, nn
 
 STRIDE = 8
 BACKBONES = ("effnet_lite0", "resnet18", "resnet50")
-DEFAULT_BACKBONE = "effnet_lite0"
+DEFAULT_BACKBONE = "effnet_lite0"  # the CPU default: docs/decisions/018-fragment-stride-4.md
 
 # ImageNet normalisation of torchvision's and of the EfficientNet-Lite checkpoints.
 _TORCHVISION_MEAN = (0.485, 0.456, 0.406)

@@ -60,7 +60,8 @@ class MitsubaSettings(BackendSettings):
     and ablations only). The default 0.5, stratified, is about as noisy as 1 independent sample
     per pixel at half the samples, and either is far below the noise of the interior term at spp 4
     (``docs/decisions/013-mitsuba-samples.md``).
-    stratify_silhouette: stratify those samples over the silhouette's edges (else independent);
+    stratify_silhouette: stratify those samples over the silhouette's edges (else independent;
+    the same record);
     temperature: the view-bin softmax T (a
     float, or a one-element tensor, which then gets gradients); seed: the first seed; vary_seed:
     a new seed per call (independent noise for optimisation), else every call reuses ``seed``

@@ -20,6 +20,9 @@ closed             True       refuse open meshes (an edge of one face); False re
                               surfaces such as a single triangle (tests of the coverage)
 =================  =========  ==================================================================
 
+``sigma`` and ``faces_per_pixel`` were chosen by the gradient error against finite differences:
+``docs/decisions/016-raster-soft-defaults.md``.
+
 What comes out and how the soft mask enters it (per pixel; ``beta`` the background vector):
 
 - ``mask`` = ``alpha``: the soft coverage (ntdm.raster.soft), or with ``soft=False`` the hard
