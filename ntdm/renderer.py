@@ -56,6 +56,7 @@ import torch
 from torch import Tensor
 
 from ntdm.camera import Camera
+from ntdm.io import to_list
 
 MAX_CHANNELS = 256
 MAX_FEATURE = 1e6  # |texture|, |feature map|, |background| bound: products of 256 channels stay finite
@@ -593,7 +594,7 @@ def check_topology(faces: Tensor, closed: bool = True) -> None:
     if bool(repeated.any()):
         i = int(repeated.nonzero()[0, 0])
         _fail("faces", "three distinct vertex indices per face",
-              f"{int(repeated.sum())} face(s) with a repeated index, e.g. face {i} = {f[i].tolist()}")
+              f"{int(repeated.sum())} face(s) with a repeated index, e.g. face {i} = {to_list(f[i])}")
     if closed:
         n = boundary_edges(f)
         if n:
@@ -616,7 +617,7 @@ def check_face_areas(verts: Tensor, faces: Tensor) -> None:
         if bool(bad.any()):
             i = int(bad.nonzero()[0, 1])
             _fail("faces", f"faces of non-zero area (> {ZERO_AREA:g} x the mean face area)",
-                  f"{int(bad.sum())} zero-area face(s), e.g. face {i} = {f[i].tolist()}")
+                  f"{int(bad.sum())} zero-area face(s), e.g. face {i} = {to_list(f[i])}")
 
 
 def check_mesh(verts: Tensor, faces: Tensor, uv: Tensor, closed: bool = True) -> None:
@@ -720,8 +721,8 @@ def check_camera_outside(camera: Camera, verts: Tensor) -> None:
             i = int(inside.nonzero()[0, 0])
             d = camera.distance.detach().reshape(-1)
             _fail("camera.distance", "a camera centre outside the object (its vertices' bounding box "
-                  f"[{lo[min(i, lo.shape[0] - 1), 0].tolist()}, {hi[min(i, hi.shape[0] - 1), 0].tolist()}])",
-                  f"distance {float(d[min(i, d.numel() - 1)]):.4g}, centre {c[min(i, c.shape[0] - 1), 0].tolist()}")
+                  f"[{to_list(lo[min(i, lo.shape[0] - 1), 0])}, {to_list(hi[min(i, hi.shape[0] - 1), 0])}])",
+                  f"distance {float(d[min(i, d.numel() - 1)]):.4g}, centre {to_list(c[min(i, c.shape[0] - 1), 0])}")
 
 
 def check_camera(camera: Camera, height: int, width: int, batch: int | None, verts: Tensor | None = None) -> None:

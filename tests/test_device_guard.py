@@ -45,22 +45,6 @@ ALLOWED: dict[tuple[str, str, str], str] = {}
 # (test_the_allow_list_has_no_stale_entries then insists). The fix is named in each reason.
 PHASE2: dict[tuple[str, str, str], str] = {
     ("inference/batch.py", "ImageJob.run", "numpy"): "to_numpy(data['image'].permute(1, 2, 0))",
-    ("inference/fit.py", "initial_search", "constructor"): "torch.arange(P * k, device='cpu'): indices, moved to CPU",
-    ("inference/fit.py", "score_hypotheses", "constructor"): "torch.empty(n, device='cpu'): losses gathered on the CPU",
-    ("inference/fit.py", "_adam_loop", "tolist"): "to_list(loss)",
-    ("inference/fit.py", "starting_points", "tolist"): "to_list(torch.argsort(losses.reshape(-1)))",
-    ("inference/objective.py", "Objective.score_maps", "constructor"): "device=rec.device (the maps' losses: CPU)",
-    ("inference/search_maps.py", "render_search_maps", "constructor"): "G, A: device='cpu' (host memory); "
-                                                                       "pose_idx, lat_idx: device=dev",
-    ("inference/search_maps.py", "score_search_maps", "constructor"): "torch.empty(N, device='cpu')",
-    ("inference/search_maps.py", "tensor_digest", "numpy"): "to_numpy(x.reshape(-1).view(torch.uint8))",
-    ("inference/search_maps.py", "save_search_maps", "numpy"): "np.save(..., to_numpy(maps.G)) (takes memmaps too)",
-    ("inference/search_maps.py", "save_search_maps", "tolist"): "to_list(maps.poses), to_list(maps.latents)",
-    ("renderer.py", "check_topology", "tolist"): "to_list(f[i]) in the message",
-    ("renderer.py", "check_face_areas", "tolist"): "to_list(f[i]) in the message",
-    ("renderer.py", "check_camera_outside", "tolist"): "to_list(...) in the message",
-    ("training/trainer.py", "Trainer.push_background", "constructor"): "device='cpu' (background samples are "
-                                                                        "gathered on the CPU)",
 }
 
 

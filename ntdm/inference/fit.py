@@ -24,6 +24,7 @@ from ntdm.camera import Camera, pose_rotation, rotation_error
 from ntdm.inference.config import InferenceConfig
 from ntdm.inference.init_grid import initial_latents, pose_grid, search_latents
 from ntdm.inference.objective import LossParts, Objective, Target, augment_texture
+from ntdm.io import to_list
 from ntdm.renderer import Renderer, common_samples, torch_threads_for
 
 
@@ -82,7 +83,7 @@ def initial_search(renderer: Renderer, model, texture_aug: Tensor, target: Targe
     latents = search_latents(model, cfg, generator).to(dev)
     P, k = poses.shape[0], latents.shape[0]
     losses = score_hypotheses(renderer, model, texture_aug, target, camera0, cfg, poses, latents,
-                              torch.arange(P * k))
+                              torch.arange(P * k, device="cpu"))  # indices: score_hypotheses slices them on the CPU
     return losses.reshape(P, k), poses, latents
 
 
@@ -97,7 +98,7 @@ def score_hypotheses(renderer: Renderer, model, texture_aug: Tensor, target: Tar
     dev = camera0.principal.device
     poses, latents, index = poses.to(dev), latents.to(dev), index.to(torch.long).cpu()
     k = latents.shape[0]
-    losses = torch.empty(index.shape[0])
+    losses = torch.empty(index.shape[0], device="cpu")  # gathered on the CPU, batch by batch
     with torch.no_grad(), torch_threads_for(renderer), common_samples(renderer):
         verts_k = model(latents, torch.ones(k, 3, device=dev))  # [k, V, 3]
         for start in range(0, index.shape[0], cfg.init_batch):
@@ -230,7 +231,7 @@ def _adam_loop(fits: list[_Adam], groups: dict[tuple, list[_Adam]], objectives: 
                 continue
             loss = _batched_loss(active, objectives[key]).total.reshape(len(active))
             loss.sum().backward()  # each fit's leaves get their own loss's gradient
-            for f, value in zip(active, loss.detach().tolist()):
+            for f, value in zip(active, to_list(loss)):
                 f.step(value)
                 f.done = len(f.losses) >= cfg.steps or converged(f.losses, cfg.converge_window, cfg.converge_tol)
 
@@ -248,7 +249,7 @@ def starting_points(losses: Tensor, poses: Tensor, n: int, min_separation: float
     sampled twice); losses [P, k], poses (a, e, t) [P, 3]. Fewer when the grid has fewer."""
     R = pose_rotation(poses[:, 0], poses[:, 1], poses[:, 2])  # [P, 3, 3]
     picked: list[tuple[int, int]] = []
-    for flat in torch.argsort(losses.reshape(-1)).tolist():
+    for flat in to_list(torch.argsort(losses.reshape(-1))):
         pi, li = divmod(flat, losses.shape[1])
         if all(float(rotation_error(R[pi], R[pj])) >= min_separation for pj, _ in picked):
             picked.append((pi, li))

@@ -244,8 +244,10 @@ class Objective:
         P, k = rec.shape
         n = P * k
         poses = maps.poses.repeat_interleave(k, 0)  # hypothesis pose * k + latent, as the maps
-        camera = Camera(poses[:, 0], poses[:, 1], poses[:, 2], torch.full((n,), self.distance),
-                        principal.detach().cpu().reshape(1, 2).expand(n, 2), maps.height, maps.width, maps.focal)
+        # The priors go with the maps' losses: on the CPU, where the maps and their poses live.
+        dev = rec.device
+        camera = Camera(poses[:, 0], poses[:, 1], poses[:, 2], torch.full((n,), self.distance, device=dev),
+                        principal.detach().to(dev).reshape(1, 2).expand(n, 2), maps.height, maps.width, maps.focal)
         terms = {name: t.reshape(P, k) for name, t in
-                 self.terms(camera, torch.ones(n, 3), maps.latents.repeat(P, 1)).items()}
+                 self.terms(camera, torch.ones(n, 3, device=dev), maps.latents.repeat(P, 1)).items()}
         return self._parts(rec, terms)

@@ -59,6 +59,7 @@ from torch import Tensor
 from ntdm.camera import Camera
 from ntdm.fingerprint import code_version
 from ntdm.inference.objective import PixelRule, pixel_rule
+from ntdm.io import to_list, to_numpy
 from ntdm.renderer import Renderer, TensorStamp, torch_threads_for
 
 FORMAT_VERSION = 1
@@ -122,12 +123,13 @@ def render_search_maps(renderer: Renderer, model, texture: Tensor, camera: Camer
     principal = camera.principal.detach().reshape(2).to(dev) + margin
     poses, latents = poses.to(dev), latents.to(dev)
     zero = torch.zeros(C, dtype=texture.dtype, device=dev)
-    G = torch.empty(P * k, C, H, W, dtype=DTYPES[dtype])
-    A = torch.empty(P * k, H, W, dtype=DTYPES[dtype])
+    # The maps live in host memory (and go to disk), whatever device renders them.
+    G = torch.empty(P * k, C, H, W, dtype=DTYPES[dtype], device="cpu")
+    A = torch.empty(P * k, H, W, dtype=DTYPES[dtype], device="cpu")
     with torch.no_grad(), torch_threads_for(renderer):
         verts_k = model(latents, torch.ones(k, 3, device=dev))  # [k, V, 3]
-        pose_idx = torch.arange(P).repeat_interleave(k)
-        lat_idx = torch.arange(k).repeat(P)
+        pose_idx = torch.arange(P, device=dev).repeat_interleave(k)  # they index poses, latents on dev
+        lat_idx = torch.arange(k, device=dev).repeat(P)
         for start in range(0, P * k, batch):
             sl = slice(start, min(start + batch, P * k))
             pi, li = pose_idx[sl], lat_idx[sl]
@@ -187,7 +189,7 @@ def score_search_maps(maps: SearchMaps, feature_map: Tensor, clutter: Tensor, pr
     f = feature_map.detach().float()  # scored on the feature map's device, chunk by chunk
     c = clutter.detach().float().to(f.device)
     N = maps.n_hypotheses
-    losses = torch.empty(N)
+    losses = torch.empty(N, device="cpu")  # gathered on the CPU, chunk by chunk
     for start in range(0, N, chunk):
         sl = slice(start, min(start + chunk, N))
         G = _window(maps.G[sl], maps, dx, dy).to(f.device)  # [n, C, H, W]
@@ -215,7 +217,7 @@ def tensor_digest(t: Tensor) -> str:
         return hit[1]
     x = t.detach().cpu().contiguous()
     h = hashlib.sha256(f"{x.dtype}{tuple(x.shape)}".encode())
-    h.update(x.reshape(-1).view(torch.uint8).numpy().tobytes() if x.numel() else b"")
+    h.update(to_numpy(x.reshape(-1).view(torch.uint8)).tobytes() if x.numel() else b"")
     digest = h.hexdigest()
     for k in [k for k, (stamp, _) in _HASHES.items() if stamp.gone]:
         del _HASHES[k]  # entries of tensors that no longer exist
@@ -264,10 +266,10 @@ def save_search_maps(maps: SearchMaps, directory: str | os.PathLike) -> Path:
     directory.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{directory.name}.", dir=directory.parent))
     try:
-        np.save(tmp / "G.npy", np.asarray(maps.G.numpy() if isinstance(maps.G, Tensor) else maps.G))
-        np.save(tmp / "A.npy", np.asarray(maps.A.numpy() if isinstance(maps.A, Tensor) else maps.A))
-        meta = {"format": FORMAT_VERSION, "key": maps.key, "poses": maps.poses.tolist(),
-                "latents": maps.latents.tolist(), "height": maps.height, "width": maps.width,
+        np.save(tmp / "G.npy", to_numpy(maps.G))  # a tensor, or the memory map it was loaded as
+        np.save(tmp / "A.npy", to_numpy(maps.A))
+        meta = {"format": FORMAT_VERSION, "key": maps.key, "poses": to_list(maps.poses),
+                "latents": to_list(maps.latents), "height": maps.height, "width": maps.width,
                 "focal": maps.focal, "principal": list(maps.principal), "margin": maps.margin,
                 "code": code_version()}
         (tmp / "meta.json").write_text(json.dumps(meta) + "\n")

@@ -269,7 +269,8 @@ class Trainer:
     def push_background(self, local: list[Tensor]) -> None:
         """Background features of this process's images -> every process's bank, in rank order
         (the order of the global batch, as in one process)."""
-        local = torch.cat(local) if local else torch.zeros(0, self.config.feature_dim)
+        # Background samples are gathered on the CPU (_background_sample), so the empty one is too.
+        local = torch.cat(local) if local else torch.zeros(0, self.config.feature_dim, device="cpu")
         for part in self.ddp.all_gather(local):
             if part.numel():
                 self.background.push(part.to(self.device))
