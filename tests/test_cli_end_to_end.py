@@ -183,8 +183,6 @@ def test_infer_in_worker_processes_gives_the_single_process_results(pipeline, tm
     assert json.loads(out.splitlines()[0])["images_skipped_existing"] == 2
 
 
-@pytest.mark.xfail(strict=True, reason="phase 2: batch.py writes an image's results outside its per-image try, "
-                                        "which catches only OSError / ValueError / RuntimeError")
 def test_an_export_error_fails_only_its_image_and_the_run_exits_3(pipeline, tmp_path, monkeypatch):
     """A TypeError while writing one image's results (what .numpy() on a CUDA mask raised) marks
     that image failed, with the error and its type; the other image finishes; exit status 3."""

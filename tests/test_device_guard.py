@@ -40,13 +40,6 @@ DEVICE_TYPES = ("Tensor", "Module", "Camera")  # an annotation naming one of the
 # with ``device="cpu"`` (search maps in host memory, indices for numpy), which the guard accepts.
 ALLOWED: dict[tuple[str, str, str], str] = {}
 
-# ---- Temporary: to be fixed in phase 2 ----
-# Violations in files another change is restructuring now; each entry goes when its file is fixed
-# (test_the_allow_list_has_no_stale_entries then insists). The fix is named in each reason.
-PHASE2: dict[tuple[str, str, str], str] = {
-    ("inference/batch.py", "ImageJob.run", "numpy"): "to_numpy(data['image'].permute(1, 2, 0))",
-}
-
 
 @dataclass(frozen=True)
 class Violation:
@@ -154,7 +147,7 @@ def violations(package: Path = PACKAGE) -> list[Violation]:
 
 def unexplained(package: Path = PACKAGE) -> list[Violation]:
     """The violations that no allow-list entry explains."""
-    return [v for v in violations(package) if v.key not in ALLOWED | PHASE2]
+    return [v for v in violations(package) if v.key not in ALLOWED]
 
 
 # ---- The package follows the rule ----
@@ -167,14 +160,8 @@ def test_the_package_keeps_tensors_on_their_device():
 
 def test_the_allow_list_has_no_stale_entries():
     found = {v.key for v in violations()}
-    stale = [k for k in (ALLOWED | PHASE2) if k not in found]
+    stale = [k for k in ALLOWED if k not in found]
     assert not stale, f"allowed violations that no longer occur (remove them): {stale}"
-
-
-def test_the_phase2_list_holds_only_files_under_restructuring():
-    restructured = ("renderer.py", "inference/", "training/checkpoint.py", "training/trainer.py",
-                    "mi_integrator/renderer.py")
-    assert all(f.startswith(restructured) and f != "inference/init_grid.py" for f, _, _ in PHASE2)
 
 
 # ---- The guard finds what it should ----

@@ -1,10 +1,11 @@
 """Batch inference over a data folder: progress bar, resume (skips images whose result JSON says
 ``status: "ok"``, in a folder of the same settings: ntdm.export.results.result_stage), ``shard=(i, n)`` (image k goes to shard ``k mod n``), a summary at the end.
 
-An image that cannot be read (image or annotation), whose inference raises a ValueError or a
-RuntimeError, or whose result is not finite, gets a ``status: "failed"`` JSON naming the error
-(ntdm.export.results.write_failure) and the run goes on with the next image; evaluation counts
-it as a wrong prediction, a resumed run tries it again.
+An image that cannot be read (image or annotation), whose inference or result writing raises
+an exception (any ``Exception``: its type is recorded), or whose result is not finite, gets a
+``status: "failed"`` JSON naming the error and its type (ntdm.export.results.write_failure) and
+the run goes on with the next image; evaluation counts it as a wrong prediction, a resumed run
+tries it again. KeyboardInterrupt and SystemExit still end the run.
 """
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ from ntdm.determinism import deterministic
 from ntdm.export.results import result_done, result_path, result_stage, write_failure, write_result
 from ntdm.inference.config import InferenceConfig
 from ntdm.inference.pipeline import Renderers, infer_image
-from ntdm.io import write_json
+from ntdm.io import to_numpy, write_json
 from ntdm.renderer import drjit_threads
 
 
@@ -224,10 +225,13 @@ class ImageJob:
             res = infer_image(data["image"], data["camera"], trained, shapes, renderers, self.cfg,
                               categories=self.categories, generator=g, search_dir=self.search_dir)
             check_finite(res)
-        except (OSError, ValueError, RuntimeError) as err:  # this image only: record it, go on
+            # Writing the results is part of the image: an exporter error (e.g. a tensor on the
+            # wrong device) fails this image, not the run. write_result writes the JSON last, so
+            # the failure JSON below replaces no finished result.
+            img = (to_numpy(data["image"].permute(1, 2, 0)) * 255 + 0.5).astype(np.uint8)
+            write_result(self.out, data["name"], subset, img, res, shapes[res.fit.category], self.backend,
+                         self.seed, self.cfg.steps, export_mesh=self.export_mesh)
+        except Exception as err:  # this image only, whatever the type: record it with its type, go on
             write_failure(self.out, ds.name(k), subset, err, self.backend, self.seed)
             return self.record(item, "failed", error=str(err), error_type=type(err).__name__)
-        img = (data["image"].permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
-        write_result(self.out, data["name"], subset, img, res, shapes[res.fit.category], self.backend, self.seed,
-                     self.cfg.steps, export_mesh=self.export_mesh)
         return self.record(item, "ok", time_s=res.time_s)
