@@ -12,7 +12,8 @@ so one process uses one device.
   the public API goes through: ``ValueError`` naming the torch build when CUDA is asked for and
   torch cannot give it (instead of torch's bare ``AssertionError`` on a CPU-only build).
 - :func:`add_device_argument` adds ``--device {auto,cpu,cuda}`` to an argparse parser.
-- :func:`camera_to` is ``camera.to(device)`` (:meth:`ntdm.camera.Camera.to`), kept for old callers.
+
+A camera moves with :meth:`ntdm.camera.Camera.to`.
 """
 from __future__ import annotations
 
@@ -66,7 +67,3 @@ def add_device_argument(parser, default: str = "auto") -> None:
                         help="torch device and Mitsuba variant (cpu: llvm_ad_rgb, cuda: cuda_ad_rgb); "
                              "auto: cuda when torch sees a GPU, else cpu. One device per process.")
 
-
-def camera_to(camera, device: str | torch.device):
-    """``camera.to(device)`` (:meth:`ntdm.camera.Camera.to`)."""
-    return camera.to(device)

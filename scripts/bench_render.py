@@ -63,7 +63,6 @@ def scene(name: str, seed: int = 0, dev=None) -> dict:
     import torch.nn.functional as F
 
     from ntdm.camera import Camera
-    from ntdm.device import camera_to
     from ntdm.template import icosphere
 
     c = CONFIGS[name]
@@ -74,11 +73,11 @@ def scene(name: str, seed: int = 0, dev=None) -> dict:
     fmap = F.normalize(torch.randn(C, H, W, generator=g), dim=0)
     beta = F.normalize(torch.randn(C, generator=g), dim=0)
     w = torch.randn(C, H, W, generator=g)
-    cam = Camera.from_pose(0.5, 0.2, 0.05, 5.0, H, W, focal=0.8 * H / 2 / (0.6 / 5.0))
+    cam = Camera.from_pose(0.5, 0.2, 0.05, 5.0, H, W, focal=0.8 * H / 2 / (0.6 / 5.0), device=dev)
     out = {"template": template, "faces": faces, "texture": texture, "fmap": fmap, "beta": beta, "w": w}
     out = {k: v.to(dev) for k, v in out.items()}
     out["verts"] = out["template"] * torch.tensor([0.6, 0.45, 0.35], device=out["template"].device)
-    out["camera"] = camera_to(cam, dev) if dev is not None else cam
+    out["camera"] = cam
     return out
 
 

@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from ntdm.camera import Camera
-from ntdm.device import DEVICE_CHOICES, available_device, camera_to, resolve_device
+from ntdm.device import DEVICE_CHOICES, available_device, resolve_device
 from ntdm.renderer import make_renderer
 from ntdm.template import icosphere
 from ntdm.variant import DeviceMismatchError, VariantError, check_device, select_variant, variant_for_device
@@ -74,14 +74,13 @@ def test_one_process_uses_one_variant():
         select_variant("cuda_ad_rgb")
 
 
-def test_camera_to_moves_every_tensor_field():
+def test_camera_dot_to_moves_every_tensor_field():
     cam = Camera.from_pose(0.3, 0.2, 0.1, 5.0, H, W, focal=200.0)
     assert cam.to("cpu") is cam and cam.device == torch.device("cpu")
     moved = cam.to("meta")  # meta stands in for CUDA on a machine without a GPU
     for name in ("azimuth", "elevation", "theta", "distance", "principal"):
         assert getattr(moved, name).device.type == "meta"
     assert (moved.height, moved.width, moved.focal) == (cam.height, cam.width, cam.focal)
-    assert camera_to(cam, "meta").device.type == "meta"  # the old name is the same move
 
 
 def test_from_pose_puts_every_field_on_the_device_and_keeps_the_graph():

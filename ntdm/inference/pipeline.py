@@ -23,7 +23,6 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from ntdm.camera import Camera, pose_rotation
-from ntdm.device import camera_to
 from ntdm.features.backbone import upsample_features
 from ntdm.inference.config import InferenceConfig
 from ntdm.inference.coverage import best_hypothesis_cost
@@ -223,7 +222,7 @@ def infer_image(image: Tensor, camera: Camera, trained, shapes: dict, renderers:
     t0 = time.perf_counter()
     # Everything runs on the trained model's device (ntdm.device: one device per process).
     device = trained.background.device
-    image, camera = image.to(device), camera_to(camera, device)
+    image, camera = image.to(device), camera.to(device)
     stride = inference_stride(trained, cfg)
     fmap = extract_features(trained.backbone, image, int(trained.stride), int(trained.stride) // stride)
     t_feat = time.perf_counter() - t0
