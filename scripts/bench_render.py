@@ -16,8 +16,8 @@ fractions steal / busy / idle of all cores' time, ``ntdm.experiments.machine``; 
 ``steal``: time the hypervisor gave other guests, which slows every timing of that run).
 
     python scripts/bench_render.py --json out.json [--backend mitsuba|raster] [--compare backend] [--render-loop]
-                                   [--device auto|cpu|cuda] [--configs a,b]
-    JSON: {"configs": [{"name", "backend", "fwd_ms", "fwdbwd_ms", "fwd_cpu_ms", "fwdbwd_cpu_ms",
+                                   [--device auto|cpu|cuda] [--bridge autograd|drwrap|both] [--configs a,b]
+    JSON: {"configs": [{"name", "backend", "bridge", "fwd_ms", "fwdbwd_ms", "fwd_cpu_ms", "fwdbwd_cpu_ms",
            "kernels_fwdbwd", "first_call_s", "cold_first_call_s", "spp", "sppp", "C", "H", "W",
            "bins", "q", "mode", "iters", "device", "render_loop", "torch_threads",
            "cpu_share_fwdbwd": {"steal", "busy", "idle"} | null}], "device": "...",
@@ -25,7 +25,10 @@ fractions steal / busy / idle of all cores' time, ``ntdm.experiments.machine``; 
 
 The Mitsuba backend is the default; ``--compare backend`` adds the raster backend's row for
 every config. ``--device`` picks the torch device and with it the Mitsuba variant (cpu:
-llvm_ad_rgb, cuda: cuda_ad_rgb; default cuda when torch sees a GPU).
+llvm_ad_rgb, cuda: cuda_ad_rgb; default cuda when torch sees a GPU). ``--bridge`` picks how the
+Mitsuba renders meet torch's autograd (the ``bridge`` setting, ntdm.mi_integrator.bridge.BRIDGES;
+default autograd); ``both`` times every Mitsuba config with each bridge, row by row. A raster row
+has ``"bridge": null``.
 """
 from __future__ import annotations
 
@@ -147,7 +150,7 @@ def worker(name: str, backend: str, iters: int, settings: dict, seed: int = 0, d
     def med(xs, k):
         return 1000 * statistics.median(x[k] for x in xs)
 
-    return {"name": name, "backend": backend, "mode": c["mode"], "fwd_ms": med(fwd, 0), "fwdbwd_ms": med(fwdbwd, 0),
+    return {"name": name, "backend": backend, "bridge": getattr(s, "bridge", None), "mode": c["mode"], "fwd_ms": med(fwd, 0), "fwdbwd_ms": med(fwdbwd, 0),
             "fwd_cpu_ms": med(fwd, 1), "fwdbwd_cpu_ms": med(fwdbwd, 1), "kernels_fwdbwd": kernels,
             "first_call_s": first, "device": str(dev), "render_loop": bool(render_loop),
             "torch_threads": threads, "cpu_share_fwdbwd": share,
@@ -189,6 +192,9 @@ def main(argv=None) -> int:
     ap.add_argument("--compare", choices=["backend"], help="backend: also time the other backend, row by row")
     ap.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"],
                     help="torch device / Mitsuba variant (default: cuda when torch sees a GPU)")
+    ap.add_argument("--bridge", default=None, choices=["autograd", "drwrap", "both"],
+                    help="Mitsuba: the torch <-> Dr.Jit bridge (docs/decisions/101-drwrap-bridge.md; default: "
+                         "the setting's default, autograd); both: a row per bridge")
     ap.add_argument("--configs", default=",".join(CONFIGS), help="comma-separated subset of " + ",".join(CONFIGS))
     ap.add_argument("--iters", type=int, default=10)
     ap.add_argument("--settings", default="{}", help='backend settings as JSON, e.g. \'{"spp": 4, "sppp": 1}\'')
@@ -208,19 +214,26 @@ def main(argv=None) -> int:
         resolve_device(a.device)
     except ValueError as e:
         ap.error(str(e))
+    if a.bridge is not None and a.backend != "mitsuba" and not a.compare:
+        ap.error("--bridge: the Mitsuba backend's setting; this run times no Mitsuba config")
+    if a.bridge is not None and "bridge" in settings:
+        ap.error("--bridge and --settings' \"bridge\": give one")
+    bridges = ["autograd", "drwrap"] if a.bridge == "both" else [a.bridge]
     backends = [a.backend] + ([b for b in ("mitsuba", "raster") if b != a.backend] if a.compare else [])
     configs = []
     for name in [s for s in a.configs.split(",") if s]:
         if name not in CONFIGS:
             ap.error(f"--configs: unknown {name!r}; expected some of {sorted(CONFIGS)}")
-        for backend in backends:
-            # Settings are the main backend's; the comparison row runs on its own defaults.
-            res = run_config(name, backend, a.iters, settings if backend == a.backend else {}, a.seed, a.device,
-                             a.render_loop)
+        for backend, which in [(b, w) for b in backends for w in (bridges if b == "mitsuba" else [None])]:
+            # Settings are the main backend's; the comparison row runs on its own defaults (and the bridge).
+            row = dict(settings) if backend == a.backend else {}
+            row.update({"bridge": which} if which is not None else {})
+            res = run_config(name, backend, a.iters, row, a.seed, a.device, a.render_loop)
             kern = f"  {res['kernels_fwdbwd']} kernels" if res.get("kernels_fwdbwd") is not None else ""
             share = res.get("cpu_share_fwdbwd")
             kern += f"  steal {100 * share['steal']:.0f} %" if share else ""
-            print(f"{name:26s} {backend:8s} fwd {res['fwd_ms']:7.1f} ms (cpu {res['fwd_cpu_ms']:6.1f})  fwd+bwd "
+            label = f"{backend}/{res['bridge']}" if res["bridge"] else backend
+            print(f"{name:26s} {label:17s} fwd {res['fwd_ms']:7.1f} ms (cpu {res['fwd_cpu_ms']:6.1f})  fwd+bwd "
                   f"{res['fwdbwd_ms']:7.1f} ms (cpu {res['fwdbwd_cpu_ms']:6.1f}){kern}  first call "
                   f"{res['first_call_s']:.2f} s (cold {res['cold_first_call_s']:.2f} s)", flush=True)
             configs.append(res)

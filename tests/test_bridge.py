@@ -115,3 +115,71 @@ def test_the_bridge_timing_reports_both_bridges():
     out = time_bridges(BridgeConfig("similarity", 12, 16, 3, q=4, level=1), iters=1)
     for which in bridge.BRIDGES:
         assert all(0 < out[which][k] < 60_000 for k in ("fwd_ms", "fwdbwd_ms")), out
+
+
+# ---- The bridge as a renderer setting (MitsubaSettings.bridge) ----
+
+def _through_renderer(which: str | None, verb: str, batch: int) -> dict:
+    """One forward and backward of the renderer verb ``verb`` (``render`` or ``similarity``) on
+    the shared scene with the ``bridge`` setting ``which`` (None: the default), ``batch``
+    hypotheses (1: a lone one, whose similarity keeps its forward's graph; 2: a batch, whose
+    similarity renders its attached pass in the backward): outputs and gradients w.r.t. the
+    vertices, the azimuths and a tensor temperature."""
+    s = _shared_scene()
+    temperature = torch.tensor(5.0, requires_grad=True)
+    extra = {} if which is None else {"bridge": which}
+    r = make_renderer("mitsuba", s["height"], s["width"], spp=4, sppp=1, vary_seed=False, seed=11,
+                      temperature=temperature, **extra)
+    verts = s["verts"].clone().requires_grad_(True)
+    azimuth = torch.full((batch,), POSE[0], requires_grad=True)
+    # the hypotheses differ in elevation, so a batch is not one render twice
+    elevation = POSE[1] + 0.1 * torch.arange(batch, dtype=torch.float32)
+    cam = Camera(azimuth, elevation, torch.full((batch,), POSE[2]), torch.full((batch,), POSE[3]),
+                 torch.tensor([[s["width"] / 2, s["height"] / 2]]).expand(batch, 2), s["height"], s["width"],
+                 s["focal"])
+    v = verts.expand(batch, *verts.shape)
+    if verb == "render":
+        out = r.render(v, s["faces"], s["uv"], s["texture"], cam, s["background"])
+        images = {"features": out.features, "mask": out.mask}
+        loss = (out.features * _weights(tuple(out.features.shape), seed=5)).sum() + out.mask.sum()
+    else:
+        out = r.similarity(v, s["faces"], s["uv"], s["texture"], cam, s["feature_map"], s["background"])
+        images = {"score": out.score, "foreground": out.foreground, "mask": out.mask}
+        loss = (out.score * _weights(tuple(out.score.shape), seed=5)).sum() + out.loss.sum()
+    grads = torch.autograd.grad(loss, [verts, azimuth, temperature])
+    return {"images": {k: x.detach() for k, x in images.items()}, "grads": grads, "settings": r.settings}
+
+
+@pytest.mark.parametrize("verb,batch", [("render", 1), ("similarity", 1), ("similarity", 2)])
+def test_the_bridge_setting_gives_the_same_renders_and_gradients(verb, batch):
+    """MitsubaSettings.bridge reaches both differentiable verbs: "drwrap" through
+    ``make_renderer`` gives the default bridge's images bit for bit and its gradients up to the
+    summation order of the atomic scatters (float32, as above)."""
+    a = _through_renderer(None, verb, batch)
+    d = _through_renderer("drwrap", verb, batch)
+    assert (a["settings"].bridge, d["settings"].bridge) == (bridge.DEFAULT_BRIDGE, "drwrap") == ("autograd", "drwrap")
+    assert a["images"].keys() == d["images"].keys()
+    for k in a["images"]:
+        assert torch.equal(a["images"][k], d["images"][k]), k
+    for ga, gd, what in zip(a["grads"], d["grads"], ("verts", "azimuth", "temperature")):
+        assert ga.shape == gd.shape and bool(torch.isfinite(ga).all()), what
+        scale = float(ga.abs().max())
+        assert scale > 0, f"{what}: no gradient reached it"
+        torch.testing.assert_close(gd, ga, rtol=1e-5, atol=1e-5 * scale, msg=what)
+
+
+def test_an_unknown_bridge_setting_is_refused_naming_the_setting():
+    with pytest.raises(ValueError, match=r"MitsubaSettings.bridge: expected one of \['autograd', 'drwrap'\], "
+                                         r"got 'dlpack'"):
+        make_renderer("mitsuba", INPUT_H, INPUT_W, bridge="dlpack")
+
+
+def test_bench_render_refuses_a_bridge_without_a_mitsuba_config():
+    from _scripts import load_script
+
+    bench = load_script("bench_render")
+    with pytest.raises(SystemExit) as e:
+        bench.main(["--backend", "raster", "--bridge", "drwrap"])
+    assert e.value.code == 2
+    with pytest.raises(SystemExit):
+        bench.main(["--bridge", "drwrap", "--settings", '{"bridge": "autograd"}'])

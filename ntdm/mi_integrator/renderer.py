@@ -23,6 +23,7 @@ from torch import Tensor
 
 from ntdm.camera import Camera
 from ntdm.mi_integrator import bridge
+from ntdm.mi_integrator.bridge import BRIDGES, DEFAULT_BRIDGE
 from ntdm.mi_integrator.integrator import NTDMFeatureIntegrator, Shading
 from ntdm.mi_integrator.scene import MeshScene, canonical_camera_scene, dr, mi, to_float
 from ntdm.renderer import (
@@ -66,7 +67,12 @@ class MitsubaSettings(BackendSettings):
     a new seed per call (independent noise for optimisation), else every call reuses ``seed``
     (common random numbers, e.g. for finite differences); texel_dtype: how the integrator stores
     the texture, ``"float16"`` (half the memory traffic of the texel gathers, which bound a pass at
-    the paper's size; a texture beyond float16's range is kept in float32) or ``"float32"``.
+    the paper's size; a texture beyond float16's range is kept in float32) or ``"float32"``;
+    bridge: how the feature and similarity renders meet torch's autograd, one of
+    ``ntdm.mi_integrator.bridge.BRIDGES``: ``"autograd"`` (the default, hand-written
+    autograd Functions) or ``"drwrap"`` (``dr.wrap`` around a ``dr.CustomOp``), the
+    same passes and numbers either way (docs/decisions/101-drwrap-bridge.md). The G-buffer verb
+    has no gradients and no bridge.
     """
 
     spp: int = setting(4, POSITIVE_INT)
@@ -76,6 +82,7 @@ class MitsubaSettings(BackendSettings):
     temperature: float | Tensor = setting(TEMPERATURE, POSITIVE_SCALAR)
     seed: int = setting(0, INT)
     vary_seed: bool = setting(True, BOOL)
+    bridge: str = setting(DEFAULT_BRIDGE, ONE_OF(BRIDGES))
 
 
 def _verb_threads(verb):
@@ -226,7 +233,7 @@ class MitsubaRenderer(BackendRenderer):
         for v, cam in split_batch(verts, camera, B):
             v_cam, rot, R = self._camera_frame(v, cam, texture.shape[0])
             job = self._job(v_cam, faces, uv, texture, cam, background)
-            img = bridge.feature_image(job, v_cam, rot, self._temperature)
+            img = bridge.feature_image(job, v_cam, rot, self._temperature, bridge=self.settings.bridge)
             g = self._gbuffer_object_frame(job.gbuffer, R)
             outputs.append(RenderOutput(img[..., :C].permute(2, 0, 1), img[..., C], g.uv, g.normal, g.depth, g.face))
         return join_batch(outputs, B)
@@ -252,7 +259,7 @@ class MitsubaRenderer(BackendRenderer):
             # pass, so only a lone hypothesis keeps the graph of its forward pass (see the bridge).
             out = bridge.similarity_image(job, v_cam, rot, self._temperature, f, offset, gain,
                                           use_max=(mode == "max"), pw=pw, foreground=foreground,
-                                          attached_forward=B is None or B == 1)
+                                          attached_forward=B is None or B == 1, bridge=self.settings.bridge)
             score = out[..., 0]
             fg = job.gbuffer["foreground"] if foreground else None
             outputs.append(SimilarityOutput(score, fg, out[..., 1], 1.0 - score.mean()))
