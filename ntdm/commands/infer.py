@@ -65,9 +65,9 @@ def add_inference_args(p: argparse.ArgumentParser) -> None:
                    help="per-pixel rule: 'max' FG/BG (paper Eq. 6, default); 'fg-only' the paper's w/o-BG ablation "
                         "(only object pixels score, f.F'); 'plain' every object pixel FG, clutter kept off the object")
     p.add_argument("--classify", choices=CLASSIFY_MODES, default=None,
-                   help="the reported class: 'separate' (default) the class whose own fit ends lowest; "
-                        "'shared-pose' every class's mesh scored under the best fit's camera (the paper's rule); "
-                        "both are in the result JSON")
+                   help="the reported class: 'shared-pose' (CPU default) every class's mesh scored under the best "
+                        "fit's camera (the paper's rule); 'separate' (--paper's default) the class whose own fit ends "
+                        "lowest; both are in the result JSON")
     p.add_argument("--clutter", choices=CLUTTER_MODES, default=None, help="background score: bank mean (default) or best entry")
     p.add_argument("--feature-stride", type=int, choices=(2, 4, 8), default=None,
                    help="compare features at this stride (upsampled from the backbone's 8)")
@@ -103,7 +103,7 @@ def add_inference_args(p: argparse.ArgumentParser) -> None:
                         "(CPU default 0.2, --paper 0)")
     p.add_argument("--covered-bg-cost", type=float, default=None, metavar="M",
                    help="what a pixel of the projected object costs when the background explains it better "
-                        "(the 'max' rule's BG pixels score c - M; 0 = the paper's Eq. 6)")
+                        "(the 'max' rule's BG pixels score c - M; CPU default 0.3, --paper 0: Eq. 6)")
     p.add_argument("--converge-window", type=int, default=None,
                    help="convergence stop: window of steps (0 = always run --steps)")
     p.add_argument("--converge-tol", type=float, default=None,

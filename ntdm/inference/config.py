@@ -200,9 +200,14 @@ def cpu_config(**overrides) -> InferenceConfig:
     - the coverage cost in the comparison of categories: fewer occluded objects given the bulkier
       category (``docs/decisions/005-coverage-cost.md``);
     - the flip start with a margin of 0.003: fewer front/back flips, at twice the fits
-      (``docs/decisions/003-flip-start-margin.md``).
+      (``docs/decisions/003-flip-start-margin.md``);
+    - a covered-background cost of 0.3: an object pixel that the background explains better than
+      the texture costs, so fits no longer swell over clutter and occluders
+      (``docs/decisions/032-covered-background-cost.md``);
+    - the paper's shared-pose classification rule instead of comparing separate fits
+      (``docs/decisions/033-shared-pose-classification.md``).
 
     ``overrides`` replace any field of the result.
     """
     return replace(InferenceConfig(steps=60, init_batch=36, size_prior=0.2, coverage_cost=True, flip_start=True,
-                                   flip_margin=0.003), **overrides)
+                                   flip_margin=0.003, covered_bg_cost=0.3, classify="shared-pose"), **overrides)
