@@ -225,6 +225,44 @@ def test_evaluate_scores_every_image_as_the_results_and_the_ground_truth_say(pip
     assert "| NTDM" in (pipeline / "results" / "tables.md").read_text()
 
 
+def test_evaluate_counts_an_image_without_result_as_missing_and_wrong_unless_partial(pipeline, tmp_path):
+    """One result JSON of the finished run deleted: the image still counts (the run's stage record
+    names its subset), as a wrong prediction, "missing"; --allow-partial scores the other one alone
+    and says "partial"."""
+    infer = tmp_path / "infer"
+    shutil.copytree(pipeline / "infer", infer)
+    gone = sorted((infer / "L0").glob("*.json"))[0]
+    gone.unlink()
+    full = json.loads((pipeline / "results" / "metrics.json").read_text())["NTDM"]["L0"]
+    out = run_ok("evaluate", f"NTDM={infer}", "--data", pipeline / "data", "--out", tmp_path / "full")
+    m = json.loads((tmp_path / "full" / "metrics.json").read_text())["NTDM"]["L0"]
+    assert (m["n"], m["n_failed"], m["n_missing"]) == (2, 0, 1)
+    # the deleted image is scored as error pi, misclassified, IoU 0: no number can rise
+    for key in ("acc_pi6", "acc_pi18", "cls_acc", "amodal_iou"):
+        assert m[key] <= full[key] and m[key] <= 0.5, key
+    assert "2 (1 missing)" in (tmp_path / "full" / "tables.md").read_text() and "1 missing" in out
+    per_image = json.loads((tmp_path / "full" / "per_image.json").read_text())["NTDM"]
+    assert sorted((r["missing"], r["failed"], r["pose_error"] == pytest.approx(math.pi)) for r in per_image)[-1] == \
+        (True, True, True)
+    coverage = json.loads((tmp_path / "full" / "settings.json").read_text())["coverage"]["NTDM"]
+    assert coverage["source"] == "stage record" and coverage["subsets"] == ["L0"] and coverage["missing"] == {"L0": 1}
+
+    out = run_ok("evaluate", f"NTDM={infer}", "--data", pipeline / "data", "--out", tmp_path / "part",
+                 "--allow-partial")
+    m = json.loads((tmp_path / "part" / "metrics.json").read_text())["NTDM"]["L0"]
+    assert (m["n"], m["n_missing"], m["partial"]) == (1, 1, True)
+    tables = (tmp_path / "part" / "tables.md").read_text()
+    assert "1 (partial: 1 without result not scored)" in tables and "Partial: NTDM scored on the images" in tables
+    assert "not scored: NTDM: 1" in out
+
+
+def test_evaluate_refuses_a_run_of_another_split(pipeline, tmp_path, capsys):
+    code, _ = ntdm("evaluate", f"NTDM={pipeline / 'infer'}", "--data", pipeline / "data", "--out", tmp_path / "x",
+                   "--split", "test")
+    assert code == 2
+    assert "results of split 'val' (its stage record), evaluated against split 'test'" in capsys.readouterr().err
+
+
 @pytest.fixture(scope="module")
 def comparison(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("compare")

@@ -267,3 +267,48 @@ def test_compare_runs_counts_failed_images_as_disagreements(tmp_path):
     assert m["n"] == 5 and m["agree"] == pytest.approx(2 / 5) and (m["failed_a"], m["failed_b"]) == (1, 2)
     gaps = {r["name"]: r["pose_gap_deg"] for r in res["images"]}
     assert gaps["car/i0"] == pytest.approx(1.0, abs=1e-6) and gaps["car/i3"] == pytest.approx(180.0)
+
+
+def test_a_run_answers_for_the_categories_and_subsets_its_stage_record_names(tmp_path):
+    """run_coverage / score_run: an `ntdm infer --categories car` folder (stage record) with one of
+    two car images done answers for both car images and no aeroplane; without the record, for
+    every image of the subsets that hold results."""
+    from _tiny_data import TinyImage, write_tiny_dataset
+
+    from ntdm.evaluation.run import Coverage, run_coverage, score_run
+    from ntdm.export.results import result_path
+    from ntdm.fingerprint import Stage
+    from ntdm.io import write_json, write_png
+
+    images = [TinyImage("car", "c0"), TinyImage("car", "c1"), TinyImage("aeroplane", "a0")]
+    data = write_tiny_dataset(tmp_path / "data", "val", images)
+
+    def one_result(infer):
+        path = result_path(infer, "L0", "car/c0")
+        write_png(path.parent / "c0_amodal.png", np.ones((8, 8), bool))
+        write_json(path, {"format_version": 1, "status": "ok", "name": "car/c0", "subset": "L0", "category": "car",
+                          "R": np.eye(3).tolist(), "amodal_mask": "c0_amodal.png"})
+
+    bare = tmp_path / "bare"
+    one_result(bare)
+    scores, record = score_run(bare, data, "val")
+    assert record["source"] == "results" and record["categories"] is None
+    assert sorted((s.name, s.missing) for s in scores) == [("aeroplane/a0", True), ("car/c0", False),
+                                                          ("car/c1", True)]
+
+    # `ntdm infer` writes the record as it starts; the subset folders it owns are the subsets
+    Stage(tmp_path / "two", "infer", {"split": "val", "categories": None}, owned=("L0", "L2", "summary*.json")).begin()
+    assert run_coverage(tmp_path / "two", [], "val") == Coverage("val", ("L0", "L2"), None, "stage record")
+    infer = tmp_path / "infer"
+    Stage(infer, "infer", {"split": "val", "categories": ["car"]}, owned=("L0", "summary*.json")).begin()
+    one_result(infer)
+    scores, record = score_run(infer, data, "val")
+    assert sorted((s.name, s.missing, s.failed) for s in scores) == [("car/c0", False, False), ("car/c1", True, True)]
+    assert record["missing"] == {"L0": 1} and not record["partial"]
+    missing = next(s for s in scores if s.missing)
+    assert (missing.pose_error, missing.correct, missing.amodal_iou) == (math.pi, False, 0.0)
+    scores, record = score_run(infer, data, "val", allow_partial=True)
+    assert [s.name for s in scores] == ["car/c0"] and record["partial"] and record["missing"] == {"L0": 1}
+    with pytest.raises(ValueError, match=r"results of split 'val' \(its stage record\), evaluated against split "
+                                         r"'test': pass --split val"):
+        run_coverage(infer, [], "test")

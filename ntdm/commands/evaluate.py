@@ -1,4 +1,10 @@
-"""``ntdm evaluate``: metrics, paper-layout tables and plots of inference result folders."""
+"""``ntdm evaluate``: metrics, paper-layout tables and plots of inference result folders.
+
+Every image the split's lists name for the subsets (and categories) a run covers is scored: a
+failed image and an image without a result both count as wrong, shown as ``n (k failed, m
+missing)``. ``--allow-partial`` scores only the images with results and says "partial".
+The rules: docs/evaluation-counting.md.
+"""
 from __future__ import annotations
 
 import argparse
@@ -39,17 +45,26 @@ def register(subparsers) -> None:
     p.add_argument("--split", default="val", choices=("train", "val", "test"))
     p.add_argument("--seed", type=int, default=0,
                    help="seed of the bootstrap intervals (recorded in settings.json; the same seed, the same numbers)")
+    p.add_argument("--allow-partial", action="store_true",
+                   help="score only the images that have a result JSON (the tables then say 'partial'); by default "
+                        "every image of the run's subsets counts, one without a result as wrong ('missing')")
     p.set_defaults(func=main)
 
 
 def main(args: argparse.Namespace) -> int:
-    from ntdm.evaluation.run import evaluate_runs, failed_images
+    from ntdm.evaluation.run import evaluate_runs, failed_images, unscored_images
     from ntdm.evaluation.tables import occlusion_table
 
-    metrics = evaluate_runs(_unique_methods(args.runs), args.data, args.out, args.split, {"seed": args.seed}, seed=args.seed)
+    metrics = evaluate_runs(_unique_methods(args.runs), args.data, args.out, args.split, {"seed": args.seed},
+                            seed=args.seed, allow_partial=args.allow_partial)
     print(occlusion_table(metrics))
     failed = failed_images(metrics)
     if failed:
-        print("images whose inference failed (scored as wrong): " + ", ".join(f"{m}: {n}" for m, n in failed.items()))
+        print("images whose inference failed or left no result (scored as wrong): "
+              + ", ".join(f"{m}: {n}" for m, n in failed.items()))
+    unscored = unscored_images(metrics)
+    if unscored:
+        print("partial (--allow-partial): images without a result, not scored: "
+              + ", ".join(f"{m}: {n}" for m, n in unscored.items()))
     print(f"written: {args.out}/metrics.json, tables.md, per_image.json, plots")
     return 0

@@ -8,7 +8,9 @@ pooled over images, as in the paper.
 
 An image whose inference failed (its result JSON says ``status: "failed"``) stays in every
 number: pose error pi, misclassified, IoU 0 (:meth:`ImageScore.failure`); ``n_failed`` counts
-them. Every number has a 95 % interval beside it (``KEY_ci``, see :mod:`ntdm.evaluation.intervals`):
+them. So does an image the run should have covered but that has no result at all
+(``missing``, ntdm.evaluation.run.score_run); ``n_missing`` counts those, apart from ``n_failed``.
+Every number has a 95 % interval beside it (``KEY_ci``, see :mod:`ntdm.evaluation.intervals`):
 Wilson for the proportions, a seeded bootstrap over images for the median error and the IoUs.
 
 A misclassified image keeps the pose of the fit it was given (for NTDM: the best fit, whose class
@@ -33,7 +35,7 @@ from ntdm.evaluation.intervals import bootstrap, paired_difference, wilson
 SPLITS_OCCLUSION = ("L0", "L1", "L2", "L3")
 SPLITS_NUISANCE = ("shape", "pose", "texture", "context", "weather")
 METRIC_KEYS = ("acc_pi6", "acc_pi18", "median_deg", "amodal_iou", "visible_iou", "cls_acc", "n", "n_failed",
-               "skipped_steps", "s_per_image", "acc_pi6_correct_cls", "n_correct_cls", "cls_acc_shared_pose")
+               "n_missing", "skipped_steps", "s_per_image", "acc_pi6_correct_cls", "n_correct_cls", "cls_acc_shared_pose")
 # the metrics with a 95 % interval, stored as KEY_ci = [lo, hi] (None where the metric is None)
 INTERVAL_KEYS = ("acc_pi6", "acc_pi18", "median_deg", "amodal_iou", "visible_iou", "cls_acc",
                  "acc_pi6_correct_cls", "cls_acc_shared_pose")
@@ -48,8 +50,9 @@ class ImageScore:
     the method does not classify; ``time_s`` the method's wall time for the image (None: not timed);
     ``correct_shared_pose`` the shared-pose rule's verdict (None where the result has none).
     ``failed`` whether the method gave no prediction (its numbers are then the worst ones, see
-    :meth:`failure`); ``skipped_steps`` the optimiser steps not applied because of a NaN/inf
-    gradient, summed over the image's fits (None: not an optimising method).
+    :meth:`failure`); ``missing`` whether that is because the run wrote no result for the image
+    at all (it is then ``failed`` too); ``skipped_steps`` the optimiser steps not applied because
+    of a NaN/inf gradient, summed over the image's fits (None: not an optimising method).
     """
 
     name: str
@@ -63,14 +66,16 @@ class ImageScore:
     correct_shared_pose: bool | None = None
     failed: bool = False
     skipped_steps: int | None = None
+    missing: bool = False
 
     @classmethod
     def failure(cls, name: str, split: str, category: str, pose: bool = True, classifies: bool = True,
-                amodal: bool = True, visible: bool = True) -> "ImageScore":
+                amodal: bool = True, visible: bool = True, missing: bool = False) -> "ImageScore":
         """An image the method failed on: pose error pi, misclassified, IoU 0, for each output the
-        method has (``pose``, ``classifies``) and the ground truth scores (``amodal``, ``visible``)."""
+        method has (``pose``, ``classifies``) and the ground truth scores (``amodal``, ``visible``);
+        ``missing``: it has no result at all."""
         return cls(name, split, category, math.pi if pose else None, 0.0 if amodal else None,
-                   0.0 if visible else None, False if classifies else None, None, failed=True)
+                   0.0 if visible else None, False if classifies else None, None, failed=True, missing=missing)
 
 
 def pose_errors(R_pred: np.ndarray, R_gt: np.ndarray) -> np.ndarray:
@@ -124,7 +129,8 @@ def summarize(scores: Sequence[ImageScore], seed: int = 0) -> dict:
     ``median_deg``, ``amodal_iou``, ``visible_iou``, ``cls_acc`` (None where not applicable), each
     with ``KEY_ci`` = [lo, hi], its 95 % interval (Wilson for the fractions, a bootstrap over the
     images seeded by ``seed`` for the median and the IoUs); ``n`` (images), ``n_failed`` (of
-    those, images the method failed on), ``skipped_steps`` (NaN/inf steps summed over the images;
+    those, images the method failed on), ``n_missing`` (of those, images without any result;
+    not in ``n_failed``), ``skipped_steps`` (NaN/inf steps summed over the images;
     None where no image reports them), ``s_per_image`` (median wall time per image in seconds,
     None where not timed).
     ``acc_pi6_correct_cls`` / ``n_correct_cls`` (Acc pi/6 over the correctly classified images and
@@ -145,7 +151,8 @@ def summarize(scores: Sequence[ImageScore], seed: int = 0) -> dict:
     out["cls_acc"], out["cls_acc_ci"] = _proportion(np.array([s.correct for s in scores if s.correct is not None],
                                                              dtype=bool))
     skipped = [s.skipped_steps for s in scores if s.skipped_steps is not None]
-    out.update(n=len(scores), n_failed=sum(s.failed for s in scores), skipped_steps=sum(skipped) if skipped else None,
+    out.update(n=len(scores), n_failed=sum(s.failed and not s.missing for s in scores),
+               n_missing=sum(s.missing for s in scores), skipped_steps=sum(skipped) if skipped else None,
                s_per_image=_median(s.time_s for s in scores))
     out.update(_correct_class_pose([s for s in scores if s.pose_error is not None]))
     # A failed image has no shared-pose verdict; where the method reports one, it counts as wrong.

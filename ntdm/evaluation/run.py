@@ -1,14 +1,20 @@
 """``ntdm evaluate``: score inference result folders against the data set's ground truth.
 
-A result JSON with ``status: "failed"`` is scored as a wrong prediction (pose error pi,
-misclassified, IoU 0 where the ground truth has masks): a failure lowers the numbers instead of
-leaving them. The methods are also compared image by image against a reference method (the
-first one) on the images both scored (:func:`ntdm.evaluation.metrics.paired_by_split`).
+The denominators come from the data, not from the outputs: a run is scored on every image the
+split's lists name for the subsets (and categories) the run covers (:func:`run_coverage`: its
+stage record says which), whether or not the image has a result. A result JSON with ``status:
+"failed"`` and an image with no result JSON at all (a run stopped early, an unfinished shard, a
+``--limit``) are both scored as wrong predictions (pose error pi, misclassified, IoU 0 where the
+ground truth has masks): a failure lowers the numbers instead of leaving them. ``allow_partial``
+(``ntdm evaluate --allow-partial``) scores only the images with results, on purpose, and the
+metrics and tables say "partial". The methods are also compared image by image against a
+reference method (the first one) on the images both scored
+(:func:`ntdm.evaluation.metrics.paired_by_split`). docs/evaluation-counting.md has the rules.
 """
 from __future__ import annotations
 
 import os
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Iterator
 
@@ -20,12 +26,13 @@ from ntdm.evaluation.metrics import (
     mask_iou,
     paired_by_split,
     pose_errors,
+    summarize,
     summarize_by_category,
     summarize_by_split,
 )
 from ntdm.evaluation.plots import plot_nuisances, plot_occlusion
 from ntdm.evaluation.tables import occlusion_table, write_metrics
-from ntdm.export.results import STATUS_FAILED, read_result
+from ntdm.export.results import STATUS_FAILED, read_result, safe_name
 from ntdm.io import read_mask_png, write_json
 
 
@@ -49,30 +56,77 @@ def _gt_has_amodal(ds, index: int) -> bool | None:
         return None
 
 
-def failure_score(ds, index: int, masks: bool = True, pose: bool = True, classifies: bool = True) -> ImageScore:
+def failure_score(ds, index: int, masks: bool = True, pose: bool = True, classifies: bool = True,
+                  missing: bool = False) -> ImageScore:
     """The score of item ``index`` of ``ds`` for a method that failed on it: pose error pi (if the
     method does pose), misclassified (if it classifies), IoU 0 for the masks it predicts
     (``masks``) where the ground truth has them (this image's annotation says; if it cannot be
-    read, the first readable one of the subset; if none, yes)."""
+    read, the first readable one of the subset; if none, yes). ``missing``: the method left no
+    result for the image at all."""
     has = False
     if masks:
         has = _gt_has_amodal(ds, index)
         if has is None:
             has = next((h for j in range(len(ds)) if (h := _gt_has_amodal(ds, j)) is not None), True)
     return ImageScore.failure(ds.name(index), ds.subset, ds.items[index][0], pose=pose, classifies=classifies,
-                              amodal=has, visible=has)
+                              amodal=has, visible=has, missing=missing)
 
 
-def match_results(results: list[dict], data_root: str | os.PathLike, split: str = "val") -> Iterator[tuple]:
+@dataclass(frozen=True)
+class Coverage:
+    """Which images an inference result folder answers for: every image the data's lists name in
+    ``subsets`` of ``split`` (of ``categories``, None: all). ``source``: where that was read,
+    "stage record" (the folder's ``.ntdm-stage.json``, written when ``ntdm infer`` starts) or
+    "results" (no record: the subsets that hold results, every category)."""
+
+    split: str
+    subsets: tuple[str, ...]
+    categories: tuple[str, ...] | None
+    source: str
+
+
+def run_coverage(infer_dir: str | os.PathLike, results: list[dict], split: str = "val") -> Coverage:
+    """The :class:`Coverage` of a result folder holding ``results``. Its stage record (ntdm.export
+    .results.result_stage) gives the split and categories of the run, and the subsets as the
+    subset folders the stage owns (every ``--subsets`` it was run or resumed with); the subsets
+    of ``results`` count too. A record of another split than ``split`` raises ValueError."""
+    from ntdm.fingerprint import read_record
+
+    present = tuple(dict.fromkeys(r["subset"] for r in results))
+    rec = read_record(infer_dir)
+    if rec is None or rec.get("stage") != "infer":
+        return Coverage(split, present, None, "results")
+    settings = rec["settings"]
+    if settings.get("split") != split:
+        raise ValueError(f"{infer_dir}: results of split {settings.get('split')!r} (its stage record), "
+                         f"evaluated against split {split!r}: pass --split {settings.get('split')}")
+    owned = [o for o in rec.get("owned", ()) if not any(c in o for c in "*?[")]
+    folders = {safe_name(s): s for s in present}
+    subsets = tuple(dict.fromkeys(present + tuple(folders.get(o, o) for o in owned)))
+    cats = settings.get("categories")
+    return Coverage(split, subsets, None if cats is None else tuple(cats), "stage record")
+
+
+def _datasets(data_root: str | os.PathLike, cover: Coverage) -> dict:
+    """{subset: Pascal3DDataset} of the covered subsets."""
+    from ntdm.data import Pascal3DDataset
+
+    cats = None if cover.categories is None else list(cover.categories)
+    return {s: Pascal3DDataset(data_root, split=cover.split, categories=cats, subset=s) for s in cover.subsets}
+
+
+def match_results(results: list[dict], data_root: str | os.PathLike, split: str = "val",
+                  datasets: dict | None = None) -> Iterator[tuple]:
     """(result, data set of its subset, index of its item) for every result, matched by subset and
-    name, a subset at a time; raises ValueError naming a result whose image is not in the data."""
+    name, a subset at a time (in ``datasets`` {subset: data set} where given); raises ValueError
+    naming a result whose image is not in the data."""
     from ntdm.data import Pascal3DDataset
 
     by_subset: dict[str, list[dict]] = {}
     for r in results:
         by_subset.setdefault(r["subset"], []).append(r)
     for subset, recs in by_subset.items():
-        ds = Pascal3DDataset(data_root, split=split, subset=subset)
+        ds = (datasets or {}).get(subset) or Pascal3DDataset(data_root, split=split, subset=subset)
         index = {ds.name(k): k for k in range(len(ds))}
         for r in recs:
             if r["name"] not in index:
@@ -80,11 +134,35 @@ def match_results(results: list[dict], data_root: str | os.PathLike, split: str 
             yield r, ds, index[r["name"]]
 
 
-def score_results(results: list[dict], data_root: str | os.PathLike, split: str = "val") -> list[ImageScore]:
-    """Compare each result with its ground-truth item (matched by subset and name); a failed
-    result scores as :func:`failure_score` (its image is not read)."""
+def score_run(infer_dir: str | os.PathLike, data_root: str | os.PathLike, split: str = "val",
+              allow_partial: bool = False) -> tuple[list[ImageScore], dict]:
+    """Score the result folder ``infer_dir`` on every image it covers (:func:`run_coverage`): the
+    results as :func:`score_results`, each covered image without a result as a failure
+    (:func:`failure_score` with ``missing=True``); with ``allow_partial`` those are left out.
+    Returns (scores, coverage record: ``split``, ``subsets``, ``categories``, ``source``,
+    ``partial`` and ``missing`` {subset: images without a result})."""
+    results = load_results(infer_dir)
+    cover = run_coverage(infer_dir, results, split)
+    datasets = _datasets(data_root, cover)
+    scores = score_results(results, data_root, split, datasets)
+    have = {(s.split, s.name) for s in scores}
+    missing: dict[str, int] = {}
+    for subset, ds in datasets.items():
+        absent = [k for k in range(len(ds)) if (subset, ds.name(k)) not in have]
+        missing[subset] = len(absent)
+        if not allow_partial:
+            scores += [failure_score(ds, k, missing=True) for k in absent]
+    record = {**asdict(cover), "partial": bool(allow_partial), "missing": missing}
+    return scores, record
+
+
+def score_results(results: list[dict], data_root: str | os.PathLike, split: str = "val",
+                  datasets: dict | None = None) -> list[ImageScore]:
+    """Compare each result with its ground-truth item (matched by subset and name, in
+    ``datasets`` where given); a failed result scores as :func:`failure_score` (its image is not
+    read). Only the images with results: :func:`score_run` scores every image a run covers."""
     scores = []
-    for r, ds, k in match_results(results, data_root, split):
+    for r, ds, k in match_results(results, data_root, split, datasets):
         subset = ds.subset
         if r["status"] == STATUS_FAILED:
             scores.append(failure_score(ds, k))
@@ -110,18 +188,33 @@ def score_results(results: list[dict], data_root: str | os.PathLike, split: str 
     return scores
 
 
+def _mark_partial(per_split: dict, record: dict, seed: int) -> None:
+    """In place: every covered subset of a partially scored run says ``partial`` and how many of
+    its images went unscored (``n_missing``); a subset with no result at all gets an empty entry."""
+    for subset, n in record["missing"].items():
+        m = per_split.setdefault(subset, summarize([], seed))
+        m.update(partial=True, n_missing=n)
+
+
 def evaluate_runs(runs: dict[str, str | os.PathLike], data_root: str | os.PathLike, out_dir: str | os.PathLike,
                   split: str = "val", settings: dict | None = None, extra: dict[str, list[ImageScore]] | None = None,
-                  seed: int = 0, reference: str | None = None) -> dict:
-    """Score ``{method: infer_dir}``, write metrics.json / tables.md / per_image.json / plots to
-    ``out_dir``; ``extra`` adds methods scored elsewhere as per-image scores ``{method:
-    [ImageScore]}`` (e.g. the baselines), so that they are paired image by image too. ``seed``
-    seeds the bootstrap intervals. Every method but ``reference`` (default: the first of
-    ``runs``) gets ``metrics[method][split]["paired"]``: its differences to the reference on
-    the same images. Returns the metrics ``{method: {split: {...}}}``."""
-    scores = {method: score_results(load_results(d), data_root, split) for method, d in runs.items()}
+                  seed: int = 0, reference: str | None = None, allow_partial: bool = False) -> dict:
+    """Score ``{method: infer_dir}`` (each on every image it covers, :func:`score_run`; with
+    ``allow_partial`` on the images with results only, marked ``partial``), write metrics.json /
+    tables.md / per_image.json / plots to ``out_dir``; ``extra`` adds methods scored elsewhere
+    as per-image scores ``{method: [ImageScore]}`` (e.g. the baselines, which score every image),
+    so that they are paired image by image too. ``seed`` seeds the bootstrap intervals. Every
+    method but ``reference`` (default: the first of ``runs``) gets
+    ``metrics[method][split]["paired"]``: its differences to the reference on the same images.
+    settings.json records each run's coverage. Returns the metrics ``{method: {split: {...}}}``."""
+    scores, coverage = {}, {}
+    for method, d in runs.items():
+        scores[method], coverage[method] = score_run(d, data_root, split, allow_partial)
     scores.update(extra or {})
     metrics = {method: summarize_by_split(s, seed) for method, s in scores.items()}
+    for method, record in coverage.items():
+        if record["partial"]:
+            _mark_partial(metrics[method], record, seed)
     per_cat = {method: summarize_by_category(s, seed) for method, s in scores.items()}
     reference = reference or next(iter(scores), None)
     if reference is not None and reference not in scores:
@@ -134,7 +227,8 @@ def evaluate_runs(runs: dict[str, str | os.PathLike], data_root: str | os.PathLi
                 metrics[method][split_name]["paired"] = {"reference": reference, **paired}
     out = Path(out_dir)
     write_metrics(out, metrics, {"runs": {k: str(v) for k, v in runs.items()}, "data": str(data_root),
-                                 "split": split, "bootstrap_seed": seed, "reference": reference, **(settings or {})},
+                                 "split": split, "bootstrap_seed": seed, "reference": reference,
+                                 "allow_partial": bool(allow_partial), "coverage": coverage, **(settings or {})},
                   per_cat)
     write_json(out / "per_image.json", {method: [asdict(x) for x in s] for method, s in scores.items()})
     plot_occlusion(metrics, out / "accuracy_vs_occlusion.png")
@@ -143,9 +237,20 @@ def evaluate_runs(runs: dict[str, str | os.PathLike], data_root: str | os.PathLi
 
 
 def failed_images(metrics: dict[str, dict[str, dict]]) -> dict[str, int]:
-    """``{method: images it failed on, over all splits}`` of evaluate_runs' metrics, methods with none left out."""
-    counts = {method: sum(m.get("n_failed", 0) for m in per_split.values()) for method, per_split in metrics.items()}
+    """``{method: images scored as failed, over all splits}`` of evaluate_runs' metrics: those
+    whose inference failed and those without a result (not those a partial run left unscored);
+    methods with none left out."""
+    counts = {method: sum(m.get("n_failed", 0) + (0 if m.get("partial") else m.get("n_missing") or 0)
+                          for m in per_split.values()) for method, per_split in metrics.items()}
     return {method: n for method, n in counts.items() if n}
 
 
-__all__ = ["evaluate_runs", "failed_images", "failure_score", "load_results", "occlusion_table", "score_results"]
+def unscored_images(metrics: dict[str, dict[str, dict]]) -> dict[str, int]:
+    """``{method: images a partial evaluation left out, over all splits}``, methods with none left out."""
+    counts = {method: sum(m.get("n_missing") or 0 for m in per_split.values() if m.get("partial"))
+              for method, per_split in metrics.items()}
+    return {method: n for method, n in counts.items() if n}
+
+
+__all__ = ["Coverage", "evaluate_runs", "failed_images", "failure_score", "load_results", "occlusion_table",
+           "run_coverage", "score_results", "score_run", "unscored_images"]

@@ -9,8 +9,10 @@
 - :func:`paired_table`: Table 3's rows as paired differences to the reference method per split.
 
 Every number is printed as ``value [lo, hi]``, its 95 % interval; a count cell reads ``n`` or
-``n (k failed)`` where the method failed on k of the n images (they count as wrong), and names
-the optimiser steps skipped for NaN/inf gradients where there were any.
+``n (k failed, m missing)`` where the method failed on k of the n images and left no result for
+m of them (both count as wrong), and names the optimiser steps skipped for NaN/inf gradients
+where there were any. A method scored with ``--allow-partial`` reads ``n (partial: m without
+result not scored)``, and the table says so under it.
 A method without a number for a cell (no such output, or no images) shows ``✗``.
 """
 from __future__ import annotations
@@ -26,9 +28,11 @@ MISSING = "✗"
 BLOCKS = (("acc_pi6", "Pose Acc π/6"), ("acc_pi18", "Pose Acc π/18"), ("amodal_iou", "Amodal IoU"),
           ("cls_acc", "Cls Acc"))
 INTERVALS_NOTE = ("95 % intervals in brackets: Wilson for the accuracies, a bootstrap over the images "
-                  f"({N_RESAMPLES} resamples, seeded) for the IoU and the median error. n: images per cell; "
-                  "\"k failed\": images whose inference failed, counted as wrong (pose error π, misclassified, "
-                  "IoU 0).")
+                  f"({N_RESAMPLES} resamples, seeded) for the IoU and the median error. n: images per cell, every "
+                  "image the run covers; \"k failed\": images whose inference failed, \"m missing\": images without "
+                  "a result, both counted as wrong (pose error π, misclassified, IoU 0).")
+PARTIAL_NOTE = ("Partial: {methods} scored on the images with results only (--allow-partial); the images without "
+                "one are left out of those numbers, not counted as wrong.")
 
 
 def _value(metrics: dict | None, key: str, scale: float = 100.0, digits: int = 1) -> str:
@@ -44,12 +48,18 @@ def _value(metrics: dict | None, key: str, scale: float = 100.0, digits: int = 1
 
 
 def _count(metrics: dict | None) -> str:
-    """``n``, with ``(k failed, s skipped steps)`` where there are any."""
+    """``n``, with ``(k failed, m missing, s skipped steps)`` where there are any; ``(partial: m
+    without result not scored, ...)`` for a partial evaluation."""
     if metrics is None:
         return "0"
     notes = []
+    if metrics.get("partial"):
+        unscored = metrics.get("n_missing") or 0
+        notes.append(f"partial: {unscored} without result not scored" if unscored else "partial")
     if metrics.get("n_failed"):
         notes.append(f"{metrics['n_failed']} failed")
+    if metrics.get("n_missing") and not metrics.get("partial"):
+        notes.append(f"{metrics['n_missing']} missing")
     if metrics.get("skipped_steps"):
         notes.append(f"{metrics['skipped_steps']} NaN steps skipped")
     return str(metrics.get("n", 0)) + (f" ({', '.join(notes)})" if notes else "")
@@ -64,6 +74,12 @@ def _present(metrics: dict, splits: tuple[str, ...]) -> list[str]:
     return [s for s in splits if s in seen]
 
 
+def _notes(metrics: dict) -> str:
+    """The notes under a table: the intervals and counts, and which methods are partial."""
+    partial = [method for method, per_split in metrics.items() if any(m.get("partial") for m in per_split.values())]
+    return INTERVALS_NOTE + (" " + PARTIAL_NOTE.format(methods=", ".join(partial)) if partial else "")
+
+
 def occlusion_table(metrics: dict[str, dict[str, dict]], splits: tuple[str, ...] = SPLITS_OCCLUSION) -> str:
     """Markdown of Table 1 over the occlusion levels present in ``metrics``, then the images per cell."""
     levels = _present(metrics, splits)
@@ -72,7 +88,7 @@ def occlusion_table(metrics: dict[str, dict[str, dict]], splits: tuple[str, ...]
     for method, per_split in metrics.items():
         lines.append(_row([method] + [_value(per_split.get(lv), key) for key, _ in BLOCKS for lv in levels]
                           + [_count(per_split.get(lv)) for lv in levels]))
-    return "\n".join(lines) + f"\n\nNumbers in percent. {INTERVALS_NOTE}\n"
+    return "\n".join(lines) + f"\n\nNumbers in percent. {_notes(metrics)}\n"
 
 
 def nuisance_table(metrics: dict[str, dict[str, dict]], splits: tuple[str, ...] = SPLITS_NUISANCE) -> str:
@@ -94,7 +110,7 @@ def nuisance_table(metrics: dict[str, dict[str, dict]], splits: tuple[str, ...] 
     out.append("\n".join([_row(head), _row(["---"] * len(head))]
                          + [_row([method] + [_count(per_split.get(s)) for s in present])
                             for method, per_split in metrics.items()]))
-    return "\n\n".join(out) + f"\n\nNumbers in percent. {INTERVALS_NOTE}\n"
+    return "\n\n".join(out) + f"\n\nNumbers in percent. {_notes(metrics)}\n"
 
 
 def ablation_table(metrics: dict[str, dict[str, dict]], split: str = "L0") -> str:
@@ -107,7 +123,7 @@ def ablation_table(metrics: dict[str, dict[str, dict]], split: str = "L0") -> st
         lines.append(_row([method, _value(m, "acc_pi6"), _value(m, "acc_pi18"), _value(m, "amodal_iou"),
                            _value(m, "cls_acc"), _value(m, "median_deg", scale=1.0), sec, _count(m)]))
     return "\n".join(lines) + (f"\n\nSplit {split}; numbers in percent except the median error (degrees) and the "
-                               f"median wall time per image (seconds). {INTERVALS_NOTE}\n")
+                               f"median wall time per image (seconds). {_notes(metrics)}\n")
 
 
 def _difference(d: dict | None) -> str:
