@@ -1,6 +1,5 @@
 """Issue 17: every input of the list gets a ValueError naming the argument (or the file and the
 field), what was expected and what came. One test (or parameter) per row of docs/robustness.md."""
-import math
 from types import SimpleNamespace
 
 import pytest
@@ -195,9 +194,10 @@ def test_infer_image_compares_the_cameras_size_with_the_images():
 
 def test_infer_image_refuses_0_255_floats_and_nan_or_inf_pixels():
     cam = Camera.from_pose(0.0, 0.0, 0.0, 5.0, 64, 80, focal=300.0)
-    with pytest.raises(ValueError, match=r"^image: expected pixel values in \[0, 1\], got range \[0\.?\d*, 2\d\d.*"
-                                         r"divide by 255"):
-        _infer(torch.rand(3, 64, 80) * 255, cam)
+    levels = torch.arange(3 * 64 * 80).reshape(3, 64, 80) % 256  # every 8-bit level, as floats
+    with pytest.raises(ValueError, match=r"^image: expected pixel values in \[0, 1\], got range \[0, 255\] "
+                                         r"\(0-255 values\? divide by 255\)$"):
+        _infer(levels.float(), cam)
     img = torch.rand(3, 64, 80)
     img[0, 5, 5] = float("nan")
     with pytest.raises(ValueError, match=r"^image: expected finite pixel values in \[0, 1\], got 1 NaN or inf"):
@@ -370,20 +370,22 @@ def test_cli_prints_bad_input_by_name_without_a_traceback(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2
     assert err.startswith("ntdm infer: error: ") and "model.pt" in err and "Traceback" not in err
-    assert math.isfinite(rc)
+    assert "not a readable trained model" in err and len(err.strip().splitlines()) == 1  # one line, no stack
 
 
 # ---- Dtypes (found by hand after the hypothesis run: double verts or cameras crashed) ----
 
+DTYPES = (torch.float16, torch.bfloat16, torch.float64, torch.int32, torch.int64)
+INPUTS = ("verts", "uv", "texture", "feature_map", "background", "camera", "faces")
+
+
 @pytest.mark.parametrize("backend", BACKENDS)
-@pytest.mark.parametrize("name", ["verts", "uv", "texture", "feature_map", "background", "camera", "faces"])
-@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16, torch.float64, torch.int32, torch.int64])
+@pytest.mark.parametrize(("name", "dtype"), [(n, d) for n in INPUTS for d in DTYPES
+                                             if n != "camera" or d.is_floating_point])
 def test_every_dtype_renders_or_is_refused_by_name(backend, name, dtype, good):
     r = make_renderer(backend, H, W)
     a = dict(good)
     if name == "camera":
-        if not dtype.is_floating_point:
-            pytest.skip("Camera refuses integer fields itself (test_camera_*)")
         a["camera"] = Camera.from_pose(torch.tensor(0.2, dtype=dtype), 0.1, 0.0, 5.0, H, W, focal=100.0)
     else:
         a[name] = a[name].to(dtype)
@@ -395,6 +397,15 @@ def test_every_dtype_renders_or_is_refused_by_name(backend, name, dtype, good):
             assert str(err).split(":")[0] in (name, "camera.azimuth"), str(err)
             continue
         assert all(bool(torch.isfinite(v).all()) for v in out if v.is_floating_point())
+
+
+@pytest.mark.parametrize("dtype", [d for d in DTYPES if not d.is_floating_point])
+def test_an_integer_camera_is_refused_where_it_is_made(dtype):
+    """An integer pose never reaches a renderer: the camera refuses it, naming the field."""
+    for field in ("azimuth", "distance"):
+        pose = {"azimuth": 0.2, "elevation": 0.1, "theta": 0.0, "distance": 5.0, field: torch.tensor(1, dtype=dtype)}
+        with pytest.raises(ValueError, match=rf"^camera\.{field}: expected a floating-point tensor, got {dtype}$"):
+            Camera.from_pose(**pose, height=H, width=W, focal=100.0)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
