@@ -224,3 +224,45 @@ def test_occlusion_augmentation_trains_on_the_occluded_images_and_views():
         l_clean, u_clean, _ = plain.forward(images, [views[i] for i in idx], [item_cat[i] for i in idx], idx, step=2)
     assert torch.equal(l_aug, l_ref) and torch.equal(u_aug.A, u_ref.A) and torch.equal(bg_aug, bg_ref)
     assert float(u_aug.A.sum()) < float(u_clean.A.sum())  # the occluded texels got no update
+
+
+def test_occluder_failures_are_counted_and_stop_the_run_above_the_bound(tmp_path, monkeypatch):
+    """An occluder that cannot be placed trains its image unoccluded, counted: in the step's line
+    of log.jsonl and in metrics.json; after the epoch a run with more faults per sample than
+    max_fault_fraction stops with TrainingFaultError, and resumes under a larger bound."""
+    from ntdm.training import occlusion
+    from ntdm.training.faults import TrainingFaultError
+
+    calls = []
+
+    def every_fourth_fails(pixels, amodal, band, rng, patch):
+        calls.append(1)
+        if len(calls) % 4 == 1:
+            raise RuntimeError("occlude: reached 0.05 instead of the band")
+        return real(pixels, amodal, band, rng, patch=patch)
+
+    real = occlusion.occlude
+    monkeypatch.setattr(occlusion, "occlude", every_fourth_fails)
+    cfg = config(occlusion=1.0, occlusion_band=(0.2, 0.5), max_fault_fraction=0.2, epochs=2)
+    with pytest.raises(TrainingFaultError, match=r"25\.0% of the 8 samples so far fell back \(occluder_failed 2\), "
+                                                 r"more than max_fault_fraction 0\.2"):
+        _run(tmp_path / "run", cfg, n_train=4)  # 8 images, batches of 4: 2 steps per epoch, 8 occlusions
+    log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    assert [e["faults"] for e in log] == [{"occluder_failed": 1, "no_visible_texels": 0}] * 2
+    metrics = _run(tmp_path / "run", cfg.replace(max_fault_fraction=0.25), n_train=4)  # resumes after epoch 0
+    assert metrics["resumed"] and metrics["epochs"] == 2
+    assert metrics["faults"] == {"occluder_failed": 4, "no_visible_texels": 0, "samples": 16, "fraction": 0.25}
+    assert json.loads((tmp_path / "run" / "metrics.json").read_text())["faults"] == metrics["faults"]
+
+
+def test_an_image_without_visible_texels_is_counted():
+    tr, _, shapes = scene()
+    cfg = config()
+    views = prepare_views(tr, shapes, "raster", cfg)
+    empty = views[1]._replace(hit=torch.zeros_like(views[1].hit), alpha=torch.zeros_like(views[1].alpha))
+    trainer = Trainer(cfg, list(CATS))
+    faults = {"occluder_failed": 0, "no_visible_texels": 0}
+    item_cat = [CATS.index(it["category"]) for it in tr]
+    with torch.no_grad():
+        trainer.forward([tr[0]["image"], tr[1]["image"]], [views[0], empty], item_cat[:2], [0, 1], 0, faults)
+    assert faults == {"occluder_failed": 0, "no_visible_texels": 1}

@@ -75,13 +75,13 @@ def test_the_probability_is_the_share_of_occluded_images():
     assert 34 <= hits <= 86
 
 
-def test_a_tiny_object_trains_unoccluded():
+def test_a_tiny_object_trains_unoccluded_and_says_so():
     img, v = _image(), _view()
     tiny = torch.zeros_like(v.hit)
     tiny[10, 10] = True  # 16 pixels: too few to occlude
     v = View(v.uv, tiny, v.alpha * tiny[..., None])
     out, v2, ratio = occlude_training_image(img, v, S, 1.0, (0.2, 0.7), 0, 0, 0)
-    assert ratio == 0.0 and out is img and v2 is v
+    assert ratio is None and out is img and v2 is v  # None: the trainer counts an occluder failure
 
 
 def test_config_checks_and_json_round_trip():

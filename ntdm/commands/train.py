@@ -5,12 +5,18 @@ images_per_s, ...), RUN/log.jsonl (one loss per step) and RUN/checkpoint.pt (per
 interrupted run started again with the same --out, settings, inputs and code resumes, a finished
 one is kept; more --epochs may be asked; anything else stops naming what changed, and --overwrite
 trains afresh). Several processes:
-``torchrun --nproc_per_node 2 -m ntdm.cli train ...`` (gloo on CPU, nccl on GPU).
+``torchrun --nproc_per_node 2 -m ntdm.cli train ...`` (gloo on CPU, nccl on GPU;
+docs/training-distributed.md).
+
+Exit status 0 when the run finished; 3 when it stopped because more samples fell back than
+--max-fault-fraction allows (ntdm.training.faults: occluders that could not be placed, images
+with no visible texel; the counts are in log.jsonl, the checkpoint is kept); 2 for bad input.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 import torch
 
@@ -56,7 +62,7 @@ def register(subparsers) -> None:
                       ("n_positive", int), ("n_negative", int), ("n_class_negative", int),
                       ("background_size", int), ("checkpoint_every", int), ("temperature", float),
                       ("momentum", float), ("fragment_stride", int), ("occlusion", float),
-                      ("flip_negatives", float)):
+                      ("flip_negatives", float), ("max_fault_fraction", float)):
         p.add_argument("--" + name.replace("_", "-"), type=typ, default=None,
                        help=f"default {getattr(d, name)} ({FAST[name]} with --fast)" if name in FAST
                        else f"default {getattr(d, name)}")
@@ -84,11 +90,21 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     return cfg.replace(**changes)
 
 
+# `ntdm train` exits with this status when the run stopped on its fault bound (ntdm.training.faults)
+EXIT_TOO_MANY_FAULTS = 3
+
+
 def main(args: argparse.Namespace) -> int:
+    from ntdm.training.faults import TrainingFaultError
+
     if args.threads:
         torch.set_num_threads(args.threads)
-    metrics = train(args.data, args.shapes, args.out, config_from_args(args), categories=args.categories,
-                    progress=not args.quiet, device=args.device, overwrite=args.overwrite)
+    try:
+        metrics = train(args.data, args.shapes, args.out, config_from_args(args), categories=args.categories,
+                        progress=not args.quiet, device=args.device, overwrite=args.overwrite)
+    except TrainingFaultError as err:
+        print(f"ntdm train: stopped: {type(err).__name__}: {err}", file=sys.stderr)
+        return EXIT_TOO_MANY_FAULTS
     if metrics:
         print(json.dumps({k: metrics[k] for k in ("correspondence_acc", "chance_acc", "images_per_s", "images_per_cpu_s",
                                                   "heldout_pixels", "epochs", "final_loss")}))

@@ -63,9 +63,10 @@ def _dataset_identity(ds) -> str:
 def train_stage(out: Path, config: TrainConfig, categories: list[str], train_set, val_set, shape_models: dict,
                 device: torch.device) -> Stage:
     """The ntdm.fingerprint stage of a training run: every setting but ``checkpoint_every`` (a
-    resumed run is the uninterrupted one), ``epochs`` growable, the device type; inputs: both
-    splits, the shape models and a weights file."""
-    settings = {k: v for k, v in dataclasses.asdict(config).items() if k != "checkpoint_every"}
+    resumed run is the uninterrupted one) and ``max_fault_fraction`` (whether the run stops, not
+    what it computes), ``epochs`` growable, the device type; inputs: both splits, the shape
+    models and a weights file."""
+    settings = {k: v for k, v in dataclasses.asdict(config).items() if k not in ("checkpoint_every", "max_fault_fraction")}
     inputs = {"train images": _dataset_identity(train_set), "val images": _dataset_identity(val_set),
               "shapes": digest({c: shape_models[c] for c in categories})}
     if isinstance(config.pretrained, str):  # a path: its content counts, not its name

@@ -47,6 +47,11 @@ class TrainConfig:
     # negative per positive, the texel its pixel would see under the azimuth flip of the pose
     # (a + pi), where the flip hits and that texel lies farther than tau. 0: none.
     flip_negatives: float = 0.0
+    # The run stops (ntdm.training.faults.TrainingFaultError) when more than this many faults per
+    # sample (an image at a step trained other than configured: occluders that could not be
+    # placed, no visible texel) have occurred, checked after every epoch. Not a result setting:
+    # a run resumes under another bound.
+    max_fault_fraction: float = 0.1
     renderer: str = "mitsuba"  # G-buffer backend ("raster": the rasterizer)
     freeze_bn: bool = True
     checkpoint_every: int = 50  # steps; a checkpoint is also written after every epoch
@@ -59,6 +64,8 @@ class TrainConfig:
         lo, hi = self.occlusion_band if len(self.occlusion_band) == 2 else (-1.0, -1.0)
         if not 0.0 <= lo < hi <= 1.0:
             raise ValueError(f"occlusion_band: expected (lo, hi) with 0 <= lo < hi <= 1, got {self.occlusion_band}")
+        if not 0.0 <= self.max_fault_fraction <= 1.0:
+            raise ValueError(f"max_fault_fraction: expected a fraction in [0, 1], got {self.max_fault_fraction}")
         if not (self.flip_negatives >= 0.0 and self.flip_negatives < float("inf")):
             raise ValueError(f"flip_negatives: expected a finite weight >= 0, got {self.flip_negatives}")
         if self.fragment_stride not in (1, 2, 4, 8):

@@ -14,6 +14,7 @@ from torch import Tensor, nn
 
 from ntdm.training.config import TrainConfig
 from ntdm.training.correspondence import correspondence_hits
+from ntdm.training.faults import fault_report
 from ntdm.training.textures import NeuralTextures
 from ntdm.training.views import View
 
@@ -80,6 +81,7 @@ def run_metrics(trainer, corr: dict, config: TrainConfig, train_images: int, val
         "train_seconds": trainer.train_seconds,
         "gbuffer_seconds": gbuffer_seconds,
         "final_loss": trainer.log[-1]["loss"] if trainer.log else math.nan,
+        "faults": fault_report(trainer.faults, trainer.images_seen),
         "epoch_loss": {str(k): sum(v) / len(v) for k, v in sorted(epoch_loss.items())},
         "resumed": resumed,
     }

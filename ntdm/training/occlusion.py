@@ -41,14 +41,16 @@ def training_patch(h: int, w: int, rng: np.random.Generator) -> tuple[np.ndarray
 
 
 def occlude_training_image(image: Tensor, view: View, stride: int, probability: float,
-                           band: tuple[float, float], seed: int, step: int, item: int) -> tuple[Tensor, View, float]:
+                           band: tuple[float, float], seed: int, step: int,
+                           item: int) -> tuple[Tensor, View, float | None]:
     """Maybe occlude one training image.
 
     image [3, H, W] in [0, 1] (uint8 levels / 255); view its cached :class:`View` at ``stride``
     (fragments of stride x stride pixels). Returns (image, view, covered fraction of the
-    silhouette): unchanged with fraction 0 when the draw says no or the object is too small to
-    reach the band; else the occluded image and the view whose hit mask lost every fragment an
-    occluder pixel falls in.
+    silhouette): unchanged with fraction 0 when the draw says no; unchanged with fraction None
+    when the draw says yes but the object is too small or thin to reach the band (the trainer
+    counts it, ntdm.training.faults); else the occluded image and the view whose hit mask lost
+    every fragment an occluder pixel falls in.
     """
     rng = np.random.default_rng([seed, step, item, _STREAM])
     if probability <= 0 or rng.random() >= probability:
@@ -60,8 +62,8 @@ def occlude_training_image(image: Tensor, view: View, stride: int, probability: 
     pixels = (image.detach().cpu().permute(1, 2, 0).numpy() * 255.0).round().clip(0, 255).astype(np.uint8)
     try:
         out, occ, ratio = occlude(pixels, amodal, band, rng, patch=training_patch)
-    except RuntimeError:  # an object too small or too thin for the band: train on it unoccluded
-        return image, view, 0.0
+    except RuntimeError:  # an object too small or too thin for the band: unoccluded, and counted
+        return image, view, None
     new_image = torch.from_numpy(np.ascontiguousarray(out.transpose(2, 0, 1))).to(image) / 255.0
     h, w = hit.shape
     occ_t = torch.from_numpy(occ)

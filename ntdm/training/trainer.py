@@ -18,6 +18,8 @@ One step, for a batch of images of known category, CAD index and pose:
 
 With ``TrainConfig.occlusion > 0`` the images are first covered by occluders
 (ntdm.training.occlusion), and the fragments they touch leave the hit mask of steps 3-5.
+An image that falls back (no occluder could be placed, no visible texel) is counted
+(ntdm.training.faults); after every epoch the run stops when too many did.
 
 Before the first step :func:`initial_textures` sets the textures by an E-step of the initial
 backbone; :func:`run_epochs` then runs the epochs from wherever a resumed trainer stands.
@@ -49,6 +51,7 @@ from ntdm.training.background import BackgroundBank
 from ntdm.training.checkpoint import save_checkpoint
 from ntdm.training.config import TrainConfig
 from ntdm.training.distributed import Distributed, share
+from ntdm.training.faults import check_faults, no_faults
 from ntdm.training.loss import contrastive_loss
 from ntdm.training.occlusion import occlude_training_image
 from ntdm.training.sampling import random_subset, step_generator, texel_uv, uv_to_sphere
@@ -110,6 +113,7 @@ class Trainer:
         self.train_seconds = 0.0
         self.train_cpu_seconds = 0.0  # process CPU time: throughput on a machine shared with other jobs
         self.images_seen = 0
+        self.faults = no_faults()  # per-sample fallbacks so far, over every process (ntdm.training.faults)
         self.textures_estimated = False
 
     # ---- one batch ----
@@ -194,17 +198,21 @@ class Trainer:
         return contrastive_loss(f, a, tex[:, pos].transpose(0, 1), tex[:, neg], far, cls,
                                 self.background.bank, cfg.temperature, hard)
 
-    def forward(self, images: list[Tensor], views: list[View], cats: list[int], items: list[int], step: int):
+    def forward(self, images: list[Tensor], views: list[View], cats: list[int], items: list[int], step: int,
+                faults: dict[str, int] | None = None):
         """Loss sum, texture-update sums and background samples of this process's images, with the
-        random choices of training step ``step`` -> (loss_sum, TextureUpdate, [n, d] background)."""
+        random choices of training step ``step`` -> (loss_sum, TextureUpdate, [n, d] background);
+        the images that fell back are added to ``faults`` (ntdm.training.faults) where given."""
         cfg = self.config
+        faults = no_faults() if faults is None else faults
         self.model.train()
         if cfg.freeze_bn:
             _freeze_batchnorm(self.model)
         if cfg.occlusion > 0:
-            pairs = [occlude_training_image(im, v, cfg.fragment_stride, cfg.occlusion, cfg.occlusion_band, cfg.seed,
-                                            step, item)[:2] for im, v, item in zip(images, views, items)]
-            images, views = [p[0] for p in pairs], [p[1] for p in pairs]
+            made = [occlude_training_image(im, v, cfg.fragment_stride, cfg.occlusion, cfg.occlusion_band, cfg.seed,
+                                           step, item) for im, v, item in zip(images, views, items)]
+            images, views = [m[0] for m in made], [m[1] for m in made]
+            faults["occluder_failed"] += sum(m[2] is None for m in made)
         feats = self._features(images, views)
         update = self.textures.new_update()
         losses, bg = [], []
@@ -214,6 +222,8 @@ class Trainer:
             loss = self._image_loss(k, surf_f, surf_a, mask, g, surf_flip)
             if loss is not None:
                 losses.append(loss)
+            else:
+                faults["no_visible_texels"] += 1
             update.add(k, F.normalize(surf_f.detach(), dim=-1), surf_a.detach(), mask)
             bg.append(self._background_sample(f, v, g))
         # A process whose images show no visible texel still joins DDP's gradient all-reduce.
@@ -226,7 +236,8 @@ class Trainer:
         images [3, H, W] each; views their cached views; cats category indices; items the images'
         dataset indices (seed their random choices). Returns the global batch's mean loss.
         """
-        total, update, bg = self.forward(images, views, cats, items, self.global_step)
+        faults = no_faults()
+        total, update, bg = self.forward(images, views, cats, items, self.global_step, faults)
         self.optimizer.zero_grad(set_to_none=True)
         # DDP averages gradients over processes: scale so the result is the mean over the global batch.
         (total * (self.ddp.world / batch_total)).backward()
@@ -236,6 +247,8 @@ class Trainer:
         update.apply(self.textures.theta, self.config.momentum)
         self.push_background([bg])
         loss_sum = self.ddp.all_reduce(total.detach().reshape(1).clone())
+        counts = self.ddp.all_reduce(torch.tensor([faults[k] for k in faults], dtype=torch.int64))
+        self.faults = {k: self.faults[k] + int(n) for k, n in zip(faults, counts)}
         self.global_step += 1
         return float(loss_sum) / batch_total + 0.0  # + 0.0: a batch without visible texels logs 0, not -0
 
@@ -286,6 +299,7 @@ class Trainer:
             "train_seconds": self.train_seconds,
             "train_cpu_seconds": self.train_cpu_seconds,
             "images_seen": self.images_seen,
+            "faults": self.faults,
             "textures_estimated": self.textures_estimated,
         }
 
@@ -296,7 +310,7 @@ class Trainer:
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
         for key in ("epoch", "step_in_epoch", "global_step", "log", "train_seconds", "train_cpu_seconds", "images_seen",
-                    "textures_estimated"):
+                    "faults", "textures_estimated"):
             setattr(self, key, state[key])
 
 
@@ -322,8 +336,9 @@ def run_epochs(trainer: Trainer, out: Path, dataset, views: list[View], item_cat
     """Train from the trainer's epoch and step up to ``config.epochs``: each global batch of
     :func:`batches` split over the processes (:func:`~ntdm.training.distributed.share`), one
     :meth:`Trainer.step`, a log entry; ``out/checkpoint.pt`` every ``checkpoint_every`` steps and
-    after every epoch (rank 0 writes it). ``views`` and ``item_cat`` are indexed by dataset item,
-    ``usable`` lists the items of a trained category; ``progress``: bars on rank 0."""
+    after every epoch (rank 0 writes it), then the fault check (ntdm.training.faults.check_faults:
+    TrainingFaultError). ``views`` and ``item_cat`` are indexed by dataset item, ``usable`` lists
+    the items of a trained category; ``progress``: bars on rank 0."""
     from tqdm import tqdm
 
     config, ddp = trainer.config, trainer.ddp
@@ -337,7 +352,7 @@ def run_epochs(trainer: Trainer, out: Path, dataset, views: list[View], item_cat
             idx = [usable[int(j)] for j in chunks[s]]
             mine = share(idx, ddp)
             items = [dataset[i] for i in mine]
-            t, c = time.perf_counter(), time.process_time()
+            t, c, before = time.perf_counter(), time.process_time(), trainer.faults
             loss = trainer.step([it["image"] for it in items], [views[i] for i in mine], [item_cat[i] for i in mine],
                                 mine, len(idx))
             trainer.train_seconds += time.perf_counter() - t
@@ -345,7 +360,8 @@ def run_epochs(trainer: Trainer, out: Path, dataset, views: list[View], item_cat
             trainer.images_seen += len(idx)
             trainer.step_in_epoch = s + 1
             trainer.log.append({"step": trainer.global_step, "epoch": trainer.epoch, "loss": loss,
-                                "lr": trainer.optimizer.param_groups[0]["lr"]})
+                                "lr": trainer.optimizer.param_groups[0]["lr"],
+                                "faults": {k: n - before[k] for k, n in trainer.faults.items()}})
             step_bar.update(1)
             step_bar.set_postfix(loss=f"{loss:.3f}")
             if main and config.checkpoint_every > 0 and trainer.global_step % config.checkpoint_every == 0:
@@ -357,4 +373,5 @@ def run_epochs(trainer: Trainer, out: Path, dataset, views: list[View], item_cat
         if main:
             save_checkpoint(out, trainer)
         bar.update(1)
+        check_faults(trainer.faults, trainer.images_seen, config.max_fault_fraction)  # the same counts everywhere
     bar.close()
