@@ -163,40 +163,69 @@ def test_resume_refuses_a_checkpoint_with_other_settings(tmp_path):
         _run(tmp_path / "run", config(epochs=1, texture_size=16), n_train=4)
 
 
-def _ddp_worker(rank: int, world: int, init_file: str, out: str, cfg_dict: dict) -> None:
+def _record_first_gradient(path) -> None:
+    """In this process, from now on: after the first training step, rank 0 saves the backbone's
+    gradient (under DDP: the all-reduced mean of the processes') to ``path``."""
+    real = Trainer.step
+
+    def step(self, *args, **kwargs):
+        loss = real(self, *args, **kwargs)
+        if self.global_step == 1 and self.ddp.rank == 0:
+            torch.save({n: p.grad.clone() for n, p in self.backbone.named_parameters() if p.grad is not None}, path)
+        return loss
+
+    Trainer.step = step
+
+
+def _ddp_worker(rank: int, world: int, init_file: str, out: str, cfg_dict: dict, grad_path: str) -> None:
     import torch.distributed as dist
 
     torch.set_num_threads(1)
+    _record_first_gradient(grad_path)
     dist.init_process_group("gloo", init_method=f"file://{init_file}", rank=rank, world_size=world)
     try:
-        _run(out, TrainConfig(**cfg_dict))
+        _run(out, TrainConfig(**cfg_dict), n_train=4, n_val=1)
     finally:
         dist.destroy_process_group()
 
 
-@pytest.mark.slow
-def test_ddp_with_two_processes_matches_one_process(tmp_path):
+def test_ddp_with_two_processes_matches_one_process(tmp_path, monkeypatch):
+    """Two gloo processes, each on half of every batch of 4, against one process on the whole of
+    it, both on one torch thread (the convolutions' float order depends on the thread count:
+    two single-process runs on one and two threads differ as much as any two arithmetics do)."""
     import dataclasses
 
     import torch.multiprocessing as mp
 
     cfg = config(epochs=1, batch_size=4)
-    single = _run(tmp_path / "single", cfg)
-    mp.spawn(_ddp_worker, args=(2, str(tmp_path / "init"), str(tmp_path / "ddp"), dataclasses.asdict(cfg)),
-             nprocs=2, join=True)
+    with monkeypatch.context() as m:
+        m.setattr(Trainer, "step", Trainer.step)  # restored after the reference run
+        _record_first_gradient(tmp_path / "grad_single.pt")
+        assert torch.get_num_threads() == 1  # the one_thread fixture
+        single = _run(tmp_path / "single", cfg, n_train=4, n_val=1)  # 8 images: 2 steps
+    mp.spawn(_ddp_worker, args=(2, str(tmp_path / "init"), str(tmp_path / "ddp"), dataclasses.asdict(cfg),
+                                str(tmp_path / "grad_ddp.pt")), nprocs=2, join=True)
     ddp = json.loads((tmp_path / "ddp" / "metrics.json").read_text())
     assert ddp["processes"] == 2 and single["processes"] == 1
+
+    # The first step's gradient is the whole batch's, up to float32 rounding of its sums (measured:
+    # 3e-6 of each tensor's largest entry): the shares, the loss scaling and DDP's mean are right.
+    g1, g2 = torch.load(tmp_path / "grad_single.pt"), torch.load(tmp_path / "grad_ddp.pt")
+    assert g1.keys() == g2.keys()
+    for k in g1:
+        assert float((g1[k] - g2[k]).abs().max()) <= 1e-4 * float(g1[k].abs().max()) + 1e-12, k
+
     a, b = _final_state(tmp_path / "single"), _final_state(tmp_path / "ddp")
-    # Batches of 2 instead of 4 change the float summation order. Adam moves a parameter by up to
-    # ~lr per step however small its gradient, so rounding noise in near-zero gradients can show as
-    # differences up to steps * lr in a few elements; all others must agree to 1e-5.
+    assert [e["loss"] for e in a[3]] == pytest.approx([e["loss"] for e in b[3]], rel=1e-5)
+    assert torch.allclose(a[1], b[1], atol=1e-5) and torch.allclose(a[2], b[2], atol=1e-5)
+    # Adam divides by sqrt(v): a parameter whose gradient is at the rounding level takes a step of
+    # up to lr in whichever direction the rounding points, so rounding alone moves a few of the
+    # 5.1 M parameters by up to steps * lr (two single-process runs on one and on two threads: 487,
+    # up to 3.4e-4 = 1.1 lr). A wrong gradient would move all of them: the mean stays far below lr.
     diff = torch.cat([(a[0][k].float() - b[0][k].float()).abs().reshape(-1) for k in a[0]])
     steps = len(a[3])
-    assert float(diff.max()) < steps * cfg.lr
-    assert float((diff > 1e-5).float().mean()) < 1e-4
-    assert torch.allclose(a[1], b[1], atol=1e-4)
-    assert torch.allclose(a[2], b[2], atol=1e-5)
-    assert [e["loss"] for e in a[3]] == pytest.approx([e["loss"] for e in b[3]], rel=1e-4)
+    assert float(diff.max()) <= steps * cfg.lr
+    assert float(diff.mean()) < 1e-3 * cfg.lr
     assert ddp["correspondence_acc"] == pytest.approx(single["correspondence_acc"], abs=0.02)
 
 
