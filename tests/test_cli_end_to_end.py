@@ -27,8 +27,11 @@ DATA = ["--categories", ",".join(CATS), "--per-category", "2", "--levels", "L0",
         "--test-per-level", "1", "--nuisances", "", "--cad-per-category", "2", "--heldout-cad", "0",
         "--size", "48x64", "--focal", "210", "--spp", "1", "--workers", "1", "--quiet"]
 FIT = ["--fast", "--steps", "3", "--level", "1", "--eval-samples", "200", "--n-points", "256", "--quiet"]
+# One of the four 48x64 training images, a thin aeroplane, covers no texel centre of the 16x16
+# texture (no visible texel: it trains nothing, ntdm.training.faults); the bound lets it be counted.
 TRAIN = ["--fast", "--epochs", "1", "--batch-size", "2", "--texture-size", "16", "--n-positive", "50",
-         "--n-negative", "50", "--n-class-negative", "20", "--feature-dim", "16", "--threads", "1", "--quiet"]
+         "--n-negative", "50", "--n-class-negative", "20", "--feature-dim", "16", "--threads", "1", "--quiet",
+         "--max-fault-fraction", "0.5"]
 INFER = ["--backend", "raster", "--steps", "2", "--init-batch", "144", "--threads", "1", "--quiet"]
 COMPARE = ["--poses", "1", "--mitsuba-fd-spp", "32", "--mitsuba-estimates", "1", "--shifts", "1", "--speed-reps", "1",
            "--quiet", "--settings", json.dumps({"height": 24, "width": 30, "focal": 112.5, "channels": 4,
@@ -130,6 +133,9 @@ def test_train_writes_a_loadable_model_a_per_step_log_and_metrics(pipeline):
     assert metrics["train_images"] == 4 and metrics["val_images"] == 2
     assert all(math.isfinite(e["loss"]) and e["lr"] == pytest.approx(3e-4) for e in log)
     assert metrics["final_loss"] == log[-1]["loss"]
+    # the fallbacks: per step in the log, in total in metrics.json (the aeroplane without a visible texel)
+    assert metrics["faults"] == {"occluder_failed": 0, "no_visible_texels": 1, "samples": 4, "fraction": 0.25}
+    assert sum(e["faults"]["no_visible_texels"] for e in log) == 1
     assert 0 < metrics["chance_acc"] < 0.2 and 0 <= metrics["correspondence_acc"] <= 1
     tm = load_trained(pipeline / "run")
     assert tm.categories == CATS
@@ -181,6 +187,34 @@ def test_infer_in_worker_processes_gives_the_single_process_results(pipeline, tm
     # resumed with workers: nothing to do
     out = run_ok(*args, "--out", tmp_path / "two", "--workers", "2")
     assert json.loads(out.splitlines()[0])["images_skipped_existing"] == 2
+
+
+def test_two_default_mitsuba_runs_give_the_same_poses_and_classes(pipeline, tmp_path):
+    """``ntdm infer`` at its defaults (the Mitsuba backend, the CPU settings) twice on the same
+    images, each in a fresh process whose Dr.Jit pool has every core (not the test worker's one
+    thread): the same class, pose, shape and losses, bit for bit (one Dr.Jit thread by default,
+    docs/decisions/201-reproducible-mitsuba.md)."""
+    import os
+    import subprocess
+    import sys
+
+    from ntdm.export.results import read_result
+
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "PYTEST_XDIST_WORKER")}
+    runs = {}
+    for name in ("a", "b"):
+        args = ["infer", "--data", pipeline / "data", "--model", pipeline / "run", "--shapes", pipeline / "shapes",
+                "--out", tmp_path / name, "--no-mesh", "--quiet"]
+        p = subprocess.run([sys.executable, "-m", "ntdm.cli", *map(str, args)], env=env, capture_output=True, text=True)
+        assert p.returncode == 0, p.stderr
+        runs[name] = {q.name: read_result(q) for q in (tmp_path / name / "L0").glob("*.json")}
+    assert sorted(runs["a"]) == sorted(runs["b"]) and len(runs["a"]) == 2
+    for image, a in runs["a"].items():
+        b = runs["b"][image]
+        assert a["backend"] == "mitsuba" and a["status"] == "ok"
+        for key in ("category", "azimuth", "elevation", "theta", "distance", "R", "T", "latent", "instance_scale",
+                    "loss", "losses", "steps_used", "starts"):
+            assert a[key] == b[key], (image, key)
 
 
 def test_a_worker_that_cannot_load_the_models_stops_the_run_naming_it(pipeline, tmp_path):

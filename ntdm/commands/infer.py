@@ -103,8 +103,8 @@ def add_inference_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--converge-tol", type=float, default=None,
                    help="convergence stop: the least improvement of the window's mean loss")
     p.add_argument("--render-threads", type=int, default=None, metavar="N",
-                   help="Dr.Jit CPU threads while inferring with the Mitsuba backend (default: all cores); "
-                        "1 makes the results reproducible bit for bit")
+                   help="Dr.Jit CPU threads while inferring with the Mitsuba backend (default 1, which makes the "
+                        "results reproducible bit for bit; 0: all cores, whose atomic adds vary in the last bits)")
 
 
 def config_from_args(args: argparse.Namespace) -> InferenceConfig:
@@ -114,6 +114,8 @@ def config_from_args(args: argparse.Namespace) -> InferenceConfig:
                                              "search", "search_dtype", "search_rerank",
                                              "converge_window", "converge_tol", "size_prior",
                                              "random_pool", "render_threads") if getattr(args, k) is not None}
+    if args.render_threads == 0:
+        changes["render_threads"] = None  # all cores
     if args.grid is not None:
         changes.update(zip(("n_azimuth", "n_elevation", "n_theta"), args.grid))
     if args.fix_shape:

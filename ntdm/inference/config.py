@@ -51,8 +51,10 @@ class InferenceConfig:
     # Dr.Jit CPU threads while inferring with the Mitsuba backend (None: all cores). With one,
     # the gradients' scatter-adds run in a fixed order, so the llvm variant's fits reproduce bit
     # for bit; with two, the float order of the adds varies and a 30-step fit moves by a median
-    # of ~1 degree between identical runs. No effect on the CUDA variant's atomics.
-    render_threads: int | None = None
+    # of ~1 degree between identical runs. One by default: the default engine must reproduce
+    # (docs/decisions/201-reproducible-mitsuba.md has the measured cost). No effect on the CUDA
+    # variant's atomics.
+    render_threads: int | None = 1
     search_margin: int = 4  # feature pixels of principal-point shift the maps serve before a re-render
     search_dtype: str = "float16"  # storage of the maps ("float32" doubles their memory)
     search_chunk: int = 64  # hypotheses scored at once (bounds the working memory)
