@@ -29,6 +29,31 @@ def test_atomic_write_leaves_no_partial_file_when_the_writer_raises(tmp_path):
     assert target.read_text() == '{\n  "old": 1\n}\n'  # the previous version is untouched
 
 
+@pytest.mark.parametrize("phase", ["before", "after"])
+def test_a_kill_at_the_write_boundary_leaves_the_old_file_or_the_new_one(tmp_path, phase):
+    """NTDM_KILL_AT_WRITE=PHASE:2:*.txt: the process dies at its second replacement of a .txt
+    (the .json's does not count): before it, a.txt is still the old text and the new one waits
+    complete in the hidden temporary; after it, a.txt is the new text."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    (tmp_path / "a.txt").write_text("old")
+    script = ("import sys; from ntdm.io import write_json, write_text; d = sys.argv[1]; "
+              "write_text(d + '/b.txt', 'b'); write_json(d + '/c.json', {}); write_text(d + '/a.txt', 'new'); "
+              "write_text(d + '/d.txt', 'never')")
+    env = {**os.environ, "NTDM_KILL_AT_WRITE": f"{phase}:2:*.txt"}
+    p = subprocess.run([sys.executable, "-c", script, str(tmp_path)], env=env, capture_output=True, text=True)
+    assert p.returncode == -signal.SIGKILL, p.stderr
+    assert p.stderr.strip() == f"NTDM_KILL_AT_WRITE: killed {phase} replacing {tmp_path / 'a.txt'}"
+    temps = [q for q in tmp_path.iterdir() if q.name.startswith(".a.txt.")]
+    assert (tmp_path / "a.txt").read_text() == ("old" if phase == "before" else "new")
+    assert [q.read_text() for q in temps] == (["new"] if phase == "before" else [])
+    assert (tmp_path / "b.txt").read_text() == "b" and (tmp_path / "c.json").is_file()
+    assert not (tmp_path / "d.txt").exists()
+
+
 def test_write_json_nan_is_null_and_text_is_exact(tmp_path):
     write_json(tmp_path / "x.json", {"a": np.float32(0.5), "b": float("nan"), "c": np.arange(2)})
     assert (tmp_path / "x.json").read_text() == '{\n  "a": 0.5,\n  "b": null,\n  "c": [\n    0,\n    1\n  ]\n}\n'

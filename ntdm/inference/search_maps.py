@@ -59,6 +59,7 @@ from torch import Tensor
 from ntdm.camera import Camera
 from ntdm.fingerprint import code_version
 from ntdm.inference.objective import PixelRule, pixel_rule
+from ntdm.io import replace_atomically
 from ntdm.renderer import Renderer, TensorStamp, torch_threads_for
 
 FORMAT_VERSION = 1
@@ -273,7 +274,7 @@ def save_search_maps(maps: SearchMaps, directory: str | os.PathLike) -> Path:
         (tmp / "meta.json").write_text(json.dumps(meta) + "\n")
         if directory.exists():
             shutil.rmtree(directory)
-        os.replace(tmp, directory)
+        replace_atomically(tmp, directory)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

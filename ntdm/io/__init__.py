@@ -15,6 +15,7 @@ from ntdm.io.files import (
                            load_state,
                            load_torch_file,
                            read_mask_png,
+                           replace_atomically,
                            write_json,
                            write_png,
                            write_text,
@@ -22,5 +23,5 @@ from ntdm.io.files import (
 from ntdm.io.mesh import MESH_SUFFIXES, find_cad_categories, list_mesh_files, load_mesh, save_mesh
 
 __all__ = ["MESH_SUFFIXES", "CorruptFileError", "atomic_write", "find_cad_categories", "list_mesh_files",
-           "load_mesh", "load_state", "load_torch_file", "read_mask_png", "save_mesh", "write_json", "write_png",
-           "write_text"]
+           "load_mesh", "load_state", "load_torch_file", "read_mask_png", "replace_atomically", "save_mesh",
+           "write_json", "write_png", "write_text"]

@@ -1,17 +1,57 @@
 """Atomic writes: every output goes to a temporary file in the target folder, then os.replace.
 
-A crash or a kill mid-write leaves either the old file or none, never a truncated one, so a
-resumed batch run can trust every file it finds.
+A crash or a kill mid-write leaves either the old file or the new one, never a truncated one, so
+a resumed batch run can trust every file it finds (and a hidden temporary ``.NAME.XXXX``, which
+no reader takes for an output).
+
+Fault injection, for the kill tests: with ``NTDM_KILL_AT_WRITE=PHASE:N[:GLOB]`` in its
+environment a process SIGKILLs itself at its N-th atomic replacement (1-based, counted in that
+process) of a path matching GLOB (:func:`fnmatch.fnmatch` on the whole path; default ``*``):
+``before`` the replacement (the temporary is complete, the target is still the old file or
+absent) or ``after`` it (the target is the new file). It names the path on stderr first.
+Every writer of ntdm replaces through :func:`replace_atomically`, so each can be killed there.
 """
 from __future__ import annotations
 
+import fnmatch
 import json
 import os
+import signal
+import sys
 import tempfile
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
+
+KILL_AT_WRITE = "NTDM_KILL_AT_WRITE"
+_replacements: dict[str, int] = {}  # matching replacements so far in this process, per spec
+
+
+def _kill_point(phase: str, path: str | os.PathLike) -> None:
+    """SIGKILL this process here if ``NTDM_KILL_AT_WRITE`` asks for it (see the module docstring)."""
+    spec = os.environ.get(KILL_AT_WRITE)
+    if not spec:
+        return
+    when, n, *glob = spec.split(":", 2)
+    if when not in ("before", "after") or not n.isdigit():
+        raise ValueError(f"{KILL_AT_WRITE}: expected before:N[:GLOB] or after:N[:GLOB], got {spec!r}")
+    if not fnmatch.fnmatch(os.fspath(path), glob[0] if glob else "*"):
+        return
+    if phase == "before":
+        _replacements[spec] = _replacements.get(spec, 0) + 1
+    if when == phase and _replacements.get(spec) == int(n):
+        sys.stderr.write(f"{KILL_AT_WRITE}: killed {phase} replacing {os.fspath(path)}\n")
+        sys.stderr.flush()
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
+def replace_atomically(tmp: str | os.PathLike, path: str | os.PathLike) -> None:
+    """``os.replace(tmp, path)``: a file or folder moves onto ``path`` in one step (the fault
+    injection point of the kill tests on either side)."""
+    _kill_point("before", path)
+    os.replace(tmp, path)
+    _kill_point("after", path)
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[str], None], suffix: str = "") -> Path:
@@ -22,7 +62,7 @@ def atomic_write(path: str | os.PathLike, write: Callable[[str], None], suffix: 
     os.close(fd)
     try:
         write(tmp)
-        os.replace(tmp, path)
+        replace_atomically(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
