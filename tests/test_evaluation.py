@@ -236,9 +236,11 @@ def test_evaluate_hand_built_results_against_hand_computed_metrics(tmp_path):
         ("aeroplane/a0", False), ("aeroplane/a1", True), ("car/c0", False), ("car/c1", False), ("car/c2", True)]
 
 
-def test_compare_runs_counts_failed_images_as_disagreements(tmp_path):
-    """scripts/compare_runs.compare: same class and pose within --deg agree; an image failed in one
-    run disagrees (no pose to compare), failed in both agrees; counts of the failed per run."""
+def test_compare_runs_reports_images_failed_in_both_runs_apart(tmp_path):
+    """scripts/compare_runs.compare: same class and pose within --deg agree; an image failed or
+    missing in one run disagrees (no pose to compare); failed in both is not an agreement but
+    counted apart (``both_failed``), in ``n``; counts of the failed and missing per run; an image
+    of a subset only one run holds is not compared."""
     from _scripts import load_script
 
     from ntdm.export.results import result_path, write_failure
@@ -247,10 +249,11 @@ def test_compare_runs_counts_failed_images_as_disagreements(tmp_path):
     mod = load_script("compare_runs")
     R0 = np.eye(3)
 
-    def ok(run, name, deg, cat="car"):
-        write_json(result_path(run, "L0", name), {"format_version": 1, "status": "ok", "name": name, "subset": "L0",
-                                                  "category": cat, "R": _rotated(deg, R0).tolist(),
-                                                  "amodal_mask": "x.png", "time_s": 1.0})
+    def ok(run, name, deg, cat="car", subset="L0"):
+        write_json(result_path(run, subset, name), {"format_version": 1, "status": "ok", "name": name,
+                                                    "subset": subset, "category": cat,
+                                                    "R": _rotated(deg, R0).tolist(), "amodal_mask": "x.png",
+                                                    "time_s": 1.0})
 
     a, b = tmp_path / "a", tmp_path / "b"
     ok(a, "car/i0", 0.0), ok(b, "car/i0", 1.0)               # agree (1 degree)
@@ -260,13 +263,20 @@ def test_compare_runs_counts_failed_images_as_disagreements(tmp_path):
     write_failure(b, "car/i3", "L0", RuntimeError("boom"), "raster", 0)  # failed in b only
     for run in (a, b):
         write_failure(run, "car/i4", "L0", RuntimeError("boom"), "raster", 0)  # failed in both
+    ok(b, "car/i5", 0.0)                                      # no result in a: missing there
+    ok(a, "car/i6", 0.0, subset="L1")                         # a subset b does not hold
     res = mod.compare(str(a), str(b), deg=2.0)
-    agree = {r["name"]: r["agree"] for r in res["images"]}
-    assert agree == {"car/i0": True, "car/i1": False, "car/i2": False, "car/i3": False, "car/i4": True}
+    rows = {r["name"]: r for r in res["images"]}
+    assert {n: r["agree"] for n, r in rows.items()} == {"car/i0": True, "car/i1": False, "car/i2": False,
+                                                        "car/i3": False, "car/i4": False, "car/i5": False}
+    assert [n for n, r in rows.items() if r["both_failed"]] == ["car/i4"]
     m = res["subsets"]["all"]
-    assert m["n"] == 5 and m["agree"] == pytest.approx(2 / 5) and (m["failed_a"], m["failed_b"]) == (1, 2)
-    gaps = {r["name"]: r["pose_gap_deg"] for r in res["images"]}
-    assert gaps["car/i0"] == pytest.approx(1.0, abs=1e-6) and gaps["car/i3"] == pytest.approx(180.0)
+    assert m["n"] == 6 and m["agree"] == pytest.approx(1 / 6) and m["both_failed"] == 1
+    assert (m["failed_a"], m["failed_b"], m["missing_a"], m["missing_b"]) == (2, 2, 1, 0)
+    assert rows["car/i0"]["pose_gap_deg"] == pytest.approx(1.0, abs=1e-6)
+    assert rows["car/i3"]["pose_gap_deg"] is None and rows["car/i4"]["pose_gap_deg"] is None
+    assert m["median_gap_deg"] == pytest.approx(1.0, abs=1e-6)  # of the images with two poses: 1, 3, 0
+    assert set(res["subsets"]) == {"L0", "all"}
 
 
 def test_a_run_answers_for_the_categories_and_subsets_its_stage_record_names(tmp_path):
