@@ -7,12 +7,18 @@ measures it on a finished inference run: for every image, the area of the predic
 (``NAME_amodal.png``) over the area of the ground-truth amodal mask, summarised per subset (L0-L3
 or a nuisance) and true category, and split by whether the image was classified right.
 
+Every image the run covers counts, as ``ntdm evaluate`` counts it (docs/evaluation-counting.md,
+where such an image scores IoU 0): an image whose result failed, or that has no result, predicted
+no mask, so its ratio is 0 and it is classified wrong (``predicted`` null; ``failed`` /
+``missing`` true; per row ``failed``: how many of its images).
+
     python scripts/amodal_area.py runs/demo/infer --data runs/demo/data --split test --json area.json [--png area.png]
 
 Prints a table (n, median ratio, share of images above 1.5x and 2x) and writes JSON:
-{"infer", "data", "split", "rows": [{"subset", "category", "classified", "n", "median", "iqr",
-"above_1_5", "above_2"}], "images": [{"name", "subset", "category", "predicted", "ratio"}]};
-``--png`` a strip chart of the ratios (log scale) per subset and category.
+{"infer", "data", "split", "rows": [{"subset", "category", "classified", "n", "failed", "median",
+"iqr", "above_1_5", "above_2"}], "images": [{"name", "subset", "category", "predicted", "ratio",
+"failed", "missing"}]}; ``--png`` a strip chart of the ratios (log scale: the failed and missing,
+at 0, are left out of it) per subset and category.
 """
 from __future__ import annotations
 
@@ -28,25 +34,31 @@ SUBSET_ORDER = ("L0", "L1", "L2", "L3")
 
 
 def area_ratios(infer_dir: str | os.PathLike, data_root: str | os.PathLike, split: str) -> list[dict]:
-    """One entry per successful result under ``infer_dir/SUBSET/``: name, subset, true and
-    predicted category, and predicted / true amodal area (pixels of the masks)."""
-    from ntdm.evaluation.run import load_results, match_results
+    """One entry per image ``infer_dir`` covers (:func:`ntdm.evaluation.run.covered_images`) whose
+    ground truth has a non-empty amodal mask: name, subset, true and predicted category,
+    predicted / true amodal area (pixels of the masks), and whether its result failed or is
+    missing (then ratio 0, predicted None)."""
+    from ntdm.evaluation.run import covered_images, match_results
     from ntdm.export.results import STATUS_FAILED
     from ntdm.io import read_mask_png
 
-    ok = [r for r in load_results(infer_dir) if r["status"] != STATUS_FAILED]
+    results, _, datasets, absent = covered_images(infer_dir, data_root, split)
+    found = [(r, ds, k) for r, ds, k in match_results(results, data_root, split, datasets)]
+    found += [(None, datasets[s], k) for s, ks in absent.items() for k in ks]
     out = []
-    for r, ds, k in match_results(ok, data_root, split):
+    for r, ds, k in found:
         item = ds[k]
         if item.get("amodal_mask") is None:
             continue
         true = int(item["amodal_mask"].numpy().astype(bool).sum())
         if true == 0:
             continue
-        pred = int(read_mask_png(r["amodal_mask"]).astype(bool).sum())
-        out.append({"name": r["name"], "subset": ds.subset, "category": item["category"],
-                    "predicted": r["category"], "ratio": pred / true})
-    if not out:
+        failed = r is not None and r["status"] == STATUS_FAILED
+        pred = 0 if r is None or failed else int(read_mask_png(r["amodal_mask"]).astype(bool).sum())
+        out.append({"name": ds.name(k), "subset": ds.subset, "category": item["category"],
+                    "predicted": None if r is None or failed else r["category"], "ratio": pred / true,
+                    "failed": failed, "missing": r is None})
+    if not any(not (i["failed"] or i["missing"]) for i in out):
         raise ValueError(f"{infer_dir}: no successful result with a ground-truth amodal mask")
     return out
 
@@ -64,7 +76,9 @@ def summarise(images: list[dict]) -> list[dict]:
                 if x.size == 0:
                     continue
                 q1, q3 = np.percentile(x, [25, 75])
-                rows.append({"subset": s, "category": c, "classified": which, "n": int(x.size),
+                failed = sum(i["failed"] or i["missing"] for i in images if i["subset"] == s and i["category"] == c
+                             and (which == "all" or (i["predicted"] == c) == (which == "right")))
+                rows.append({"subset": s, "category": c, "classified": which, "n": int(x.size), "failed": failed,
                              "median": float(np.median(x)), "iqr": [float(q1), float(q3)],
                              "above_1_5": float(np.mean(x > 1.5)), "above_2": float(np.mean(x > 2.0))})
     return rows
@@ -86,7 +100,8 @@ def plot(images: list[dict], path: str | os.PathLike) -> None:
         for b, c in enumerate(cats):
             x0 = a * (len(cats) + 1) + b
             for right, colour in ((True, "tab:blue"), (False, "tab:red")):
-                y = [i["ratio"] for i in images if i["subset"] == s and i["category"] == c and (i["predicted"] == c) == right]
+                y = [i["ratio"] for i in images if i["subset"] == s and i["category"] == c and
+                     (i["predicted"] == c) == right and i["ratio"] > 0]
                 ax.scatter(x0 + rng.uniform(-0.25, 0.25, len(y)), y, s=9, color=colour, alpha=0.7,
                            label=("classified right" if right else "classified wrong") if a == b == 0 else None)
             ticks.append(x0)
@@ -117,9 +132,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"amodal_area: {e}", file=sys.stderr)
         return 2
     rows = summarise(images)
-    print(f"{'subset':8s} {'category':10s} {'classified':10s} {'n':>4s} {'median':>7s} {'IQR':>13s} {'>1.5x':>6s} {'>2x':>6s}")
+    print(f"{'subset':8s} {'category':10s} {'classified':10s} {'n':>4s} {'failed':>6s} {'median':>7s} {'IQR':>13s} "
+          f"{'>1.5x':>6s} {'>2x':>6s}")
     for r in rows:
-        print(f"{r['subset']:8s} {r['category']:10s} {r['classified']:10s} {r['n']:4d} {r['median']:7.2f} "
+        print(f"{r['subset']:8s} {r['category']:10s} {r['classified']:10s} {r['n']:4d} {r['failed']:6d} {r['median']:7.2f} "
               f"{r['iqr'][0]:6.2f}-{r['iqr'][1]:<6.2f} {100 * r['above_1_5']:5.1f}% {100 * r['above_2']:5.1f}%")
     if args.json:
         tmp = Path(args.json).with_name(Path(args.json).name + ".tmp")

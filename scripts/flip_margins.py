@@ -9,10 +9,15 @@ category, the start the margin would choose; then the category by the lowest cho
 coverage cost (the ``separate`` rule of ``ntdm infer``); then that start's pose against the
 annotation. Choose the margin on a ``val`` run; report on ``test``.
 
+Every image the run covers counts, as ``ntdm evaluate`` counts it (docs/evaluation-counting.md):
+an image whose result failed or that has no result is in ``n`` and is wrong under every margin
+(``failed``, ``missing``); it is not a mirror, having no pose.
+
     .venv/bin/python scripts/flip_margins.py runs/X/infer_flip --data runs/X/data --split val \\
         --margins 0,0.002,0.005,0.01,0.02 --json margins.json
-    JSON: {"margins": [...], "levels": {level: {"n", "acc": [per margin], "flips": [per margin],
-           "switched": [per margin: images whose chosen start is a flip]}}, "infer_dir", "split"}
+    JSON: {"margins": [...], "levels": {level: {"n", "failed", "missing", "acc": [per margin],
+           "flips": [per margin], "switched": [per margin: images whose chosen start is a flip]}},
+           "infer_dir", "split"}
 
 ``flips``: poses more than 2.5 rad (143 degrees) from the truth, the front/back mirrors.
 """
@@ -45,24 +50,39 @@ def predicted(result: dict, margin: float) -> tuple[str, dict]:
 
 
 def sweep(infer_dir: Path, data: Path, split: str, margins: list[float]) -> dict:
-    """Per level: images, and per margin the accuracy within pi/6, the mirrors, the switched images."""
+    """Per level: images (the failed and missing among them), and per margin the accuracy within
+    pi/6, the mirrors, the switched images."""
 
     from ntdm.camera import pose_rotation
     from ntdm.evaluation.metrics import pose_errors
-    from ntdm.evaluation.run import load_results, match_results
+    from ntdm.evaluation.run import covered_images, match_results
+    from ntdm.export.results import STATUS_FAILED
 
-    results = [r for r in load_results(infer_dir) if r.get("status", "ok") == "ok"]
-    missing = [r["name"] for r in results if "starts" not in r]
+    every, _, datasets, absent = covered_images(infer_dir, data, split)
+    missing = [r["name"] for r in every if r["status"] != STATUS_FAILED and "starts" not in r]
     if missing:
         raise SystemExit(f"{infer_dir}: {len(missing)} results without 'starts' (e.g. {missing[0]}): "
                          "rerun `ntdm infer --flip-start` with this version")
     levels: dict[str, dict] = {}
-    for r, ds, k in match_results(results, data, split):
+
+    def level(subset: str) -> dict:
+        return levels.setdefault(subset, {"n": 0, "failed": 0, "missing": 0, "acc": [0] * len(margins),
+                                          "flips": [0] * len(margins), "switched": [0] * len(margins)})
+
+    for subset, ks in absent.items():  # a covered image without a result: in n, wrong under every margin
+        if not ks:
+            continue
+        row = level(subset)
+        row["n"] += len(ks)
+        row["missing"] += len(ks)
+    for r, ds, k in match_results(every, data, split, datasets):
+        row = level(ds.subset)
+        row["n"] += 1
+        if r["status"] == STATUS_FAILED:  # the same
+            row["failed"] += 1
+            continue
         item = ds[k]
         R_gt = pose_rotation(item["azimuth"], item["elevation"], item["theta"]).double().numpy()
-        row = levels.setdefault(ds.subset, {"n": 0, "acc": [0] * len(margins), "flips": [0] * len(margins),
-                                            "switched": [0] * len(margins)})
-        row["n"] += 1
         for i, m in enumerate(margins):
             _, s = predicted(r, m)
             a, e, t = s["result"][:3]
@@ -95,7 +115,9 @@ def main(argv: list[str] | None = None) -> int:
     for lv, row in out["levels"].items():
         cells = [f"{100 * a / row['n']:.1f} % ({a}) / {f} / {s}"
                  for a, f, s in zip(row["acc"], row["flips"], row["switched"])]
-        print(f"| {lv} | {row['n']} | " + " | ".join(cells) + " |")
+        n = f"{row['n']} ({row['failed']} failed, {row['missing']} missing)" if row["failed"] or row["missing"] \
+            else str(row["n"])
+        print(f"| {lv} | {n} | " + " | ".join(cells) + " |")
     if args.json:
         from ntdm.io import write_json
 

@@ -322,3 +322,43 @@ def test_a_run_answers_for_the_categories_and_subsets_its_stage_record_names(tmp
     with pytest.raises(ValueError, match=r"results of split 'val' \(its stage record\), evaluated against split "
                                          r"'test': pass --split val"):
         run_coverage(infer, [], "test")
+
+
+def test_flip_margins_and_amodal_area_count_the_failed_and_missing_images_as_the_evaluation(tmp_path):
+    """scripts/flip_margins.sweep and scripts/amodal_area.area_ratios score every image a run
+    covers, as score_run does: of three car images, one right, one failed, one without a result,
+    all three are in n; the failed and missing are wrong (no pose, no mask: ratio 0, predicted
+    None) and none is a mirror."""
+    from _scripts import load_script
+    from _tiny_data import TinyImage, write_tiny_dataset
+
+    from ntdm.camera import pose_rotation
+    from ntdm.evaluation.run import score_run
+    from ntdm.export.results import result_path, write_failure
+    from ntdm.io import write_json, write_png
+
+    images = [TinyImage("car", f"c{i}") for i in range(3)]
+    data = write_tiny_dataset(tmp_path / "data", "val", images)
+    infer = tmp_path / "infer"
+    truth = [images[0].azimuth, images[0].elevation, images[0].theta, 5.0]
+    path = result_path(infer, "L0", "car/c0")
+    write_png(path.parent / "c0_amodal.png", np.ones((8, 8), bool))  # 64 px against the truth's 32
+    write_json(path, {"format_version": 1, "status": "ok", "name": "car/c0", "subset": "L0", "category": "car",
+                      "R": pose_rotation(*truth[:3]).double().numpy().tolist(), "amodal_mask": "c0_amodal.png",
+                      "starts": {"car": [{"loss": 0.5, "flip": False, "result": truth, "chosen": True}]}})
+    write_failure(infer, "car/c1", "L0", RuntimeError("boom"), "raster", 0)
+    scores, _ = score_run(infer, data, "val")
+    assert len(scores) == 3 and sum(s.correct for s in scores) == 1
+
+    fm = load_script("flip_margins")
+    row = fm.sweep(infer, data, "val", [0.0, 0.01])["levels"]["L0"]
+    assert (row["n"], row["failed"], row["missing"]) == (3, 1, 1)
+    assert row["acc"] == [1, 1] and row["flips"] == [0, 0] and row["switched"] == [0, 0]
+
+    area = load_script("amodal_area")
+    got = {i["name"]: i for i in area.area_ratios(infer, data, "val")}
+    assert {n: (i["ratio"], i["predicted"], i["failed"], i["missing"]) for n, i in got.items()} == {
+        "car/c0": (2.0, "car", False, False), "car/c1": (0.0, None, True, False), "car/c2": (0.0, None, False, True)}
+    rows = {r["classified"]: r for r in area.summarise(list(got.values()))}
+    assert (rows["all"]["n"], rows["all"]["failed"], rows["all"]["median"]) == (3, 2, 0.0)
+    assert (rows["wrong"]["n"], rows["wrong"]["failed"], rows["right"]["n"]) == (2, 2, 1)

@@ -141,19 +141,26 @@ def score_run(infer_dir: str | os.PathLike, data_root: str | os.PathLike, split:
     (:func:`failure_score` with ``missing=True``); with ``allow_partial`` those are left out.
     Returns (scores, coverage record: ``split``, ``subsets``, ``categories``, ``source``,
     ``partial`` and ``missing`` {subset: images without a result})."""
+    results, cover, datasets, absent = covered_images(infer_dir, data_root, split)
+    scores = score_results(results, data_root, split, datasets)
+    if not allow_partial:
+        scores += [failure_score(datasets[subset], k, missing=True) for subset, ks in absent.items() for k in ks]
+    record = {**asdict(cover), "partial": bool(allow_partial), "missing": {s: len(ks) for s, ks in absent.items()}}
+    return scores, record
+
+
+def covered_images(infer_dir: str | os.PathLike, data_root: str | os.PathLike,
+                   split: str = "val") -> tuple[list[dict], Coverage, dict, dict[str, list[int]]]:
+    """What a result folder answers for, as :func:`score_run` counts it: (its results, failed
+    ones included; its :class:`Coverage`; {subset: data set} of the covered subsets; {subset:
+    indices of the covered images without a result}). The scripts that score a run
+    (scripts/flip_margins.py, scripts/amodal_area.py) count from it as the evaluation does."""
     results = load_results(infer_dir)
     cover = run_coverage(infer_dir, results, split)
     datasets = _datasets(data_root, cover)
-    scores = score_results(results, data_root, split, datasets)
-    have = {(s.split, s.name) for s in scores}
-    missing: dict[str, int] = {}
-    for subset, ds in datasets.items():
-        absent = [k for k in range(len(ds)) if (subset, ds.name(k)) not in have]
-        missing[subset] = len(absent)
-        if not allow_partial:
-            scores += [failure_score(ds, k, missing=True) for k in absent]
-    record = {**asdict(cover), "partial": bool(allow_partial), "missing": missing}
-    return scores, record
+    have = {(r["subset"], r["name"]) for r in results}
+    absent = {s: [k for k in range(len(ds)) if (s, ds.name(k)) not in have] for s, ds in datasets.items()}
+    return results, cover, datasets, absent
 
 
 def score_results(results: list[dict], data_root: str | os.PathLike, split: str = "val",
