@@ -6,7 +6,14 @@ A kill can leave a killed atomic write's temporary (``.NAME.XXXX``) behind; such
 finished outputs damaged afterwards (truncated), must never be taken for finished ones: the rerun
 redoes them, or a reader rejects them by name.
 
-Marked ``kill`` (about two minutes here): ``make test-kill`` and ``.ci/run`` run them.
+Issue 36 adds kills that land on the write boundary itself (``NTDM_KILL_AT_WRITE``, ntdm.io.files:
+the process kills itself just before or just after it replaces a file with its finished
+temporary) for every writer: the target is then the old file (or none) or the new one, each
+complete, and a rerun finishes with the uninterrupted result; a ``torchrun`` training killed as a
+whole and resumed; and ``ntdm demo`` (tests/_demo_settings.py's tiny settings) killed at a random
+moment and rerun, which must give the same tables.
+
+Marked ``kill`` (several minutes): ``make test-kill`` and ``.ci/run`` run them.
 """
 from __future__ import annotations
 
@@ -37,28 +44,36 @@ FIT = ["--fast", "--steps", "100", "--level", "2", "--checkpoint-every", "5", "-
        "--n-points", "1024", "--quiet"]
 TRAIN = ["--fast", "--epochs", "12", "--batch-size", "2", "--texture-size", "16", "--checkpoint-every", "1",
          "--n-positive", "100", "--n-negative", "100", "--n-class-negative", "50", "--threads", "1", "--quiet"]
-# The raster backend: bit-identical by construction. The Mitsuba backend resumes with the same
-# samples too (each image restarts the sample sequence from its own seed, the search maps from
-# their key), but its vertex normals are summed with atomic additions whose last bits vary.
-INFER = ["--backend", "raster", "--steps", "10", "--init-batch", "36", "--threads", "1", "--quiet"]
+# The Mitsuba backend, the default engine, at its default of one Dr.Jit thread: each image restarts
+# the sample sequence from its own seed and the search maps from their key, and one thread sums
+# the atomic additions in a fixed order, so a resumed run is bit-identical
+# (docs/decisions/201-reproducible-mitsuba.md).
+INFER = ["--steps", "10", "--init-batch", "36", "--threads", "1", "--quiet"]
 
 
 def _env() -> dict:
     return {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
-def _start(args: list[str], cwd: Path) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "ntdm.cli", *args], cwd=cwd, env=_env(),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+NTDM = [sys.executable, "-m", "ntdm.cli"]
+# Two training processes on the CPU (gloo), as docs/training-distributed.md starts them
+TORCHRUN = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "ntdm.cli"]
+
+
+def _start(args: list[str], cwd: Path, launcher: list[str] = NTDM, env: dict | None = None) -> subprocess.Popen:
+    """The command in a session of its own, so that a kill of the whole group reaches every
+    process it started (torchrun's workers, the demo's pools), as a crash of the machine would."""
+    return subprocess.Popen([*launcher, *args], cwd=cwd, env={**_env(), **(env or {})}, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, start_new_session=True)
 
 
 def _files(d: Path) -> set[Path]:
     return {p.relative_to(d) for p in d.rglob("*") if p.is_file()} if d.exists() else set()
 
 
-def run(args: list[str], cwd: Path, watch: Path) -> float:
+def run(args: list[str], cwd: Path, watch: Path, launcher: list[str] = NTDM) -> float:
     """Run to completion; returns the working time: from the first file in ``watch`` to the end."""
-    p = _start(args, cwd)
+    p = _start(args, cwd, launcher)
     first = None
     while p.poll() is None:
         if first is None and _files(watch):
@@ -72,15 +87,16 @@ def run(args: list[str], cwd: Path, watch: Path) -> float:
     return time.monotonic() - (first or time.monotonic())
 
 
-def run_killed(args: list[str], cwd: Path, watch: Path, work_s: float, rng: random.Random) -> float:
+def run_killed(args: list[str], cwd: Path, watch: Path, work_s: float, rng: random.Random,
+               launcher: list[str] = NTDM, group: bool = False) -> float:
     """Start, wait for the stage's first output file, SIGKILL after a random fraction of its
-    working time; a run that finished first is repeated, from an empty output folder, with a kill
-    drawn inside the working time that run took (the machine's speed varies between runs: the
-    reference's working time alone once put every kill of a retry past the end). Returns the
-    delay."""
+    working time (``group``: every process of the command's session at once); a run that
+    finished first is repeated, from an empty output folder, with a kill drawn inside the working
+    time that run took (the machine's speed varies between runs: the reference's working time
+    alone once put every kill of a retry past the end). Returns the delay."""
     for attempt in range(6):
         delay = rng.uniform(0.1, 0.8) * work_s / (2 ** max(0, attempt - 1))
-        p = _start(args, cwd)
+        p = _start(args, cwd, launcher)
         t0 = time.monotonic()
         while p.poll() is None and not _files(watch) and time.monotonic() - t0 < TIMEOUT:
             time.sleep(0.02)
@@ -89,7 +105,10 @@ def run_killed(args: list[str], cwd: Path, watch: Path, work_s: float, rng: rand
             time.sleep(0.01)
         if p.poll() is None:
             n = len(_files(watch))
-            p.send_signal(signal.SIGKILL)
+            if group:
+                os.killpg(p.pid, signal.SIGKILL)
+            else:
+                p.send_signal(signal.SIGKILL)
             p.wait()
             assert p.returncode == -signal.SIGKILL
             print(f"ntdm {args[0]}: SIGKILL {delay:.2f} s after its first output, {n} files written, "
@@ -129,7 +148,7 @@ def _same_state(a: dict, b: dict, where: str) -> None:
 
 TIMING = ("time_s", "cpu_s", "feature_time_s", "search_time_s", "seconds", "images_per_second", "images_per_s", "images_per_cpu_s",
           "train_seconds", "train_cpu_seconds", "gbuffer_seconds", "wall_s", "mean_time_s", "resumed", "skipped", "renders",
-          "images_written", "images_done", "images_skipped_existing", "workers")
+          "images_written", "images_done", "images_skipped_existing", "workers", "s_per_image")
 
 
 def _strip(x):
@@ -291,3 +310,143 @@ def test_infer_in_workers_killed_leaves_no_worker_and_resumes_to_the_same_result
     assert not _workers_in(tmp_path), "a worker outlived its killed parent"
     run(args, tmp_path, tmp_path / "infer")
     same_tree(a / "infer", tmp_path / "infer")
+
+
+# ---- Kills on the write boundary (ntdm.io.files: NTDM_KILL_AT_WRITE) ----
+
+def _complete(path: Path) -> None:
+    """Raise unless ``path`` reads back whole as what its name says it is."""
+    if path.is_dir():  # a search-map set (ntdm.inference.search_maps)
+        json.loads((path / "meta.json").read_text())
+        for name in ("G.npy", "A.npy"):
+            np.load(path / name)
+    elif path.suffix == ".json":
+        json.loads(path.read_text())
+    elif path.suffix == ".jsonl":
+        [json.loads(line) for line in path.read_text().splitlines()]
+    elif path.suffix == ".pt":
+        torch.load(path, weights_only=False)
+    elif path.suffix == ".npz":
+        with np.load(path, allow_pickle=True) as z:
+            [z[k] for k in z.files]
+    elif path.suffix in (".png", ".JPEG"):
+        from PIL import Image
+
+        with Image.open(path) as im:
+            im.load()
+    else:
+        path.read_text()
+
+
+def _killed_at(stderr: str) -> tuple[str, Path]:
+    """(phase, path) of the write the fault injection killed the process at."""
+    line = next(x for x in stderr.splitlines() if x.startswith("NTDM_KILL_AT_WRITE: killed "))
+    phase, path = line.removeprefix("NTDM_KILL_AT_WRITE: killed ").split(" replacing ", 1)
+    return phase, Path(path)
+
+
+# (stage, its output folder, the NTDM_KILL_AT_WRITE spec): every writer of results, checkpoints,
+# search maps and data, killed before a replacement (the temporary written) or after it
+WRITES = [
+    ("make-data", "data", "before:3:*/images/*"),
+    ("make-data", "data", "after:2:*/annotations/*.npz"),
+    ("make-data", "data", "before:1:*/lists/*"),
+    ("fit-shapes", "shapes", "before:3:*/checkpoint.pt"),  # the second checkpoint stays
+    ("fit-shapes", "shapes", "after:1:*/model.pt"),
+    ("train", "run", "before:4:*/checkpoint.pt"),
+    ("train", "run", "after:2:*/log.jsonl"),
+    ("infer", "infer", "before:2:*/L0/*.json"),
+    ("infer", "infer", "after:2:*_amodal.png"),
+    ("infer", "infer", "before:1:*/maps/*"),  # a search-map set, rendered into a folder of its own
+]
+
+
+@pytest.mark.parametrize(("stage", "folder", "spec"), WRITES, ids=[f"{w[0]}-{w[2]}" for w in WRITES])
+def test_a_kill_on_the_write_boundary_leaves_the_old_file_or_the_new_one_and_a_rerun_finishes(ref, tmp_path, stage,
+                                                                                               folder, spec):
+    a, _ = ref
+    args = {"make-data": ["make-data", "data", *DATA],
+            "fit-shapes": ["fit-shapes", str(a / "data" / "CAD"), "--out", "shapes", *FIT],
+            "train": ["train", "--data", str(a / "data"), "--shapes", str(a / "shapes"), "--out", "run", *TRAIN],
+            "infer": ["infer", "--data", str(a / "data"), "--model", str(a / "run"), "--shapes", str(a / "shapes"),
+                      "--out", "infer", *INFER, "--search-maps", "maps"]}[stage]
+    p = _start(args, tmp_path, env={"NTDM_KILL_AT_WRITE": spec})
+    try:
+        _, err = p.communicate(timeout=TIMEOUT)
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, signal.SIGKILL)
+        pytest.fail(f"ntdm {stage} hung")
+    assert p.returncode == -signal.SIGKILL, err.decode()
+    phase, target = _killed_at(err.decode())
+    assert target.is_relative_to(tmp_path / folder) or target.is_relative_to(tmp_path / "maps"), target
+    temps = [q for q in target.parent.iterdir() if q.name.startswith(f".{target.name}.")]
+    if phase == "before":  # the new content waits whole in its temporary; the target is the old one or none
+        assert len(temps) == 1, temps
+        _complete(temps[0])
+        if target.exists():
+            _complete(target)
+    else:  # the new file is in place, whole; nothing of it is left in a temporary
+        assert not temps, temps
+        _complete(target)
+    run(args, tmp_path, tmp_path / folder)
+    same_tree(a / folder, tmp_path / folder, ignore=("search_maps",))
+
+
+# ---- torchrun ----
+
+def test_torchrun_training_killed_and_resumed_equals_an_uninterrupted_torchrun(ref, tmp_path):
+    """``torchrun --nproc_per_node 2 -m ntdm.cli train`` (gloo, one thread per process) killed as
+    a whole (every process at once, as a crash) and started again resumes from its checkpoint to
+    the uninterrupted two-process run's result, bit for bit."""
+    a, _ = ref
+    args = ["train", "--data", str(a / "data"), "--shapes", str(a / "shapes"), "--out", "run", *TRAIN]
+    straight, killed = tmp_path / "straight", tmp_path / "killed"
+    straight.mkdir()
+    killed.mkdir()
+    work = run(args, straight, straight / "run", TORCHRUN)
+    assert json.loads((straight / "run" / "metrics.json").read_text())["processes"] == 2
+    run_killed(args, killed, killed / "run", work, random.Random(SEED + 6), TORCHRUN, group=True)
+    run(args, killed, killed / "run", TORCHRUN)
+    same_tree(straight / "run", killed / "run")
+
+
+# ---- ntdm demo as a whole ----
+
+DEMO = ("import sys; sys.path.insert(0, 'tests'); from _demo_settings import TINY; from ntdm.demo import run_demo; "
+        "run_demo(sys.argv[1], settings=TINY, progress=False)")
+
+
+def _tables_without_times(path: Path) -> str:
+    """tables.md with the wall-time column ("s / image") blanked: the one cell a rerun may change."""
+    lines, col = [], None
+    for line in path.read_text().splitlines():
+        cells = line.split(" | ")
+        if "s / image" in cells:
+            col = cells.index("s / image")
+        elif col is not None and line.startswith("| ") and len(cells) > col:
+            cells[col] = "-"
+        elif not line.startswith("|"):
+            col = None
+        lines.append(" | ".join(cells))
+    return "\n".join(lines)
+
+
+def test_demo_killed_at_a_random_stage_and_rerun_gives_the_same_tables(tmp_path):
+    """``ntdm demo`` (tiny settings) killed at a seeded random moment of its working time, every
+    process of it at once, then run again: the same tables, metrics and per-image scores as an
+    uninterrupted demo."""
+    work = _run_demo(tmp_path / "straight")
+    delay = run_killed([str(tmp_path / "killed")], ROOT, tmp_path / "killed", work, random.Random(SEED + 7),
+                       [sys.executable, "-c", DEMO], group=True)
+    print(f"ntdm demo: killed {delay:.1f} s into its {work:.1f} s")
+    _run_demo(tmp_path / "killed")
+    for name in ("metrics.json", "per_image.json", "metrics_per_category.json"):
+        a, b = (json.loads((d / name).read_text()) for d in (tmp_path / "straight", tmp_path / "killed"))
+        assert _strip(a) == _strip(b), name
+    assert _tables_without_times(tmp_path / "straight" / "tables.md") == \
+        _tables_without_times(tmp_path / "killed" / "tables.md")
+
+
+def _run_demo(out: Path) -> float:
+    """The tiny demo into ``out``, run from the repository root (DEMO finds tests/ there); its working time."""
+    return run([str(out)], ROOT, out, [sys.executable, "-c", DEMO])
