@@ -27,8 +27,11 @@ DATA = ["--categories", ",".join(CATS), "--per-category", "2", "--levels", "L0",
         "--test-per-level", "1", "--nuisances", "", "--instances", "1", "--heldout-instances", "0", "--heldout-subtypes", "0", "--train-subtypes", "2",
         "--size", "48x64", "--focal", "210", "--spp", "1", "--workers", "1", "--quiet"]
 FIT = ["--fast", "--steps", "3", "--level", "1", "--eval-samples", "200", "--n-points", "256", "--quiet"]
+# One of the four 48x64 training images, a thin aeroplane, covers no texel centre of the 16x16
+# texture (no visible texel: it trains nothing, ntdm.training.faults); the bound lets it be counted.
 TRAIN = ["--fast", "--epochs", "1", "--batch-size", "2", "--texture-size", "16", "--n-positive", "50",
-         "--n-negative", "50", "--n-class-negative", "20", "--feature-dim", "16", "--threads", "1", "--quiet"]
+         "--n-negative", "50", "--n-class-negative", "20", "--feature-dim", "16", "--threads", "1", "--quiet",
+         "--max-fault-fraction", "0.5"]
 INFER = ["--backend", "raster", "--steps", "2", "--init-batch", "144", "--threads", "1", "--quiet"]
 COMPARE = ["--poses", "1", "--mitsuba-fd-spp", "32", "--mitsuba-estimates", "1", "--shifts", "1", "--speed-reps", "1",
            "--quiet", "--settings", json.dumps({"height": 24, "width": 30, "focal": 112.5, "channels": 4,
@@ -130,6 +133,9 @@ def test_train_writes_a_loadable_model_a_per_step_log_and_metrics(pipeline):
     assert metrics["train_images"] == 4 and metrics["val_images"] == 2
     assert all(math.isfinite(e["loss"]) and e["lr"] == pytest.approx(3e-4) for e in log)
     assert metrics["final_loss"] == log[-1]["loss"]
+    # the fallbacks: per step in the log, in total in metrics.json (the aeroplane without a visible texel)
+    assert metrics["faults"] == {"occluder_failed": 0, "no_visible_texels": 1, "samples": 4, "fraction": 0.25}
+    assert sum(e["faults"]["no_visible_texels"] for e in log) == 1
     assert 0 < metrics["chance_acc"] < 0.2 and 0 <= metrics["correspondence_acc"] <= 1
     tm = load_trained(pipeline / "run")
     assert tm.categories == CATS
@@ -209,6 +215,32 @@ def test_an_export_error_fails_only_its_image_and_the_run_exits_3(pipeline, tmp_
     assert all(r["status"] == "ok" for name, r in records.items() if name != victim)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["images_done"] == 1 and [f["name"] for f in summary["failed"]] == [victim]
+def test_two_default_mitsuba_runs_give_the_same_poses_and_classes(pipeline, tmp_path):
+    """``ntdm infer`` at its defaults (the Mitsuba backend, the CPU settings) twice on the same
+    images, each in a fresh process whose Dr.Jit pool has every core (not the test worker's one
+    thread): the same class, pose, shape and losses, bit for bit (one Dr.Jit thread by default,
+    docs/decisions/201-reproducible-mitsuba.md)."""
+    import os
+    import subprocess
+    import sys
+
+    from ntdm.export.results import read_result
+
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "PYTEST_XDIST_WORKER")}
+    runs = {}
+    for name in ("a", "b"):
+        args = ["infer", "--data", pipeline / "data", "--model", pipeline / "run", "--shapes", pipeline / "shapes",
+                "--out", tmp_path / name, "--no-mesh", "--quiet"]
+        p = subprocess.run([sys.executable, "-m", "ntdm.cli", *map(str, args)], env=env, capture_output=True, text=True)
+        assert p.returncode == 0, p.stderr
+        runs[name] = {q.name: read_result(q) for q in (tmp_path / name / "L0").glob("*.json")}
+    assert sorted(runs["a"]) == sorted(runs["b"]) and len(runs["a"]) == 2
+    for image, a in runs["a"].items():
+        b = runs["b"][image]
+        assert a["backend"] == "mitsuba" and a["status"] == "ok"
+        for key in ("category", "azimuth", "elevation", "theta", "distance", "R", "T", "latent", "instance_scale",
+                    "loss", "losses", "steps_used", "starts"):
+            assert a[key] == b[key], (image, key)
 
 
 def test_a_worker_that_cannot_load_the_models_stops_the_run_naming_it(pipeline, tmp_path):
@@ -251,6 +283,44 @@ def test_evaluate_scores_every_image_as_the_results_and_the_ground_truth_say(pip
     assert m["cls_acc"] == pytest.approx(np.mean(correct))
     assert m["amodal_iou"] == pytest.approx(np.mean(ious), abs=1e-6)
     assert "| NTDM" in (pipeline / "results" / "tables.md").read_text()
+
+
+def test_evaluate_counts_an_image_without_result_as_missing_and_wrong_unless_partial(pipeline, tmp_path):
+    """One result JSON of the finished run deleted: the image still counts (the run's stage record
+    names its subset), as a wrong prediction, "missing"; --allow-partial scores the other one alone
+    and says "partial"."""
+    infer = tmp_path / "infer"
+    shutil.copytree(pipeline / "infer", infer)
+    gone = sorted((infer / "L0").glob("*.json"))[0]
+    gone.unlink()
+    full = json.loads((pipeline / "results" / "metrics.json").read_text())["NTDM"]["L0"]
+    out = run_ok("evaluate", f"NTDM={infer}", "--data", pipeline / "data", "--out", tmp_path / "full")
+    m = json.loads((tmp_path / "full" / "metrics.json").read_text())["NTDM"]["L0"]
+    assert (m["n"], m["n_failed"], m["n_missing"]) == (2, 0, 1)
+    # the deleted image is scored as error pi, misclassified, IoU 0: no number can rise
+    for key in ("acc_pi6", "acc_pi18", "cls_acc", "amodal_iou"):
+        assert m[key] <= full[key] and m[key] <= 0.5, key
+    assert "2 (1 missing)" in (tmp_path / "full" / "tables.md").read_text() and "1 missing" in out
+    per_image = json.loads((tmp_path / "full" / "per_image.json").read_text())["NTDM"]
+    assert sorted((r["missing"], r["failed"], r["pose_error"] == pytest.approx(math.pi)) for r in per_image)[-1] == \
+        (True, True, True)
+    coverage = json.loads((tmp_path / "full" / "settings.json").read_text())["coverage"]["NTDM"]
+    assert coverage["source"] == "stage record" and coverage["subsets"] == ["L0"] and coverage["missing"] == {"L0": 1}
+
+    out = run_ok("evaluate", f"NTDM={infer}", "--data", pipeline / "data", "--out", tmp_path / "part",
+                 "--allow-partial")
+    m = json.loads((tmp_path / "part" / "metrics.json").read_text())["NTDM"]["L0"]
+    assert (m["n"], m["n_missing"], m["partial"]) == (1, 1, True)
+    tables = (tmp_path / "part" / "tables.md").read_text()
+    assert "1 (partial: 1 without result not scored)" in tables and "Partial: NTDM scored on the images" in tables
+    assert "not scored: NTDM: 1" in out
+
+
+def test_evaluate_refuses_a_run_of_another_split(pipeline, tmp_path, capsys):
+    code, _ = ntdm("evaluate", f"NTDM={pipeline / 'infer'}", "--data", pipeline / "data", "--out", tmp_path / "x",
+                   "--split", "test")
+    assert code == 2
+    assert "results of split 'val' (its stage record), evaluated against split 'test'" in capsys.readouterr().err
 
 
 @pytest.fixture(scope="module")

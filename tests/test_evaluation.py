@@ -236,9 +236,11 @@ def test_evaluate_hand_built_results_against_hand_computed_metrics(tmp_path):
         ("aeroplane/a0", False), ("aeroplane/a1", True), ("car/c0", False), ("car/c1", False), ("car/c2", True)]
 
 
-def test_compare_runs_counts_failed_images_as_disagreements(tmp_path):
-    """scripts/compare_runs.compare: same class and pose within --deg agree; an image failed in one
-    run disagrees (no pose to compare), failed in both agrees; counts of the failed per run."""
+def test_compare_runs_reports_images_failed_in_both_runs_apart(tmp_path):
+    """scripts/compare_runs.compare: same class and pose within --deg agree; an image failed or
+    missing in one run disagrees (no pose to compare); failed in both is not an agreement but
+    counted apart (``both_failed``), in ``n``; counts of the failed and missing per run; an image
+    of a subset only one run holds is not compared."""
     from _scripts import load_script
 
     from ntdm.export.results import result_path, write_failure
@@ -247,10 +249,11 @@ def test_compare_runs_counts_failed_images_as_disagreements(tmp_path):
     mod = load_script("compare_runs")
     R0 = np.eye(3)
 
-    def ok(run, name, deg, cat="car"):
-        write_json(result_path(run, "L0", name), {"format_version": 1, "status": "ok", "name": name, "subset": "L0",
-                                                  "category": cat, "R": _rotated(deg, R0).tolist(),
-                                                  "amodal_mask": "x.png", "time_s": 1.0})
+    def ok(run, name, deg, cat="car", subset="L0"):
+        write_json(result_path(run, subset, name), {"format_version": 1, "status": "ok", "name": name,
+                                                    "subset": subset, "category": cat,
+                                                    "R": _rotated(deg, R0).tolist(), "amodal_mask": "x.png",
+                                                    "time_s": 1.0})
 
     a, b = tmp_path / "a", tmp_path / "b"
     ok(a, "car/i0", 0.0), ok(b, "car/i0", 1.0)               # agree (1 degree)
@@ -260,10 +263,102 @@ def test_compare_runs_counts_failed_images_as_disagreements(tmp_path):
     write_failure(b, "car/i3", "L0", RuntimeError("boom"), "raster", 0)  # failed in b only
     for run in (a, b):
         write_failure(run, "car/i4", "L0", RuntimeError("boom"), "raster", 0)  # failed in both
+    ok(b, "car/i5", 0.0)                                      # no result in a: missing there
+    ok(a, "car/i6", 0.0, subset="L1")                         # a subset b does not hold
     res = mod.compare(str(a), str(b), deg=2.0)
-    agree = {r["name"]: r["agree"] for r in res["images"]}
-    assert agree == {"car/i0": True, "car/i1": False, "car/i2": False, "car/i3": False, "car/i4": True}
+    rows = {r["name"]: r for r in res["images"]}
+    assert {n: r["agree"] for n, r in rows.items()} == {"car/i0": True, "car/i1": False, "car/i2": False,
+                                                        "car/i3": False, "car/i4": False, "car/i5": False}
+    assert [n for n, r in rows.items() if r["both_failed"]] == ["car/i4"]
     m = res["subsets"]["all"]
-    assert m["n"] == 5 and m["agree"] == pytest.approx(2 / 5) and (m["failed_a"], m["failed_b"]) == (1, 2)
-    gaps = {r["name"]: r["pose_gap_deg"] for r in res["images"]}
-    assert gaps["car/i0"] == pytest.approx(1.0, abs=1e-6) and gaps["car/i3"] == pytest.approx(180.0)
+    assert m["n"] == 6 and m["agree"] == pytest.approx(1 / 6) and m["both_failed"] == 1
+    assert (m["failed_a"], m["failed_b"], m["missing_a"], m["missing_b"]) == (2, 2, 1, 0)
+    assert rows["car/i0"]["pose_gap_deg"] == pytest.approx(1.0, abs=1e-6)
+    assert rows["car/i3"]["pose_gap_deg"] is None and rows["car/i4"]["pose_gap_deg"] is None
+    assert m["median_gap_deg"] == pytest.approx(1.0, abs=1e-6)  # of the images with two poses: 1, 3, 0
+    assert set(res["subsets"]) == {"L0", "all"}
+
+
+def test_a_run_answers_for_the_categories_and_subsets_its_stage_record_names(tmp_path):
+    """run_coverage / score_run: an `ntdm infer --categories car` folder (stage record) with one of
+    two car images done answers for both car images and no aeroplane; without the record, for
+    every image of the subsets that hold results."""
+    from _tiny_data import TinyImage, write_tiny_dataset
+
+    from ntdm.evaluation.run import Coverage, run_coverage, score_run
+    from ntdm.export.results import result_path
+    from ntdm.fingerprint import Stage
+    from ntdm.io import write_json, write_png
+
+    images = [TinyImage("car", "c0"), TinyImage("car", "c1"), TinyImage("aeroplane", "a0")]
+    data = write_tiny_dataset(tmp_path / "data", "val", images)
+
+    def one_result(infer):
+        path = result_path(infer, "L0", "car/c0")
+        write_png(path.parent / "c0_amodal.png", np.ones((8, 8), bool))
+        write_json(path, {"format_version": 1, "status": "ok", "name": "car/c0", "subset": "L0", "category": "car",
+                          "R": np.eye(3).tolist(), "amodal_mask": "c0_amodal.png"})
+
+    bare = tmp_path / "bare"
+    one_result(bare)
+    scores, record = score_run(bare, data, "val")
+    assert record["source"] == "results" and record["categories"] is None
+    assert sorted((s.name, s.missing) for s in scores) == [("aeroplane/a0", True), ("car/c0", False),
+                                                          ("car/c1", True)]
+
+    # `ntdm infer` writes the record as it starts; the subset folders it owns are the subsets
+    Stage(tmp_path / "two", "infer", {"split": "val", "categories": None}, owned=("L0", "L2", "summary*.json")).begin()
+    assert run_coverage(tmp_path / "two", [], "val") == Coverage("val", ("L0", "L2"), None, "stage record")
+    infer = tmp_path / "infer"
+    Stage(infer, "infer", {"split": "val", "categories": ["car"]}, owned=("L0", "summary*.json")).begin()
+    one_result(infer)
+    scores, record = score_run(infer, data, "val")
+    assert sorted((s.name, s.missing, s.failed) for s in scores) == [("car/c0", False, False), ("car/c1", True, True)]
+    assert record["missing"] == {"L0": 1} and not record["partial"]
+    missing = next(s for s in scores if s.missing)
+    assert (missing.pose_error, missing.correct, missing.amodal_iou) == (math.pi, False, 0.0)
+    scores, record = score_run(infer, data, "val", allow_partial=True)
+    assert [s.name for s in scores] == ["car/c0"] and record["partial"] and record["missing"] == {"L0": 1}
+    with pytest.raises(ValueError, match=r"results of split 'val' \(its stage record\), evaluated against split "
+                                         r"'test': pass --split val"):
+        run_coverage(infer, [], "test")
+
+
+def test_flip_margins_and_amodal_area_count_the_failed_and_missing_images_as_the_evaluation(tmp_path):
+    """scripts/flip_margins.sweep and scripts/amodal_area.area_ratios score every image a run
+    covers, as score_run does: of three car images, one right, one failed, one without a result,
+    all three are in n; the failed and missing are wrong (no pose, no mask: ratio 0, predicted
+    None) and none is a mirror."""
+    from _scripts import load_script
+    from _tiny_data import TinyImage, write_tiny_dataset
+
+    from ntdm.camera import pose_rotation
+    from ntdm.evaluation.run import score_run
+    from ntdm.export.results import result_path, write_failure
+    from ntdm.io import write_json, write_png
+
+    images = [TinyImage("car", f"c{i}") for i in range(3)]
+    data = write_tiny_dataset(tmp_path / "data", "val", images)
+    infer = tmp_path / "infer"
+    truth = [images[0].azimuth, images[0].elevation, images[0].theta, 5.0]
+    path = result_path(infer, "L0", "car/c0")
+    write_png(path.parent / "c0_amodal.png", np.ones((8, 8), bool))  # 64 px against the truth's 32
+    write_json(path, {"format_version": 1, "status": "ok", "name": "car/c0", "subset": "L0", "category": "car",
+                      "R": pose_rotation(*truth[:3]).double().numpy().tolist(), "amodal_mask": "c0_amodal.png",
+                      "starts": {"car": [{"loss": 0.5, "flip": False, "result": truth, "chosen": True}]}})
+    write_failure(infer, "car/c1", "L0", RuntimeError("boom"), "raster", 0)
+    scores, _ = score_run(infer, data, "val")
+    assert len(scores) == 3 and sum(s.correct for s in scores) == 1
+
+    fm = load_script("flip_margins")
+    row = fm.sweep(infer, data, "val", [0.0, 0.01])["levels"]["L0"]
+    assert (row["n"], row["failed"], row["missing"]) == (3, 1, 1)
+    assert row["acc"] == [1, 1] and row["flips"] == [0, 0] and row["switched"] == [0, 0]
+
+    area = load_script("amodal_area")
+    got = {i["name"]: i for i in area.area_ratios(infer, data, "val")}
+    assert {n: (i["ratio"], i["predicted"], i["failed"], i["missing"]) for n, i in got.items()} == {
+        "car/c0": (2.0, "car", False, False), "car/c1": (0.0, None, True, False), "car/c2": (0.0, None, False, True)}
+    rows = {r["classified"]: r for r in area.summarise(list(got.values()))}
+    assert (rows["all"]["n"], rows["all"]["failed"], rows["all"]["median"]) == (3, 2, 0.0)
+    assert (rows["wrong"]["n"], rows["wrong"]["failed"], rows["right"]["n"]) == (2, 2, 1)

@@ -18,6 +18,7 @@ from ntdm.io.files import (
                            load_state,
                            load_torch_file,
                            read_mask_png,
+                           replace_atomically,
                            write_json,
                            write_png,
                            write_text,
@@ -36,4 +37,4 @@ from ntdm.io.tensors import to_list, to_numpy
 
 __all__ = ["CAD_ROLES", "MESH_SUFFIXES", "SUBTYPES_FILE", "CorruptFileError", "atomic_write", "find_cad_categories",
            "list_mesh_files", "load_mesh", "load_state", "load_torch_file", "read_cad_subtypes", "read_mask_png",
-           "save_mesh", "to_list", "to_numpy", "write_json", "write_png", "write_text"]
+           "replace_atomically", "save_mesh", "to_list", "to_numpy", "write_json", "write_png", "write_text"]
