@@ -36,6 +36,8 @@ def trained_run(args) -> Path:
     fit_shapes(root / "data" / "CAD", root / "shapes", FitConfig.fast(steps=10, level=2, n_points=512, eval_samples=1000), seed=args.seed,
                progress=False)
     train(root / "data", root / "shapes", root / "train",
-          TrainConfig(seed=args.seed).replace(**{**FAST, "epochs": 1, "feature_dim": 16}),
+          TrainConfig(seed=args.seed).replace(**{**FAST, "epochs": 1, "feature_dim": 16,
+                                                       # a thin 48x64 aeroplane may show no texel: counted, not fatal
+                                                       "max_fault_fraction": 0.5}),
           categories=list(CATEGORIES), progress=False)
     return root

@@ -79,6 +79,9 @@ class DemoSettings:
     # negative under the azimuth flip of the pose; 0 trains without them (they lowered the
     # correspondence and left the flips: docs/decisions/020-training-epochs-and-flip-negatives.md).
     train_flip_negatives: float = 0.0
+    # Training samples that may fall back (no occluder placed, no visible texel: ntdm.training.faults)
+    # before the training stops (TrainConfig.max_fault_fraction).
+    train_max_fault_fraction: float = 0.1
     # The training's seed (backbone heads, textures, batches, samples); None: the demo's --seed,
     # which also seeds the data. Another value retrains on the same data: the spread of training.
     train_seed: int | None = None
@@ -163,7 +166,8 @@ BASELINES = (("pose", "Res-Pose"), ("class", "Res-Class"))
 
 # Table-3 ablations as inference settings (name, InferenceConfig overrides, backend or None = default)
 ABLATIONS = (
-    ("w/o BG", {"loss_mode": "fg-only"}, None),  # the paper's: only object (FG) pixels score
+    # the paper's: only object (FG) pixels score, so no background can be covered or charged
+    ("w/o BG", {"loss_mode": "fg-only", "covered_bg_cost": 0.0}, None),
     ("fix shape", {"fix_shape": True}, None),
     ("random latent init", {"latent_init": "random"}, None),
     ("average latent init", {"latent_init": "average"}, None),
@@ -340,7 +344,8 @@ def _train_config(s: DemoSettings, seed: int, **changes):
                                              "feature_dim": s.feature_dim, "occlusion": s.train_occlusion,
                                              "occlusion_band": (s.train_occlusion_min, s.train_occlusion_max),
                                              "photometric": s.train_photometric,
-                                             "flip_negatives": s.train_flip_negatives, **changes})
+                                             "flip_negatives": s.train_flip_negatives,
+                                             "max_fault_fraction": s.train_max_fault_fraction, **changes})
 
 
 def _single_bin_run(out: Path, data: Path, shapes_dir: Path, shapes: dict, icfg, s: DemoSettings, seed: int,

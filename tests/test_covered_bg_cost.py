@@ -8,7 +8,7 @@ from _backends import available_backends
 from _inference_fixtures import EllipsoidShapes, make_scene, smooth_texture
 
 from ntdm.camera import Camera
-from ntdm.inference.config import InferenceConfig
+from ntdm.inference.config import InferenceConfig, cpu_config
 from ntdm.inference.fit import initial_search, search_from_maps
 from ntdm.inference.init_grid import initial_latents, pose_grid
 from ntdm.inference.objective import Objective, Target, augment_texture, pixel_rule
@@ -130,3 +130,19 @@ def test_the_margin_belongs_to_the_max_rule_only():
         make_renderer("raster", H, W).similarity(verts, faces, uv, tex, _camera(), fmap, beta, margin=float("nan"))
     target = Target(*_scene()[4:5], torch.randn(3, C), "mean")
     assert Objective.from_config(target, InferenceConfig(covered_bg_cost=0.2)).rule.margin == 0.2
+
+
+def test_infer_drops_the_default_cost_under_another_loss_mode_and_keeps_an_asked_one():
+    """``ntdm infer --loss-mode fg-only`` runs (the CPU default's cost belongs to the 'max' rule);
+    asking for a cost beside it is the contradiction the config names."""
+    from ntdm.cli import build_parser
+    from ntdm.commands.infer import config_from_args
+
+    parse = build_parser().parse_args
+    base = ["infer", "--data", "D", "--model", "M", "--shapes", "S", "--out", "O"]
+    assert config_from_args(parse(base)).covered_bg_cost == cpu_config().covered_bg_cost == 0.3
+    cfg = config_from_args(parse(base + ["--loss-mode", "fg-only"]))
+    assert cfg.loss_mode == "fg-only" and cfg.covered_bg_cost == 0.0
+    assert config_from_args(parse(base + ["--paper"])).covered_bg_cost == 0.0
+    with pytest.raises(ValueError, match="covered_bg_cost: only the 'max' loss mode"):
+        config_from_args(parse(base + ["--loss-mode", "plain", "--covered-bg-cost", "0.1"]))

@@ -122,6 +122,8 @@ def config_from_args(args: argparse.Namespace) -> InferenceConfig:
                                              "random_pool", "render_threads") if getattr(args, k) is not None}
     if args.render_threads == 0:
         changes["render_threads"] = None  # all cores
+    if changes.get("loss_mode", "max") != "max" and "covered_bg_cost" not in changes:
+        changes["covered_bg_cost"] = 0.0  # the default's cost exists only under Eq. 6's FG/BG rule
     if args.grid is not None:
         changes.update(zip(("n_azimuth", "n_elevation", "n_theta"), args.grid))
     if args.fix_shape:

@@ -252,7 +252,8 @@ class Trainer:
         update.apply(self.textures.theta, self.config.momentum)
         self.push_background([bg])
         loss_sum = self.ddp.all_reduce(total.detach().reshape(1).clone())
-        counts = self.ddp.all_reduce(torch.tensor([faults[k] for k in faults], dtype=torch.int64))
+        counts = self.ddp.all_reduce(torch.tensor([faults[k] for k in faults], dtype=torch.int64,
+                                                  device=total.device))
         self.faults = {k: self.faults[k] + int(n) for k, n in zip(faults, counts)}
         self.global_step += 1
         return float(loss_sum) / batch_total + 0.0  # + 0.0: a batch without visible texels logs 0, not -0
