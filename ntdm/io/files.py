@@ -6,7 +6,7 @@ no reader takes for an output).
 
 Fault injection, for the kill tests: with ``NTDM_KILL_AT_WRITE=PHASE:N[:GLOB]`` in its
 environment a process SIGKILLs itself at its N-th atomic replacement (1-based, counted in that
-process) of a path matching GLOB (:func:`fnmatch.fnmatch` on the whole path; default ``*``):
+process) of a path matching GLOB (:func:`fnmatch.fnmatch` on the whole absolute path; default ``*``):
 ``before`` the replacement (the temporary is complete, the target is still the old file or
 absent) or ``after`` it (the target is the new file). It names the path on stderr first.
 Every writer of ntdm replaces through :func:`replace_atomically`, so each can be killed there.
@@ -38,12 +38,13 @@ def _kill_point(phase: str, path: str | os.PathLike) -> None:
     when, n, *glob = spec.split(":", 2)
     if when not in ("before", "after") or not n.isdigit():
         raise ValueError(f"{KILL_AT_WRITE}: expected before:N[:GLOB] or after:N[:GLOB], got {spec!r}")
-    if not fnmatch.fnmatch(os.fspath(path), glob[0] if glob else "*"):
+    path = os.path.abspath(path)  # globs like */maps/* match however the caller named the path
+    if not fnmatch.fnmatch(path, glob[0] if glob else "*"):
         return
     if phase == "before":
         _replacements[spec] = _replacements.get(spec, 0) + 1
     if when == phase and _replacements.get(spec) == int(n):
-        sys.stderr.write(f"{KILL_AT_WRITE}: killed {phase} replacing {os.fspath(path)}\n")
+        sys.stderr.write(f"{KILL_AT_WRITE}: killed {phase} replacing {path}\n")
         sys.stderr.flush()
         os.kill(os.getpid(), signal.SIGKILL)
 
