@@ -10,7 +10,7 @@ from __future__ import annotations
 import importlib
 
 __all__ = ["Camera", "make_renderer", "pose_rotation", "rotation_error"]
-__version__ = "0.2.0"
+__version__ = "0.3.0"
 
 _LAZY = {"Camera": "ntdm.camera", "pose_rotation": "ntdm.camera", "rotation_error": "ntdm.camera",
          "make_renderer": "ntdm.renderer"}
