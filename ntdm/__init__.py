@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import importlib
 
-__all__ = ["Camera", "make_renderer", "pose_rotation", "rotation_error"]
+__all__ = ["Camera", "get_threads", "make_renderer", "pose_rotation", "rotation_error", "set_threads", "threads"]
 __version__ = "0.3.0"
 
 _LAZY = {"Camera": "ntdm.camera", "pose_rotation": "ntdm.camera", "rotation_error": "ntdm.camera",
-         "make_renderer": "ntdm.renderer"}
+         "make_renderer": "ntdm.renderer", "set_threads": "ntdm.cpu_threads", "threads": "ntdm.cpu_threads",
+         "get_threads": "ntdm.cpu_threads"}
 
 
 def __getattr__(name: str):

@@ -19,7 +19,7 @@ pose, shape latent, scale):
 
 Inputs (object frame; docs/conventions.md has the camera, frame and texture conventions):
     verts    [V, 3] or [B, V, 3] float32 vertex positions
-    faces    [F, 3] int64, counter-clockwise seen from outside; a closed mesh (the raster setting
+    faces    [F, 3] int64 (or int32), counter-clockwise seen from outside; a closed mesh (the raster setting
              ``closed=False`` lifts that) without repeated indices or zero-area faces
     uv       [V, 2] per-vertex texture coordinates in [0, 1], interpolated linearly; or
              [V, 3] template positions whose polar (u, v) is computed per sample (seam-free,

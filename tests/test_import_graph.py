@@ -22,7 +22,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("fingerprint", "variant", "camera"),
     ("template", "shading", "image_to_surface", "geometry"),
     ("renderer",),
-    ("raster", "mi_integrator"),
+    ("raster", "mi_integrator", "cpu_threads"),
     ("data", "features"),
     ("training",),
     ("export",),

@@ -221,3 +221,30 @@ def test_per_vertex_uv_is_interpolated_linearly(scene):
     corner = scene["f"].numpy()[face_ref[same]]
     ref = (scene["bary"][same][:, :, None] * uv_v.double().numpy()[corner]).sum(1)
     np.testing.assert_allclose(g.uv.reshape(-1, 2).numpy()[same], ref, atol=1e-4)  # float32 barycentrics
+
+
+@pytest.mark.parametrize("verb", ["render", "similarity"])
+def test_a_backward_through_the_hard_mask_names_the_setting_and_the_features_still_have_gradients(scene, verb):
+    """soft=False: the mask is a step function of the vertices. Its backward raises an error that
+    names the setting and the two ways to a silhouette gradient; the features' (and the
+    similarity's) interior gradients still reach the vertices; without a grad the mask is plain."""
+    torch.manual_seed(0)
+    tex = torch.randn(7, 16, 16, 4)
+    r = make_renderer("raster", H, W, soft=False)
+    verts = scene["v"].clone().requires_grad_(True)
+    args = (verts, scene["f"], scene["t"], tex, scene["cam"])
+    if verb == "render":
+        out = r.render(*args)
+        value = out.features.square().sum()
+    else:
+        out = r.similarity(*args, torch.nn.functional.normalize(torch.randn(4, H, W), dim=0), torch.zeros(4))
+        value = out.loss
+    with pytest.raises(RuntimeError, match=r"raster backend with soft=False: the hard coverage mask has no gradient.*"
+                                           r"soft=True.*Mitsuba"):
+        out.mask.sum().backward(retain_graph=True)
+    (grad,) = torch.autograd.grad(value, verts)
+    assert bool(torch.isfinite(grad).all()) and float(grad.abs().sum()) > 0
+    plain = getattr(r, verb)(scene["v"], *args[1:], *(() if verb == "render" else
+                                                        (torch.ones(4, H, W) / 2, torch.zeros(4))))
+    assert not plain.mask.requires_grad
+    assert torch.equal(plain.mask, out.mask.detach())

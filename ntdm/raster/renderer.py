@@ -73,6 +73,26 @@ from ntdm.renderer import (
 from ntdm.shading import TEMPERATURE, shade, surface_uv, vertex_normals
 
 
+
+class _HardCoverage(torch.autograd.Function):
+    """The hard (``soft=False``) mask, passed through; a backward through it raises a named error
+    instead of torch's "does not require grad": a step function of the vertices has no gradient."""
+
+    @staticmethod
+    def forward(ctx, mask: Tensor, verts: Tensor) -> Tensor:
+        return mask.clone()
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):
+        raise RuntimeError("raster backend with soft=False: the hard coverage mask has no gradient with respect "
+                           "to the vertices (it is a step function of them); render with soft=True (the soft "
+                           "silhouette) or the Mitsuba backend (the exact silhouette term) for silhouette gradients")
+
+
+def _hard_mask(mask: Tensor, verts: Tensor) -> Tensor:
+    """``mask``, made to refuse a backward when ``verts`` asks for gradients."""
+    return _HardCoverage.apply(mask, verts) if verts.requires_grad and torch.is_grad_enabled() else mask
+
 @dataclass(frozen=True)
 class RasterSettings(BackendSettings):
     """Settings of :class:`RasterRenderer` (see the module docstring for their meaning)."""
@@ -146,6 +166,8 @@ class RasterRenderer(BackendRenderer):
         feat = feat.view(scene.batch, scene.height, scene.width, C).permute(0, 3, 1, 2)
         features = self._box(feat)
         mask = self._box(alpha.view(scene.batch, 1, scene.height, scene.width))[:, 0]
+        if not self.settings.soft:
+            mask = _hard_mask(mask, verts)
         g = self._gbuffer(verts, faces, uv, camera)
         return unbatch(B, RenderOutput(features, mask, g.uv, g.normal, g.depth, g.face))
 
@@ -185,6 +207,8 @@ class RasterRenderer(BackendRenderer):
             hit = self._gbuffer(verts, faces, uv, camera).hit
             foreground = hit & (f_dot_obj > dot_bg - margin)
         loss = 1.0 - score.mean(dim=(-2, -1))
+        if not self.settings.soft:
+            mask = _hard_mask(mask, verts)
         return unbatch(B, SimilarityOutput(score, foreground, mask, loss))
 
     def gbuffer(self, verts: Tensor, faces: Tensor, uv: Tensor, camera: Camera) -> GBuffer:
