@@ -73,7 +73,6 @@ from ntdm.renderer import (
 from ntdm.shading import TEMPERATURE, shade, surface_uv, vertex_normals
 
 
-
 class _HardCoverage(torch.autograd.Function):
     """The hard (``soft=False``) mask, passed through; a backward through it raises a named error
     instead of torch's "does not require grad": a step function of the vertices has no gradient."""
