@@ -39,9 +39,12 @@ napoleon_google_docstring = True
 napoleon_numpy_docstring = False
 GENERATED = DOCS / "reference" / "_generated"
 
-# Files under results/ are raw outputs (tables.md of a run, ...): only the index is a page.
+# Files under results/ are raw outputs (tables.md of a run, ...): only the index and the scoring
+# log are pages.
+RESULT_PAGES = ("README.md", "scoring_log.md")
 exclude_patterns = ["_build"] + [
-    str(p.relative_to(DOCS)) for p in (DOCS / "results").rglob("*.md") if p.name != "README.md"
+    str(p.relative_to(DOCS)) for p in (DOCS / "results").rglob("*.md")
+    if p.relative_to(DOCS / "results").as_posix() not in RESULT_PAGES
 ]
 
 # Pages that other work adds: until a page exists, links to it render as plain text.
