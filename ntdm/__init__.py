@@ -3,17 +3,18 @@
 Importing ntdm loads nothing heavy: the names below are imported on first use (``ntdm.Camera``
 imports torch, ``ntdm.make_renderer`` the renderer contract), so that ``ntdm --help`` stays quick.
 Mitsuba and Dr.Jit load only with a rendering module, through :mod:`ntdm.variant`, which first
-points Dr.Jit at a libLLVM >= 16.
+points Dr.Jit at a libLLVM >= 16. :func:`set_threads` sets torch's and Dr.Jit's thread counts
+(:mod:`ntdm.threads`).
 """
 from __future__ import annotations
 
 import importlib
 
-__all__ = ["Camera", "make_renderer", "pose_rotation", "rotation_error"]
+__all__ = ["Camera", "make_renderer", "pose_rotation", "rotation_error", "set_threads"]
 __version__ = "0.3.0"
 
 _LAZY = {"Camera": "ntdm.camera", "pose_rotation": "ntdm.camera", "rotation_error": "ntdm.camera",
-         "make_renderer": "ntdm.renderer"}
+         "make_renderer": "ntdm.renderer", "set_threads": "ntdm.threads"}
 
 
 def __getattr__(name: str):

@@ -29,6 +29,6 @@ def good_inputs() -> dict:
     from ntdm.template import icosphere
 
     t, f = icosphere(1)
-    return dict(verts=t * 0.3, faces=f, uv=t, texture=torch.randn(7, 4, 4, 3),
+    return dict(verts=t * 0.3, faces=f, template=t, texture=torch.randn(7, 4, 4, 3),
                 camera=Camera.from_pose(0.2, 0.1, 0.0, 5.0, INPUT_H, INPUT_W, focal=100.0),
                 feature_map=torch.randn(3, INPUT_H, INPUT_W), background=torch.randn(3))

@@ -27,12 +27,12 @@ class NearestFaceRenderer(BackendRenderer):
 
     backend = "nearest"
 
-    def render(self, verts: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
+    def render(self, verts: Tensor, faces: Tensor, template: Tensor, texture: Tensor, camera: Camera,
                background: Tensor | None = None) -> RenderOutput:
-        B = self.check_inputs(verts, faces, uv, camera)
+        B = self.check_inputs(verts, faces, template, camera)
         self.check_texture(texture)
         background = render_background(background, texture)
-        return join_batch([self._render(v, faces.long(), uv, texture, cam, background)
+        return join_batch([self._render(v, faces.long(), template, texture, cam, background)
                            for v, cam in split_batch(verts, camera, B)], B)
 
     def _render(self, v: Tensor, faces: Tensor, attr: Tensor, texture: Tensor, camera: Camera,

@@ -27,7 +27,7 @@ def _mitsuba_scene() -> dict:
     template, faces, verts = ellipsoid(3)
     g = torch.Generator().manual_seed(3)
     C = 8
-    return dict(verts=verts, faces=faces, uv=template, texture=smooth_texture(7, 16, C),
+    return dict(verts=verts, faces=faces, template=template, texture=smooth_texture(7, 16, C),
                 feature_map=torch.nn.functional.normalize(torch.randn(C, H, W, generator=g), dim=0),
                 background=torch.nn.functional.normalize(torch.randn(C, generator=g), dim=0),
                 height=H, width=W, focal=FOCAL)
@@ -36,7 +36,7 @@ def _mitsuba_scene() -> dict:
 def _shared_scene() -> dict:
     torch.manual_seed(0)  # good_inputs draws its texture and feature map from the global generator
     s = good_inputs()
-    return dict(verts=s["verts"], faces=s["faces"], uv=s["uv"], texture=s["texture"],
+    return dict(verts=s["verts"], faces=s["faces"], template=s["template"], texture=s["texture"],
                 feature_map=s["feature_map"], background=s["background"], height=INPUT_H, width=INPUT_W,
                 focal=s["camera"].focal)
 
@@ -61,7 +61,7 @@ def _run(name: str, verb: str, which: str, attached_forward: bool = True) -> dic
     cam = Camera.from_pose(azimuth, *POSE[1:], s["height"], s["width"], focal=s["focal"])
     b = s["texture"].shape[0]
     v_cam, rot, _ = r._camera_frame(verts, cam, b)
-    job = r._job(v_cam, s["faces"], s["uv"], s["texture"], cam, s["background"])
+    job = r._job(v_cam, s["faces"], s["template"], s["texture"], cam, s["background"])
     if verb == "features":
         img = bridge.feature_image(job, v_cam, rot, r._temperature, bridge=which)
     else:
@@ -97,7 +97,7 @@ def test_the_drwrap_bridge_leaves_inputs_without_grad_alone():
     v_cam, rot, _ = r._camera_frame(s["verts"], cam, 7)
     outs = []
     for which in bridge.BRIDGES:
-        job = r._job(v_cam, s["faces"], s["uv"], s["texture"], cam, s["background"])
+        job = r._job(v_cam, s["faces"], s["template"], s["texture"], cam, s["background"])
         outs.append(bridge.feature_image(job, v_cam, rot, r._temperature, bridge=which))
     assert torch.equal(outs[0], outs[1]) and not outs[1].requires_grad
 
@@ -139,11 +139,11 @@ def _through_renderer(which: str | None, verb: str, batch: int) -> dict:
                  s["focal"])
     v = verts.expand(batch, *verts.shape)
     if verb == "render":
-        out = r.render(v, s["faces"], s["uv"], s["texture"], cam, s["background"])
+        out = r.render(v, s["faces"], s["template"], s["texture"], cam, s["background"])
         images = {"features": out.features, "mask": out.mask}
         loss = (out.features * _weights(tuple(out.features.shape), seed=5)).sum() + out.mask.sum()
     else:
-        out = r.similarity(v, s["faces"], s["uv"], s["texture"], cam, s["feature_map"], s["background"])
+        out = r.similarity(v, s["faces"], s["template"], s["texture"], cam, s["feature_map"], s["background"])
         images = {"score": out.score, "foreground": out.foreground, "mask": out.mask}
         loss = (out.score * _weights(tuple(out.score.shape), seed=5)).sum() + out.loss.sum()
     grads = torch.autograd.grad(loss, [verts, azimuth, temperature])

@@ -29,9 +29,9 @@ def renderer():
     (lambda v, f, u, t: (v.long(), f, u, t), "verts: expected a floating-point"),
     (lambda v, f, u, t: (v.index_fill(0, torch.tensor([3]), float("nan")), f, u, t), "verts: expected finite"),
     (lambda v, f, u, t: (v, f[:0], u, t), "faces: expected at least one face"),
-    (lambda v, f, u, t: (v, f.float(), u, t), "faces: expected an integer"),
-    (lambda v, f, u, t: (v, f, u[:, :2] * 3.0, t), r"uv: expected values in \[0, 1\]"),
-    (lambda v, f, u, t: (v, f, u[:-1], t), "uv: expected shape"),
+    (lambda v, f, u, t: (v, f.float(), u, t), "faces: expected an int64 \\(or int32\\) tensor"),
+    (lambda v, f, u, t: (v, f, u[:, :2] * 3.0, t), r"template: expected uv values in \[0, 1\]"),
+    (lambda v, f, u, t: (v, f, u[:-1], t), "template: expected shape"),
     (lambda v, f, u, t: (v, f, u, t[..., 0]), "texture: expected shape"),
 ])
 def test_bad_input_names_the_argument(renderer, parts, change, match):

@@ -22,11 +22,11 @@ def _with(good, **change):
 
 
 def _render(r, a):
-    return r.render(a["verts"], a["faces"], a["uv"], a["texture"], a["camera"])
+    return r.render(a["verts"], a["faces"], a["template"], a["texture"], a["camera"])
 
 
 def _similarity(r, a):
-    return r.similarity(a["verts"], a["faces"], a["uv"], a["texture"], a["camera"], a["feature_map"], a["background"])
+    return r.similarity(a["verts"], a["faces"], a["template"], a["texture"], a["camera"], a["feature_map"], a["background"])
 
 
 BAD = [
@@ -34,8 +34,8 @@ BAD = [
     ("verts", lambda g: dict(verts=g["verts"].clone().index_fill_(0, torch.tensor([0]), float("nan")))),
     ("faces", lambda g: dict(faces=g["faces"].float())),
     ("faces", lambda g: dict(faces=g["faces"] + 1000)),
-    ("uv", lambda g: dict(uv=g["uv"][:-1])),
-    ("uv", lambda g: dict(uv=torch.full((g["verts"].shape[0], 2), 1.5))),
+    ("template", lambda g: dict(template=g["template"][:-1])),
+    ("template", lambda g: dict(template=torch.full((g["verts"].shape[0], 2), 1.5))),
     ("texture", lambda g: dict(texture=torch.randn(7, 4, 5, 3))),
     ("texture", lambda g: dict(texture=torch.full((7, 4, 4, 3), float("inf")))),
     ("camera", lambda g: dict(camera=Camera.from_pose(0.2, 0.1, 0.0, 5.0, H + 1, W, focal=100.0))),
@@ -61,7 +61,7 @@ def test_bad_similarity_input_names_the_argument(backend, good):
     with pytest.raises(ValueError, match="^texture"):
         _similarity(r, _with(good, texture=torch.randn(7, 4, 4, 5)))
     with pytest.raises(ValueError, match="mode"):
-        r.similarity(good["verts"], good["faces"], good["uv"], good["texture"], good["camera"],
+        r.similarity(good["verts"], good["faces"], good["template"], good["texture"], good["camera"],
                      good["feature_map"], good["background"], mode="min")
 
 

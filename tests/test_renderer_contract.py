@@ -10,7 +10,7 @@
   above it where the backend takes the max per sample inside a pixel average (Jensen: the max is
   convex).
 - A backend in one file (tests/_nearest_backend.py) that implements ``render`` only is built by
-  name through ``make_renderer``, ``ntdm.inference.pipeline.Renderers`` and the training
+  name through ``make_renderer``, ``ntdm.inference.models.Renderers`` and the training
   G-buffer code once registered with one line, and its default verbs equal the raster backend's
   hard forward (the same function of the vertices).
 """
@@ -20,10 +20,18 @@ import torch.nn.functional as F
 from _backends import available_backends
 from _nearest_backend import NearestFaceRenderer
 
-import ntdm.renderer as contract
 from ntdm.camera import Camera
 from ntdm.raster import RasterSettings
-from ntdm.renderer import TensorMemo, TensorStamp, compose_similarity, make_renderer, register_backend
+from ntdm.renderer import (
+    BackendRenderer,
+    TensorCache,
+    TensorStamp,
+    checks,
+    compose_similarity,
+    make_renderer,
+    register_backend,
+    registry,
+)
 from ntdm.template import icosphere
 
 H, W, C = 24, 30, 5
@@ -40,7 +48,7 @@ def _scene(seed: int = 0):
     tex = F.normalize(tex.permute(0, 2, 3, 1), dim=-1).contiguous()
     fmap = F.normalize(torch.randn(C, H, W, generator=g), dim=0)
     beta = F.normalize(torch.randn(C, generator=g), dim=0)
-    return dict(verts=verts, faces=f, uv=t, texture=tex, feature_map=fmap, background=beta,
+    return dict(verts=verts, faces=f, template=t, texture=tex, feature_map=fmap, background=beta,
                 weights=torch.rand(H, W, generator=g))
 
 
@@ -105,11 +113,15 @@ def test_a_stamp_tells_a_new_tensor_at_the_same_address_and_version_from_the_old
     b = _on(storage, 64)
     assert (b.data_ptr(), b._version) == (address, version)  # what an address-keyed cache compared
     assert not stamp.matches(b) and stamp.gone
-    memo = TensorMemo()
-    memo.store((b,), "converted")
-    assert memo.holds((b,)) and not memo.holds((b.clone(),)) and not memo.holds((b,), extra="other key")
+    cache, made = TensorCache(4), []
+
+    def get(t, extra=None):
+        return cache.get(t, lambda: made.append(t) or len(made), extra)
+
+    assert get(b) == 1 and get(b) == 1  # held for the same tensor
+    assert get(b.clone()) == 2 and get(b, extra="other key") == 3  # another tensor, another plain key
     b.add_(1.0)  # in place: a new version
-    assert not memo.holds((b,))
+    assert get(b) == 4
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -118,11 +130,11 @@ def test_a_nan_texture_where_a_checked_texture_was_is_checked(backend):
     r = make_renderer(backend, H, W)
     storage = torch.UntypedStorage(4 * s["texture"].numel())
     tex = _on(storage, s["texture"].numel()).view(s["texture"].shape)
-    r.render(s["verts"], s["faces"], s["uv"], tex, _camera())
+    r.render(s["verts"], s["faces"], s["template"], tex, _camera())
     del tex
     bad = _on(storage, s["texture"].numel(), fill=float("nan")).view(s["texture"].shape)
     with pytest.raises(ValueError, match="^texture: expected finite values"):
-        r.render(s["verts"], s["faces"], s["uv"], bad, _camera())
+        r.render(s["verts"], s["faces"], s["template"], bad, _camera())
 
 
 # ---- The default similarity against each backend's own ----
@@ -133,7 +145,7 @@ def _similarities(r, s, mode: str, own: bool):
     a, d = torch.tensor(0.5, requires_grad=True), torch.tensor(5.0, requires_grad=True)
     offset = torch.zeros(3, requires_grad=True)
     verts, cam = s["verts"] + offset, _camera(a, d)
-    args = (verts, s["faces"], s["uv"], s["texture"], cam)
+    args = (verts, s["faces"], s["template"], s["texture"], cam)
     if own:
         out = r.similarity(*args, s["feature_map"], s["background"], mode=mode)
     else:
@@ -160,7 +172,7 @@ def test_raster_similarity_is_the_default_composition_at_one_sample_per_pixel(mo
     assert _close(g_comp, g_own, 1e-5)
     # The foreground rule: f.F_obj > c, decided alike wherever the two are not within rounding.
     c = torch.einsum("chw,c->hw", s["feature_map"], s["background"])
-    f_dot = (s["feature_map"] * r.render(s["verts"], s["faces"], s["uv"], s["texture"], _camera()).features).sum(0)
+    f_dot = (s["feature_map"] * r.render(s["verts"], s["faces"], s["template"], s["texture"], _camera()).features).sum(0)
     clear = (f_dot - c).abs() > 1e-5
     assert torch.equal(comp.foreground[clear], own.foreground[clear]) and int(own.foreground.sum()) > 10
 
@@ -210,14 +222,14 @@ def test_mitsuba_fused_similarity_agrees_with_the_composition_of_its_render(back
 
 @pytest.fixture
 def nearest(monkeypatch):
-    monkeypatch.setattr(contract, "_BACKENDS", dict(contract._BACKENDS))  # undone after the test
+    monkeypatch.setattr(registry, "_BACKENDS", dict(registry._BACKENDS))  # undone after the test
     register_backend("nearest", NearestFaceRenderer)
     return "nearest"
 
 
 def test_a_render_only_backend_renders_as_the_hard_raster(nearest):
     s = _scene()
-    args = (s["verts"], s["faces"], s["uv"], s["texture"], _camera(), s["background"])
+    args = (s["verts"], s["faces"], s["template"], s["texture"], _camera(), s["background"])
     ours = make_renderer(nearest, H, W).render(*args)
     ref = make_renderer("raster", H, W, soft=False).render(*args)
     same = ours.face == ref.face
@@ -235,22 +247,22 @@ def test_a_render_only_backend_gets_the_similarity_and_gbuffer_of_the_contract(n
     value and in the (interior) gradient: the same function of pose and vertices."""
     s = _scene()
     r = make_renderer(nearest, H, W)
-    assert type(r).similarity is contract.BackendRenderer.similarity  # not overridden
+    assert type(r).similarity is BackendRenderer.similarity  # not overridden
     ours, g_ours = _similarities(r, s, mode, own=True)
     ref, g_ref = _similarities(make_renderer("raster", H, W, soft=False), s, mode, own=True)
     assert torch.allclose(ours.score, ref.score, atol=1e-4)  # as the features (see above)
     assert int((ours.foreground != ref.foreground).sum()) <= 2
     assert _close(g_ours, g_ref, 3e-4)
-    gb = r.gbuffer(s["verts"], s["faces"], s["uv"], _camera())
-    gb_ref = make_renderer("raster", H, W).gbuffer(s["verts"], s["faces"], s["uv"], _camera())
+    gb = r.gbuffer(s["verts"], s["faces"], s["template"], _camera())
+    gb_ref = make_renderer("raster", H, W).gbuffer(s["verts"], s["faces"], s["template"], _camera())
     assert int((gb.hit != gb_ref.hit).sum()) <= 2 and gb.hit.dtype == torch.bool
 
 
 def test_a_registered_backend_is_built_by_name_by_inference_and_training(nearest):
     from _inference_fixtures import EllipsoidShapes
 
+    from ntdm.inference.models import Renderers
     from ntdm.inference.objective import Objective, Target, augment_texture
-    from ntdm.inference.pipeline import Renderers
     from ntdm.training.views import surface_view
 
     s = _scene()
@@ -273,13 +285,13 @@ def test_a_registered_backend_has_the_shared_checks_and_batching(nearest):
     s = _scene()
     r = make_renderer(nearest, H, W)
     with pytest.raises(ValueError, match="^verts: expected finite values"):
-        r.render(s["verts"] * float("nan"), s["faces"], s["uv"], s["texture"], _camera())
+        r.render(s["verts"] * float("nan"), s["faces"], s["template"], s["texture"], _camera())
     with pytest.raises(ValueError, match="^mode: expected one of"):
-        r.similarity(s["verts"], s["faces"], s["uv"], s["texture"], _camera(), s["feature_map"], s["background"],
+        r.similarity(s["verts"], s["faces"], s["template"], s["texture"], _camera(), s["feature_map"], s["background"],
                      mode="min")
     cams = Camera.from_pose(torch.tensor([0.5, -1.0]), 0.3, 0.1, 5.0, H, W, focal=_camera().focal)
-    both = r.similarity(s["verts"], s["faces"], s["uv"], s["texture"], cams, s["feature_map"], s["background"])
-    one = r.similarity(s["verts"], s["faces"], s["uv"], s["texture"], cams.index(1), s["feature_map"],
+    both = r.similarity(s["verts"], s["faces"], s["template"], s["texture"], cams, s["feature_map"], s["background"])
+    one = r.similarity(s["verts"], s["faces"], s["template"], s["texture"], cams.index(1), s["feature_map"],
                        s["background"])
     assert both.score.shape == (2, H, W) and both.loss.shape == (2,)
     assert torch.allclose(both.score[1], one.score) and torch.allclose(both.loss[1], one.loss)
@@ -291,21 +303,19 @@ def test_render_loops_run_torch_on_the_threads_the_backend_asks_for():
     backend leaves torch alone."""
     import pytest as _pytest
 
-    from ntdm.renderer import torch_threads_for
-
     before = torch.get_num_threads()
     torch.set_num_threads(2)
     try:
         mitsuba = make_renderer("mitsuba", 8, 8)
         assert mitsuba.torch_threads == 1
-        with torch_threads_for(mitsuba):
+        with mitsuba.loop_threads():
             assert torch.get_num_threads() == 1
         assert torch.get_num_threads() == 2
-        with _pytest.raises(RuntimeError), torch_threads_for(mitsuba):
+        with _pytest.raises(RuntimeError), mitsuba.loop_threads():
             raise RuntimeError("inside")
         assert torch.get_num_threads() == 2
         raster = make_renderer("raster", 8, 8)
-        with torch_threads_for(raster):
+        with raster.loop_threads():
             assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(before)
@@ -313,7 +323,7 @@ def test_render_loops_run_torch_on_the_threads_the_backend_asks_for():
 
 def test_mitsuba_verbs_and_their_backward_run_torch_on_one_cpu_thread(monkeypatch):
     """Inside render / similarity and their backward passes torch runs on the backend's one CPU
-    thread (what torch_threads_for gives a loop), and the caller's setting is restored after."""
+    thread (what loop_threads gives a loop), and the caller's setting is restored after."""
     from ntdm.mi_integrator import bridge
 
     seen = []
@@ -331,9 +341,9 @@ def test_mitsuba_verbs_and_their_backward_run_torch_on_one_cpu_thread(monkeypatc
         s = _scene()
         r = make_renderer("mitsuba", H, W)
         verts = s["verts"].clone().requires_grad_(True)
-        r.render(verts, s["faces"], s["uv"], s["texture"], _camera()).features.sum().backward()
+        r.render(verts, s["faces"], s["template"], s["texture"], _camera()).features.sum().backward()
         assert torch.get_num_threads() == 2
-        out = r.similarity(verts, s["faces"], s["uv"], s["texture"], _camera(), s["feature_map"], s["background"])
+        out = r.similarity(verts, s["faces"], s["template"], s["texture"], _camera(), s["feature_map"], s["background"])
         out.loss.backward()
         assert torch.get_num_threads() == 2
     finally:
@@ -344,8 +354,6 @@ def test_mitsuba_verbs_and_their_backward_run_torch_on_one_cpu_thread(monkeypatc
 
 
 def test_a_tensor_cache_holds_several_tensors_and_forgets_changed_or_gone_ones():
-    from ntdm.renderer import TensorCache
-
     cache, made = TensorCache(2), []
 
     def get(t, extra=None):
@@ -368,17 +376,17 @@ def test_mitsuba_converts_each_of_alternating_textures_once(monkeypatch):
     checked once."""
     from ntdm.mi_integrator import bridge
 
-    conversions, checks = [], []
+    conversions, scans = [], []
     real_texels = bridge.texels
     monkeypatch.setattr(bridge, "texels", lambda t, *a: conversions.append(t) or real_texels(t, *a))
-    real_check = contract.check_texture
-    monkeypatch.setattr(contract, "check_texture", lambda t, *a: checks.append(t) or real_check(t, *a))
+    real_check = checks.check_texture
+    monkeypatch.setattr(checks, "check_texture", lambda t, *a: scans.append(t) or real_check(t, *a))
     s = _scene()
     r = make_renderer("mitsuba", H, W)
     textures = [s["texture"], torch.flip(s["texture"], [0]).contiguous()]
     with torch.no_grad():
-        outs = [r.render(s["verts"], s["faces"], s["uv"], textures[i % 2], _camera()).features for i in range(6)]
-    assert len(conversions) == 2 and len(checks) == 2
+        outs = [r.render(s["verts"], s["faces"], s["template"], textures[i % 2], _camera()).features for i in range(6)]
+    assert len(conversions) == 2 and len(scans) == 2
     assert not torch.allclose(outs[0], outs[1])  # the two textures do render differently
 
 

@@ -22,12 +22,12 @@ def good():
 
 def _render(r, a, **change):
     a = {**a, **change}
-    return r.render(a["verts"], a["faces"], a["uv"], a["texture"], a["camera"], a.get("bg"))
+    return r.render(a["verts"], a["faces"], a["template"], a["texture"], a["camera"], a.get("bg"))
 
 
 def _similarity(r, a, **change):
     a = {**a, **change}
-    return r.similarity(a["verts"], a["faces"], a["uv"], a["texture"], a["camera"], a["feature_map"], a["background"])
+    return r.similarity(a["verts"], a["faces"], a["template"], a["texture"], a["camera"], a["feature_map"], a["background"])
 
 
 # ---- Camera ----
@@ -78,15 +78,15 @@ def test_camera_inside_the_object_is_refused_as_camera_distance(backend, good):
     r = make_renderer(backend, H, W)
     inside = Camera.from_pose(0.2, 0.1, 0.0, 0.1, H, W, focal=100.0)  # the mesh's radius is 0.3
     for call in (lambda: _render(r, good, camera=inside), lambda: _similarity(r, good, camera=inside),
-                 lambda: r.gbuffer(good["verts"], good["faces"], good["uv"], inside)):
+                 lambda: r.gbuffer(good["verts"], good["faces"], good["template"], inside)):
         with pytest.raises(ValueError, match=r"^camera\.distance: expected a camera centre outside the object.*"
                                              r"got distance 0\.1"):
             call()
     # A batch with one camera inside: refused too; just outside the bounding box: renders.
     cams = Camera.from_pose(torch.tensor([0.2, 0.2]), 0.0, 0.0, torch.tensor([5.0, 0.2]), H, W, focal=100.0)
     with pytest.raises(ValueError, match=r"^camera\.distance"):
-        r.gbuffer(good["verts"], good["faces"], good["uv"], cams)
-    r.gbuffer(good["verts"], good["faces"], good["uv"], Camera.from_pose(0.0, 0.0, 0.0, 0.31, H, W, focal=10.0))
+        r.gbuffer(good["verts"], good["faces"], good["template"], cams)
+    r.gbuffer(good["verts"], good["faces"], good["template"], Camera.from_pose(0.0, 0.0, 0.0, 0.31, H, W, focal=10.0))
 
 
 # ---- Feature map and background ----
@@ -177,7 +177,8 @@ def test_texture_without_bins_or_texels(backend, shape, good):
 
 def _infer(image, camera):
     from ntdm.inference.config import InferenceConfig
-    from ntdm.inference.pipeline import Renderers, infer_image
+    from ntdm.inference.models import Renderers
+    from ntdm.inference.pipeline import infer_image
 
     trained = SimpleNamespace(stride=8, categories=[], textures={})
     return infer_image(image, camera, trained, {}, Renderers("raster"), InferenceConfig())
@@ -376,7 +377,7 @@ def test_cli_prints_bad_input_by_name_without_a_traceback(tmp_path, capsys):
 # ---- Dtypes (found by hand after the hypothesis run: double verts or cameras crashed) ----
 
 DTYPES = (torch.float16, torch.bfloat16, torch.float64, torch.int32, torch.int64)
-INPUTS = ("verts", "uv", "texture", "feature_map", "background", "camera", "faces")
+INPUTS = ("verts", "template", "texture", "feature_map", "background", "camera", "faces")
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -390,7 +391,7 @@ def test_every_dtype_renders_or_is_refused_by_name(backend, name, dtype, good):
     else:
         a[name] = a[name].to(dtype)
     for call in (lambda: _render(r, a, bg=a["background"]), lambda: _similarity(r, a),
-                 lambda: r.gbuffer(a["verts"], a["faces"], a["uv"], a["camera"])):
+                 lambda: r.gbuffer(a["verts"], a["faces"], a["template"], a["camera"])):
         try:
             out = call()
         except ValueError as err:

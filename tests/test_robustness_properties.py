@@ -56,7 +56,7 @@ def test_camera_accepts_only_what_it_can_render(az, el, th, d, focal, px, py, h,
 # ---- Renderer entry points ----
 
 _T, _F = icosphere(1)
-BASE = dict(verts=_T * 0.3, faces=_F, uv=_T, texture=torch.randn(7, 4, 4, 3, generator=torch.Generator().manual_seed(0)),
+BASE = dict(verts=_T * 0.3, faces=_F, template=_T, texture=torch.randn(7, 4, 4, 3, generator=torch.Generator().manual_seed(0)),
             feature_map=torch.randn(3, H, W, generator=torch.Generator().manual_seed(1)), background=torch.ones(3))
 
 
@@ -112,11 +112,11 @@ def render_inputs(draw):
 
 def _call(r, a):
     if a["verb"] == "render":
-        return r.render(a["verts"], a["faces"], a["uv"], a["texture"], a["camera"], a["background"])
+        return r.render(a["verts"], a["faces"], a["template"], a["texture"], a["camera"], a["background"])
     if a["verb"] == "similarity":
-        return r.similarity(a["verts"], a["faces"], a["uv"], a["texture"], a["camera"], a["feature_map"],
+        return r.similarity(a["verts"], a["faces"], a["template"], a["texture"], a["camera"], a["feature_map"],
                             a["background"])
-    return r.gbuffer(a["verts"], a["faces"], a["uv"], a["camera"])
+    return r.gbuffer(a["verts"], a["faces"], a["template"], a["camera"])
 
 
 OUTCOMES = {"error": 0, "rendered": 0}
@@ -137,7 +137,7 @@ def test_renderers_give_finite_outputs_or_a_documented_error(renderer, a):
         out = _call(renderer, a)
     except DOCUMENTED as err:
         OUTCOMES["error"] += 1
-        assert str(err).split(":")[0] in {"verts", "faces", "uv", "texture", "feature_map", "background",
+        assert str(err).split(":")[0] in {"verts", "faces", "template", "texture", "feature_map", "background",
                                           "camera", "camera.distance", "mode"} or "batch" in str(err), str(err)
         return
     OUTCOMES["rendered"] += 1

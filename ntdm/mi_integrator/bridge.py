@@ -40,7 +40,7 @@ from torch import Tensor
 
 from ntdm.mi_integrator.integrator import NTDMFeatureIntegrator, PixelWeights, Shading, stored_channels
 from ntdm.mi_integrator.scene import MeshScene, dr, mi, to_float
-from ntdm.renderer import torch_threads
+from ntdm.threads import set_threads
 from ntdm.variant import check_device
 
 TEXEL_DTYPES = ("float16", "float32")
@@ -70,7 +70,7 @@ class RenderJob:
 
 def render_torch_threads() -> int | None:
     """The torch intra-op threads for torch work between Dr.Jit kernels: one on the CPU
-    (``llvm``: Dr.Jit's spinning workers hold the cores; see ntdm.renderer.torch_threads_for),
+    (``llvm``: Dr.Jit's spinning workers hold the cores; see ntdm.threads),
     None (leave them) on a GPU. The verbs and the backward passes run their torch ops under it."""
     return 1 if mi.variant().startswith("llvm") else None
 
@@ -200,7 +200,7 @@ def _feature_forward(ctx, job: RenderJob, verts_cam, rotations, needs: tuple[boo
 def _feature_backward(ctx, grad: Tensor) -> FlatGrads:
     """The one attached pass whose pixel weights are the incoming gradient [H, W, C + 1]."""
     job: RenderJob = ctx.job
-    with torch_threads(render_torch_threads()):
+    with set_threads(torch=render_torch_threads()):
         C = grad.shape[-1] - 1
         g_feat, g_mask = grad[..., :C].float(), grad[..., C].float()
         # Off the object the feature is the background vector: its weighted value is g . beta.
@@ -232,7 +232,7 @@ def _similarity_backward(ctx, grad: Tensor) -> FlatGrads:
     render the attached pass again when the scene no longer holds the forward's vertices."""
     job: RenderJob = ctx.job
     graph, ctx.graph = ctx.graph, None
-    with torch_threads(render_torch_threads()):
+    with set_threads(torch=render_torch_threads()):
         if graph is not None and job.scene.state == graph[1]:
             # The scene still holds this forward's vertices and its graph is unused: traverse it.
             # Its value channel carries the forward's gain, so the incoming gradient weights it.

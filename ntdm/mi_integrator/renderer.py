@@ -27,27 +27,20 @@ from ntdm.mi_integrator.bridge import BRIDGES, DEFAULT_BRIDGE
 from ntdm.mi_integrator.integrator import NTDMFeatureIntegrator, Shading
 from ntdm.mi_integrator.scene import MeshScene, canonical_camera_scene, dr, mi, to_float
 from ntdm.renderer import (
-    BOOL,
-    INT,
-    NON_NEGATIVE_NUMBER,
-    ONE_OF,
-    POSITIVE_INT,
-    POSITIVE_SCALAR,
     BackendRenderer,
     BackendSettings,
     GBuffer,
     RenderOutput,
     SimilarityOutput,
     TensorCache,
-    TensorMemo,
     check_mode,
     join_batch,
     render_background,
-    setting,
     split_batch,
-    torch_threads,
 )
+from ntdm.settings import BOOL, INT, NON_NEGATIVE_NUMBER, ONE_OF, POSITIVE_INT, POSITIVE_SCALAR, setting
 from ntdm.shading import TEMPERATURE, bin_rotations, vertex_normals
+from ntdm.threads import set_threads
 from ntdm.variant import check_device
 
 
@@ -90,10 +83,10 @@ class MitsubaSettings(BackendSettings):
 def _verb_threads(verb):
     """Run a verb's torch work with the renderer's torch threads (one on the CPU: see
     :attr:`MitsubaRenderer.torch_threads`), so a caller's plain loop gets what
-    ntdm.renderer.torch_threads_for gives inference's loops, at least inside the calls."""
+    :meth:`~ntdm.renderer.BackendRenderer.loop_threads` gives inference's loops, at least inside the calls."""
     @functools.wraps(verb)
     def run(self, *args, **kwargs):
-        with torch_threads(self.torch_threads):
+        with self.loop_threads():
             return verb(self, *args, **kwargs)
     return run
 
@@ -106,11 +99,18 @@ class MitsubaRenderer(BackendRenderer):
 
     backend = "mitsuba"
     Settings = MitsubaSettings
+
     @property
     def torch_threads(self) -> int | None:
         """On the CPU Dr.Jit's threads use the cores: render loops run torch on one thread
-        (ntdm.renderer.torch_threads_for); on a GPU torch's threads are left alone."""
+        (:meth:`loop_threads`); on a GPU torch's threads are left alone."""
         return bridge.render_torch_threads()
+
+    @classmethod
+    def render_threads(cls, n: int | None):
+        """Run with Dr.Jit's CPU thread pool at ``n`` threads (None: leave it), restored after: one
+        makes the CPU renders and gradients reproducible bit for bit (ntdm.threads)."""
+        return set_threads(drjit=n)
 
     def __init__(self, height: int, width: int, settings: MitsubaSettings | None = None, **settings_fields):
         super().__init__(height, width, settings, **settings_fields)
@@ -124,7 +124,7 @@ class MitsubaRenderer(BackendRenderer):
         # longer to convert than a render): several at once, for fits of several categories whose
         # steps alternate between their textures (docs/decisions/029-texel-cache.md).
         self._texels = TensorCache(TEXEL_CACHE)
-        self._pw = TensorMemo()  # the feature map's and background's pixel weights
+        self._pw = TensorCache(1)  # the feature map's and background's pixel weights
         T = self.settings.temperature
         # A float temperature: one constant tensor and one opaque Dr.Jit copy (a kernel parameter,
         # not a literal: another value compiles no new kernel); a tensor one is converted per call.
@@ -141,6 +141,10 @@ class MitsubaRenderer(BackendRenderer):
         renderer with ``seed=seed`` would (so a result does not depend on what this renderer
         rendered before, e.g. other images of a resumed batch run)."""
         self._seed0 = int(seed)
+        self._calls = 0
+
+    def restart_samples(self) -> None:
+        """Restart the sample sequence at the last seed given to :meth:`reseed` (else ``settings.seed``)."""
         self._calls = 0
 
     @contextmanager
@@ -183,16 +187,15 @@ class MitsubaRenderer(BackendRenderer):
     def _pixel_weights(self, feature_map: Tensor, background: Tensor, use_max: bool, margin: float = 0.0):
         """(f [H, W, C], offset f.beta [H, W], gain [H, W], their PixelWeights), converted once per
         version of the feature map and background: a search renders one image many times."""
-        key = (bool(use_max), float(margin))
-        if not self._pw.holds((feature_map, background), key):
+        def make():
             f = feature_map.detach().float().permute(1, 2, 0)  # [H, W, C]
             offset = f @ background.detach().float()
             gain = torch.ones_like(offset)
-            self._pw.store((feature_map, background),
-                           (f, offset, gain, bridge.pixel_weights(f, offset, gain, use_max, margin)), key)
-        return self._pw.value
+            return f, offset, gain, bridge.pixel_weights(f, offset, gain, use_max, margin)
 
-    def _job(self, verts_cam: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
+        return self._pw.get((feature_map, background), make, (bool(use_max), float(margin)))
+
+    def _job(self, verts_cam: Tensor, faces: Tensor, template: Tensor, texture: Tensor, camera: Camera,
              background: Tensor, cache_texture: bool = True) -> bridge.RenderJob:
         scene = self._scene_for(verts_cam, faces, camera)
         b, q, _, C = texture.shape
@@ -202,7 +205,8 @@ class MitsubaRenderer(BackendRenderer):
             texels=self._texels_for(texture) if cache_texture else bridge.texels(texture, "float32"),
             n_bins=int(b), size=int(q), channels=int(C),
             rotations=mi.Float(0.0), temperature=temperature,
-            background=to_float(background, "background"), surface=to_float(uv, "uv"), surface_dim=int(uv.shape[1]),
+            background=to_float(background, "background"), surface=to_float(template, "template"),
+            surface_dim=int(template.shape[1]),
             faces=scene.faces, normals=mi.Float(0.0),
         )
         principal = tuple(float(x) for x in camera.principal.detach().cpu().reshape(2))
@@ -224,31 +228,31 @@ class MitsubaRenderer(BackendRenderer):
     # ---- The three verbs ----
 
     @_verb_threads
-    def render(self, verts: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
+    def render(self, verts: Tensor, faces: Tensor, template: Tensor, texture: Tensor, camera: Camera,
                background: Tensor | None = None) -> RenderOutput:
         """Feature image [C, H, W] (``background`` off the object, default 0), coverage and G-buffer."""
-        B = self.check_inputs(verts, faces, uv, camera)
+        B = self.check_inputs(verts, faces, template, camera)
         self.check_texture(texture)
         C = texture.shape[-1]
         background = render_background(background, texture)
         outputs = []
         for v, cam in split_batch(verts, camera, B):
             v_cam, rot, R = self._camera_frame(v, cam, texture.shape[0])
-            job = self._job(v_cam, faces, uv, texture, cam, background)
-            img = bridge.feature_image(job, v_cam, rot, self._temperature, bridge=self.settings.bridge)
+            job = self._job(v_cam, faces, template, texture, cam, background)
+            img = bridge.feature_image(job, v_cam, rot, self._temperature)
             g = self._gbuffer_object_frame(job.gbuffer, R)
             outputs.append(RenderOutput(img[..., :C].permute(2, 0, 1), img[..., C], g.uv, g.normal, g.depth, g.face))
         return join_batch(outputs, B)
 
     @_verb_threads
-    def similarity(self, verts: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
+    def similarity(self, verts: Tensor, faces: Tensor, template: Tensor, texture: Tensor, camera: Camera,
                    feature_map: Tensor, background: Tensor, mode: str = "max",
                    foreground: bool = True, margin: float = 0.0) -> SimilarityOutput:
         """Per-pixel ``max(f.F', f.beta - margin)`` (or ``f.F'``) on the object, ``f.beta`` off it, pixel-averaged:
         the fused pass (one scalar channel; the max is taken per sample, inside the pixel average).
         ``foreground=False`` skips the pixel-centre pass of the FG decision (``foreground`` None)."""
         check_mode(mode, margin)
-        B = self.check_inputs(verts, faces, uv, camera)
+        B = self.check_inputs(verts, faces, template, camera)
         self.check_feature_map(feature_map, background, self.height, self.width)
         self.check_texture(texture, feature_map.shape[0])
         check_device(feature_map, "feature_map")
@@ -256,7 +260,7 @@ class MitsubaRenderer(BackendRenderer):
         outputs = []
         for v, cam in split_batch(verts, camera, B):
             v_cam, rot, _ = self._camera_frame(v, cam, texture.shape[0])
-            job = self._job(v_cam, faces, uv, texture, cam, background)
+            job = self._job(v_cam, faces, template, texture, cam, background)
             # A batch renders its hypotheses one after the other into one scene before the backward
             # pass, so only a lone hypothesis keeps the graph of its forward pass (see the bridge).
             out = bridge.similarity_image(job, v_cam, rot, self._temperature, f, offset, gain,
@@ -268,9 +272,9 @@ class MitsubaRenderer(BackendRenderer):
         return join_batch(outputs, B)
 
     @_verb_threads
-    def gbuffer(self, verts: Tensor, faces: Tensor, uv: Tensor, camera: Camera) -> GBuffer:
+    def gbuffer(self, verts: Tensor, faces: Tensor, template: Tensor, camera: Camera) -> GBuffer:
         """Pixel-centre uv, object-frame normal, depth, face and hit (no gradients)."""
-        B = self.check_inputs(verts, faces, uv, camera)
+        B = self.check_inputs(verts, faces, template, camera)
         dummy = torch.zeros(1, 1, 1, 1, device=verts.device)
         outputs = []
         with torch.no_grad():
@@ -281,7 +285,7 @@ class MitsubaRenderer(BackendRenderer):
                 # (and so a training run's G-buffers); same corner-angle weights.
                 n_cam = vertex_normals(v_cam[None], faces)[0]
                 # The G-buffer reads no texture: keep the cached one for the next render.
-                job = self._job(v_cam, faces, uv, dummy, cam, dummy.reshape(1), cache_texture=False)
+                job = self._job(v_cam, faces, template, dummy, cam, dummy.reshape(1), cache_texture=False)
                 g = bridge.gbuffer_arrays(job, v_cam, rot, normals_cam=n_cam)
                 outputs.append(self._gbuffer_object_frame(g, R))
         return join_batch(outputs, B)

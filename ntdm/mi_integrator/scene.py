@@ -20,7 +20,7 @@ import torch
 from torch import Tensor
 
 from ntdm.io import to_list, to_numpy
-from ntdm.renderer import TensorMemo
+from ntdm.renderer import TensorCache
 from ntdm.variant import check_device, mitsuba
 
 mi = mitsuba()
@@ -102,7 +102,7 @@ class MeshScene:
         self._intrinsics = (float(focal), float(principal[0]), float(principal[1]))
         self._state = 0
         self._next_state = 1
-        self._faces_same = TensorMemo()  # the faces tensor last found equal to this scene's faces
+        self._faces_same = TensorCache(1)  # whether the faces tensor last compared equals this scene's faces
         self._faces_t: Tensor | None = None
 
     def set_intrinsics(self, focal: float, principal: tuple[float, float]) -> None:
@@ -142,14 +142,12 @@ class MeshScene:
     def same_topology(self, n_vertices: int, faces: Tensor) -> bool:
         if n_vertices != self.n_vertices or faces.shape[0] != self.n_faces:
             return False
-        if self._faces_same.holds((faces,)):  # the tensor compared last time, unchanged
-            return True
+        return self._faces_same.get(faces, lambda: self._equal_faces(faces))
+
+    def _equal_faces(self, faces: Tensor) -> bool:
         if self._faces_t is None or self._faces_t.device != faces.device:
             self._faces_t = torch.as_tensor(self.faces_np).to(faces.device)
-        same = bool(torch.equal(faces.detach().long(), self._faces_t))
-        if same:
-            self._faces_same.store((faces,), True)
-        return same
+        return bool(torch.equal(faces.detach().long(), self._faces_t))
 
 
 def to_float(t: Tensor, name: str = "tensor") -> "mi.Float":

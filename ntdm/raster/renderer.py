@@ -26,7 +26,8 @@ closed             True       refuse open meshes (an edge of one face); False re
 What comes out and how the soft mask enters it (per pixel; ``beta`` the background vector):
 
 - ``mask`` = ``alpha``: the soft coverage (ntdm.raster.soft), or with ``soft=False`` the hard
-  coverage of the pixel's s x s sample points (no gradient: a step function of the vertices);
+  coverage of the pixel's s x s sample points (a step function of the vertices: a backward
+  through it raises a RuntimeError saying so, :data:`HARD_COVERAGE_GRADIENT`);
 - ``features`` = ``alpha * F_obj + (1 - alpha) * beta``: the object colour composited with the
   coverage over the background, i.e. the box average of ``F'`` on the object and ``beta`` off it
   when ``alpha`` is the exact coverage. ``F_obj`` is the depth-softmax blend of the faces near the
@@ -54,11 +55,6 @@ from ntdm.camera import Camera
 from ntdm.raster import soft as soft_ops
 from ntdm.raster.rasterize import DEFAULT_CHUNK, barycentrics, interpolate, pixel_centres, rasterize
 from ntdm.renderer import (
-    BOOL,
-    OPTIONAL_POSITIVE_INT,
-    POSITIVE_INT,
-    POSITIVE_NUMBER,
-    POSITIVE_SCALAR,
     BackendRenderer,
     BackendSettings,
     GBuffer,
@@ -67,9 +63,9 @@ from ntdm.renderer import (
     batch_size,
     check_mode,
     render_background,
-    setting,
     unbatch,
 )
+from ntdm.settings import BOOL, OPTIONAL_POSITIVE_INT, POSITIVE_INT, POSITIVE_NUMBER, POSITIVE_SCALAR, setting
 from ntdm.shading import TEMPERATURE, shade, surface_uv, vertex_normals
 
 
@@ -93,6 +89,26 @@ class RasterSettings(BackendSettings):
         if not self.z_near < self.z_far:
             raise ValueError(f"RasterSettings.z_near, z_far: expected 0 < z_near < z_far, "
                              f"got {self.z_near}, {self.z_far}")
+
+
+HARD_COVERAGE_GRADIENT = (
+    "RasterRenderer(soft=False): the hard coverage `mask` is a step function of the vertices and the "
+    "camera and has no gradient (its derivative lives on the silhouette, which a hard z-buffer does not "
+    "sample); render with soft=True (the default) or the mitsuba backend for visibility gradients, or "
+    "detach the mask")
+
+
+class _HardCoverage(torch.autograd.Function):
+    """The hard coverage, an output of the graph of the differentiable inputs whose backward
+    refuses with :data:`HARD_COVERAGE_GRADIENT`."""
+
+    @staticmethod
+    def forward(ctx, mask: Tensor, *inputs: Tensor) -> Tensor:
+        return mask.clone()
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):
+        raise RuntimeError(HARD_COVERAGE_GRADIENT)
 
 
 @dataclass
@@ -131,14 +147,14 @@ class RasterRenderer(BackendRenderer):
 
     # ---- Public verbs ----
 
-    def render(self, verts: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
+    def render(self, verts: Tensor, faces: Tensor, template: Tensor, texture: Tensor, camera: Camera,
                background: Tensor | None = None) -> RenderOutput:
         """Feature image [(B,) C, H, W], coverage [(B,) H, W] and the G-buffer of the textured mesh."""
-        B = self.check_inputs(verts, faces, uv, camera)
+        B = self.check_inputs(verts, faces, template, camera)
         self.check_texture(texture)
         C = texture.shape[-1]
         background = render_background(background, texture)
-        scene = self._scene(verts, faces, uv, camera)
+        scene = self._scene(verts, faces, template, camera)
         alpha, pidx, f_obj = self._coverage_and_colour(scene, texture)
         obj = torch.zeros(scene.n_samples, C, dtype=f_obj.dtype, device=f_obj.device).index_put((pidx,), f_obj)
         a = alpha.unsqueeze(-1)
@@ -146,10 +162,11 @@ class RasterRenderer(BackendRenderer):
         feat = feat.view(scene.batch, scene.height, scene.width, C).permute(0, 3, 1, 2)
         features = self._box(feat)
         mask = self._box(alpha.view(scene.batch, 1, scene.height, scene.width))[:, 0]
-        g = self._gbuffer(verts, faces, uv, camera)
+        g = self._gbuffer(verts, faces, template, camera)
+        mask = self._output_mask(mask, verts, camera)
         return unbatch(B, RenderOutput(features, mask, g.uv, g.normal, g.depth, g.face))
 
-    def similarity(self, verts: Tensor, faces: Tensor, uv: Tensor, texture: Tensor, camera: Camera,
+    def similarity(self, verts: Tensor, faces: Tensor, template: Tensor, texture: Tensor, camera: Camera,
                    feature_map: Tensor, background: Tensor, mode: str = "max",
                    foreground: bool = True, margin: float = 0.0) -> SimilarityOutput:
         """Per-pixel score ``alpha * max(f.F_obj, f.beta - margin) + (1 - alpha) * f.beta`` and the loss: the
@@ -157,10 +174,10 @@ class RasterRenderer(BackendRenderer):
         ``supersample > 1`` inside the pixel average). The FG decision comes out of the same pass,
         so ``foreground=False`` changes nothing."""
         check_mode(mode, margin)
-        B = self.check_inputs(verts, faces, uv, camera)
+        B = self.check_inputs(verts, faces, template, camera)
         self.check_feature_map(feature_map, background, self.height, self.width)
         self.check_texture(texture, feature_map.shape[0])
-        scene = self._scene(verts, faces, uv, camera)
+        scene = self._scene(verts, faces, template, camera)
         alpha, pidx, f_obj = self._coverage_and_colour(scene, texture)
         s = scene.scale
         fmap = feature_map.to(f_obj)
@@ -182,19 +199,29 @@ class RasterRenderer(BackendRenderer):
         with torch.no_grad():
             covered = self._box((alpha * dot_obj).view(grid))[:, 0]
             f_dot_obj = covered / mask.clamp_min(1e-12)
-            hit = self._gbuffer(verts, faces, uv, camera).hit
+            hit = self._gbuffer(verts, faces, template, camera).hit
             foreground = hit & (f_dot_obj > dot_bg - margin)
         loss = 1.0 - score.mean(dim=(-2, -1))
-        return unbatch(B, SimilarityOutput(score, foreground, mask, loss))
+        return unbatch(B, SimilarityOutput(score, foreground, self._output_mask(mask, verts, camera), loss))
 
-    def gbuffer(self, verts: Tensor, faces: Tensor, uv: Tensor, camera: Camera) -> GBuffer:
+    def gbuffer(self, verts: Tensor, faces: Tensor, template: Tensor, camera: Camera) -> GBuffer:
         """uv, normal, depth, face and hit at the pixel centres (first hit; no gradients)."""
-        B = self.check_inputs(verts, faces, uv, camera)
-        return unbatch(B, self._gbuffer(verts, faces, uv, camera))
+        B = self.check_inputs(verts, faces, template, camera)
+        return unbatch(B, self._gbuffer(verts, faces, template, camera))
 
     # ---- Internals ----
 
-    def _scene(self, verts: Tensor, faces: Tensor, uv: Tensor, camera: Camera, scale: int | None = None) -> _Scene:
+    def _output_mask(self, mask: Tensor, verts: Tensor, camera: Camera) -> Tensor:
+        """The coverage as the verbs return it: with ``soft=False``, while a gradient could be asked
+        for, tied to the differentiable inputs by :class:`_HardCoverage`, whose backward explains
+        that the hard coverage has none (instead of torch's "does not require grad")."""
+        if self.settings.soft or not torch.is_grad_enabled():
+            return mask
+        inputs = [t for t in (verts, camera.azimuth, camera.elevation, camera.theta, camera.distance,
+                              camera.principal) if t.requires_grad]
+        return _HardCoverage.apply(mask, *inputs) if inputs else mask
+
+    def _scene(self, verts: Tensor, faces: Tensor, template: Tensor, camera: Camera, scale: int | None = None) -> _Scene:
         s = self.settings.supersample if scale is None else scale
         B = batch_size(verts, camera) or 1
         v = verts.float()
@@ -204,7 +231,7 @@ class RasterRenderer(BackendRenderer):
         pix, depth = pix.expand(B, -1, -1), depth.expand(B, -1)
         centre = camera.center().float().expand(B, 3)
         faces = faces.long()
-        return _Scene(verts=v, faces=faces, attr=uv.float().unsqueeze(0), normals=vertex_normals(v, faces),
+        return _Scene(verts=v, faces=faces, attr=template.float().unsqueeze(0), normals=vertex_normals(v, faces),
                       centre=centre, pix=pix, depth=depth, height=self.height * s, width=self.width * s,
                       scale=s)
 
@@ -244,9 +271,9 @@ class RasterRenderer(BackendRenderer):
         f_obj = torch.zeros(pidx.numel(), colour.shape[-1], dtype=colour.dtype, device=colour.device)
         return alpha.to(texture.dtype), pidx, f_obj.index_add(0, inverse, colour)
 
-    def _gbuffer(self, verts: Tensor, faces: Tensor, uv: Tensor, camera: Camera) -> GBuffer:
+    def _gbuffer(self, verts: Tensor, faces: Tensor, template: Tensor, camera: Camera) -> GBuffer:
         with torch.no_grad():
-            sc = self._scene(verts, faces, uv, camera, scale=1)
+            sc = self._scene(verts, faces, template, camera, scale=1)
             H, W, B = sc.height, sc.width, sc.batch
             frag = rasterize(sc.pix, sc.depth, sc.faces, H, W, self.settings.chunk)
             pidx = torch.nonzero(frag.hit.reshape(-1)).squeeze(1)
