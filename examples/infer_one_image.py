@@ -55,7 +55,8 @@ def main(argv=None) -> dict:
     err = math.degrees(float(rotation_error(res.R, R_gt)))
     numbers = {"run": str(run), "image": item["name"], "split": args.split, "subset": args.subset,
                "true_category": item["category"], "category": res.category, "pose_error_deg": err,
-               "loss": float(res.fit.loss), "time_s": res.time_s, "steps_used": res.steps_used}
+               "loss": float(res.fit.loss), "time_s": res.time_s,
+               "steps_used": {c: f.steps for c, f in res.fits.items()}}
     if item["amodal_mask"] is not None:
         gt, pred = item["amodal_mask"], res.amodal_mask
         numbers["amodal_iou"] = float((gt & pred).sum() / (gt | pred).sum().clamp_min(1))

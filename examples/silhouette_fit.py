@@ -26,7 +26,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import figure, parser, save, seed_everything  # noqa: E402
 
 from ntdm import Camera, make_renderer  # noqa: E402
-from ntdm.renderer import torch_threads_for  # noqa: E402
 from ntdm.template import icosphere  # noqa: E402
 
 T_TRUE = (0.12, -0.08, 0.14)  # object units; |T_TRUE| = 0.20
@@ -45,7 +44,7 @@ def fit(renderer, verts, faces, texture, camera, target, what: str, steps: int, 
     params = [t] if what == "translation" else [log_s]
     opt = torch.optim.Adam(params, lr=lr)
     history = []
-    with torch_threads_for(renderer):
+    with renderer.loop_threads():
         for _ in range(steps):
             v = (verts * log_s.exp() + t) if what == "translation" else (verts * log_s.exp() + torch.tensor(T_TRUE))
             mask = renderer.render(v, faces, verts, texture, camera).mask

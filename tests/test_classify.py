@@ -18,10 +18,11 @@ from _inference_fixtures import EllipsoidShapes, FixedFeatures, make_scene, smoo
 
 from ntdm.camera import Camera
 from ntdm.evaluation import ImageScore, summarize
+from ntdm.inference.choice import shared_pose_losses
 from ntdm.inference.config import InferenceConfig
-from ntdm.inference.fit import shared_pose_losses
+from ntdm.inference.models import Renderers
 from ntdm.inference.objective import Target, augment_texture
-from ntdm.inference.pipeline import Renderers, infer_image
+from ntdm.inference.pipeline import infer_image
 from ntdm.renderer import make_renderer
 
 H, W, FOCAL = 32, 40, 180.0
@@ -70,7 +71,7 @@ def test_the_rules_disagree_and_the_configured_one_names_the_class(world, tmp_pa
     sep, shared = _infer(world, "separate"), _infer(world, "shared-pose")
     for res in (sep, shared):
         assert (res.category_separate, res.category_shared_pose) == ("car", "bus")
-        assert res.losses["car"] < res.losses["bus"]
+        assert res.fits["car"].loss < res.fits["bus"].loss
         assert res.shared_pose_losses["bus"] < res.shared_pose_losses["car"]
         assert res.fit.category == "car"  # pose, shape and masks are the best fit's under either rule
     assert (sep.category, shared.category) == ("car", "bus")
@@ -84,7 +85,7 @@ def test_the_rules_disagree_and_the_configured_one_names_the_class(world, tmp_pa
                                    export_mesh=False))
     assert (rec["category"], rec["category_separate"], rec["category_shared_pose"]) == ("bus", "car", "bus")
     assert rec["classify"] == "shared-pose" and set(rec["shared_pose_losses"]) == {"car", "bus"}
-    assert json.loads(json.dumps(rec["losses"])) == pytest.approx(shared.losses)
+    assert json.loads(json.dumps(rec["losses"])) == pytest.approx({c: f.loss for c, f in shared.fits.items()})
 
 
 def test_pose_accuracy_over_correctly_classified_images():

@@ -244,8 +244,9 @@ def test_two_default_mitsuba_runs_give_the_same_poses_and_classes(pipeline, tmp_
 
 
 def test_a_worker_that_cannot_load_the_models_stops_the_run_naming_it(pipeline, tmp_path):
-    from ntdm.inference.batch import infer_dataset, load_models
+    from ntdm.inference.batch import infer_dataset
     from ntdm.inference.config import InferenceConfig
+    from ntdm.inference.models import load_models
 
     trained, shapes = load_models(pipeline / "run", pipeline / "shapes")
     cfg = InferenceConfig(steps=2, init_batch=144)

@@ -72,7 +72,8 @@ def test_coverage_cost_enters_the_category_comparison(monkeypatch):
     above the loss gap makes the image's own category lose the pruning, and the result records
     the costs; without the setting, or under a loss mode other than "max", none is charged or
     recorded and the true category wins."""
-    from ntdm.inference.pipeline import Renderers, infer_image
+    from ntdm.inference.models import Renderers
+    from ntdm.inference.pipeline import infer_image
     from ntdm.training.artifacts import TrainedModel
 
     car = EllipsoidShapes("car", (0.6, 0.3, 0.25), torch.tensor([[0.2, 0.0, 0.0], [0.0, 0.2, 0.0]]))
@@ -87,16 +88,19 @@ def test_coverage_cost_enters_the_category_comparison(monkeypatch):
     image = torch.rand(3, 8 * H, 8 * W)
     shapes = {"car": car, "bus": bus}
 
+    def costs(res) -> dict:
+        return {c: s.coverage_cost for c, s in res.searches.items()}
+
     plain = infer_image(image, cam_img, trained, shapes, Renderers("raster"), cfg)
-    assert plain.category == "car" and plain.coverage_costs is None
+    assert plain.category == "car" and costs(plain) == {"car": None, "bus": None}
 
     real = infer_image(image, cam_img, trained, shapes, Renderers("raster"),
                        InferenceConfig(**{**cfg.to_dict(), "coverage_cost": True}))
-    assert set(real.coverage_costs) == {"car", "bus"} and all(v >= 0 for v in real.coverage_costs.values())
+    assert set(costs(real)) == {"car", "bus"} and all(v >= 0 for v in costs(real).values())
     assert real.category == "car"  # the true category's gains are real, not chance
     plain_mode = infer_image(image, cam_img, trained, shapes, Renderers("raster"),
                              InferenceConfig(**{**cfg.to_dict(), "coverage_cost": True, "loss_mode": "plain"}))
-    assert plain_mode.coverage_costs is None  # the cost prices the max rule only: nothing charged
+    assert costs(plain_mode) == {"car": None, "bus": None}  # the cost prices the max rule only: nothing charged
 
     calls = []
 
@@ -108,7 +112,7 @@ def test_coverage_cost_enters_the_category_comparison(monkeypatch):
     res = infer_image(image, cam_img, trained, shapes, Renderers("raster"),
                       InferenceConfig(**{**cfg.to_dict(), "coverage_cost": True}))
     assert sorted(calls) == ["bus", "car"]
-    assert res.category == "bus" and res.pruned == ["car"] and res.coverage_costs == {"car": 10.0, "bus": 0.0}
+    assert res.category == "bus" and res.pruned == ["car"] and costs(res) == {"car": 10.0, "bus": 0.0}
 
 
 def test_the_cpu_default_charges_coverage_and_the_paper_does_not():

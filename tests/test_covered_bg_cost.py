@@ -9,10 +9,10 @@ from _inference_fixtures import EllipsoidShapes, make_scene, smooth_texture
 
 from ntdm.camera import Camera
 from ntdm.inference.config import InferenceConfig, cpu_config
-from ntdm.inference.fit import initial_search, search_from_maps
 from ntdm.inference.init_grid import initial_latents, pose_grid
+from ntdm.inference.models import Renderers
 from ntdm.inference.objective import Objective, Target, augment_texture, pixel_rule
-from ntdm.inference.pipeline import Renderers
+from ntdm.inference.search import initial_search, search_from_maps
 from ntdm.renderer import compose_similarity, make_renderer
 from ntdm.template import icosphere
 

@@ -12,9 +12,10 @@ from _inference_fixtures import EllipsoidShapes, FixedFeatures, make_scene, pose
 
 from ntdm.camera import Camera
 from ntdm.inference.config import InferenceConfig
-from ntdm.inference.fit import fit_category, initial_search
+from ntdm.inference.fit import fit_categories
 from ntdm.inference.init_grid import initial_latents, pose_grid
 from ntdm.inference.objective import Target, augment_texture, clutter_scores
+from ntdm.inference.search import initial_search
 from ntdm.renderer import make_renderer
 
 H, W, FOCAL = 32, 40, 180.0
@@ -99,7 +100,9 @@ def test_fit_recovers_pose_and_mask(shapes, backend, occluded):
     tex = smooth_texture(16)
     scene = make_scene(r, shapes, tex, _camera(**TRUE), shapes.one_hot(2), occluder_frac=0.3 if occluded else 0.0)
     cfg = InferenceConfig(steps=80, init_batch=72)
-    fit = fit_category(r, shapes, tex, Target(scene.feature_map, scene.bank), _camera(**TRUE), cfg)
+    target = Target(scene.feature_map, scene.bank)
+    search = initial_search(r, shapes, augment_texture(tex), target, _camera(**TRUE), cfg)
+    fit = fit_categories(r, {"car": shapes}, {"car": tex}, target, _camera(**TRUE), cfg, {"car": search})["car"]
     assert pose_error(fit, scene.camera) < math.pi / 18
     assert _iou(r, shapes, fit, scene.amodal) >= 0.9
     assert fit.loss <= fit.init_loss + 1e-6
@@ -111,7 +114,8 @@ def test_fit_recovers_pose_and_mask(shapes, backend, occluded):
 def test_class_is_right_when_two_categories_compete(shapes):
     """Image of the 'car' model; the 'bus' model has another texture and shape: infer_image must
     pick car, with masks at image resolution that are consistent."""
-    from ntdm.inference.pipeline import Renderers, infer_image
+    from ntdm.inference.models import Renderers
+    from ntdm.inference.pipeline import infer_image
     from ntdm.training.artifacts import TrainedModel
 
     bus = EllipsoidShapes("bus", (0.3, 0.5, 0.4), torch.tensor([[0.1, 0.1, 0.0], [0.0, -0.1, 0.1]]))
@@ -125,23 +129,24 @@ def test_class_is_right_when_two_categories_compete(shapes):
     res = infer_image(torch.rand(3, 8 * H, 8 * W), cam_img, trained, {"car": shapes, "bus": bus},
                       Renderers("raster"), cfg)
     assert res.category == "car"
-    assert res.losses["car"] < res.losses["bus"]
+    assert res.fits["car"].loss < res.fits["bus"].loss
     assert res.amodal_mask.shape == (8 * H, 8 * W)
     assert not bool((res.visible_mask & ~res.amodal_mask).any())
     assert bool((res.occlusion_mask == (res.amodal_mask & ~res.visible_mask)).all())
     pruned = infer_image(torch.rand(3, 8 * H, 8 * W), cam_img, trained, {"car": shapes, "bus": bus},
                          Renderers("raster"), InferenceConfig(**{**cfg.to_dict(), "prune_top": 1}))
-    assert pruned.category == "car" and pruned.pruned == ["bus"] and set(pruned.losses) == {"car"}
+    assert pruned.category == "car" and pruned.pruned == ["bus"] and set(pruned.fits) == {"car"}
 
 
 def test_one_drjit_thread_makes_mitsuba_fits_reproducible_and_search_path_independent(shapes):
-    """With one Dr.Jit thread (InferenceConfig.render_threads = 1, ntdm.renderer.drjit_threads)
+    """With one Dr.Jit thread (InferenceConfig.render_threads = 1, ntdm.set_threads(drjit=1))
     the Mitsuba backend's inference is deterministic: the same call twice gives the same pose,
     shape and loss bit for bit. And the fits restart their samples after the search
     (Renderers.restart_samples): a direct search, which renders every hypothesis, and a cached
     one, which renders none, pick the same grid pose here and then fit to the same result."""
-    from ntdm.inference.pipeline import Renderers, infer_image
-    from ntdm.renderer import drjit_threads
+    from ntdm.inference.models import Renderers
+    from ntdm.inference.pipeline import infer_image
+    from ntdm.threads import set_threads
     from ntdm.training.artifacts import TrainedModel
 
     tex = smooth_texture(16, seed=0)
@@ -158,9 +163,9 @@ def test_one_drjit_thread_makes_mitsuba_fits_reproducible_and_search_path_indepe
         res = infer_image(torch.rand(3, 8 * H, 8 * W, generator=torch.Generator().manual_seed(0)), cam_img, trained,
                           {"car": shapes}, renderers, InferenceConfig(**base, search=search))
         h = res.fit.result
-        return res.R, torch.cat([h.z, h.scale]), h.distance, res.losses["car"], res.search["car"]
+        return res.R, torch.cat([h.z, h.scale]), h.distance, res.fits["car"].loss, res.searches["car"].how
 
-    with drjit_threads(1):
+    with set_threads(drjit=1):
         first, again, direct = run("cached"), run("cached"), run("direct")
     assert first[4] == "cached" and direct[4] == "direct"
     for a, b in ((first, again), (first, direct)):

@@ -7,19 +7,11 @@ import torch
 from _inference_fixtures import EllipsoidShapes, make_scene, smooth_texture
 
 from ntdm.camera import Camera, pose_rotation, rotation_error
+from ntdm.inference.choice import choose_start
 from ntdm.inference.config import InferenceConfig
-from ntdm.inference.fit import (
-    FitProblem,
-    Hypothesis,
-    _Adam,
-    _batched_loss,
-    choose_start,
-    converged,
-    fit_categories,
-    optimize_many,
-)
+from ntdm.inference.fit import FitProblem, Hypothesis, _Adam, _batched_loss, converged, fit_categories, optimize_many
+from ntdm.inference.models import Renderers
 from ntdm.inference.objective import Objective, Target, augment_texture
-from ntdm.inference.pipeline import Renderers
 
 H, W, FOCAL = 32, 40, 180.0
 
@@ -148,18 +140,18 @@ def test_the_flip_start_recovers_a_search_that_picked_the_mirror(shapes, scene):
     assert float(fits[True].start.azimuth) == pytest.approx(a) and fits[True].init_loss == 1.0
     # every start's outcome is recorded: the search's pick first, its flip second, the flip chosen
     first, second = fits[True].starts
-    assert (first["flip"], first["chosen"], second["flip"], second["chosen"]) == (False, False, True, True)
-    assert first["start"] == pytest.approx([a + math.pi, e, t]) and second["start"] == pytest.approx([a, e, t])
-    assert second["loss"] == fits[True].loss and first["loss"] > second["loss"]
-    assert [fits[False].starts[0][k] for k in ("flip", "chosen")] == [False, True] and len(fits[False].starts) == 1
+    assert (first.flip, first.chosen, second.flip, second.chosen) == (False, False, True, True)
+    assert first.start == pytest.approx((a + math.pi, e, t)) and second.start == pytest.approx((a, e, t))
+    assert second.loss == fits[True].loss and first.loss > second.loss
+    assert (fits[False].starts[0].flip, fits[False].starts[0].chosen) == (False, True) and len(fits[False].starts) == 1
     # A margin above the flip's gain keeps the search's pick (the same fits, the other choice);
     # one below it does not.
-    gain = first["loss"] - second["loss"]
+    gain = first.loss - second.loss
     for margin, flip_wins in ((gain + 1e-3, False), (gain - 1e-3, True)):
         cfg = InferenceConfig(steps=30, flip_start=True, flip_margin=margin)
         fit = fit_categories(r, {"car": shapes}, {"car": tex}, target, camera0, cfg, {"car": search})["car"]
-        assert [o["chosen"] for o in fit.starts] == [not flip_wins, flip_wins]
-        assert fit.loss == pytest.approx(fit.starts[int(flip_wins)]["loss"])
+        assert [o.chosen for o in fit.starts] == [not flip_wins, flip_wins]
+        assert fit.loss == pytest.approx(fit.starts[int(flip_wins)].loss)
         assert float(fit.start.azimuth) == pytest.approx(a if flip_wins else a + math.pi)
 
 

@@ -36,7 +36,7 @@ def test_config_round_trip():
 
 
 def test_model_of_another_version_or_missing_fields(tmp_path):
-    from ntdm.inference.batch import load_models
+    from ntdm.inference.models import load_models
 
     torch.save({"format_version": 99}, tmp_path / "model.pt")
     with pytest.raises(ValueError, match="format_version 99"):
@@ -84,8 +84,8 @@ def test_upsampled_features_are_unit_and_the_stride_must_divide_the_backbones():
 def test_starting_points_skip_poses_close_to_a_better_one():
     import math
 
-    from ntdm.inference.fit import starting_points
     from ntdm.inference.init_grid import pose_grid
+    from ntdm.inference.search import starting_points
 
     az, el, th = pose_grid(InferenceConfig())
     poses = torch.stack([az, el, th], -1)  # [144, 3]
@@ -106,8 +106,8 @@ def test_flip_points_add_the_mirror_grid_pose_with_its_best_latent():
     import math
 
     from ntdm.camera import pose_rotation, rotation_error
-    from ntdm.inference.fit import flip_points, starting_points
     from ntdm.inference.init_grid import pose_grid
+    from ntdm.inference.search import flip_points, starting_points
 
     az, el, th = pose_grid(InferenceConfig())  # 12 azimuths: a + pi is a grid azimuth
     poses = torch.stack([az, el, th], -1)

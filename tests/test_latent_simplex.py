@@ -7,8 +7,8 @@ from _inference_fixtures import EllipsoidShapes, make_scene, smooth_texture
 from ntdm.camera import Camera
 from ntdm.inference.config import InferenceConfig
 from ntdm.inference.fit import FitProblem, Hypothesis, optimize_many, project_to_simplex
+from ntdm.inference.models import Renderers
 from ntdm.inference.objective import Target, augment_texture
-from ntdm.inference.pipeline import Renderers
 
 H, W, FOCAL = 32, 40, 180.0
 

@@ -12,10 +12,11 @@ from _inference_fixtures import EllipsoidShapes, make_scene, smooth_texture
 
 from ntdm.camera import Camera
 from ntdm.inference.config import InferenceConfig
-from ntdm.inference.fit import FitProblem, Hypothesis, fit_categories, initial_search, optimize_many, search_from_maps
+from ntdm.inference.fit import FitProblem, Hypothesis, fit_categories, optimize_many
 from ntdm.inference.init_grid import initial_latents, pose_grid
+from ntdm.inference.models import Renderers
 from ntdm.inference.objective import LOSS_MODES, PIXEL_RULES, Objective, Target, augment_texture
-from ntdm.inference.pipeline import Renderers
+from ntdm.inference.search import initial_search, search_from_maps
 from ntdm.renderer import make_renderer
 
 H, W, FOCAL = 32, 40, 180.0

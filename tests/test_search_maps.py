@@ -15,12 +15,11 @@ from _inference_fixtures import EllipsoidShapes, make_scene, smooth_texture
 
 from ntdm.camera import Camera
 from ntdm.inference.config import InferenceConfig
-from ntdm.inference.fit import initial_search, rerank_search, score_hypotheses, search_from_maps
 from ntdm.inference.init_grid import initial_latents, pose_grid
+from ntdm.inference.map_store import SearchMapStore, maps_seed
+from ntdm.inference.models import Renderers
 from ntdm.inference.objective import Target, augment_texture
-from ntdm.inference.pipeline import Renderers
-from ntdm.inference.search_maps import SearchMapStore, maps_seed
-from ntdm.renderer import common_samples
+from ntdm.inference.search import initial_search, rerank_search, score_hypotheses, search_from_maps
 
 H, W, FOCAL = 32, 40, 180.0
 GRID = dict(n_azimuth=12, n_elevation=2, n_theta=1)
@@ -102,7 +101,7 @@ def test_changed_texture_or_shape_renders_new_maps(shapes, tmp_path):
     tex = smooth_texture(16)
     target = _target(rs.get(H, W), shapes, tex)
     cfg = InferenceConfig(**GRID)
-    store = SearchMapStore(rs, tmp_path, cfg.search_margin, cfg.search_dtype, cfg.init_batch)
+    store = SearchMapStore(rs.backend, rs.settings, tmp_path, cfg.search_margin, cfg.search_dtype, cfg.init_batch)
     _both(rs, shapes, tex, target, cfg, _camera(), store)
     _both(rs, shapes, tex, target, cfg, _camera(), store)
     assert store.rendered == 1
@@ -116,7 +115,7 @@ def test_changed_texture_or_shape_renders_new_maps(shapes, tmp_path):
     _both(rs, wider, tex, target, cfg, _camera(), store)
     assert store.rendered == 4
     # A new store (a new process) finds every map set on disk and renders nothing.
-    again = SearchMapStore(rs, tmp_path, cfg.search_margin, cfg.search_dtype, cfg.init_batch)
+    again = SearchMapStore(rs.backend, rs.settings, tmp_path, cfg.search_margin, cfg.search_dtype, cfg.init_batch)
     direct, cached_disk = _both(rs, shapes, other_tex, target, cfg, _camera(), again)
     assert again.rendered == 0 and torch.equal(cached_disk, cached)
 
@@ -126,10 +125,10 @@ def test_a_damaged_map_folder_is_rendered_again(shapes, tmp_path):
     tex = smooth_texture(16)
     target = _target(rs.get(H, W), shapes, tex)
     cfg = InferenceConfig(**GRID)
-    _both(rs, shapes, tex, target, cfg, _camera(), SearchMapStore(rs, tmp_path, 4, "float16", 48))
+    _both(rs, shapes, tex, target, cfg, _camera(), SearchMapStore(rs.backend, rs.settings, tmp_path, 4, "float16", 48))
     (g,) = tmp_path.glob("car-*/*/G.npy")
     g.write_bytes(g.read_bytes()[:100])  # truncated, as a killed copy would leave it
-    store = SearchMapStore(rs, tmp_path, 4, "float16", 48)
+    store = SearchMapStore(rs.backend, rs.settings, tmp_path, 4, "float16", 48)
     direct, cached = _both(rs, shapes, tex, target, cfg, _camera(), store)
     assert store.rendered == 1 and torch.allclose(cached, direct, rtol=1e-4, atol=0)
 
@@ -178,7 +177,7 @@ def test_common_samples_repeat_one_seed_and_leave_the_sequence_alone(shapes):
     a, b = Renderers("mitsuba", seed=5).get(H, W), Renderers("mitsuba", seed=5).get(H, W)
     first, second = render(b), render(b)  # b: the plain sequence of seed 5
     assert not torch.equal(first, second)  # the sequence moves: the rim pixels' samples differ
-    with common_samples(a):
+    with a.common_samples():
         inside = [render(a) for _ in range(3)]
     assert all(torch.equal(x, first) for x in inside)  # every call: the samples of seed 5
     assert torch.equal(render(a), first)  # and the sequence did not move

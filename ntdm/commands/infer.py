@@ -13,6 +13,7 @@ from pathlib import Path
 
 import torch
 
+from ntdm.commands import comma_list
 from ntdm.device import add_device_argument
 from ntdm.inference.config import (
     CLASSIFY_MODES,
@@ -24,11 +25,8 @@ from ntdm.inference.config import (
     cpu_config,
 )
 from ntdm.renderer import backends
+from ntdm.threads import set_threads
 from ntdm.variant import use_device
-
-
-def _list(text: str) -> list[str]:
-    return [t for t in text.split(",") if t]
 
 
 def _grid(text: str) -> tuple[int, int, int]:
@@ -150,8 +148,8 @@ def register(subparsers) -> None:
     p.add_argument("--split", default="val",
                    help="data split: val, test, shift, shiftval (tune settings on val and shiftval, report on test "
                         "and shift)")
-    p.add_argument("--subsets", type=_list, default=["L0"], help="comma-separated: L0,L1,L2,L3 or nuisance names")
-    p.add_argument("--categories", type=_list, default=None)
+    p.add_argument("--subsets", type=comma_list, default=("L0",), help="comma-separated: L0,L1,L2,L3 or nuisance names")
+    p.add_argument("--categories", type=comma_list, default=None)
     p.add_argument("--limit", type=int, default=None, help="at most N images per subset")
     p.add_argument("--shard", default=None, help="i/n: process every n-th image starting at i")
     p.add_argument("--no-mesh", action="store_true", help="skip the coloured .obj export")
@@ -170,10 +168,11 @@ def register(subparsers) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from ntdm.inference.batch import EXIT_IMAGES_FAILED, infer_dataset, load_models, parse_shard
+    from ntdm.inference.batch import EXIT_IMAGES_FAILED, infer_dataset, parse_shard
+    from ntdm.inference.models import load_models
 
     if args.threads:
-        torch.set_num_threads(args.threads)
+        set_threads(torch=args.threads)
     torch.manual_seed(args.seed)
     device = use_device(args.device, args.backend)
     trained, shapes = load_models(args.model, args.shapes, device)

@@ -99,11 +99,7 @@ def write_result(out_dir: str | os.PathLike, name: str, subset: str, image: np.n
         "distance": float(h.distance), "principal": to_list(result.camera.principal),
         "focal": float(result.camera.focal), "R": to_list(result.R), "T": to_list(result.T),
         "latent": to_list(h.z), "instance_scale": to_list(h.scale), "loss": result.fit.loss,
-        "init_loss": result.fit.init_loss, "losses": result.losses, "init_losses": result.init_losses,
-        **({"coverage_costs": result.coverage_costs} if result.coverage_costs is not None else {}),
-        "pruned": result.pruned, "steps": steps, "steps_used": result.steps_used,
-        "skipped_steps": result.skipped_steps, "starts": result.starts, "search": result.search,
-        "search_time_s": result.search_time_s,
+        "init_loss": result.fit.init_loss, "steps": steps, **result.categories_record(),
         "time_s": result.time_s, "feature_time_s": result.feature_time_s,
         **result.classification_record(), **files, "backend": backend, "seed": seed,
     }

@@ -18,12 +18,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ntdm.determinism import deterministic
 from ntdm.export.results import result_done, result_path, result_stage, write_failure, write_result
 from ntdm.inference.config import InferenceConfig
-from ntdm.inference.pipeline import Renderers, infer_image
+from ntdm.inference.models import Renderers, renderers_for
+from ntdm.inference.pipeline import infer_image
+from ntdm.inference.workers import run_parallel
 from ntdm.io import to_numpy, write_json
-from ntdm.renderer import drjit_threads
 
 
 def parse_shard(text: str | None) -> tuple[int, int]:
@@ -37,21 +37,6 @@ def parse_shard(text: str | None) -> tuple[int, int]:
     if n < 1 or not 0 <= i < n:
         raise ValueError(f"--shard: expected 0 <= i < n, got {text!r}")
     return i, n
-
-
-def load_models(model_dir: str | os.PathLike, shapes_dir: str | os.PathLike, device: str | torch.device = "cpu"):
-    """(TrainedModel, {category: DeformableMesh}) from a training run and a shapes root, on
-    ``device`` (inference then runs there: see ntdm.device)."""
-    from ntdm.geometry import load_shape_models
-    from ntdm.training.artifacts import load_trained
-
-    trained = load_trained(model_dir, map_location=device)
-    shapes = load_shape_models(shapes_dir, map_location=device)
-    for m in shapes.values():
-        m.to(device).eval()
-        for p in m.parameters():
-            p.requires_grad_(False)  # inference optimises z and s', never the shape network
-    return trained, shapes
 
 
 # `ntdm infer` and `ntdm demo` exit with this status when any image failed (after the others)
@@ -70,15 +55,6 @@ def check_finite(res) -> None:
     bad = [k for k, v in values.items() if v is not None and not torch.isfinite(torch.as_tensor(v)).all()]
     if bad:
         raise NonFiniteResultError(f"non-finite {', '.join(bad)} in the fit of category {res.category!r}")
-
-
-@deterministic()
-def renderers_for(trained, cfg: InferenceConfig, backend: str = "mitsuba") -> Renderers:
-    """The renderers inference uses for ``trained``: ``cfg``'s renderer settings, with the
-    model's view-bin temperature unless those set one."""
-    settings = dict(cfg.renderer_settings)
-    settings.setdefault("temperature", float(trained.temperature))
-    return Renderers(backend, **settings)
 
 
 def infer_dataset(data_root: str | os.PathLike, out_dir: str | os.PathLike, trained, shapes: dict,
@@ -107,8 +83,6 @@ def infer_dataset(data_root: str | os.PathLike, out_dir: str | os.PathLike, trai
     the same torch thread count: each image is seeded by its own index, and every image of a
     parallel run, the first included, runs on ``workers_torch_threads(workers)`` torch threads.
     """
-    from ntdm.inference.workers import run_parallel
-
     if workers < 1:
         raise ValueError(f"infer_dataset: workers: expected >= 1, got {workers}")
     if workers > 1 and model_dirs is None:
@@ -123,7 +97,7 @@ def infer_dataset(data_root: str | os.PathLike, out_dir: str | os.PathLike, trai
     job = ImageJob(data_root, out, cfg, backend, split, categories, seed, export_mesh, search_dir)
     items = job.items(subsets, limit, shard)
     # One Dr.Jit thread, when asked, makes the Mitsuba fits reproducible (InferenceConfig.render_threads)
-    with drjit_threads(job.render_threads):
+    with renderers.render_threads(cfg.render_threads):
         if workers > 1:
             records = run_parallel(job, items, trained, shapes, renderers, workers, model_dirs, progress)
         else:
@@ -168,11 +142,6 @@ class ImageJob:
 
     def __getstate__(self) -> dict:
         return {**self.__dict__, "_datasets": {}}  # a worker opens its own data sets
-
-    @property
-    def render_threads(self) -> int | None:
-        """Dr.Jit threads while inferring (None: leave them): the config's, for the Mitsuba backend."""
-        return self.cfg.render_threads if self.backend == "mitsuba" else None
 
     def dataset(self, subset: str):
         from ntdm.data import Pascal3DDataset

@@ -25,7 +25,7 @@ import torch
 from torch import Tensor
 
 from ntdm.camera import Camera
-from ntdm.renderer import Renderer, common_samples, torch_threads_for
+from ntdm.renderer import Renderer
 
 UNCOVERED = 1e-3  # a pixel with coverage below this is clutter for the estimate
 COVERED = 0.5  # ... and one above this a rendered object pixel
@@ -53,7 +53,7 @@ def coverage_cost(renderer: Renderer, model, texture: Tensor, feature_map: Tenso
     image's unit features [C, H, W] and clutter scores [H, W]; cost = gamma * coverage, coverage
     = sum(alpha) / (H W)."""
     dev = feature_map.device
-    with torch.no_grad(), torch_threads_for(renderer), common_samples(renderer):
+    with torch.no_grad(), renderer.loop_threads(), renderer.common_samples():
         verts = model(z[None].to(dev), torch.ones(1, 3, device=dev))[0]
         out = renderer.render(verts, model.faces, model.template, texture, camera)
     gamma = chance_gain(feature_map, clutter, out.features.float(), out.mask.float(), margin)

@@ -1,18 +1,14 @@
-"""Fitting one category's neural textured deformable mesh to one image by render-and-compare.
+"""The Adam fits of render-and-compare inference, and the fits of every candidate category.
 
-:func:`initial_search` renders every (pose, latent) hypothesis of the grid in batches of
-``cfg.init_batch`` and returns their losses (the direct search, the reference);
-:func:`search_from_maps` gets the same losses from pre-rendered maps
-(ntdm.inference.search_maps). :func:`optimize_many` runs Adam on azimuth, elevation, theta,
-distance, (principal offset), shape latent z and log instance scale for many starts at once,
-with a convergence stop; :func:`fit_categories` fits the best starts of every candidate
-category together and reports one fit per category; :func:`shared_pose_losses` scores every
-category's mesh under one fitted camera (the paper's classification rule). Every loss here is
-one :class:`~ntdm.inference.objective.Objective` built from the image's target and the config.
+:func:`optimize_many` runs Adam on azimuth, elevation, theta, distance, (principal offset),
+shape latent z and log instance scale for many starts at once, with a convergence stop
+(:func:`converged`); :func:`fit_categories` fits the best starts of every candidate category's
+search together (ntdm.inference.search picks them) and keeps one fit per category
+(ntdm.inference.choice chooses among its starts). Every loss here is the one
+:class:`~ntdm.inference.objective.Objective` of the image.
 """
 from __future__ import annotations
 
-import math
 import time
 from contextlib import nullcontext
 from dataclasses import dataclass, field
@@ -20,12 +16,13 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
-from ntdm.camera import Camera, pose_rotation, rotation_error
+from ntdm.camera import Camera
+from ntdm.inference.choice import StartOutcome, chosen_start
 from ntdm.inference.config import InferenceConfig
-from ntdm.inference.init_grid import initial_latents, pose_grid, search_latents
 from ntdm.inference.objective import LossParts, Objective, Target, augment_texture
+from ntdm.inference.search import Search, flip_points, starting_points
 from ntdm.io import to_list
-from ntdm.renderer import Renderer, common_samples, torch_threads_for
+from ntdm.renderer import Renderer
 
 
 @dataclass
@@ -64,53 +61,8 @@ class CategoryFit:
     init_time_s: float = 0.0
     time_s: float = 0.0
     # Every start fitted for this category, in the order fitted (the search's best first, flip
-    # starts last): {"start": [a, e, t], "result": [a, e, t, distance] (radians, object units),
-    # "loss": final reconstruction loss, "flip": bool, "chosen": bool}
-    starts: list[dict] = field(default_factory=list)
-
-
-def initial_search(renderer: Renderer, model, texture_aug: Tensor, target: Target, camera0: Camera,
-                   cfg: InferenceConfig, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor, Tensor]:
-    """Objectives (``Objective.total``) of all hypotheses: returns (losses [P, k], poses
-    (a, e, t) [P, 3], latents [k, K]).
-
-    ``camera0`` supplies the principal point, focal and size of the feature map (its angles are
-    ignored). Hypotheses go through the renderer ``cfg.init_batch`` at a time as a batch, all
-    with the same samples (:func:`score_hypotheses`).
-    """
-    dev = camera0.principal.device
-    poses = torch.stack([x.to(dev) for x in pose_grid(cfg)], -1)
-    latents = search_latents(model, cfg, generator).to(dev)
-    P, k = poses.shape[0], latents.shape[0]
-    losses = score_hypotheses(renderer, model, texture_aug, target, camera0, cfg, poses, latents,
-                              torch.arange(P * k, device="cpu"))  # indices: score_hypotheses slices them on the CPU
-    return losses.reshape(P, k), poses, latents
-
-
-def score_hypotheses(renderer: Renderer, model, texture_aug: Tensor, target: Target, camera0: Camera,
-                     cfg: InferenceConfig, poses: Tensor, latents: Tensor, index: Tensor) -> Tensor:
-    """Objectives [n] of the search hypotheses ``index`` [n] (flat: ``pose * k + latent`` of poses
-    [P, 3], latents [k, K]) at distance ``cfg.distance`` and scale 1, rendered ``cfg.init_batch``
-    at a time. Every render draws the same samples (ntdm.renderer.common_samples), so a
-    hypothesis gets the same loss in the direct search and in a re-rank, whatever else is
-    rendered with it."""
-    objective = Objective.from_config(target, cfg)
-    dev = camera0.principal.device
-    poses, latents, index = poses.to(dev), latents.to(dev), index.to(torch.long).cpu()
-    k = latents.shape[0]
-    losses = torch.empty(index.shape[0], device="cpu")  # gathered on the CPU, batch by batch
-    with torch.no_grad(), torch_threads_for(renderer), common_samples(renderer):
-        verts_k = model(latents, torch.ones(k, 3, device=dev))  # [k, V, 3]
-        for start in range(0, index.shape[0], cfg.init_batch):
-            sl = slice(start, min(start + cfg.init_batch, index.shape[0]))
-            pi, li = index[sl] // k, index[sl] % k
-            n = pi.shape[0]
-            cam = Camera(poses[pi, 0], poses[pi, 1], poses[pi, 2], torch.full((n,), cfg.distance, device=dev),
-                         camera0.principal.expand(n, 2), camera0.height, camera0.width, camera0.focal)
-            out = objective(renderer, verts_k[li], model.faces, model.template, texture_aug, cam,
-                            torch.ones(n, 3, device=dev), latents[li], foreground=False)
-            losses[sl] = out.total.reshape(n).cpu()
-    return losses
+    # starts last); the chosen one gave this fit
+    starts: list[StartOutcome] = field(default_factory=list)
 
 
 def converged(losses: list[float], window: int, tol: float) -> bool:
@@ -233,7 +185,7 @@ def optimize_many(problems: list[FitProblem], cfg: InferenceConfig) -> list[FitT
     for f in fits:
         groups.setdefault(_group_key(f.problem), []).append(f)
     objectives = {key: Objective.from_config(members[0].problem.target, cfg) for key, members in groups.items()}
-    with torch_threads_for(problems[0].renderer) if problems else nullcontext():
+    with problems[0].renderer.loop_threads() if problems else nullcontext():
         _adam_loop(fits, groups, objectives, cfg)
     return [FitTrace(f.hypothesis(), f.losses, f.skipped) for f in fits]
 
@@ -251,97 +203,15 @@ def _adam_loop(fits: list[_Adam], groups: dict[tuple, list[_Adam]], objectives: 
                 f.done = len(f.losses) >= cfg.steps or converged(f.losses, cfg.converge_window, cfg.converge_tol)
 
 
-def optimize(renderer: Renderer, model, texture_aug: Tensor, target: Target, start: Hypothesis, focal: float,
-             cfg: InferenceConfig) -> tuple[Hypothesis, list[float]]:
-    """Adam from ``start`` (one problem of :func:`optimize_many`); the final hypothesis and the losses."""
-    trace = optimize_many([FitProblem(renderer, model, texture_aug, target, focal, start)], cfg)[0]
-    return trace.result, trace.losses
-
-
-def starting_points(losses: Tensor, poses: Tensor, n: int, min_separation: float = math.pi / 4) -> list[tuple[int, int]]:
-    """The ``n`` best (pose, latent) indices of the initial search whose rotations lie at least
-    ``min_separation`` radians from every better one picked (so several starts are not one basin
-    sampled twice); losses [P, k], poses (a, e, t) [P, 3]. Fewer when the grid has fewer."""
-    R = pose_rotation(poses[:, 0], poses[:, 1], poses[:, 2])  # [P, 3, 3]
-    picked: list[tuple[int, int]] = []
-    for flat in to_list(torch.argsort(losses.reshape(-1))):
-        pi, li = divmod(flat, losses.shape[1])
-        if all(float(rotation_error(R[pi], R[pj])) >= min_separation for pj, _ in picked):
-            picked.append((pi, li))
-            if len(picked) == n:
-                break
-    return picked
-
-
-def flip_points(losses: Tensor, poses: Tensor, picked: list[tuple[int, int]],
-                min_separation: float = math.pi / 4) -> list[tuple[int, int]]:
-    """For each picked (pose, latent) start, the grid pose nearest its azimuth flip (a + pi, the
-    same elevation and in-plane angle) with that pose's best latent: the front/back mirror the
-    coarse search confuses with it (InferenceConfig.flip_start). A flip within ``min_separation``
-    radians of a start already picked (or of another flip) is left out. losses [P, k], poses
-    (a, e, t) [P, 3] in radians; returns the added (pose, latent) indices."""
-    R = pose_rotation(poses[:, 0], poses[:, 1], poses[:, 2])  # [P, 3, 3]
-    taken = [pi for pi, _ in picked]
-    added: list[tuple[int, int]] = []
-    for pi, _ in picked:
-        a, e, t = poses[pi]
-        target = pose_rotation((a + math.pi).reshape(1), e.reshape(1), t.reshape(1))[0]
-        pj = int(torch.argmin(rotation_error(R, target.expand_as(R))))
-        if all(float(rotation_error(R[pj], R[q])) >= min_separation for q in taken):
-            added.append((pj, int(torch.argmin(losses[pj]))))
-            taken.append(pj)
-    return added
-
-
-def search_from_maps(maps, target: Target, camera0: Camera, cfg: InferenceConfig) -> tuple[Tensor, Tensor, Tensor]:
-    """:func:`initial_search`'s (losses [P, k], poses [P, 3], latents [k, K]) from pre-rendered
-    maps (ntdm.inference.search_maps) that serve ``camera0``: the same Objective, scored on the maps."""
-    losses = Objective.from_config(target, cfg).score_maps(maps, camera0.principal, cfg.search_chunk).total
-    return losses, maps.poses, maps.latents
-
-
-def rerank_search(renderer: Renderer, model, texture_aug: Tensor, target: Target, camera0: Camera,
-                  cfg: InferenceConfig, search: tuple[Tensor, Tensor, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
-    """A search's (losses [P, k], poses, latents) with the losses of its ``cfg.search_rerank``
-    best hypotheses replaced by the direct search's (:func:`score_hypotheses`): the cached
-    search's exact re-rank (InferenceConfig.search_rerank). The other entries keep their losses."""
-    losses, poses, latents = search
-    n = min(int(cfg.search_rerank), losses.numel())
-    if n == 0:
-        return search
-    flat = losses.reshape(-1).clone()
-    top = torch.topk(flat, n, largest=False).indices
-    flat[top] = score_hypotheses(renderer, model, texture_aug, target, camera0, cfg, poses, latents, top)
-    return flat.reshape(losses.shape), poses, latents
-
-
-def choose_start(loss: float, flip: bool, best_loss: float, best_flip: bool, flip_margin: float = 0.0) -> bool:
-    """Whether a start's final ``loss`` beats the best so far (``best_loss``): lower, with every
-    flip start's loss counted ``flip_margin`` higher (InferenceConfig.flip_margin). Ties keep the
-    best so far, which was fitted first (the search's own pick comes first)."""
-    return loss + flip_margin * flip < best_loss + flip_margin * best_flip
-
-
-def chosen_start(outcomes: list[dict], flip_margin: float = 0.0) -> int:
-    """Index of the start that wins among ``outcomes`` (``CategoryFit.starts`` entries, in the
-    order fitted; each with "loss" and "flip"): the first, replaced by every later one that
-    :func:`choose_start` prefers."""
-    best = 0
-    for i, o in enumerate(outcomes[1:], 1):
-        if choose_start(o["loss"], o["flip"], outcomes[best]["loss"], outcomes[best]["flip"], flip_margin):
-            best = i
-    return best
-
-
 def fit_categories(renderer: Renderer, models: dict, textures: dict[str, Tensor], target: Target, camera0: Camera,
-                   cfg: InferenceConfig, searches: dict[str, tuple[Tensor, Tensor, Tensor]],
+                   cfg: InferenceConfig, searches: dict[str, Search],
                    init_times: dict[str, float] | None = None) -> dict[str, CategoryFit]:
     """Adam from the ``cfg.starts`` best well-separated hypotheses of each category's search (and,
     with ``cfg.flip_start``, their azimuth flips: :func:`flip_points`), all
     categories and starts in one :func:`optimize_many`; per category the start with the lowest
     final loss wins, a flip start's loss counted ``cfg.flip_margin`` higher (:func:`chosen_start`).
     ``textures`` are the plain [b, q, q, C] textures; ``searches`` the initial search results per
-    category. Every start's outcome is in ``CategoryFit.starts``."""
+    category (ntdm.inference.search). Every start's outcome is in ``CategoryFit.starts``."""
     t0 = time.perf_counter()
     problems, owner = [], []
     augmented = {c: augment_texture(textures[c]) for c in searches}
@@ -358,7 +228,7 @@ def fit_categories(renderer: Renderer, models: dict, textures: dict[str, Tensor]
             owner.append((c, pi, li, k >= len(points)))
     traces = optimize_many(problems, cfg)
     objective = Objective.from_config(target, cfg)
-    outcomes: dict[str, list[dict]] = {}  # every start's outcome per category, in the order fitted
+    outcomes: dict[str, list[StartOutcome]] = {}  # every start's outcome per category, in the order fitted
     finals: dict[str, list[tuple]] = {}  # and what its CategoryFit would hold
     with torch.no_grad():
         for (c, pi, li, flip), prob, tr in zip(owner, problems, traces):
@@ -366,21 +236,21 @@ def fit_categories(renderer: Renderer, models: dict, textures: dict[str, Tensor]
             verts = model(h.z, h.scale)
             out = objective(renderer, verts, model.faces, model.template, augmented[c],
                             h.camera(target.height, target.width, camera0.focal), h.scale, h.z)
-            outcomes.setdefault(c, []).append({
-                "start": [float(st.azimuth), float(st.elevation), float(st.theta)],
-                "result": [float(h.azimuth), float(h.elevation), float(h.theta), float(h.distance)],
-                "loss": float(out.reconstruction), "flip": flip, "chosen": False})
+            outcomes.setdefault(c, []).append(StartOutcome(
+                start=(float(st.azimuth), float(st.elevation), float(st.theta)),
+                result=(float(h.azimuth), float(h.elevation), float(h.theta), float(h.distance)),
+                loss=float(out.reconstruction), flip=flip))
             finals.setdefault(c, []).append((pi, li, st, tr, verts, out))
     fits: dict[str, CategoryFit] = {}
     for c, starts in outcomes.items():
         k = chosen_start(starts, cfg.flip_margin)
-        starts[k]["chosen"] = True
+        starts[k].chosen = True
         pi, li, st, tr, verts, out = finals[c][k]
-        parts = {"total": float(out.total), "reconstruction": starts[k]["loss"],
+        parts = {"total": float(out.total), "reconstruction": starts[k].loss,
                  **{name: float(t) for name, t in out.terms.items()}}
         fits[c] = CategoryFit(
             category=c, start=st, result=tr.result, init_loss=float(searches[c][0][pi, li]),
-            loss=starts[k]["loss"], losses=tr.losses, loss_parts=parts, verts=verts.detach(),
+            loss=starts[k].loss, losses=tr.losses, loss_parts=parts, verts=verts.detach(),
             foreground=out.foreground.detach(), coverage=out.coverage.detach(), steps=len(tr.losses),
             skipped_steps=tr.skipped_steps, starts=starts,
         )
@@ -391,41 +261,3 @@ def fit_categories(renderer: Renderer, models: dict, textures: dict[str, Tensor]
     return fits
 
 
-def fit_category(renderer: Renderer, model, texture: Tensor, target: Target, camera0: Camera,
-                 cfg: InferenceConfig, generator: torch.Generator | None = None,
-                 search: tuple[Tensor, Tensor, Tensor] | None = None) -> CategoryFit:
-    """Initial search (or a precomputed ``search`` result), then Adam from the best hypothesis
-    (from the ``cfg.starts`` best well-separated ones, keeping the lowest final loss); the fit
-    with its masks."""
-    t0 = time.perf_counter()
-    if search is None:
-        search = initial_search(renderer, model, augment_texture(texture), target, camera0, cfg, generator)
-    c = getattr(model, "category", "")
-    return fit_categories(renderer, {c: model}, {c: texture}, target, camera0, cfg, {c: search},
-                          {c: time.perf_counter() - t0})[c]
-
-
-def shared_pose_losses(renderer: Renderer, models: dict, textures: dict[str, Tensor], target: Target,
-                       camera: Camera, cfg: InferenceConfig) -> dict[str, float]:
-    """The paper's classification rule: the reconstruction loss of every category's mesh under
-    one camera (the best fit's, at feature-map resolution), {category: loss}.
-
-    Each category's mesh is its own shape model at its average latent and instance scale 1: the
-    latent spaces of two categories are not comparable (nor, in general, of one size), so the
-    fitted z cannot be shared, and giving every category (the fitted one included) the same
-    kind of shape keeps the comparison about the class, not about which class was fitted.
-    ``textures`` are the plain [b, q, q, C] textures. The objective's terms are left out, as in
-    every reported loss (the size prior would be the same for all: it depends on the camera
-    distance and the scale only).
-    """
-    objective = Objective.from_config(target, cfg)
-    dev = camera.principal.device
-    out = {}
-    with torch.no_grad():
-        for c, model in models.items():
-            z = initial_latents(model, "average")[0].to(dev)
-            verts = model(z, torch.ones(3, device=dev))
-            parts = objective(renderer, verts, model.faces, model.template, augment_texture(textures[c]), camera,
-                              foreground=False)
-            out[c] = float(parts.reconstruction)
-    return out

@@ -31,13 +31,14 @@ rule (``c``, or 0 for ``fg-only``) is passed exactly by one extra channel: image
 ``[f_i, c_i]``, texture ``[Theta, 0]`` and background ``[0, ..., 0, 1]`` give ``f.F'`` on the
 object and ``c_i`` as the background score, whatever the backend. The search from pre-rendered
 maps (ntdm.inference.search_maps) applies the same :class:`PixelRule` to ``G = alpha F'`` and
-``A = alpha`` (:meth:`PixelRule.score`), with the same per-pixel clutter.
+``A = alpha`` (``search_maps.rule_scores``), with the same per-pixel clutter.
 
 Terms. :class:`Objective` adds the terms of :meth:`Objective.terms` (today the size prior of
 ``InferenceConfig.size_prior``) to the reconstruction loss: ``total`` is what the search ranks and
 Adam minimises, ``reconstruction`` what a fit reports and classification compares. A new term is
-one entry in :meth:`Objective.terms`; the direct search, the search from maps, the Adam stage
-and the final re-score all call the Objective, so they all see it.
+one entry in :meth:`Objective.terms`; the direct search, the search from maps
+(``search_maps.objective_from_maps``), the Adam stage and the final re-score all call the
+Objective, so they all see it.
 """
 from __future__ import annotations
 
@@ -86,14 +87,6 @@ class PixelRule:
     def clutter(self, clutter: Tensor) -> Tensor:
         """The per-pixel background score [H, W] this rule uses: ``c``, or 0 without a background."""
         return clutter if self.background else torch.zeros_like(clutter)
-
-    def score(self, dots: Tensor, coverage: Tensor, clutter: Tensor) -> Tensor:
-        """Pixel scores from pre-rendered maps: ``dots = f.G`` [..., H, W] with ``G = alpha F'``,
-        ``coverage = A = alpha`` [..., H, W], ``clutter`` the image's ``c`` [H, W]. Since
-        ``alpha >= 0``, ``alpha max(f.F', c - m) = max(f.G, A (c - m))``: the renderers' composite."""
-        c = self.clutter(clutter)
-        obj = torch.maximum(dots, coverage * (c - self.margin if self.margin else c)) if self.compete else dots
-        return obj + (1.0 - coverage) * c
 
 
 PIXEL_RULES = {
@@ -213,42 +206,24 @@ class Objective:
             out["size_prior"] = self.size_prior * prior
         return out
 
-    def _parts(self, reconstruction: Tensor, terms: dict[str, Tensor], score=None, foreground=None,
+    def parts(self, reconstruction: Tensor, terms: dict[str, Tensor], score=None, foreground=None,
                coverage=None) -> LossParts:
+        """The :class:`LossParts` of a reconstruction loss and its ``terms`` (``total`` their sum)."""
         total = reconstruction
         for value in terms.values():
             total = total + value.reshape(total.shape)
         return LossParts(total, reconstruction, terms, score, foreground, coverage)
 
-    def __call__(self, renderer: Renderer, verts: Tensor, faces: Tensor, uv: Tensor, texture_aug: Tensor,
+    def __call__(self, renderer: Renderer, verts: Tensor, faces: Tensor, template: Tensor, texture_aug: Tensor,
                  camera: Camera, scale: Tensor | None = None, z: Tensor | None = None,
                  foreground: bool = True) -> LossParts:
-        """Render and score meshes ``verts`` [V, 3] or [B, V, 3] with the augmented texture
+        """Render and score meshes ``verts`` [V, 3] or [B, V, 3] (``faces``, ``template`` as the
+        renderer takes them) with the augmented texture
         ``[Theta, 0]`` (:func:`augment_texture`) under ``camera``; ``scale`` / ``z`` the
         hypotheses' instance scales and latents for the terms. Differentiable in verts and camera.
         ``foreground=False``: the caller needs no FG decision (a search, an Adam step), which a
         backend may then skip (``LossParts.foreground`` None)."""
-        out = renderer.similarity(verts, faces, uv, texture_aug, camera, self.target.augmented_for(self.rule),
+        out = renderer.similarity(verts, faces, template, texture_aug, camera, self.target.augmented_for(self.rule),
                                   self.target.background, mode=self.rule.renderer_mode, foreground=foreground,
                                   margin=self.rule.margin)
-        return self._parts(out.loss, self.terms(camera, scale, z), out.score, out.foreground, out.mask)
-
-    def score_maps(self, maps, principal: Tensor, chunk: int = 64) -> LossParts:
-        """The same objective for every hypothesis of pre-rendered search maps
-        (ntdm.inference.search_maps.SearchMaps, rendered at distance ``self.distance``, scale 1)
-        for this image with feature-map principal point ``principal`` [2]: ``total`` and
-        ``reconstruction`` [P, k] (no per-pixel outputs)."""
-        from ntdm.inference.search_maps import score_search_maps
-
-        rec = score_search_maps(maps, self.target.feature_map, self.rule.clutter(self.target.clutter), principal,
-                                self.rule, chunk)
-        P, k = rec.shape
-        n = P * k
-        poses = maps.poses.repeat_interleave(k, 0)  # hypothesis pose * k + latent, as the maps
-        # The priors go with the maps' losses: on the CPU, where the maps and their poses live.
-        dev = rec.device
-        camera = Camera(poses[:, 0], poses[:, 1], poses[:, 2], torch.full((n,), self.distance, device=dev),
-                        principal.detach().to(dev).reshape(1, 2).expand(n, 2), maps.height, maps.width, maps.focal)
-        terms = {name: t.reshape(P, k) for name, t in
-                 self.terms(camera, torch.ones(n, 3, device=dev), maps.latents.repeat(P, 1)).items()}
-        return self._parts(rec, terms)
+        return self.parts(out.loss, self.terms(camera, scale, z), out.score, out.foreground, out.mask)

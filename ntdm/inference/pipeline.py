@@ -8,7 +8,7 @@ picks the reported ``category``): ``separate``, the best fit's category (each ca
 at its own fitted pose and shape), and ``shared-pose`` (paper Sec. 3.4: "the reconstruction
 loss with the neural textured meshes of all classes under the predicted parameters"), every
 candidate category's mesh at its average latent and scale 1 under the best fit's camera
-(:func:`~ntdm.inference.fit.shared_pose_losses`). The pose, shape and masks stay the best fit's
+(:func:`~ntdm.inference.choice.shared_pose_losses`). The pose, shape and masks stay the best fit's
 whichever rule names the class. Masks: the amodal mask is the projected mesh at full image
 resolution (pixel centre coverage), the visible mask its foreground pixels (FG at feature
 resolution, upsampled bilinearly), the occlusion mask ``amodal & ~visible``.
@@ -16,7 +16,7 @@ resolution, upsampled bilinearly), the occlusion mask ``amodal & ~visible``.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import torch
 import torch.nn.functional as F
@@ -24,68 +24,30 @@ from torch import Tensor
 
 from ntdm.camera import Camera, pose_rotation
 from ntdm.features.backbone import upsample_features
+from ntdm.inference.choice import shared_pose_losses
 from ntdm.inference.config import InferenceConfig
 from ntdm.inference.coverage import best_hypothesis_cost
-from ntdm.inference.fit import (
-    CategoryFit,
-    fit_categories,
-    initial_search,
-    rerank_search,
-    search_from_maps,
-    shared_pose_losses,
-)
+from ntdm.inference.fit import CategoryFit, fit_categories
 from ntdm.inference.init_grid import pose_grid, search_latents
+from ntdm.inference.models import Renderers
 from ntdm.inference.objective import Target, augment_texture
-from ntdm.renderer import GBuffer, Renderer, make_renderer
+from ntdm.inference.search import Search, initial_search, rerank_search, search_from_maps
+from ntdm.renderer import GBuffer, Renderer
 
 MIN_FEATURE_SIZE = 4  # feature-map pixels per side below which render-and-compare is meaningless
 PIXEL_TOLERANCE = 1e-3  # how far outside [0, 1] a float pixel may stray (resampling overshoot)
 
 
-class Renderers:
-    """Renderers of one backend, built once per image size (``make_renderer`` is not free)."""
+@dataclass
+class CategorySearch:
+    """One candidate category's initial search on an image."""
 
-    def __init__(self, backend: str, **settings):
-        self.backend = backend
-        self.settings = settings
-        self._cache: dict[tuple[int, int], Renderer] = {}
-        self._stores: dict[tuple, object] = {}
-        self._seed: int | None = None
-
-    def get(self, height: int, width: int) -> Renderer:
-        key = (int(height), int(width))
-        if key not in self._cache:
-            self._cache[key] = make_renderer(self.backend, *key, **self.settings)
-            if self._seed is not None and hasattr(self._cache[key], "reseed"):
-                self._cache[key].reseed(self._seed)
-        return self._cache[key]
-
-    def reseed(self, seed: int) -> None:
-        """Restart the sample sequence of every renderer that has one (Mitsuba) from ``seed``,
-        and start renderers built later from it too."""
-        self._seed = int(seed)
-        for r in self._cache.values():
-            if hasattr(r, "reseed"):
-                r.reseed(seed)
-
-    def restart_samples(self) -> None:
-        """Restart every renderer's sample sequence at its last seed (the one given to
-        :meth:`reseed`, else its own first seed), so that what follows draws the same samples
-        however many renders came before: the fits after a direct search, which renders every
-        hypothesis, draw what they draw after a cached one, which renders none."""
-        for r in self._cache.values():
-            if hasattr(r, "reseed"):
-                r.reseed(self._seed if self._seed is not None else r.settings.seed)
-
-    def search_store(self, cfg: InferenceConfig, directory=None):
-        """The SearchMapStore (ntdm.inference.search_maps) of these renderers for ``cfg``'s map
-        settings, kept across calls (and on disk under ``directory`` when given)."""
-        from ntdm.inference.search_maps import SearchMapStore
-
-        key = (cfg.search_margin, cfg.search_dtype, cfg.init_batch, None if directory is None else str(directory))
-        if key not in self._stores:
-            self._stores[key] = SearchMapStore(self, directory, cfg.search_margin, cfg.search_dtype, cfg.init_batch)
-        return self._stores[key]
+    init_loss: float  # best initial-search loss
+    how: str  # "cached" (pre-rendered maps) or "direct"
+    time_s: float  # seconds of the search (a first image also renders the maps)
+    # coverage cost added to its losses when categories were compared (InferenceConfig.coverage_cost;
+    # ntdm.inference.coverage), None when none was charged (off, or a loss mode other than "max")
+    coverage_cost: float | None = None
 
 
 @dataclass
@@ -93,7 +55,6 @@ class ImageResult:
     """Everything inference says about one image; masks [H, W] bool at image resolution."""
 
     category: str  # the predicted class by ``cfg.classify`` (category_separate or category_shared_pose)
-    fit: CategoryFit  # the best fit (lowest final loss; its category is category_separate)
     camera: Camera  # the fitted camera at image resolution
     R: Tensor  # [3, 3] object-to-camera rotation Rz(theta) Rx(-(pi/2 - e)) Rz(-a)
     T: Tensor  # [3] the object origin in camera space, -R C
@@ -101,24 +62,36 @@ class ImageResult:
     visible_mask: Tensor
     occlusion_mask: Tensor
     gbuffer: GBuffer  # of the fitted mesh at image resolution (uv fragment for the exports)
-    losses: dict[str, float]  # final loss per fitted category
-    init_losses: dict[str, float]  # best initial-search loss per candidate category
-    # {category: coverage cost} added to its losses when categories were compared
-    # (InferenceConfig.coverage_cost; ntdm.inference.coverage), None when none was charged (off,
-    # or a loss mode other than "max")
-    coverage_costs: dict[str, float] | None = None
+    searches: dict[str, CategorySearch]  # every candidate category's search, in the candidates' order
+    fits: dict[str, CategoryFit]  # every fitted category (those not pruned), best initial loss first
     pruned: list[str] = field(default_factory=list)  # categories dropped after the first pass
-    search: dict[str, str] = field(default_factory=dict)  # per category: "cached" or "direct"
-    search_time_s: dict[str, float] = field(default_factory=dict)  # initial search per category
-    steps_used: dict[str, int] = field(default_factory=dict)  # Adam steps per fitted category
-    skipped_steps: dict[str, int] = field(default_factory=dict)  # of those, not applied (NaN/inf gradient)
-    starts: dict[str, list[dict]] = field(default_factory=dict)  # per fitted category: CategoryFit.starts
     time_s: float = 0.0
     feature_time_s: float = 0.0
     classify: str = "separate"  # the rule that gave ``category``
     category_separate: str = ""  # the best fit's category
     category_shared_pose: str = ""  # lowest loss under the best fit's camera
     shared_pose_losses: dict[str, float] = field(default_factory=dict)  # every candidate under that camera
+
+    @property
+    def fit(self) -> CategoryFit:
+        """The best fit (lowest final loss, coverage cost included when charged): its category is
+        ``category_separate``, and its pose, shape and masks are the image's prediction."""
+        return self.fits[self.category_separate]
+
+    def categories_record(self) -> dict:
+        """The per-category fields of the result JSON (ntdm.export.results.JSON_FIELDS)."""
+        costs = {c: s.coverage_cost for c, s in self.searches.items()}
+        return {
+            "losses": {c: f.loss for c, f in self.fits.items()},
+            "init_losses": {c: s.init_loss for c, s in self.searches.items()},
+            **({"coverage_costs": costs} if None not in costs.values() else {}),
+            "pruned": self.pruned,
+            "steps_used": {c: f.steps for c, f in self.fits.items()},
+            "skipped_steps": {c: f.skipped_steps for c, f in self.fits.items()},
+            "starts": {c: [asdict(o) for o in f.starts] for c, f in self.fits.items()},
+            "search": {c: s.how for c, s in self.searches.items()},
+            "search_time_s": {c: s.time_s for c, s in self.searches.items()},
+        }
 
     def classification_record(self) -> dict:
         """The classification fields of the result JSON (ntdm.export.results)."""
@@ -176,7 +149,7 @@ def feature_camera(camera: Camera, feature_map: Tensor, stride: int) -> Camera:
 
 
 def _search(renderers: Renderers, renderer: Renderer, model, texture: Tensor, target: Target, cam_f: Camera,
-            cfg: InferenceConfig, generator, search_dir, category: str) -> tuple[tuple[Tensor, Tensor, Tensor], str]:
+            cfg: InferenceConfig, generator, search_dir, category: str) -> tuple[Search, str]:
     """One category's initial search, from pre-rendered maps or direct; and which it was."""
     if cfg.search == "direct" or cfg.latents_per_image:
         return initial_search(renderer, model, augment_texture(texture), target, cam_f, cfg, generator), "direct"
@@ -261,20 +234,18 @@ def infer_image(image: Tensor, camera: Camera, trained, shapes: dict, renderers:
     cam_img = Camera(h.azimuth, h.elevation, h.theta, h.distance, h.principal * stride, camera.height,
                      camera.width, cam_f.focal * stride)
     amodal, visible, occlusion, gb = image_masks(renderers.get(camera.height, camera.width), fit, shapes[best],
-                                             cam_img, stride)
+                                                 cam_img, stride)
     # After every fit and mask: these renders never move the samples the fits drew (Mitsuba).
     shared = shared_pose_losses(renderer, {c: shapes[c] for c in cats}, {c: trained.textures[c].float() for c in cats},
                                 target, h.camera(cam_f.height, cam_f.width, cam_f.focal), cfg)
     best_shared = min(shared, key=shared.get)
     R = pose_rotation(h.azimuth, h.elevation, h.theta)
     return ImageResult(
-        category=best if cfg.classify == "separate" else best_shared, fit=fit, camera=cam_img, R=R,
-        T=-(R @ cam_img.center()), amodal_mask=amodal,
-        visible_mask=visible, occlusion_mask=occlusion, gbuffer=gb, losses={c: f.loss for c, f in fits.items()},
-        init_losses=init_losses, coverage_costs=costs if charged else None,
-        pruned=[c for c in ranked if c not in kept], search=how, search_time_s=init_times,
-        steps_used={c: f.steps for c, f in fits.items()}, skipped_steps={c: f.skipped_steps for c, f in fits.items()},
-        starts={c: f.starts for c, f in fits.items()},
+        category=best if cfg.classify == "separate" else best_shared, camera=cam_img, R=R,
+        T=-(R @ cam_img.center()), amodal_mask=amodal, visible_mask=visible, occlusion_mask=occlusion, gbuffer=gb,
+        searches={c: CategorySearch(init_losses[c], how[c], init_times[c], costs[c] if charged else None)
+                  for c in cats},
+        fits=fits, pruned=[c for c in ranked if c not in kept],
         time_s=time.perf_counter() - t0, feature_time_s=t_feat, classify=cfg.classify, category_separate=best,
         category_shared_pose=best_shared, shared_pose_losses=shared,
     )

@@ -35,6 +35,9 @@ from pathlib import Path
 
 import torch
 
+from ntdm.inference.models import load_models, renderers_for
+from ntdm.threads import set_threads
+
 RECORD = "NTDM-RECORD "  # the prefix of a worker's record lines on its stdout
 
 # A worker's first lines, before it imports anything heavy: on Linux the kernel is asked to end it
@@ -66,13 +69,12 @@ def run_parallel(job, items: list[tuple[str, int]], trained, shapes: dict, rende
     from tqdm import tqdm
 
     from ntdm.fingerprint import digest
-    from ntdm.renderer import torch_threads
 
     threads = workers_torch_threads(workers)
     records = {item: job.record(item, "skipped") for item in items if job.done(item)}
     pending = [item for item in items if item not in records]
     bar = tqdm(total=len(items), initial=len(records), desc=f"infer ({workers} workers)", disable=not progress)
-    with torch_threads(threads):
+    with set_threads(torch=threads):
         if pending:  # the first pending image here: its search maps go to disk before the workers start
             records[pending[0]] = job.run(pending[0], trained, shapes, renderers)
             bar.update(1)
@@ -145,10 +147,8 @@ def worker_main(spec_path: str) -> int:
     print one record line per image."""
     with open(spec_path, "rb") as f:
         spec = pickle.load(f)
-    torch.set_num_threads(spec["threads"])
+    set_threads(torch=spec["threads"])
     from ntdm.fingerprint import digest
-    from ntdm.inference.batch import load_models, renderers_for
-    from ntdm.renderer import drjit_threads
 
     job = spec["job"]
     run_dir, shapes_dir = spec["model_dirs"]
@@ -157,7 +157,7 @@ def worker_main(spec_path: str) -> int:
         raise RuntimeError(f"inference worker: the models in {run_dir} and {shapes_dir} are not the ones the run "
                            "was started with (content digests differ)")
     renderers = renderers_for(trained, job.cfg, job.backend)
-    with drjit_threads(job.render_threads):
+    with renderers.render_threads(job.cfg.render_threads):
         for item in spec["items"]:
             rec = job.run(tuple(item), trained, shapes, renderers)
             print(RECORD + json.dumps({"item": list(item), "record": rec}), flush=True)

@@ -1,4 +1,5 @@
-"""Atomic writes: every output goes to a temporary file in the target folder, then os.replace.
+"""Atomic writes: every output goes to a temporary file in the target folder, then os.replace
+(a folder of files: a temporary sibling folder, then renamed, :func:`atomic_directory`).
 
 A crash or a kill mid-write leaves either the old file or the new one, never a truncated one, so
 a resumed batch run can trust every file it finds (and a hidden temporary ``.NAME.XXXX``, which
@@ -16,6 +17,7 @@ from __future__ import annotations
 import fnmatch
 import json
 import os
+import shutil
 import signal
 import sys
 import tempfile
@@ -69,6 +71,24 @@ def atomic_write(path: str | os.PathLike, write: Callable[[str], None], suffix: 
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        raise
+    return path
+
+
+def atomic_directory(path: str | os.PathLike, write: Callable[[Path], None]) -> Path:
+    """Call ``write(tmp_dir)`` to fill a temporary sibling folder, then put it in place of
+    ``path`` (an old folder there is removed first); returns ``path``. A kill leaves the old
+    folder, no folder, or the finished one: never a half-written one under ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+    try:
+        write(tmp)
+        if path.exists():
+            shutil.rmtree(path)
+        replace_atomically(tmp, path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
         raise
     return path
 
