@@ -26,8 +26,7 @@ closed             True       refuse open meshes (an edge of one face); False re
 What comes out and how the soft mask enters it (per pixel; ``beta`` the background vector):
 
 - ``mask`` = ``alpha``: the soft coverage (ntdm.raster.soft), or with ``soft=False`` the hard
-  coverage of the pixel's s x s sample points (a step function of the vertices: a backward
-  through it raises a RuntimeError saying so, :data:`HARD_COVERAGE_GRADIENT`);
+  coverage of the pixel's s x s sample points (no gradient: a step function of the vertices);
 - ``features`` = ``alpha * F_obj + (1 - alpha) * beta``: the object colour composited with the
   coverage over the background, i.e. the box average of ``F'`` on the object and ``beta`` off it
   when ``alpha`` is the exact coverage. ``F_obj`` is the depth-softmax blend of the faces near the
@@ -91,26 +90,6 @@ class RasterSettings(BackendSettings):
                              f"got {self.z_near}, {self.z_far}")
 
 
-HARD_COVERAGE_GRADIENT = (
-    "RasterRenderer(soft=False): the hard coverage `mask` is a step function of the vertices and the "
-    "camera and has no gradient (its derivative lives on the silhouette, which a hard z-buffer does not "
-    "sample); render with soft=True (the default) or the mitsuba backend for visibility gradients, or "
-    "detach the mask")
-
-
-class _HardCoverage(torch.autograd.Function):
-    """The hard coverage, an output of the graph of the differentiable inputs whose backward
-    refuses with :data:`HARD_COVERAGE_GRADIENT`."""
-
-    @staticmethod
-    def forward(ctx, mask: Tensor, *inputs: Tensor) -> Tensor:
-        return mask.clone()
-
-    @staticmethod
-    def backward(ctx, grad: Tensor):
-        raise RuntimeError(HARD_COVERAGE_GRADIENT)
-
-
 @dataclass
 class _Scene:
     """One call's geometry on a sample grid (the image, or its s x s supersampled version)."""
@@ -163,7 +142,6 @@ class RasterRenderer(BackendRenderer):
         features = self._box(feat)
         mask = self._box(alpha.view(scene.batch, 1, scene.height, scene.width))[:, 0]
         g = self._gbuffer(verts, faces, template, camera)
-        mask = self._output_mask(mask, verts, camera)
         return unbatch(B, RenderOutput(features, mask, g.uv, g.normal, g.depth, g.face))
 
     def similarity(self, verts: Tensor, faces: Tensor, template: Tensor, texture: Tensor, camera: Camera,
@@ -202,7 +180,7 @@ class RasterRenderer(BackendRenderer):
             hit = self._gbuffer(verts, faces, template, camera).hit
             foreground = hit & (f_dot_obj > dot_bg - margin)
         loss = 1.0 - score.mean(dim=(-2, -1))
-        return unbatch(B, SimilarityOutput(score, foreground, self._output_mask(mask, verts, camera), loss))
+        return unbatch(B, SimilarityOutput(score, foreground, mask, loss))
 
     def gbuffer(self, verts: Tensor, faces: Tensor, template: Tensor, camera: Camera) -> GBuffer:
         """uv, normal, depth, face and hit at the pixel centres (first hit; no gradients)."""
@@ -210,16 +188,6 @@ class RasterRenderer(BackendRenderer):
         return unbatch(B, self._gbuffer(verts, faces, template, camera))
 
     # ---- Internals ----
-
-    def _output_mask(self, mask: Tensor, verts: Tensor, camera: Camera) -> Tensor:
-        """The coverage as the verbs return it: with ``soft=False``, while a gradient could be asked
-        for, tied to the differentiable inputs by :class:`_HardCoverage`, whose backward explains
-        that the hard coverage has none (instead of torch's "does not require grad")."""
-        if self.settings.soft or not torch.is_grad_enabled():
-            return mask
-        inputs = [t for t in (verts, camera.azimuth, camera.elevation, camera.theta, camera.distance,
-                              camera.principal) if t.requires_grad]
-        return _HardCoverage.apply(mask, *inputs) if inputs else mask
 
     def _scene(self, verts: Tensor, faces: Tensor, template: Tensor, camera: Camera, scale: int | None = None) -> _Scene:
         s = self.settings.supersample if scale is None else scale
