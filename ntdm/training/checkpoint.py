@@ -1,7 +1,8 @@
 """A run folder's checkpoint and stage record: save / load ``checkpoint.pt`` and the resume rule.
 
-``checkpoint.pt`` is the trainer's whole state (:meth:`~ntdm.training.trainer.Trainer.state_dict`:
-model, optimiser, schedule, counters and log), written atomically with ``log.jsonl`` beside it.
+``checkpoint.pt`` is a trainer's whole state as a dict (``Trainer.state_dict``: model, optimiser,
+schedule, counters and its log under ``"log"``), written atomically with ``log.jsonl`` beside it;
+this module reads and writes that dict, and knows nothing of the trainer.
 Whether a folder may be resumed is decided before by its ntdm.fingerprint stage record
 (:func:`train_stage`): the same settings (more ``epochs`` may be asked), inputs and code.
 """
@@ -11,7 +12,6 @@ import dataclasses
 import json
 import pickle
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import torch
 
@@ -21,34 +21,30 @@ from ntdm.training.artifacts import MODEL_FILE, load_trained
 from ntdm.training.config import TrainConfig
 from ntdm.training.metrics import METRICS_FILE
 
-if TYPE_CHECKING:
-    from ntdm.training.trainer import Trainer
-
 CHECKPOINT_FILE = "checkpoint.pt"
 LOG_FILE = "log.jsonl"
 
 
-def save_checkpoint(out: Path, trainer: Trainer) -> None:
-    """``out/checkpoint.pt`` (the trainer's state) and ``out/log.jsonl`` (one line per step), each
-    written atomically."""
-    atomic_write(out / CHECKPOINT_FILE, lambda tmp: torch.save(trainer.state_dict(), tmp))
-    write_text(out / LOG_FILE, "".join(json.dumps(e) + "\n" for e in trainer.log))
+def save_checkpoint(out: Path, state: dict) -> None:
+    """``out/checkpoint.pt`` (``state``, a trainer's state dict) and ``out/log.jsonl`` (one line
+    per entry of ``state["log"]``), each written atomically."""
+    atomic_write(out / CHECKPOINT_FILE, lambda tmp: torch.save(state, tmp))
+    write_text(out / LOG_FILE, "".join(json.dumps(e) + "\n" for e in state["log"]))
 
 
-def load_checkpoint(out: Path, trainer: Trainer) -> bool:
-    """Load ``out/checkpoint.pt`` into ``trainer`` if there is one (-> True). Whether it may be
-    resumed (settings, inputs and code) the run's stage record has decided before (ntdm.fingerprint)."""
+def load_checkpoint(out: Path, map_location: torch.device | str = "cpu") -> dict | None:
+    """The state dict in ``out/checkpoint.pt``, its tensors on ``map_location``; None when there
+    is none. Whether it may be resumed (settings, inputs and code) the run's stage record has
+    decided before (ntdm.fingerprint)."""
     path = out / CHECKPOINT_FILE
     if not path.is_file():
-        return False
+        return None
     try:  # a damaged checkpoint (atomic writes never leave a half-written one) is named, not unpickled raw
-        state = torch.load(path, map_location=trainer.device, weights_only=False)
+        return torch.load(path, map_location=map_location, weights_only=False)
     except (RuntimeError, EOFError, OSError, ValueError, pickle.UnpicklingError) as err:
         raise ValueError(f"{path}: not a readable training checkpoint (truncated or corrupt: "
                          f"{str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__}); "
                          f"delete it to train afresh") from None
-    trainer.load_state_dict(state)
-    return True
 
 
 def _dataset_identity(ds) -> str:

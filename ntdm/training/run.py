@@ -80,7 +80,10 @@ def train(data: str | os.PathLike, shapes: str | os.PathLike, out: str | os.Path
             stage.complete()
         return finished or {}
     trainer = Trainer(config, cats, dev)
-    resumed = load_checkpoint(out, trainer)
+    state = load_checkpoint(out, trainer.device)
+    resumed = state is not None
+    if resumed:
+        trainer.load_state_dict(state)
     ddp.barrier()
 
     t0 = time.perf_counter()

@@ -372,13 +372,13 @@ def run_epochs(trainer: Trainer, out: Path, dataset, views: list[View], item_cat
             step_bar.update(1)
             step_bar.set_postfix(loss=f"{loss:.3f}")
             if main and config.checkpoint_every > 0 and trainer.global_step % config.checkpoint_every == 0:
-                save_checkpoint(out, trainer)
+                save_checkpoint(out, trainer.state_dict())
         step_bar.close()
         trainer.scheduler.step()
         trainer.epoch += 1
         trainer.step_in_epoch = 0
         if main:
-            save_checkpoint(out, trainer)
+            save_checkpoint(out, trainer.state_dict())
         bar.update(1)
         check_faults(trainer.faults, trainer.images_seen, config.max_fault_fraction)  # the same counts everywhere
     bar.close()
