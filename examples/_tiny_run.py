@@ -23,7 +23,7 @@ def trained_run(args) -> Path:
         return args.run
     from ntdm.data.generate import Settings, generate
     from ntdm.extras import require
-    from ntdm.geometry import FitConfig, fit_shapes
+    from ntdm.geometry import ShapeFitConfig, fit_shapes
     from ntdm.training import FAST, TrainConfig, train
 
     require("data", "the examples' tiny training run")
@@ -33,7 +33,7 @@ def trained_run(args) -> Path:
                                      test_per_level=1, nuisances=(), val_per_nuisance=0, instances=1,
                                      heldout_instances=0, heldout_subtypes=0, train_subtypes=2,
                                      height=48, width=64, focal=210.0, spp=1, seed=args.seed), workers=1, progress=False)
-    fit_shapes(root / "data" / "CAD", root / "shapes", FitConfig.fast(steps=10, level=2, n_points=512, eval_samples=1000), seed=args.seed,
+    fit_shapes(root / "data" / "CAD", root / "shapes", ShapeFitConfig.fast(steps=10, level=2, n_points=512, eval_samples=1000), seed=args.seed,
                progress=False)
     train(root / "data", root / "shapes", root / "train",
           TrainConfig(seed=args.seed).replace(**{**FAST, "epochs": 1, "feature_dim": 16,

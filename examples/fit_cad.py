@@ -4,7 +4,7 @@
 
 Builds the first CAD models of the category "car" (``ntdm.data.cad``, the generator's procedural
 cars; the ``data`` extra), fits one deformable mesh ``Gamma(z) = s * (v + Psi(v, z))`` to all of
-them at once (``ntdm.geometry.fit_category``; one one-hot latent ``z`` per CAD model), and
+them at once (``ntdm.geometry.fit_shape_model``; one one-hot latent ``z`` per CAD model), and
 compares each fitted shape with its CAD mesh: the two-way surface (Chamfer) distance and the
 Hausdorff distance over the CAD mesh's bounding-box diagonal, against the same distances of the
 undeformed template (the fit must close most of that gap), and the faces that fold over.
@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import figure, parser, save, seed_everything  # noqa: E402
 
 from ntdm.extras import require  # noqa: E402
-from ntdm.geometry import FitConfig, fit_category  # noqa: E402
+from ntdm.geometry import ShapeFitConfig, fit_shape_model  # noqa: E402
 from ntdm.geometry.quality import chamfer_distance  # noqa: E402
 
 CATEGORY = "car"
@@ -35,11 +35,11 @@ def main(argv=None) -> dict:
     from ntdm.data.cad import build_cad_model
 
     seed_everything(args.seed)
-    n_models, config = (2, FitConfig.fast(steps=60, level=2, eval_samples=4000)) if args.small else \
-        (3, FitConfig.fast())
+    n_models, config = (2, ShapeFitConfig.fast(steps=60, level=2, eval_samples=4000)) if args.small else \
+        (3, ShapeFitConfig.fast())
     cads = [build_cad_model(CATEGORY, i, seed=args.seed).mesh for i in range(1, n_models + 1)]
     names = [f"{i:02d}" for i in range(1, n_models + 1)]
-    model, report = fit_category(cads, names, CATEGORY, config, seed=args.seed, progress=False)
+    model, report = fit_shape_model(cads, names, CATEGORY, config, seed=args.seed, progress=False)
 
     numbers: dict = {"category": CATEGORY, "steps": config.steps, "level": config.level,
                      "template_vertices": int(model.template.shape[0]), "time_s": report["time_s"], "models": []}

@@ -20,130 +20,31 @@ from typing import TYPE_CHECKING
 
 import torch
 
+from ntdm.settings import (
+    ALL_OF,
+    INT,
+    NON_NEGATIVE_INT,
+    NON_NEGATIVE_NUMBER,
+    ONE_OF,
+    OPTIONAL_POSITIVE_INT,
+    POSITIVE_INT,
+    POSITIVE_NUMBER,
+    PROBABILITY,
+    Check,
+    Settings,
+    setting,
+)
+
 if TYPE_CHECKING:
     from ntdm.inference.config import InferenceConfig
+    from ntdm.training import TrainConfig
 
-
-@dataclass(frozen=True)
-class DemoSettings:
-    categories: tuple[str, ...] = ("car", "aeroplane")
-    # Training images per category: the number of images, not of epochs, limits the features at
-    # this size, and twice as many did not pay for their time: docs/decisions/011-demo-training-images.md
-    per_category: int = 128
-    levels: tuple[str, ...] = ("L0", "L1", "L2", "L3")  # clean and the three occlusion levels
-    # Evaluation splits, drawn alike: settings are chosen on `val`; the demo reports `eval_split`,
-    # the held-out `test` images, which chose nothing.
-    val_per_level: int = 8  # per category
-    test_per_level: int = 16  # per category
-    eval_split: str = "test"
-    # OOD subsets (shape, subtype, pose, texture, context, weather): Table 2 columns. "shape": held-out
-    # instances of the training subtypes; "subtype": the held-out subtype (ntdm.data.cad.CadLayout).
-    nuisances: tuple[str, ...] = ("shape", "subtype")
-    val_per_nuisance: int = 8  # per category (val and test alike)
-    # The domain-shift split (a second image pipeline, ntdm.data.shift), reported beside the test
-    # split: images per category, each in every level; 0 = none.
-    shift_per_level: int = 16
-    # Crop size: with stride-8 features a 128x160 crop leaves an aeroplane a few dozen feature
-    # cells, too few for its correspondences; 256x320 did not pay: docs/decisions/010-demo-crop-size.md
-    height: int = 192
-    width: int = 240
-    focal: float = 840.0  # keeps the object at the same relative size as the generator's default
-    spp: int = 4
-    # CAD models (ntdm.data.cad.CadLayout): training instances per subtype, held-out instances per
-    # subtype, held-out subtypes (the catalogue's last), training subtypes (None: all the others)
-    instances: int = 2
-    heldout_instances: int = 1
-    heldout_subtypes: int = 1
-    train_subtypes: int | None = None
-    # The shape fit: FitConfig.fast's level-3 template (the paper: 4) with more steps
-    # (docs/decisions/028-shape-fitting-fast.md)
-    shape_steps: int = 300
-    shape_level: int = 3  # icosphere level of the template
-    # More epochs raise the held-out correspondence but not the test accuracy
-    # (docs/decisions/020-training-epochs-and-flip-negatives.md)
-    train_epochs: int = 10
-    # backbone/texture channels (the paper: 128); the renderers' cost grows with them, and 64 did
-    # not raise the pose accuracy (docs/decisions/021-demo-feature-channels.md)
-    feature_dim: int = 32
-    # Occlusion augmentation of the training images (TrainConfig.occlusion: the probability per
-    # image and step; 0 = the paper's unoccluded training) and the band of the silhouette's
-    # covered fraction (TrainConfig.occlusion_band): heavy occlusion bought with some of the
-    # clean and lightly occluded images (docs/decisions/007-occlusion-augmentation.md)
-    train_occlusion: float = 0.25
-    train_occlusion_min: float = 0.1
-    train_occlusion_max: float = 0.4
-    # Photometric randomisation of the training images (TrainConfig.photometric): the probability
-    # per image and step; 0 trains on the images as rendered.
-    train_photometric: float = 0.0
-    # Flip negatives (TrainConfig.flip_negatives): the softmax weight of each positive's hard
-    # negative under the azimuth flip of the pose; 0 trains without them (they lowered the
-    # correspondence and left the flips: docs/decisions/020-training-epochs-and-flip-negatives.md).
-    train_flip_negatives: float = 0.0
-    # Training samples that may fall back (no occluder placed, no visible texel: ntdm.training.faults)
-    # before the training stops (TrainConfig.max_fault_fraction).
-    train_max_fault_fraction: float = 0.1
-    # The training's seed (backbone heads, textures, batches, samples); None: the demo's --seed,
-    # which also seeds the data. Another value retrains on the same data: the spread of training.
-    train_seed: int | None = None
-    infer_steps: int = 30  # docs/decisions/025-adam-steps-and-convergence-stop.md
-    init_batch: int = 48
-    # The search from pre-rendered maps costs next to nothing per image, the Adam steps dominate:
-    # a finer grid (24 azimuths: 15 instead of 30 degrees apart) and fitting only the category
-    # with the best initial loss (docs/decisions/008-demo-search-grid-and-prune-top.md).
-    n_azimuth: int = 24
-    prune_top: int | None = 1  # 0 or None: fit every category
-    # Dr.Jit threads while inferring (InferenceConfig.render_threads): one makes the Mitsuba fits,
-    # hence the demo's numbers, reproducible bit for bit, at about the same time per image
-    # (docs/decisions/009-one-drjit-thread-in-inference.md). 0 or None: all cores.
-    render_threads: int | None = 1
-    # Processes inferring images side by side (ntdm.inference.workers), each on one torch thread
-    # and render_threads Dr.Jit threads: one process keeps about one core busy (Python tracing and
-    # torch bookkeeping between small renders), so on 2 cores 2 workers nearly halve inference
-    # (docs/decisions/022-inference-workers.md).
-    infer_workers: int = 2
-    backend: str = "mitsuba"
-    # Feed-forward baselines trained and scored by default (ntdm.baselines tasks): one network with
-    # both heads, a CPU stand-in for Res-Pose and Res-Class (`--compare baselines` trains those two).
-    # Its trunk is the ImageNet classifier's (EfficientNet-Lite0 to its 1280-channel head), not
-    # NTDM's feature extractor, which averaged stays at chance
-    # (docs/decisions/019-joint-baseline-recipe.md).
-    baselines: tuple[str, ...] = ("pose+class",)
-    # The baselines' training levers, tuned on val as NTDM's were: epochs (None: train_epochs), Adam's
-    # learning rate, and NTDM's two augmentations (probabilities per image and step; the occlusion
-    # band is NTDM's).
-    baseline_epochs: int | None = None
-    baseline_lr: float = 1e-3
-    baseline_occlusion: float = 0.0
-    baseline_photometric: float = 0.0
-    # Comparison row groups of COMPARE_ROWS to run beside NTDM (Table 3); () = none
-    compare: tuple[str, ...] = ()
-
-    def __post_init__(self) -> None:
-        check_compare_rows(self.compare)
-        if self.eval_split not in ("val", "test"):
-            raise ValueError(f"eval_split: expected 'val' or 'test', got {self.eval_split!r}")
-        bad = [t for t in self.baselines if t not in BASELINE_NAMES]
-        if bad:
-            raise ValueError(f"baselines: unknown task(s) {bad}; expected any of {sorted(BASELINE_NAMES)}")
-        if self.infer_workers < 1:
-            raise ValueError(f"infer_workers: expected >= 1, got {self.infer_workers}")
-        _train_config(self, 0)  # TrainConfig checks the training knobs now, not after data and shapes
-        if self.eval_split == "test" and self.test_per_level < 1 and not self.nuisances:
-            raise ValueError("test_per_level: expected >= 1 when eval_split is 'test'")
-        if self.shift_per_level < 0:
-            raise ValueError(f"shift_per_level: expected >= 0, got {self.shift_per_level}")
-
-    def inference_config(self) -> "InferenceConfig":
-        """The demo's inference settings: the CPU default with its steps, batch size, grid and pruning."""
-        from ntdm.inference.config import cpu_config
-
-        return cpu_config(steps=self.infer_steps, init_batch=self.init_batch, n_azimuth=self.n_azimuth,
-                          prune_top=self.prune_top or None, render_threads=self.render_threads or None)
-
-    @property
-    def subsets(self) -> tuple[str, ...]:
-        """The validation subsets inference runs on: the occlusion levels, then the nuisances."""
-        return tuple(self.levels) + tuple(self.nuisances)
+NAME = Check(lambda v: isinstance(v, str) and bool(v), "a non-empty str")
+NAMES = Check(lambda v: isinstance(v, tuple) and all(NAME.ok(x) for x in v), "a tuple of names")
+OPTIONAL_INT = Check(lambda v: v is None or INT.ok(v), "an int or None")
+# 0 or None: the feature is off (prune_top: fit every category; render_threads: all cores;
+# baseline_epochs: train_epochs)
+OPTIONAL_NON_NEGATIVE_INT = Check(lambda v: v is None or NON_NEGATIVE_INT.ok(v), "an int >= 0 or None")
 
 
 # What --compare can add, in the order it runs: the Table-3 ablations (as inference settings), the
@@ -163,6 +64,136 @@ def check_compare_rows(rows: tuple[str, ...]) -> tuple[str, ...]:
 # OUT/baselines/TASK. `--compare baselines` adds the two separate networks of the paper.
 BASELINE_NAMES = {"pose": "Res-Pose", "class": "Res-Class", "pose+class": "Res-Pose+Class (one network)"}
 BASELINES = (("pose", "Res-Pose"), ("class", "Res-Class"))
+
+
+@dataclass(frozen=True)
+class DemoSettings(Settings):
+    """The demo's settings (every field checked on construction: ntdm.settings)."""
+
+    categories: tuple[str, ...] = setting(("car", "aeroplane"), NAMES)
+    # Training images per category: the number of images, not of epochs, limits the features at
+    # this size, and twice as many did not pay for their time: docs/decisions/011-demo-training-images.md
+    per_category: int = setting(128, POSITIVE_INT)
+    levels: tuple[str, ...] = setting(("L0", "L1", "L2", "L3"), NAMES)  # clean and the three occlusion levels
+    # Evaluation splits, drawn alike: settings are chosen on `val`; the demo reports `eval_split`,
+    # the held-out `test` images, which chose nothing.
+    val_per_level: int = setting(8, NON_NEGATIVE_INT)  # per category
+    test_per_level: int = setting(16, NON_NEGATIVE_INT)  # per category
+    eval_split: str = setting("test", ONE_OF(("val", "test")))
+    # OOD subsets (shape, subtype, pose, texture, context, weather): Table 2 columns. "shape": held-out
+    # instances of the training subtypes; "subtype": the held-out subtype (ntdm.data.cad.CadLayout).
+    nuisances: tuple[str, ...] = setting(("shape", "subtype"), NAMES)
+    val_per_nuisance: int = setting(8, NON_NEGATIVE_INT)  # per category (val and test alike)
+    # The domain-shift split (a second image pipeline, ntdm.data.shift), reported beside the test
+    # split: images per category, each in every level; 0 = none.
+    shift_per_level: int = setting(16, NON_NEGATIVE_INT)
+    # Crop size: with stride-8 features a 128x160 crop leaves an aeroplane a few dozen feature
+    # cells, too few for its correspondences; 256x320 did not pay: docs/decisions/010-demo-crop-size.md
+    height: int = setting(192, POSITIVE_INT)
+    width: int = setting(240, POSITIVE_INT)
+    # keeps the object at the same relative size as the generator's default
+    focal: float = setting(840.0, POSITIVE_NUMBER)
+    spp: int = setting(4, POSITIVE_INT)
+    # CAD models (ntdm.data.cad.CadLayout): training instances per subtype, held-out instances per
+    # subtype, held-out subtypes (the catalogue's last), training subtypes (None: all the others)
+    instances: int = setting(2, POSITIVE_INT)
+    heldout_instances: int = setting(1, NON_NEGATIVE_INT)
+    heldout_subtypes: int = setting(1, NON_NEGATIVE_INT)
+    train_subtypes: int | None = setting(None, OPTIONAL_POSITIVE_INT)
+    # The shape fit: ShapeFitConfig.fast's level-3 template (the paper: 4) with more steps
+    # (docs/decisions/028-shape-fitting-fast.md)
+    shape_steps: int = setting(300, POSITIVE_INT)
+    shape_level: int = setting(3, NON_NEGATIVE_INT)  # icosphere level of the template
+    # More epochs raise the held-out correspondence but not the test accuracy
+    # (docs/decisions/020-training-epochs-and-flip-negatives.md)
+    train_epochs: int = setting(10, POSITIVE_INT)
+    # backbone/texture channels (the paper: 128); the renderers' cost grows with them, and 64 did
+    # not raise the pose accuracy (docs/decisions/021-demo-feature-channels.md)
+    feature_dim: int = setting(32, POSITIVE_INT)
+    # Occlusion augmentation of the training images (TrainConfig.occlusion: the probability per
+    # image and step; 0 = the paper's unoccluded training) and the band of the silhouette's
+    # covered fraction (TrainConfig.occlusion_band): heavy occlusion bought with some of the
+    # clean and lightly occluded images (docs/decisions/007-occlusion-augmentation.md)
+    train_occlusion: float = setting(0.25, PROBABILITY)
+    train_occlusion_min: float = setting(0.1, PROBABILITY)
+    train_occlusion_max: float = setting(0.4, PROBABILITY)
+    # Photometric randomisation of the training images (TrainConfig.photometric): the probability
+    # per image and step; 0 trains on the images as rendered.
+    train_photometric: float = setting(0.0, PROBABILITY)
+    # Flip negatives (TrainConfig.flip_negatives): the softmax weight of each positive's hard
+    # negative under the azimuth flip of the pose; 0 trains without them (they lowered the
+    # correspondence and left the flips: docs/decisions/020-training-epochs-and-flip-negatives.md).
+    train_flip_negatives: float = setting(0.0, NON_NEGATIVE_NUMBER)
+    # Training samples that may fall back (no occluder placed, no visible texel: ntdm.training.faults)
+    # before the training stops (TrainConfig.max_fault_fraction).
+    train_max_fault_fraction: float = setting(0.1, PROBABILITY)
+    # The training's seed (backbone heads, textures, batches, samples); None: the demo's --seed,
+    # which also seeds the data. Another value retrains on the same data: the spread of training.
+    train_seed: int | None = setting(None, OPTIONAL_INT)
+    infer_steps: int = setting(30, NON_NEGATIVE_INT)  # docs/decisions/025-adam-steps-and-convergence-stop.md
+    init_batch: int = setting(48, POSITIVE_INT)
+    # The search from pre-rendered maps costs next to nothing per image, the Adam steps dominate:
+    # a finer grid (24 azimuths: 15 instead of 30 degrees apart) and fitting only the category
+    # with the best initial loss (docs/decisions/008-demo-search-grid-and-prune-top.md).
+    n_azimuth: int = setting(24, POSITIVE_INT)
+    prune_top: int | None = setting(1, OPTIONAL_NON_NEGATIVE_INT)  # 0 or None: fit every category
+    # Dr.Jit threads while inferring (InferenceConfig.render_threads): one makes the Mitsuba fits,
+    # hence the demo's numbers, reproducible bit for bit, at about the same time per image
+    # (docs/decisions/009-one-drjit-thread-in-inference.md). 0 or None: all cores.
+    render_threads: int | None = setting(1, OPTIONAL_NON_NEGATIVE_INT)
+    # Processes inferring images side by side (ntdm.inference.workers), each on one torch thread
+    # and render_threads Dr.Jit threads: one process keeps about one core busy (Python tracing and
+    # torch bookkeeping between small renders), so on 2 cores 2 workers nearly halve inference
+    # (docs/decisions/022-inference-workers.md).
+    infer_workers: int = setting(2, POSITIVE_INT)
+    backend: str = setting("mitsuba", NAME)
+    # Feed-forward baselines trained and scored by default (ntdm.baselines tasks): one network with
+    # both heads, a CPU stand-in for Res-Pose and Res-Class (`--compare baselines` trains those two).
+    # Its trunk is the ImageNet classifier's (EfficientNet-Lite0 to its 1280-channel head), not
+    # NTDM's feature extractor, which averaged stays at chance
+    # (docs/decisions/019-joint-baseline-recipe.md).
+    baselines: tuple[str, ...] = setting(("pose+class",), ALL_OF(tuple(BASELINE_NAMES)))
+    # The baselines' training levers, tuned on val as NTDM's were: epochs (None: train_epochs), Adam's
+    # learning rate, and NTDM's two augmentations (probabilities per image and step; the occlusion
+    # band is NTDM's).
+    baseline_epochs: int | None = setting(None, OPTIONAL_NON_NEGATIVE_INT)
+    baseline_lr: float = setting(1e-3, POSITIVE_NUMBER)
+    baseline_occlusion: float = setting(0.0, PROBABILITY)
+    baseline_photometric: float = setting(0.0, PROBABILITY)
+    # Comparison row groups of COMPARE_ROWS to run beside NTDM (Table 3); () = none
+    compare: tuple[str, ...] = setting((), ALL_OF(COMPARE_ROWS))
+
+    def validate(self) -> None:
+        self.train_config(0)  # TrainConfig checks the training knobs now, not after data and shapes
+        if self.eval_split == "test" and self.test_per_level < 1 and not self.nuisances:
+            raise ValueError("DemoSettings.test_per_level: expected >= 1 when eval_split is 'test'")
+
+    def train_config(self, seed: int, **changes) -> TrainConfig:
+        """The demo's training settings: the CPU preset (ntdm.training.FAST) with its epochs,
+        backend, feature size, occlusion, photometric randomisation, flip negatives and fault
+        bound, seeded by ``train_seed`` or else ``seed``; ``changes`` replace fields (e.g.
+        ``n_bins=1`` for the single-bin row)."""
+        from ntdm.training import FAST, TrainConfig
+
+        seed = seed if self.train_seed is None else self.train_seed
+        return TrainConfig(seed=seed).replace(**{
+            **FAST, "epochs": self.train_epochs, "renderer": self.backend, "feature_dim": self.feature_dim,
+            "occlusion": self.train_occlusion, "occlusion_band": (self.train_occlusion_min, self.train_occlusion_max),
+            "photometric": self.train_photometric, "flip_negatives": self.train_flip_negatives,
+            "max_fault_fraction": self.train_max_fault_fraction, **changes})
+
+    def inference_config(self) -> "InferenceConfig":
+        """The demo's inference settings: the CPU default with its steps, batch size, grid and pruning."""
+        from ntdm.inference.config import cpu_config
+
+        return cpu_config(steps=self.infer_steps, init_batch=self.init_batch, n_azimuth=self.n_azimuth,
+                          prune_top=self.prune_top or None, render_threads=self.render_threads or None)
+
+    @property
+    def subsets(self) -> tuple[str, ...]:
+        """The validation subsets inference runs on: the occlusion levels, then the nuisances."""
+        return tuple(self.levels) + tuple(self.nuisances)
+
 
 # Table-3 ablations as inference settings (name, InferenceConfig overrides, backend or None = default)
 ABLATIONS = (
@@ -240,8 +271,9 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
     :data:`DEMO_STAGES` to recompute (with the stages reading them)."""
     from ntdm.data.generate import Settings, generate
     from ntdm.evaluation.run import evaluate_runs, failed_images
-    from ntdm.geometry import FitConfig, fit_shapes
-    from ntdm.inference.batch import infer_dataset, load_models
+    from ntdm.geometry import ShapeFitConfig, fit_shapes
+    from ntdm.inference.batch import infer_dataset
+    from ntdm.inference.models import load_models
     from ntdm.training import train
     from ntdm.variant import use_device
 
@@ -270,14 +302,14 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
     t = time.perf_counter()
     shapes_dir = out / "shapes"
     with _stage("shapes"):
-        fit_shapes(data / "CAD", shapes_dir, FitConfig.fast(steps=s.shape_steps, level=s.shape_level), seed=seed,
+        fit_shapes(data / "CAD", shapes_dir, ShapeFitConfig.fast(steps=s.shape_steps, level=s.shape_level), seed=seed,
                    progress=progress, overwrite="shapes" in redo)
     times["shapes"] = time.perf_counter() - t
 
     t = time.perf_counter()
     train_dir = out / "train"
     with _stage("train"):
-        train(data, shapes_dir, train_dir, _train_config(s, seed), categories=list(s.categories), progress=progress,
+        train(data, shapes_dir, train_dir, s.train_config(seed), categories=list(s.categories), progress=progress,
               device=dev, overwrite="train" in redo)
     times["train"] = time.perf_counter() - t
 
@@ -336,18 +368,6 @@ def run_demo(out: str | os.PathLike, seed: int = 0, settings: DemoSettings | Non
     return result
 
 
-def _train_config(s: DemoSettings, seed: int, **changes):
-    from ntdm.training import FAST, TrainConfig
-
-    seed = seed if s.train_seed is None else s.train_seed
-    return TrainConfig(seed=seed).replace(**{**FAST, "epochs": s.train_epochs, "renderer": s.backend,
-                                             "feature_dim": s.feature_dim, "occlusion": s.train_occlusion,
-                                             "occlusion_band": (s.train_occlusion_min, s.train_occlusion_max),
-                                             "photometric": s.train_photometric,
-                                             "flip_negatives": s.train_flip_negatives,
-                                             "max_fault_fraction": s.train_max_fault_fraction, **changes})
-
-
 def _single_bin_run(out: Path, data: Path, shapes_dir: Path, shapes: dict, icfg, s: DemoSettings, seed: int,
                     progress: bool, overwrite: bool) -> Path:
     """Table 3's "single bin" row: a model trained with one texture per category (b = 1)."""
@@ -355,7 +375,7 @@ def _single_bin_run(out: Path, data: Path, shapes_dir: Path, shapes: dict, icfg,
     from ntdm.training.artifacts import load_trained
 
     train_dir = out / "train_b1"
-    train(data, shapes_dir, train_dir, _train_config(s, seed, n_bins=1), categories=list(s.categories),
+    train(data, shapes_dir, train_dir, s.train_config(seed, n_bins=1), categories=list(s.categories),
           progress=progress, overwrite=overwrite)
     return _ablation_run(out / "infer_ablations" / "single_bin", data, load_trained(train_dir), shapes, icfg,
                          s.backend, s, seed, progress, overwrite, (train_dir, shapes_dir))

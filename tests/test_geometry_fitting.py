@@ -1,6 +1,6 @@
 """Fitting deformable meshes to known CAD meshes (ntdm.geometry.fitting) and the fit-shapes command.
 
-The fit uses the demo setting (FitConfig.fast) on a level-3 template (642 vertices) for 120 steps:
+The fit uses the demo setting (ShapeFitConfig.fast) on a level-3 template (642 vertices) for 120 steps:
 thresholds are the issue's, Chamfer <= 1.5 % of each CAD mesh's bounding-box diagonal, and no
 flipped faces. (Measured at these settings: box 0.13 %, cylinder 0.09 %, car 0.5 %.)
 """
@@ -14,7 +14,7 @@ import trimesh
 from test_geometry_distance import one_thread  # noqa: F401  (fixture)
 
 from ntdm.commands import fit_shapes as fit_shapes_command
-from ntdm.geometry import DeformableMesh, FitConfig, fit_shapes, fitting, load_shape_models
+from ntdm.geometry import DeformableMesh, ShapeFitConfig, fit_shapes, fitting, load_shape_models
 from ntdm.geometry.quality import chamfer_distance
 from ntdm.io import load_mesh, save_mesh
 
@@ -50,7 +50,7 @@ def fitted(tmp_path_factory):
     root = tmp_path_factory.mktemp("shapes")
     for name, mesh in known_meshes().items():
         save_mesh(root / "CAD" / "car" / f"{name}.off", mesh.vertices, mesh.faces)
-    config = FitConfig.fast(steps=120, level=3, eval_samples=5000)
+    config = ShapeFitConfig.fast(steps=120, level=3, eval_samples=5000)
     report = fit_shapes(root / "CAD", root / "model", config, seed=0, progress=False)
     return root, config, report
 
@@ -95,15 +95,15 @@ def test_outputs_follow_the_documented_layout(fitted):
 
 def test_a_finished_category_is_not_fitted_again(fitted, monkeypatch):
     root, config, report = fitted
-    monkeypatch.setattr(fitting, "fit_category", lambda *a, **k: pytest.fail("refitted a finished category"))
+    monkeypatch.setattr(fitting, "fit_shape_model", lambda *a, **k: pytest.fail("refitted a finished category"))
     again = fit_shapes(root / "CAD", root / "model", config, seed=0, progress=False)
     assert again["meshes"] == report["meshes"]
 
 
 def test_an_interrupted_fit_resumes_to_the_same_model(tmp_path, monkeypatch):
     meshes = [trimesh.creation.box((1.0, 0.6, 0.4)), trimesh.creation.icosphere(2, radius=0.5)]
-    config = FitConfig.fast(steps=8, level=1, checkpoint_every=4, refresh_every=2, eval_samples=500)
-    straight, _ = fitting.fit_category(meshes, ["a", "b"], "x", config, seed=3, progress=False)
+    config = ShapeFitConfig.fast(steps=8, level=1, checkpoint_every=4, refresh_every=2, eval_samples=500)
+    straight, _ = fitting.fit_shape_model(meshes, ["a", "b"], "x", config, seed=3, progress=False)
 
     save = fitting._save_checkpoint
 
@@ -114,11 +114,11 @@ def test_an_interrupted_fit_resumes_to_the_same_model(tmp_path, monkeypatch):
     ckpt = tmp_path / "checkpoint.pt"
     monkeypatch.setattr(fitting, "_save_checkpoint", save_then_die)
     with pytest.raises(KeyboardInterrupt):
-        fitting.fit_category(meshes, ["a", "b"], "x", config, seed=3, checkpoint=ckpt, progress=False)
+        fitting.fit_shape_model(meshes, ["a", "b"], "x", config, seed=3, checkpoint=ckpt, progress=False)
     monkeypatch.setattr(fitting, "_save_checkpoint", save)
     loss, steps_run = fitting.fitting_loss, []
     monkeypatch.setattr(fitting, "fitting_loss", lambda *a: steps_run.append(1) or loss(*a))
-    resumed, _ = fitting.fit_category(meshes, ["a", "b"], "x", config, seed=3, checkpoint=ckpt, progress=False)
+    resumed, _ = fitting.fit_shape_model(meshes, ["a", "b"], "x", config, seed=3, checkpoint=ckpt, progress=False)
     assert len(steps_run) == 4  # steps 5..8 only: it resumed rather than restarted
     z = torch.eye(2)
     with torch.no_grad():
@@ -137,15 +137,14 @@ def test_command_fits_a_single_category_folder(tmp_path, capsys):
     assert printed["meshes"][0]["category"] == "bus" and printed["meshes"][0]["name"] == "01"
     assert (tmp_path / "m" / "bus" / "model.pt").is_file() and (tmp_path / "m" / "report.json").is_file()
     config = json.loads((tmp_path / "m" / "bus" / "config.json").read_text())
-    assert config["level"] == 1 and config["hidden"] == FitConfig.fast().hidden
+    assert config["level"] == 1 and config["hidden"] == ShapeFitConfig.fast().hidden
 
 
 def test_bad_settings_are_refused_by_name():
-    with pytest.raises(ValueError, match="FitConfig.steps"):
-        FitConfig(steps=0)
-    with pytest.raises(ValueError, match="FitConfig.w_normal"):
-        FitConfig(w_normal=-1.0)
-
+    with pytest.raises(ValueError, match="ShapeFitConfig.steps"):
+        ShapeFitConfig(steps=0)
+    with pytest.raises(ValueError, match="ShapeFitConfig.w_normal"):
+        ShapeFitConfig(w_normal=-1.0)
 
 
 def test_many_cad_models_at_once_all_get_fitted(one_thread):  # noqa: F811
@@ -161,6 +160,7 @@ def test_many_cad_models_at_once_all_get_fitted(one_thread):  # noqa: F811
             m, _ = build_instance("car", s.name, i, 0)
             meshes.append(trimesh.Trimesh(m.vertices, m.faces))
     names = [f"{k:02d}" for k in range(1, len(meshes) + 1)]
-    _, report = fitting.fit_category(meshes, names, "car", FitConfig.fast(steps=100, level=3, n_points=256,
-                                                                         eval_samples=500), seed=0, progress=False)
+    _, report = fitting.fit_shape_model(meshes, names, "car", ShapeFitConfig.fast(steps=100, level=3, n_points=256,
+                                                                                 eval_samples=500),
+                                        seed=0, progress=False)
     assert float(np.median([m["chamfer_rel"] for m in report["meshes"]])) < 0.02

@@ -7,7 +7,7 @@ import torch
 
 from ntdm.data.cad import ROLE_HELDOUT_INSTANCE, ROLE_HELDOUT_SUBTYPE, ROLE_TRAIN, SUBTYPES, CadLayout
 from ntdm.data.generate import Settings, generate
-from ntdm.geometry import DeformableMesh, FitConfig, fit_shapes
+from ntdm.geometry import DeformableMesh, ShapeFitConfig, fit_shapes
 from ntdm.inference.config import InferenceConfig
 from ntdm.inference.init_grid import initial_latents, search_latents
 
@@ -40,7 +40,7 @@ def test_the_subtypes_file_names_every_cad_index(data):
 
 
 def test_shape_fitting_sees_only_the_training_instances(data, tmp_path):
-    fit_shapes(data / "CAD", tmp_path, FitConfig.fast(steps=2, level=2, n_points=64, eval_samples=64), progress=False)
+    fit_shapes(data / "CAD", tmp_path, ShapeFitConfig.fast(steps=2, level=2, n_points=64, eval_samples=64), progress=False)
     model = DeformableMesh.load(tmp_path / "car")
     names = [s.name for s in SUBTYPES["car"]]
     assert model.cad_names == ["01", "02", "03", "04"] and model.latent_dim == 4

@@ -38,12 +38,11 @@ def register(subparsers) -> None:
 def main(args: argparse.Namespace) -> int:
     from dataclasses import fields, replace
 
-    import torch
-
     from ntdm.experiments.compare_backends import CompareSettings, compare_backends
     from ntdm.experiments.report import markdown_report
+    from ntdm.threads import set_threads
 
-    torch.set_num_threads(max(1, args.threads))
+    set_threads(torch=max(1, args.threads))
     try:
         raster, mitsuba, other = json.loads(args.raster), json.loads(args.mitsuba), json.loads(args.settings)
     except json.JSONDecodeError as exc:

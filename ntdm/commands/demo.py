@@ -10,6 +10,8 @@ import argparse
 import sys
 from dataclasses import fields, replace
 
+from ntdm.commands import comma_list
+
 
 def register(subparsers) -> None:
     from ntdm.demo import COMPARE_ROWS, DEMO_STAGES, DemoSettings
@@ -29,7 +31,7 @@ def register(subparsers) -> None:
             kind = {"int": int, "float": float, "str": str, "int | None": int}[f.type]
             p.add_argument("--" + f.name.replace("_", "-"), type=kind, default=None, help=f"default {f.default}")
         elif f.type == "tuple[str, ...]":
-            p.add_argument("--" + f.name.replace("_", "-"), type=_names, default=None,
+            p.add_argument("--" + f.name.replace("_", "-"), type=comma_list, default=None,
                            help=f"comma-separated, default {','.join(f.default) or 'none'}")
     p.add_argument("--compare", nargs="?", const=COMPARE_ROWS, default=None, type=_rows, metavar="ROWS",
                    help="also the comparison rows of Table 3: a comma list of " + ",".join(COMPARE_ROWS)
@@ -47,7 +49,7 @@ def _stages(text: str) -> tuple[str, ...]:
     """--overwrite's comma list of demo stages, checked at parse time."""
     from ntdm.demo import overwritten_stages
 
-    names = _names(text)
+    names = comma_list(text)
     try:
         overwritten_stages(names)
     except ValueError as err:
@@ -57,15 +59,11 @@ def _stages(text: str) -> tuple[str, ...]:
     return names
 
 
-def _names(text: str) -> tuple[str, ...]:
-    return tuple(x for x in text.split(",") if x)
-
-
 def _rows(text: str) -> tuple[str, ...]:
     """--compare's comma list of row groups ("all" = every one), checked at parse time."""
     from ntdm.demo import COMPARE_ROWS, check_compare_rows
 
-    rows = COMPARE_ROWS if text == "all" else _names(text)
+    rows = COMPARE_ROWS if text == "all" else comma_list(text)
     if not rows:
         raise argparse.ArgumentTypeError(f"expected a comma list of {','.join(COMPARE_ROWS)} or all, got {text!r}")
     try:
@@ -86,8 +84,6 @@ def settings_from_args(args: argparse.Namespace):
 
 
 def main(args: argparse.Namespace) -> int:
-    import torch
-
     from ntdm.demo import run_demo
     from ntdm.evaluation.metrics import SPLITS_NUISANCE
     from ntdm.evaluation.tables import nuisance_table, occlusion_table
@@ -95,7 +91,6 @@ def main(args: argparse.Namespace) -> int:
 
     require("data", "ntdm demo")  # it generates its benchmark, and plots its results
     require("plots", "ntdm demo")
-    torch.set_num_threads(max(1, torch.get_num_threads()))
     res = run_demo(args.out, args.seed, settings_from_args(args), progress=not args.quiet,
                    device=args.device, overwrite=args.overwrite)
     print(f"test split:\n{occlusion_table(res['metrics'])}")

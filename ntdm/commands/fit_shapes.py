@@ -13,7 +13,7 @@ import argparse
 import json
 from dataclasses import fields
 
-from ntdm.geometry.fitting import FitConfig, fit_shapes
+from ntdm.geometry.fitting import ShapeFitConfig, fit_shapes
 
 
 def register(subparsers) -> None:
@@ -23,19 +23,19 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, metavar="MODEL", help="output folder")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--fast", action="store_true",
-                   help="the demo setting (FitConfig.fast: level-3 template, 150 steps, narrower MLP); "
+                   help="the demo setting (ShapeFitConfig.fast: level-3 template, 150 steps, narrower MLP); "
                         "explicit options override it")
-    for f in fields(FitConfig):
+    for f in fields(ShapeFitConfig):
         p.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=None,
-                       help=f"default {f.default} ({FitConfig.fast().__dict__[f.name]} with --fast)")
+                       help=f"default {f.default} ({ShapeFitConfig.fast().__dict__[f.name]} with --fast)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--overwrite", action="store_true", help="delete this stage's outputs in MODEL and recompute them (needed when MODEL holds results of other settings, inputs or code)")
     p.set_defaults(func=main)
 
 
 def main(args: argparse.Namespace) -> int:
-    overrides = {f.name: getattr(args, f.name) for f in fields(FitConfig) if getattr(args, f.name) is not None}
-    config = FitConfig.fast(**overrides) if args.fast else FitConfig(**overrides)
+    overrides = {f.name: getattr(args, f.name) for f in fields(ShapeFitConfig) if getattr(args, f.name) is not None}
+    config = ShapeFitConfig.fast(**overrides) if args.fast else ShapeFitConfig(**overrides)
     report = fit_shapes(args.cad_dir, args.out, config, seed=args.seed, progress=not args.quiet,
                         overwrite=args.overwrite)
     print(json.dumps({"time_s": round(report["time_s"], 2),

@@ -4,12 +4,9 @@ from __future__ import annotations
 import argparse
 import json
 
+from ntdm.commands import comma_list
 from ntdm.data.generate import NUISANCES, Settings, generate
 from ntdm.extras import require
-
-
-def _list(text: str) -> tuple[str, ...]:
-    return tuple(x.strip() for x in text.split(",") if x.strip())
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -25,12 +22,12 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("make-data", help="generate the offline PASCAL3D+-style benchmark",
                               description=__doc__)
     p.add_argument("out", help="output folder (CAD/, train/, val/, test/, shift/, shiftval/, manifest.json); an existing one is resumed (same settings and code; more images may be asked)")
-    p.add_argument("--categories", type=_list, default=d.categories, help="comma-separated PASCAL3D+ categories")
+    p.add_argument("--categories", type=comma_list, default=d.categories, help="comma-separated PASCAL3D+ categories")
     p.add_argument("--per-category", type=int, default=d.per_category, help="training images per category")
-    p.add_argument("--levels", type=_list, default=d.levels, help="validation occlusion levels, e.g. L0,L1,L2,L3")
+    p.add_argument("--levels", type=comma_list, default=d.levels, help="validation occlusion levels, e.g. L0,L1,L2,L3")
     p.add_argument("--val-per-level", type=int, default=d.val_per_level,
                    help="validation images per category (each is written in every level)")
-    p.add_argument("--nuisances", type=_list, default=d.nuisances,
+    p.add_argument("--nuisances", type=comma_list, default=d.nuisances,
                    help=f"OOD subsets among {','.join(NUISANCES)} ('' for none)")
     p.add_argument("--val-per-nuisance", type=int, default=d.val_per_nuisance)
     p.add_argument("--test-per-level", type=int, default=d.test_per_level,

@@ -12,11 +12,10 @@ import os
 
 
 def _run(args: argparse.Namespace) -> int:
-    import torch
-
     from ntdm.experiments.render_check import render_check
+    from ntdm.threads import set_threads
 
-    torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
+    set_threads(torch=max(1, min(2, os.cpu_count() or 1)))
     s = render_check(args.out, seed=args.seed, height=args.height, width=args.width, channels=args.channels,
                      spp=args.spp, sppp=args.sppp)
     d = s["dL_dscale"]

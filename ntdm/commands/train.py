@@ -18,20 +18,16 @@ import argparse
 import json
 import sys
 
-import torch
-
+from ntdm.commands import comma_list
 from ntdm.device import add_device_argument
 from ntdm.features.backbone import BACKBONES
 from ntdm.renderer import backends
+from ntdm.threads import set_threads
 from ntdm.training import FAST, TrainConfig, train
 
 
-def _list(text: str) -> list[str]:
-    return [x.strip() for x in text.split(",") if x.strip()]
-
-
 def _band(text: str) -> tuple[float, float]:
-    parts = _list(text)
+    parts = comma_list(text)
     if len(parts) != 2:
         raise argparse.ArgumentTypeError(f"expected LO,HI (two fractions), got {text!r}")
     try:
@@ -50,7 +46,7 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--fast", action="store_true",
                    help=f"CPU demo setting, a few minutes for ~3 categories x 20-40 images: {FAST}")
-    p.add_argument("--categories", type=_list, default=None, help="comma-separated categories (default: all in --data)")
+    p.add_argument("--categories", type=comma_list, default=None, help="comma-separated categories (default: all in --data)")
     p.add_argument("--backbone", choices=BACKBONES, default=d.backbone)
     p.add_argument("--weights", default=None,
                    help="torchvision ResNet checkpoint for resnet18/resnet50 (effnet_lite0 loads its shipped weights)")
@@ -98,7 +94,7 @@ def main(args: argparse.Namespace) -> int:
     from ntdm.training.faults import TrainingFaultError
 
     if args.threads:
-        torch.set_num_threads(args.threads)
+        set_threads(torch=args.threads)
     try:
         metrics = train(args.data, args.shapes, args.out, config_from_args(args), categories=args.categories,
                         progress=not args.quiet, device=args.device, overwrite=args.overwrite)

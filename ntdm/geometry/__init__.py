@@ -7,7 +7,7 @@
 - :mod:`ntdm.geometry.regularizers`: normal consistency, Laplacian smoothing
 """
 from ntdm.geometry.deformable import DeformableMesh, interpolate_latents, load_shape_models
-from ntdm.geometry.fitting import FitConfig, fit_category, fit_shapes
+from ntdm.geometry.fitting import ShapeFitConfig, fit_shape_model, fit_shapes
 
-__all__ = ["DeformableMesh", "FitConfig", "fit_category", "fit_shapes", "interpolate_latents",
+__all__ = ["DeformableMesh", "ShapeFitConfig", "fit_shape_model", "fit_shapes", "interpolate_latents",
            "load_shape_models"]

@@ -28,7 +28,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -59,6 +59,7 @@ from ntdm.io import (
     to_numpy,
     write_json,
 )
+from ntdm.settings import NON_NEGATIVE_INT, NON_NEGATIVE_NUMBER, POSITIVE_INT, POSITIVE_NUMBER, Settings, setting
 
 CHECKPOINT_FILE = "checkpoint.pt"
 REPORT_FILE = "report.json"
@@ -66,41 +67,31 @@ SEARCH_EDGE_DIVISOR = 40  # CAD triangles longer than diag / 40 are split for th
 
 
 @dataclass
-class FitConfig:
-    """Settings of the CAD fit. ``FitConfig.fast()`` is the demo setting."""
+class ShapeFitConfig(Settings):
+    """Settings of the CAD fit of a category's deformable mesh (every field checked on
+    construction: ntdm.settings). ``ShapeFitConfig.fast()`` is the demo setting."""
 
-    steps: int = 1000  # Adam steps over all CAD models of the category jointly
-    lr: float = 5e-3  # Adam learning rate; cosine-decayed to lr_final_frac * lr
-    lr_final_frac: float = 0.05
-    n_points: int = 4096  # CAD surface samples per model (the CAD -> template direction)
-    w_normal: float = 0.1  # normal consistency weight (0.01 left fold-overs at a car's wheels)
-    w_laplacian: float = 0.5  # Laplacian smoothing weight (relative to diag_k, like the distances)
-    level: int = 4  # icosphere level of the template (4: 2562 vertices, 5120 faces)
-    n_freqs: int = 4  # positional encoding frequencies of Psi
-    hidden: int = 128  # width of Psi
-    layers: int = 3  # hidden layers of Psi
-    eval_samples: int = 20000  # surface samples per mesh for the reported Chamfer distance
-    checkpoint_every: int = 100  # steps between resumable checkpoints
-    refresh_every: int = 2  # steps between exact nearest-face searches (module doc)
+    steps: int = setting(1000, POSITIVE_INT)  # Adam steps over all CAD models of the category jointly
+    lr: float = setting(5e-3, POSITIVE_NUMBER)  # Adam learning rate; cosine-decayed to lr_final_frac * lr
+    lr_final_frac: float = setting(0.05, POSITIVE_NUMBER)
+    n_points: int = setting(4096, POSITIVE_INT)  # CAD surface samples per model (the CAD -> template direction)
+    w_normal: float = setting(0.1, NON_NEGATIVE_NUMBER)  # normal consistency weight (0.01 left fold-overs at a car's wheels)
+    w_laplacian: float = setting(0.5, NON_NEGATIVE_NUMBER)  # Laplacian smoothing weight (relative to diag_k, like the distances)
+    level: int = setting(4, NON_NEGATIVE_INT)  # icosphere level of the template (4: 2562 vertices, 5120 faces)
+    n_freqs: int = setting(4, NON_NEGATIVE_INT)  # positional encoding frequencies of Psi
+    hidden: int = setting(128, POSITIVE_INT)  # width of Psi
+    layers: int = setting(3, POSITIVE_INT)  # hidden layers of Psi
+    eval_samples: int = setting(20000, POSITIVE_INT)  # surface samples per mesh for the reported Chamfer distance
+    checkpoint_every: int = setting(100, POSITIVE_INT)  # steps between resumable checkpoints
+    refresh_every: int = setting(2, POSITIVE_INT)  # steps between exact nearest-face searches (module doc)
 
     @classmethod
-    def fast(cls, **overrides) -> "FitConfig":
+    def fast(cls, **overrides) -> ShapeFitConfig:
         """The demo setting: a level-3 template (642 vertices), 150 steps, a narrower Psi, fewer
         samples; a fraction of the default's time for a coarser fit
         (``docs/decisions/028-shape-fitting-fast.md``)."""
         return cls(**{"steps": 150, "level": 3, "lr": 1e-2, "n_points": 2048, "hidden": 64,
                       "eval_samples": 3000, "refresh_every": 8, **overrides})
-
-    def __post_init__(self):
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if f.name in ("lr", "lr_final_frac") and not value > 0:
-                raise ValueError(f"FitConfig.{f.name}: expected > 0, got {value}")
-            if f.name in ("w_normal", "w_laplacian") and value < 0:
-                raise ValueError(f"FitConfig.{f.name}: expected >= 0, got {value}")
-            if f.name in ("steps", "n_points", "hidden", "layers", "eval_samples", "checkpoint_every",
-                          "refresh_every") and value < 1:
-                raise ValueError(f"FitConfig.{f.name}: expected >= 1, got {value}")
 
 
 @dataclass
@@ -132,7 +123,7 @@ class CadTarget:
         return cls(name, verts, faces, torch.cat([samples, corners]), diag, index)
 
 
-def fit_category(meshes: list[trimesh.Trimesh], names: list[str], category: str, config: FitConfig,
+def fit_shape_model(meshes: list[trimesh.Trimesh], names: list[str], category: str, config: ShapeFitConfig,
                  seed: int = 0, checkpoint: str | Path | None = None,
                  progress: bool = True, subtypes: list[tuple[str, list[int]]] | None = None,
                  ) -> tuple[DeformableMesh, dict]:
@@ -146,7 +137,7 @@ def fit_category(meshes: list[trimesh.Trimesh], names: list[str], category: str,
     meshes raises ntdm.fingerprint.StaleOutputError (delete it to start afresh).
     """
     if len(meshes) != len(names) or not meshes:
-        raise ValueError(f"fit_category: expected one name per mesh and >= 1 mesh, got {len(meshes)} meshes, "
+        raise ValueError(f"fit_shape_model: expected one name per mesh and >= 1 mesh, got {len(meshes)} meshes, "
                          f"{len(names)} names")
     t0, cpu0 = time.perf_counter(), time.process_time()
     generator = torch.Generator().manual_seed(seed)
@@ -212,7 +203,7 @@ class NearestFaceCache:
 
 
 def fitting_loss(model: DeformableMesh, targets: list[CadTarget], topology: MeshTopology,
-                 config: FitConfig, nearest: NearestFaceCache | None = None) -> tuple[torch.Tensor, dict[str, float]]:
+                 config: ShapeFitConfig, nearest: NearestFaceCache | None = None) -> tuple[torch.Tensor, dict[str, float]]:
     """The objective of the module doc, averaged over the CAD models -> (loss [], parts)."""
     nearest = nearest or NearestFaceCache()
     verts_all = model(torch.eye(len(targets)))  # [K, V, 3]
@@ -249,7 +240,7 @@ def evaluate_fit(model: DeformableMesh, targets: list[CadTarget], n_samples: int
 
 
 @deterministic()
-def fit_shapes(cad_dir: str | Path, out: str | Path, config: FitConfig | None = None, seed: int = 0,
+def fit_shapes(cad_dir: str | Path, out: str | Path, config: ShapeFitConfig | None = None, seed: int = 0,
                progress: bool = True, overwrite: bool = False) -> dict:
     """``ntdm fit-shapes``: fit every category under ``cad_dir`` and write ``out``.
 
@@ -267,7 +258,7 @@ def fit_shapes(cad_dir: str | Path, out: str | Path, config: FitConfig | None = 
     """
     from ntdm.fingerprint import Stage
 
-    config = config or FitConfig()
+    config = config or ShapeFitConfig()
     out = Path(out)
     categories, subtypes = {}, {}
     for c, files in find_cad_categories(cad_dir).items():
@@ -286,8 +277,8 @@ def fit_shapes(cad_dir: str | Path, out: str | Path, config: FitConfig | None = 
         report = _finished_report(cat_dir)
         if report is None:
             meshes = [load_mesh(f) for f in files]
-            model, report = fit_category(meshes, names[category], category, config, seed, cat_dir / CHECKPOINT_FILE,
-                                         progress, subtypes[category])
+            model, report = fit_shape_model(meshes, names[category], category, config, seed,
+                                            cat_dir / CHECKPOINT_FILE, progress, subtypes[category])
             model.save(cat_dir)
             for k, name in enumerate(names[category]):
                 verts = to_numpy(model(model.one_hot(k + 1)))
@@ -340,7 +331,7 @@ def _mean_half_extent(targets: list[CadTarget]) -> tuple[float, float, float]:
     return tuple(float(max(h, 1e-3 * max(half))) for h in half)  # a flat CAD axis must stay positive
 
 
-def _result_settings(config: FitConfig) -> dict:
+def _result_settings(config: ShapeFitConfig) -> dict:
     """The settings that change the fitted model: all but ``checkpoint_every`` (a resumed fit is
     the uninterrupted one wherever its checkpoints were)."""
     return {k: v for k, v in asdict(config).items() if k != "checkpoint_every"}
