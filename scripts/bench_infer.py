@@ -131,7 +131,8 @@ def configs(setting: str):
 def bench(setting: str, backend: str, images: int, n_cat: int, direct_steps: int, seed: int) -> dict:
     from ntdm.inference.fit import FitProblem, Hypothesis, optimize_many
     from ntdm.inference.objective import Target, augment_texture
-    from ntdm.inference.pipeline import Renderers, infer_image
+    from ntdm.inference.models import Renderers
+    from ntdm.inference.pipeline import infer_image
 
     s = SETTINGS[setting]
     new_cfg, direct_cfg = configs(setting)

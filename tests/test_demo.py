@@ -264,16 +264,15 @@ def test_training_settings_reach_the_train_config():
     (0.25, 10-40 %), and --train-occlusion 0 is the paper's unoccluded training."""
     from ntdm.cli import build_parser
     from ntdm.commands.demo import settings_from_args
-    from ntdm.demo import _train_config
 
-    cfg = _train_config(DemoSettings(), seed=4)
+    cfg = DemoSettings().train_config(seed=4)
     assert (cfg.seed, cfg.occlusion, cfg.occlusion_band) == (4, 0.25, (0.1, 0.4))
-    assert _train_config(DemoSettings(train_occlusion=0.0), seed=4).occlusion == 0.0
+    assert DemoSettings(train_occlusion=0.0).train_config(seed=4).occlusion == 0.0
     with pytest.raises(ValueError, match="occlusion_band"):  # at once, before any stage runs
         DemoSettings(train_occlusion_min=0.5, train_occlusion_max=0.2)
     args = build_parser().parse_args(["demo", "--train-seed", "7", "--train-occlusion", "0.25",
                                       "--train-occlusion-min", "0.1", "--train-occlusion-max", "0.4"])
-    cfg = _train_config(settings_from_args(args), seed=4)
+    cfg = settings_from_args(args).train_config(seed=4)
     assert (cfg.seed, cfg.occlusion, cfg.occlusion_band) == (7, 0.25, (0.1, 0.4))
 
 

@@ -106,7 +106,7 @@ def test_the_flip_negative_is_one_more_term_of_the_softmax_with_its_weight():
 
 @pytest.mark.parametrize("weight", [-1.0, float("inf"), float("nan")])
 def test_a_bad_flip_weight_is_refused(weight):
-    with pytest.raises(ValueError, match="flip_negatives: expected a finite weight >= 0"):
+    with pytest.raises(ValueError, match="TrainConfig.flip_negatives: expected a finite number >= 0"):
         TrainConfig(flip_negatives=weight)
 
 
@@ -156,13 +156,13 @@ def test_the_train_and_demo_command_lines_set_the_flip_weight():
     from ntdm.cli import build_parser
     from ntdm.commands import train as train_cmd
     from ntdm.commands.demo import settings_from_args
-    from ntdm.demo import DemoSettings, _train_config
+    from ntdm.demo import DemoSettings
 
     parser = argparse.ArgumentParser()
     train_cmd.register(parser.add_subparsers())
     base = ["train", "--data", "d", "--shapes", "s", "--out", "o", "--fast"]
     assert train_cmd.config_from_args(parser.parse_args(base)).flip_negatives == 0.0
     assert train_cmd.config_from_args(parser.parse_args(base + ["--flip-negatives", "8"])).flip_negatives == 8.0
-    assert _train_config(DemoSettings(), seed=0).flip_negatives == 0.0
+    assert DemoSettings().train_config(seed=0).flip_negatives == 0.0
     args = build_parser().parse_args(["demo", "--train-flip-negatives", "2.5"])
-    assert _train_config(settings_from_args(args), seed=0).flip_negatives == 2.5
+    assert settings_from_args(args).train_config(seed=0).flip_negatives == 2.5
