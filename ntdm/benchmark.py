@@ -1,4 +1,5 @@
-"""How busy the machine was while a benchmark ran, from Linux's ``/proc/stat``.
+"""What the benchmarks (scripts/bench_render.py, scripts/bench_infer.py) share: how busy the
+machine was while one ran, from Linux's ``/proc/stat``.
 
 On a shared or virtual machine a benchmark's wall time moves with what else runs: other processes
 on the same cores, and time the hypervisor gives to other guests ("steal"). A timing is only

@@ -24,10 +24,13 @@ from pathlib import Path
 # command -> (module that registers it, the summary `ntdm --help` lists)
 COMMANDS: dict[str, tuple[str, str]] = {
     "render-check": ("ntdm.commands.render_check", "render a deformed sphere's features and check one gradient"),
+    "gradcheck": ("ntdm.commands.gradcheck", "renderer gradients against central finite differences"),
     "train": ("ntdm.commands.train", "train the feature extractor and the neural textures"),
     "make-data": ("ntdm.commands.make_data", "generate the offline PASCAL3D+-style benchmark"),
     "infer": ("ntdm.commands.infer", "pose, shape, masks and class of every image of a data folder"),
     "evaluate": ("ntdm.commands.evaluate", "score inference results: metrics.json, tables.md, plots"),
+    "compare-runs": ("ntdm.commands.compare_runs", "whether two inference result folders predict the same"),
+    "overlay-sheet": ("ntdm.commands.overlay_sheet", "a contact sheet of an inference split's overlays"),
     "demo": ("ntdm.commands.demo", "make data, fit shapes, train, infer, evaluate (minutes on a CPU: docs/demo.md)"),
     "fit-shapes": ("ntdm.commands.fit_shapes", "fit deformable meshes to CAD models"),
     "compare-backends": ("ntdm.commands.compare_backends", "compare the Mitsuba and raster backends"),

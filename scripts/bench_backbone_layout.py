@@ -31,7 +31,7 @@ def main() -> int:
             raise SystemExit(f"{args.demo / sub}: missing; run `ntdm demo --out {args.demo}` first")
 
     from ntdm.baselines import train_feedforward
-    from ntdm.demo import DemoSettings, _train_config
+    from ntdm.demo import DemoSettings
     from ntdm.features.backbone import ClassifierTrunk, ResNetExt
     from ntdm.training import train
 
@@ -39,7 +39,7 @@ def main() -> int:
     data, shapes = args.demo / "data", args.demo / "shapes"
 
     def ntdm_epoch(out: Path) -> float:
-        return float(train(data, shapes, out, _train_config(s, 0, epochs=1), categories=list(s.categories),
+        return float(train(data, shapes, out, s.train_config(0, epochs=1), categories=list(s.categories),
                            progress=False)["train_seconds"])
 
     def baseline_epoch(out: Path) -> float:

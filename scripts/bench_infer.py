@@ -20,7 +20,7 @@ category, the median time of one Adam step, the steps used, and the total per im
 ``--images`` images with different true poses; the direct path's total runs ``--direct-steps``
 steps and adds the rest as median steps, so the paper's 300 steps need not run on a CPU), and
 ``cpu_share``: how busy the whole machine was while the row ran (fractions steal / busy / idle
-of all cores' time, ``ntdm.experiments.machine``; the table prints the steal, time the
+of all cores' time, ``ntdm.benchmark``; the table prints the steal, time the
 hypervisor gave other guests, which slows every timing of that row).
 
 ``--demo RUN`` (a finished ``ntdm demo`` folder) adds, in the same run, whether the new path
@@ -130,8 +130,8 @@ def configs(setting: str):
 
 def bench(setting: str, backend: str, images: int, n_cat: int, direct_steps: int, seed: int) -> dict:
     from ntdm.inference.fit import FitProblem, Hypothesis, optimize_many
-    from ntdm.inference.objective import Target, augment_texture
     from ntdm.inference.models import Renderers
+    from ntdm.inference.objective import Target, augment_texture
     from ntdm.inference.pipeline import infer_image
 
     s = SETTINGS[setting]
@@ -160,15 +160,17 @@ def bench(setting: str, backend: str, images: int, n_cat: int, direct_steps: int
     for i in range(images):
         trained, shapes, image, cam = _problem(s, backend, n_cat, POSES[i % len(POSES)], seed)
         res = infer_image(image, cam, trained, shapes, renderers, new_cfg)
-        new.append({"total_s": res.time_s, "search_s": statistics.mean(res.search_time_s.values()),
-                    "steps_used": statistics.mean(res.steps_used.values()), "fitted": len(res.steps_used)})
+        new.append({"total_s": res.time_s, "search_s": statistics.mean(c.time_s for c in res.searches.values()),
+                    "steps_used": statistics.mean(f.steps for f in res.fits.values()), "fitted": len(res.fits)})
         res_d = infer_image(image, cam, trained, shapes, renderers, direct_cfg)
         fitted = n_cat if direct_cfg.prune_top is None else min(n_cat, direct_cfg.prune_top)
         rest = (s["steps"] - direct_cfg.steps) * fitted * rows["step_s"]
-        direct.append({"total_s": res_d.time_s + rest, "search_s": statistics.mean(res_d.search_time_s.values()),
+        direct.append({"total_s": res_d.time_s + rest,
+                       "search_s": statistics.mean(c.time_s for c in res_d.searches.values()),
                        "steps_used": s["steps"]})
         # Same start? The initial searches must pick the same best hypothesis per category.
-        new[-1]["same_start"] = all(abs(res.init_losses[c] - res_d.init_losses[c]) < 5e-3 for c in shapes)
+        new[-1]["same_start"] = all(abs(res.searches[c].init_loss - res_d.searches[c].init_loss) < 5e-3
+                                    for c in shapes)
     for name, runs in (("direct", direct), ("new", new)):
         for k in ("total_s", "search_s", "steps_used"):
             rows[f"{name}_{k}"] = statistics.median(x[k] for x in runs)
@@ -201,7 +203,7 @@ def main(argv=None) -> int:
     p.add_argument("--agreement-dir", default=None, help="where the two inference runs go (default DEMO/bench_agreement)")
     p.add_argument("--agreement-limit", type=int, default=None, help="first N val images per level")
     args = p.parse_args(argv)
-    from ntdm.experiments.machine import cpu_share, cpu_times
+    from ntdm.benchmark import cpu_share, cpu_times
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -245,7 +247,8 @@ def cached_vs_direct(demo: str, out: str | None, limit: int | None, seed: int) -
     from pathlib import Path
 
     from ntdm.demo import finished_demo_settings
-    from ntdm.inference.batch import infer_dataset, load_models
+    from ntdm.inference.batch import infer_dataset
+    from ntdm.inference.models import load_models
 
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     from compare_runs import compare

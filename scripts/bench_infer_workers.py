@@ -54,7 +54,8 @@ def main(argv: list[str] | None = None) -> int:
     from compare_runs import compare
 
     from ntdm.demo import finished_demo_settings
-    from ntdm.inference.batch import infer_dataset, load_models
+    from ntdm.inference.batch import infer_dataset
+    from ntdm.inference.models import load_models
     from ntdm.io import write_json
 
     try:

@@ -12,7 +12,7 @@ Besides the wall-clock medians it reports the medians of the process CPU time pe
 (``*_cpu_ms``, all threads, less disturbed by other load than wall time) and, for the Mitsuba
 backend, the Dr.Jit kernel launches of one warm forward+backward (``kernels_fwdbwd``), and how
 busy the whole machine was during the timed forward+backward calls (``cpu_share_fwdbwd``:
-fractions steal / busy / idle of all cores' time, ``ntdm.experiments.machine``; printed as
+fractions steal / busy / idle of all cores' time, ``ntdm.benchmark``; printed as
 ``steal``: time the hypervisor gave other guests, which slows every timing of that run).
 
     python scripts/bench_render.py --json out.json [--backend mitsuba|raster] [--compare backend] [--render-loop]
@@ -87,22 +87,23 @@ def scene(name: str, seed: int = 0, dev=None) -> dict:
 def worker(name: str, backend: str, iters: int, settings: dict, seed: int = 0, device: str = "auto",
            render_loop: bool = False) -> dict:
     """Time one config in this process (the first call included); ``render_loop``: inside
-    ``ntdm.renderer.torch_threads_for`` (the torch threads a render loop of the backend asks for,
+    the renderer's ``loop_threads()`` (the torch threads a render loop of the backend asks for,
     as inference runs its loops), else with the process's two torch threads."""
     import contextlib
 
     import torch
 
+    from ntdm.benchmark import cpu_share, cpu_times
     from ntdm.device import resolve_device
-    from ntdm.experiments.machine import cpu_share, cpu_times
-    from ntdm.renderer import make_renderer, torch_threads_for
+    from ntdm.renderer import make_renderer
+    from ntdm.threads import set_threads
 
     dev = resolve_device(device)
     if backend == "mitsuba":
         from ntdm.variant import select_variant_for_device
 
         select_variant_for_device(dev)
-    torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
+    set_threads(torch=max(1, min(2, os.cpu_count() or 1)))
     c = CONFIGS[name]
     H, W, C = c["H"], c["W"], c["C"]
     sc = scene(name, seed, dev)
@@ -129,7 +130,7 @@ def worker(name: str, backend: str, iters: int, settings: dict, seed: int = 0, d
         sync()
         return time.perf_counter() - t0, time.process_time() - c0
 
-    with torch_threads_for(r) if render_loop else contextlib.nullcontext():
+    with r.loop_threads() if render_loop else contextlib.nullcontext():
         first = call(0, True)[0]
         fwd = [call(i, False) for i in range(1, iters + 1)]
         before = cpu_times()
@@ -200,7 +201,7 @@ def main(argv=None) -> int:
     ap.add_argument("--settings", default="{}", help='backend settings as JSON, e.g. \'{"spp": 4, "sppp": 1}\'')
     ap.add_argument("--seed", type=int, default=0, help="seed of the random texture, feature map and weights")
     ap.add_argument("--render-loop", action="store_true",
-                    help="time the calls inside ntdm.renderer.torch_threads_for, as inference's render loops run "
+                    help="time the calls inside the renderer's loop_threads(), as inference's render loops run "
                          "(the Mitsuba backend on the CPU: one torch thread)")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)

@@ -43,8 +43,9 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     from ntdm.demo import finished_demo_settings
-    from ntdm.inference.batch import infer_dataset, load_models
+    from ntdm.inference.batch import infer_dataset
     from ntdm.inference.config import cpu_config
+    from ntdm.inference.models import load_models
     from ntdm.io import write_json
 
     if args.data is not None:

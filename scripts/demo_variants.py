@@ -69,7 +69,8 @@ def main(argv: list[str] | None = None) -> int:
     from ntdm.demo import BASELINE_NAMES, finished_demo_settings
     from ntdm.evaluation.run import evaluate_runs
     from ntdm.evaluation.tables import ablation_table, occlusion_table
-    from ntdm.inference.batch import infer_dataset, load_models
+    from ntdm.inference.batch import infer_dataset
+    from ntdm.inference.models import load_models
 
     demo = Path(args.demo)
     names = [v for v in args.variants.split(",") if v]

@@ -4,7 +4,7 @@
 A run with ``ntdm infer --flip-start`` records every start it fitted (the result JSON's
 ``starts``: the search's pick first, flip starts last, each with its final pose and loss). The
 fits do not depend on the margin, only the choice among them does
-(``ntdm.inference.fit.choose_start``), so one run answers for every margin: per image, per fitted
+(``ntdm.inference.choice.choose_start``), so one run answers for every margin: per image, per fitted
 category, the start the margin would choose; then the category by the lowest chosen loss plus its
 coverage cost (the ``separate`` rule of ``ntdm infer``); then that start's pose against the
 annotation. Choose the margin on a ``val`` run; report on ``test``.
@@ -33,11 +33,15 @@ FLIP = 2.5  # rad: a pose error beyond this is a front/back mirror
 
 
 def choose(starts: list[dict], margin: float) -> dict:
-    """The start ``ntdm.inference.fit.fit_categories`` chooses under ``margin``
-    (:func:`~ntdm.inference.fit.chosen_start`)."""
-    from ntdm.inference.fit import chosen_start
+    """The start ``ntdm.inference.fit.fit_categories`` chooses under ``margin``, from the result
+    JSON's ``starts`` entries (:func:`~ntdm.inference.choice.chosen_start`'s rule)."""
+    from ntdm.inference.choice import choose_start
 
-    return starts[chosen_start(starts, margin)]
+    best = 0
+    for i, o in enumerate(starts[1:], 1):
+        if choose_start(o["loss"], o["flip"], starts[best]["loss"], starts[best]["flip"], margin):
+            best = i
+    return starts[best]
 
 
 def predicted(result: dict, margin: float) -> tuple[str, dict]:

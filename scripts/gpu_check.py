@@ -3,7 +3,7 @@
 
 Runs, each in its own process:
 
-1. ``scripts/gradcheck.py --device cuda``: the features loss, every parameter within 5 % of its
+1. ``ntdm gradcheck --device cuda``: the features loss, every parameter within 5 % of its
    central difference; translate_x against the slope averaged over the difference's interval
    with the seeds that make it pass on the CPU (``--grad-nodes 9 --grad-seeds 60 --fd-spp 1024
    --fd-seeds 16``, docs/results/gradcheck_mitsuba_translate_x_2026-12-18_stratified.json);
@@ -184,8 +184,8 @@ def gradcheck(tmp: Path, timeout: float) -> dict:
     params, seconds = {}, 0.0
     for extra, name in ((["--params", GRAD_PARAMS], "main"), (TRANSLATE_X, "translate_x")):
         path = tmp / f"gradcheck_{name}.json"
-        rc, out, secs = _run([sys.executable, "scripts/gradcheck.py", "--device", "cuda", "--json", str(path),
-                              *extra], timeout)
+        rc, out, secs = _run([sys.executable, "-m", "ntdm.cli", "gradcheck", "--device", "cuda", "--json",
+                              str(path), *extra], timeout)
         seconds += secs
         if rc != 0:
             return _failed(out, seconds)

@@ -129,11 +129,10 @@ def main(argv: list[str] | None = None) -> int:
     from ntdm.camera import pose_rotation, rotation_error
     from ntdm.data import Pascal3DDataset
     from ntdm.demo import finished_demo_settings
-    from ntdm.inference.batch import load_models, renderers_for
     from ntdm.inference.fit import FitProblem, Hypothesis, fit_categories, optimize_many
+    from ntdm.inference.models import load_models, renderers_for
     from ntdm.inference.objective import Objective, Target, augment_texture
     from ntdm.inference.pipeline import _search, extract_features, feature_camera, inference_stride
-    from ntdm.renderer import torch_threads_for
 
     demo = Path(args.demo)
     try:
@@ -171,7 +170,7 @@ def main(argv: list[str] | None = None) -> int:
                 starts = [Hypothesis(*[t.clone() for t in truth], torch.tensor(float(cfg.distance)), cam_f.principal.clone(),
                                      z.clone(), torch.ones(3)) for z in search[2]]
                 aug = augment_texture(tex)
-                with torch_threads_for(r):
+                with r.loop_threads():
                     traces = optimize_many([FitProblem(r, model, aug, target, cam_f.focal, h) for h in starts], cfg)
                 objective = Objective.from_config(target, cfg)
 

@@ -1,7 +1,7 @@
-"""The benchmarks' record of how busy the machine was (ntdm.experiments.machine)."""
+"""The benchmarks' record of how busy the machine was (ntdm.benchmark)."""
 import pytest
 
-from ntdm.experiments.machine import CpuTimes, cpu_share, cpu_times, parse_cpu_line
+from ntdm.benchmark import CpuTimes, cpu_share, cpu_times, parse_cpu_line
 
 
 def test_cpu_line_fields_are_grouped_as_the_kernel_documents():

@@ -237,16 +237,14 @@ def test_evaluate_hand_built_results_against_hand_computed_metrics(tmp_path):
 
 
 def test_compare_runs_reports_images_failed_in_both_runs_apart(tmp_path):
-    """scripts/compare_runs.compare: same class and pose within --deg agree; an image failed or
-    missing in one run disagrees (no pose to compare); failed in both is not an agreement but
+    """compare_runs (``ntdm compare-runs``): same class and pose within --deg agree; an image failed
+    or missing in one run disagrees (no pose to compare); failed in both is not an agreement but
     counted apart (``both_failed``), in ``n``; counts of the failed and missing per run; an image
     of a subset only one run holds is not compared."""
-    from _scripts import load_script
-
+    from ntdm.evaluation.compare import agreement_table, compare_runs
     from ntdm.export.results import result_path, write_failure
     from ntdm.io import write_json
 
-    mod = load_script("compare_runs")
     R0 = np.eye(3)
 
     def ok(run, name, deg, cat="car", subset="L0"):
@@ -265,7 +263,7 @@ def test_compare_runs_reports_images_failed_in_both_runs_apart(tmp_path):
         write_failure(run, "car/i4", "L0", RuntimeError("boom"), "raster", 0)  # failed in both
     ok(b, "car/i5", 0.0)                                      # no result in a: missing there
     ok(a, "car/i6", 0.0, subset="L1")                         # a subset b does not hold
-    res = mod.compare(str(a), str(b), deg=2.0)
+    res = compare_runs(a, b, deg=2.0)
     rows = {r["name"]: r for r in res["images"]}
     assert {n: r["agree"] for n, r in rows.items()} == {"car/i0": True, "car/i1": False, "car/i2": False,
                                                         "car/i3": False, "car/i4": False, "car/i5": False}
@@ -277,6 +275,7 @@ def test_compare_runs_reports_images_failed_in_both_runs_apart(tmp_path):
     assert rows["car/i3"]["pose_gap_deg"] is None and rows["car/i4"]["pose_gap_deg"] is None
     assert m["median_gap_deg"] == pytest.approx(1.0, abs=1e-6)  # of the images with two poses: 1, 3, 0
     assert set(res["subsets"]) == {"L0", "all"}
+    assert "| all | 6 | 16.7 % | 33.3 % | 1 | 2 (1) / 2 (0) | 1.00 |" in agreement_table(res)  # i1 has the class
 
 
 def test_a_run_answers_for_the_categories_and_subsets_its_stage_record_names(tmp_path):

@@ -109,3 +109,27 @@ def test_json_fields_are_documented_in_the_inference_guide():
                 "amodal_mask", "visible_mask", "occlusion_mask"):
         assert key in JSON_FIELDS
         assert f"`{key}`" in readme, key
+
+
+def test_a_contact_sheet_tiles_the_images_in_rows_with_their_captions(tmp_path):
+    from PIL import Image
+
+    from ntdm.export.sheet import CAPTION_HEIGHT, contact_sheet
+
+    colours = [(255, 0, 0), (0, 255, 0), (0, 0, 255)]
+    tiles = []
+    for i, rgb in enumerate(colours):
+        write_png(tmp_path / f"{i}.png", np.full((10, 12, 3), rgb, np.uint8))
+        tiles.append((tmp_path / f"{i}.png", f"tile {i}"))
+    out = contact_sheet(tiles, tmp_path / "sheet.png", columns=2)
+    sheet = np.asarray(Image.open(out).convert("RGB"))
+    h = 10 + CAPTION_HEIGHT
+    assert sheet.shape == (2 * h, 2 * 12, 3)  # 3 tiles in rows of 2
+    for i, rgb in enumerate(colours):
+        top, left = (i // 2) * h, (i % 2) * 12
+        assert tuple(sheet[top + 5, left + 6]) == rgb  # each image in its cell, in order
+    caption = sheet[10:h, :12]
+    assert (caption < 128).any() and (caption == 255).mean() > 0.5  # dark text on white beneath the image
+    assert tuple(sheet[h + 5, 12 + 6]) == (255, 255, 255)  # the empty last cell stays white
+    with pytest.raises(ValueError, match="at least one tile"):
+        contact_sheet([], tmp_path / "none.png")

@@ -7,7 +7,17 @@ import torch
 import trimesh
 
 from ntdm.data.cad import build_cad_model, load_cad_models, write_off
-from ntdm.io import CorruptFileError, atomic_write, load_mesh, save_mesh, to_list, to_numpy, write_json, write_text
+from ntdm.io import (
+    CorruptFileError,
+    atomic_directory,
+    atomic_write,
+    load_mesh,
+    save_mesh,
+    to_list,
+    to_numpy,
+    write_json,
+    write_text,
+)
 
 # ---- atomic writes ----
 
@@ -53,6 +63,26 @@ def test_a_kill_at_the_write_boundary_leaves_the_old_file_or_the_new_one(tmp_pat
     assert [q.read_text() for q in temps] == (["new"] if phase == "before" else [])
     assert (tmp_path / "b.txt").read_text() == "b" and (tmp_path / "c.json").is_file()
     assert not (tmp_path / "d.txt").exists()
+def test_atomic_directory_replaces_a_folder_whole_or_not_at_all(tmp_path):
+    target = tmp_path / "maps" / "set"
+
+    def write(files):
+        def fill(tmp):
+            for name, text in files.items():
+                (tmp / name).write_text(text)
+        return fill
+
+    def half_then_fail(tmp):
+        (tmp / "G.npy").write_text("half")
+        raise RuntimeError("writer died")
+
+    assert atomic_directory(target, write({"G.npy": "g", "meta.json": "m"})) == target
+    with pytest.raises(RuntimeError, match="writer died"):
+        atomic_directory(target, half_then_fail)
+    assert sorted(p.name for p in target.iterdir()) == ["G.npy", "meta.json"]  # the old folder, untouched
+    assert [p.name for p in target.parent.iterdir()] == ["set"]  # no temporary left beside it
+    atomic_directory(target, write({"A.npy": "a"}))
+    assert [p.name for p in target.iterdir()] == ["A.npy"]  # replaced whole: no file of the old set
 
 
 def test_write_json_nan_is_null_and_text_is_exact(tmp_path):

@@ -1,6 +1,6 @@
 """Vertex and pose gradients of the Mitsuba backend against central finite differences.
 
-The machinery is ntdm.experiments.gradcheck (that of scripts/gradcheck.py): the gradient is
+The machinery is ntdm.experiments.gradcheck (that of ``ntdm gradcheck``): the gradient is
 averaged over independent seeds, the finite difference uses common random numbers with stratified 16x16 samples per pixel and a step
 of 0.02 (object units / radians), at which its coverage noise is ~1 % and its curvature error
 O(h^2) far below that. The parameters in the default run have a gradient-to-noise ratio that

@@ -402,3 +402,34 @@ def test_augmented_textures_are_made_once_per_texture_version():
     assert b is not a and torch.equal(b[..., :3], t)
     g = torch.randn(7, 4, 4, 3, requires_grad=True)
     assert augment_texture(g) is not augment_texture(g)  # the caller's graph, every call
+
+
+# ---- Optional capabilities, faces dtypes ----
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_every_backend_answers_every_optional_capability(backend):
+    """No caller asks a renderer what it has: reseed, restart_samples, common_samples,
+    loop_threads and render_threads exist on every backend (no-ops where it has nothing to do),
+    and inside common_samples two renders are the same."""
+    s = _scene()
+    r = make_renderer(backend, H, W)
+    r.reseed(3)
+    r.restart_samples()
+    with r.loop_threads(), type(r).render_threads(1), r.common_samples():
+        a = r.render(s["verts"], s["faces"], s["template"], s["texture"], _camera()).features
+        b = r.render(s["verts"], s["faces"], s["template"], s["texture"], _camera()).features
+    assert torch.equal(a, b)
+    assert r.torch_threads in (None, 1)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_int32_faces_render_as_int64_faces(backend):
+    """The contract takes int64 faces and converts int32 ones: the same render, bit for bit."""
+    s = _scene()
+    r = make_renderer(backend, H, W, **({} if backend == "raster" else {"vary_seed": False}))
+    outs = [r.render(s["verts"], s["faces"].to(dtype), s["template"], s["texture"], _camera())
+            for dtype in (torch.int64, torch.int32)]
+    for a, b in zip(*outs):
+        assert torch.equal(a, b)
+    with pytest.raises(ValueError, match=r"^faces: expected an int64 \(or int32\) tensor, got torch.int16"):
+        r.render(s["verts"], s["faces"].to(torch.int16), s["template"], s["texture"], _camera())

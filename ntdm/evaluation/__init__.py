@@ -3,8 +3,10 @@
 The path of data: per-image predictions (ntdm.inference outputs) + ground truth (ntdm.data)
 -> :mod:`metrics` (pose error, accuracies, IoU, classification; a failed image counts as wrong;
 95 % intervals from :mod:`intervals`; paired differences between methods) -> :mod:`tables`
-(Markdown and ``metrics.json`` in the layout of the paper's Tables 1-3) -> :mod:`plots`.
+(Markdown and ``metrics.json`` in the layout of the paper's Tables 1-3) -> :mod:`plots`; and
+:mod:`compare`: whether two runs predict the same (``ntdm compare-runs``).
 """
+from ntdm.evaluation.compare import agreement_table, compare_runs
 from ntdm.evaluation.metrics import (
     SPLITS_NUISANCE,
     SPLITS_OCCLUSION,
@@ -23,6 +25,8 @@ __all__ = [
     "SPLITS_NUISANCE",
     "SPLITS_OCCLUSION",
     "ablation_table",
+    "agreement_table",
+    "compare_runs",
     "mask_iou",
     "nuisance_table",
     "occlusion_table",

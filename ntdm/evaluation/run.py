@@ -13,6 +13,7 @@ reference method (the first one) on the images both scored
 """
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -33,6 +34,7 @@ from ntdm.evaluation.metrics import (
 from ntdm.evaluation.plots import plot_nuisances, plot_occlusion
 from ntdm.evaluation.tables import occlusion_table, write_metrics
 from ntdm.export.results import STATUS_FAILED, read_result, safe_name
+from ntdm.export.sheet import contact_sheet
 from ntdm.io import read_mask_png, to_numpy, write_json
 
 
@@ -201,6 +203,21 @@ def _mark_partial(per_split: dict, record: dict, seed: int) -> None:
     for subset, n in record["missing"].items():
         m = per_split.setdefault(subset, summarize([], seed))
         m.update(partial=True, n_missing=n)
+
+
+def overlay_sheet(split_dir: str | os.PathLike, data_root: str | os.PathLike, out: str | os.PathLike,
+                  split: str = "val", columns: int = 4) -> Path:
+    """A contact sheet (ntdm.export.sheet) of the overlays of one inference split folder
+    (``INFER/L0``: ``NAME.json`` + ``NAME_overlay.png``), each captioned "true category ->
+    predicted category, pose error in degrees" by :func:`score_results` (which names any image
+    missing from the data). Returns ``out``."""
+    results = [r for r in map(read_result, sorted(Path(split_dir).glob("*.json"))) if r.get("overlay")]
+    if not results:
+        raise FileNotFoundError(f"{split_dir}: no result JSON with an overlay beside it")
+    scores = {sc.name: sc for sc in score_results(results, data_root, split)}
+    tiles = [(r["overlay"], f"{scores[r['name']].category}->{r['category']} "
+                            f"{math.degrees(scores[r['name']].pose_error):.0f} deg") for r in results]
+    return contact_sheet(tiles, out, columns)
 
 
 def evaluate_runs(runs: dict[str, str | os.PathLike], data_root: str | os.PathLike, out_dir: str | os.PathLike,

@@ -127,7 +127,7 @@ def main(argv=None) -> int:
     ap.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     ap.add_argument("--json", help="write the results here")
     a = ap.parse_args(argv)
-    torch.set_num_threads(1)  # as the Mitsuba verbs run torch on the CPU (ntdm.renderer.torch_threads_for)
+    torch.set_num_threads(1)  # as the Mitsuba verbs run torch on the CPU (Renderer.loop_threads)
     rows = []
     for name in a.configs.split(","):
         row = {"name": name, **time_bridges(CONFIGS[name], a.iters, device=a.device)}

@@ -23,7 +23,7 @@ caller seeds its renderer from it (common random numbers within one FD estimate)
 one ignores it. With nodes, gradient estimate ``k`` at node ``j`` has index ``j * grad_samples + k``,
 so every node draws independent noise.
 
-Users: ``scripts/gradcheck.py`` (ntdm.experiments.gradcheck), ``ntdm render-check``
+Users: ``ntdm gradcheck`` (ntdm.experiments.gradcheck), ``ntdm render-check``
 (ntdm.experiments.render_check) and ``ntdm compare-backends`` (ntdm.experiments.compare_backends).
 """
 from __future__ import annotations

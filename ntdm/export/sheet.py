@@ -1,59 +1,37 @@
-"""Contact sheet of the per-image overlays of one inference split, captioned with the prediction.
-
-    python scripts/overlay_sheet.py runs/demo/infer/L0 --data runs/demo/data --split test --out sheet_L0.png
-
-Each tile is ``NAME_overlay.png`` (predicted mask and pose drawn on the image) with
-"true category -> predicted category, pose error in degrees" beneath it.
-"""
+"""Contact sheets: images in a grid, each captioned beneath (e.g. the per-image overlays of an
+inference split, ``ntdm overlay-sheet``, whose captions ntdm.evaluation.run.overlay_sheet scores)."""
 from __future__ import annotations
 
-import argparse
 import math
+import os
+from collections.abc import Sequence
 from pathlib import Path
 
-from PIL import Image, ImageDraw
+from ntdm.io import atomic_write
+
+CAPTION_HEIGHT = 14  # pixels of the caption strip under each tile
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("split_dir", type=Path, help="an inference split folder (INFER/L0) with NAME.json + NAME_overlay.png")
-    ap.add_argument("--data", type=Path, required=True, help="the data root (for the ground-truth poses)")
-    ap.add_argument("--split", default="val", choices=("train", "val", "test"),
-                    help="the split the inference ran on, as `ntdm infer --split` (default val; the demo's is test)")
-    ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--columns", type=int, default=4)
-    args = ap.parse_args()
+def contact_sheet(tiles: Sequence[tuple[str | os.PathLike, str]], out: str | os.PathLike, columns: int = 4) -> Path:
+    """Write a PNG of ``tiles`` ((image path, caption) pairs, in order) in rows of ``columns``,
+    each caption under its image; every tile takes the size of the first. Written atomically (an
+    interrupted run leaves the previous sheet). Returns ``out``."""
+    from PIL import Image, ImageDraw
 
-    from ntdm.evaluation.run import score_results
-    from ntdm.export.results import read_result
-
-    results = [r for r in map(read_result, sorted(args.split_dir.glob("*.json"))) if r.get("overlay")]
-    if not results:
-        raise SystemExit(f"{args.split_dir}: no result JSON with an overlay beside it")
-    # The evaluation's own matching and pose error (raises naming any image missing from the data)
-    scores = {sc.name: sc for sc in score_results(results, args.data, split=args.split)}
-    tiles = []
-    for r in results:
-        sc = scores[r["name"]]
-        im = Image.open(r["overlay"]).convert("RGB")
-        tile = Image.new("RGB", (im.width, im.height + 14), "white")
+    if not tiles:
+        raise ValueError("contact_sheet: expected at least one tile, got none")
+    if columns < 1:
+        raise ValueError(f"contact_sheet: columns: expected >= 1, got {columns}")
+    made = []
+    for path, caption in tiles:
+        im = Image.open(path).convert("RGB")
+        tile = Image.new("RGB", (im.width, im.height + CAPTION_HEIGHT), "white")
         tile.paste(im, (0, 0))
-        ImageDraw.Draw(tile).text((2, im.height + 1), f"{sc.category}->{r['category']} {math.degrees(sc.pose_error):.0f} deg",
-                                  fill="black")
-        tiles.append(tile)
-    cols = min(args.columns, len(tiles))
-    rows = math.ceil(len(tiles) / cols)
-    w, h = tiles[0].size
-    sheet = Image.new("RGB", (cols * w, rows * h), "white")
-    for i, t in enumerate(tiles):
+        ImageDraw.Draw(tile).text((2, im.height + 1), caption, fill="black")
+        made.append(tile)
+    cols = min(columns, len(made))
+    w, h = made[0].size
+    sheet = Image.new("RGB", (cols * w, math.ceil(len(made) / cols) * h), "white")
+    for i, t in enumerate(made):
         sheet.paste(t, ((i % cols) * w, (i // cols) * h))
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_name(args.out.name + ".tmp.png")
-    sheet.save(tmp)
-    tmp.replace(args.out)  # atomic: an interrupted run leaves the previous sheet
-    print(f"{len(tiles)} overlays -> {args.out}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    return atomic_write(out, lambda tmp: sheet.save(tmp, format="PNG"), suffix=".png")

@@ -60,7 +60,7 @@ class InferenceConfig(Settings):
     search: str = setting("cached", ONE_OF(SEARCH_MODES))
     # The cached search's exact re-rank: the search_rerank best hypotheses by the maps are
     # rendered again as the direct search renders them (the same objective, the same samples:
-    # ntdm.renderer.common_samples) and ranked by those losses, so the cached search picks what
+    # Renderer.common_samples) and ranked by those losses, so the cached search picks what
     # the direct one picks whenever the direct search's best is among them (the maps' float16
     # values and, for Mitsuba, their max of the pixel average against the direct search's
     # per-sample max break near-ties differently). 0 = rank by the maps alone. 4 is the fewest
@@ -81,7 +81,7 @@ class InferenceConfig(Settings):
     # ---- optimisation ----
     starts: int = setting(1, POSITIVE_INT)  # optimise from this many best, mutually >= 45 degrees apart, initial poses; keep the best
     # Beside each start, also its azimuth flip: the grid pose nearest (a + pi, e, theta) with that
-    # pose's best latent (ntdm.inference.fit.flip_points), fitted in the same batch. The coarse
+    # pose's best latent (ntdm.inference.search.flip_points), fitted in the same batch. The coarse
     # search sometimes picks the front/back mirror of a car whose refined true pose scores
     # lower; the fit from the mirror cannot get there, a start 180 degrees away can. Doubles the
     # fits. Off in the paper's recipe; on, with flip_margin 0.003, in cpu_config
