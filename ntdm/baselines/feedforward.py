@@ -29,6 +29,7 @@ from torch import Tensor, nn
 
 from ntdm.determinism import deterministic
 from ntdm.io import atomic_write, to_list, to_numpy
+from ntdm.settings import POSITIVE_INT, Settings, setting
 
 _AUGMENT_STREAM = 0xBA5E  # separates the augmentation draws from every other seeded generator
 FORMAT_VERSION = 2  # 2: the classifier trunk (1: NTDM's feature extractor, averaged)
@@ -36,10 +37,13 @@ TASKS = ("pose", "class", "pose+class")
 
 
 @dataclass(frozen=True)
-class AngleBins:
-    n_azimuth: int = 24
-    n_elevation: int = 12
-    n_theta: int = 12
+class AngleBins(Settings):
+    """The pose heads' classes: bins of azimuth over [0, 2 pi), elevation and in-plane angle over
+    [-pi/2, pi/2]."""
+
+    n_azimuth: int = setting(24, POSITIVE_INT)
+    n_elevation: int = setting(12, POSITIVE_INT)
+    n_theta: int = setting(12, POSITIVE_INT)
 
     @staticmethod
     def _index(x: Tensor, lo: float, hi: float, n: int) -> Tensor:

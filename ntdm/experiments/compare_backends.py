@@ -36,7 +36,7 @@ import json
 import os
 import statistics
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -51,7 +51,12 @@ from ntdm.experiments.report import markdown_report, plot_report
 from ntdm.experiments.scenes import Mesh, cad_car, constant_texture, deformed_sphere, smooth_texture, unit
 from ntdm.io import to_list, write_text
 from ntdm.renderer import make_renderer
+from ntdm.settings import NON_NEGATIVE_INT, POSITIVE_INT, POSITIVE_NUMBER, Check, Settings, setting
 from ntdm.template import icosphere
+
+SETTINGS = Check(lambda v: isinstance(v, dict), "a dict of the backend's settings fields")
+SIGMAS = Check(lambda v: isinstance(v, tuple) and len(v) > 0 and all(POSITIVE_NUMBER.ok(x) for x in v),
+               "a non-empty tuple of positive numbers")
 
 N_PARAMS = 8
 PARAM_NAMES = ("azimuth", "elevation", "theta", "distance", "scale", "bump0", "bump1", "bump2")
@@ -63,28 +68,28 @@ LOSS_MODE = "plain"
 
 
 @dataclass(frozen=True)
-class CompareSettings:
+class CompareSettings(Settings):
     """What the comparison runs; the defaults are the backends' own (paper) defaults."""
 
-    height: int = 80
-    width: int = 100
-    focal: float = 375.0  # 3000 / 8: the stride-8 feature camera
-    distance: float = 5.0
-    channels: int = 16
-    texture_size: int = 64
-    poses: int = 2  # per mesh
-    fd_step: float = 0.5  # pixel units
-    raster_fd_supersample: int = 8
-    mitsuba_fd_spp: int = 256
-    mitsuba_forward_spp: int = 64
-    mitsuba_estimates: int = 4
-    raster: dict = field(default_factory=dict)  # RasterSettings overrides (default: the backend's)
-    mitsuba: dict = field(default_factory=dict)  # MitsubaSettings overrides
-    sigmas: tuple = (0.05, 0.1, 0.2, 0.5, 1.0, 2.0)
-    shifts: int = 4  # sub-pixel principal-point shifts in the sigma sweep
-    speed_reps: int = 7
-    speed_channels: int = 128
-    speed_texture_size: int = 256
+    height: int = setting(80, POSITIVE_INT)
+    width: int = setting(100, POSITIVE_INT)
+    focal: float = setting(375.0, POSITIVE_NUMBER)  # 3000 / 8: the stride-8 feature camera
+    distance: float = setting(5.0, POSITIVE_NUMBER)
+    channels: int = setting(16, POSITIVE_INT)
+    texture_size: int = setting(64, POSITIVE_INT)
+    poses: int = setting(2, POSITIVE_INT)  # per mesh
+    fd_step: float = setting(0.5, POSITIVE_NUMBER)  # pixel units
+    raster_fd_supersample: int = setting(8, POSITIVE_INT)
+    mitsuba_fd_spp: int = setting(256, POSITIVE_INT)
+    mitsuba_forward_spp: int = setting(64, POSITIVE_INT)
+    mitsuba_estimates: int = setting(4, POSITIVE_INT)
+    raster: dict = setting(default_factory=dict, check=SETTINGS)  # RasterSettings overrides (default: the backend's)
+    mitsuba: dict = setting(default_factory=dict, check=SETTINGS)  # MitsubaSettings overrides
+    sigmas: tuple = setting((0.05, 0.1, 0.2, 0.5, 1.0, 2.0), SIGMAS)
+    shifts: int = setting(4, NON_NEGATIVE_INT)  # sub-pixel principal-point shifts in the sigma sweep
+    speed_reps: int = setting(7, POSITIVE_INT)
+    speed_channels: int = setting(128, POSITIVE_INT)
+    speed_texture_size: int = setting(256, POSITIVE_INT)
 
 
 # ---- Scenes ----

@@ -74,6 +74,9 @@ class Renderer(Protocol):
 
     def loop_threads(self) -> AbstractContextManager[None]: ...
 
+    @classmethod
+    def render_threads(cls, n: int | None) -> AbstractContextManager[None]: ...
+
 
 class BackendRenderer:
     """What a backend inherits: settings, the shared checks, the default verbs and capabilities.
