@@ -18,8 +18,8 @@ The path of data (one image; :func:`infer_image`, ``pipeline``):
 :func:`infer_dataset` (``batch``; ``workers`` for several processes) runs it over a data folder
 with resume and shards, on the models and renderers that ``models`` loads; settings are an
 :class:`InferenceConfig` (``config``; :func:`cpu_config` for this repository's CPU defaults).
-Imports run one way: config, objective -> search_maps -> map_store -> models; search -> fit ->
-pipeline -> batch -> workers -> models.
+Imports run one way (each module imports only those before it): objective, config, init_grid,
+search_maps, map_store, models, search, choice, fit, coverage, pipeline, workers, batch.
 """
 from ntdm.inference.batch import infer_dataset, parse_shard
 from ntdm.inference.choice import StartOutcome, chosen_start, shared_pose_losses
