@@ -227,5 +227,6 @@ def documented_layers(text: str) -> list[tuple[str, ...]]:
 def test_the_documented_layer_table_lists_the_layers():
     table = documented_layers(CONCEPTS.read_text())
     assert [set(row) for row in table] == [set(layer) for layer in LAYERS], (
-        "docs/concepts.md's layer table (section 'Package layout') differs from tests/test_import_graph.LAYERS; rows should be:\n"
+        "docs/concepts.md's layer table (section 'Package layout') differs from tests/test_import_graph.LAYERS; "
+        "rows should be:\n"
         + "\n".join(f"| {i} | {', '.join(f'`{n}`' for n in layer)} |" for i, layer in enumerate(LAYERS)))

@@ -26,7 +26,8 @@ def _render(r, a):
 
 
 def _similarity(r, a):
-    return r.similarity(a["verts"], a["faces"], a["template"], a["texture"], a["camera"], a["feature_map"], a["background"])
+    return r.similarity(a["verts"], a["faces"], a["template"], a["texture"], a["camera"], a["feature_map"],
+                        a["background"])
 
 
 BAD = [

@@ -172,7 +172,8 @@ def test_raster_similarity_is_the_default_composition_at_one_sample_per_pixel(mo
     assert _close(g_comp, g_own, 1e-5)
     # The foreground rule: f.F_obj > c, decided alike wherever the two are not within rounding.
     c = torch.einsum("chw,c->hw", s["feature_map"], s["background"])
-    f_dot = (s["feature_map"] * r.render(s["verts"], s["faces"], s["template"], s["texture"], _camera()).features).sum(0)
+    rendered = r.render(s["verts"], s["faces"], s["template"], s["texture"], _camera()).features
+    f_dot = (s["feature_map"] * rendered).sum(0)
     clear = (f_dot - c).abs() > 1e-5
     assert torch.equal(comp.foreground[clear], own.foreground[clear]) and int(own.foreground.sum()) > 10
 

@@ -27,7 +27,8 @@ def _render(r, a, **change):
 
 def _similarity(r, a, **change):
     a = {**a, **change}
-    return r.similarity(a["verts"], a["faces"], a["template"], a["texture"], a["camera"], a["feature_map"], a["background"])
+    return r.similarity(a["verts"], a["faces"], a["template"], a["texture"], a["camera"], a["feature_map"],
+                        a["background"])
 
 
 # ---- Camera ----

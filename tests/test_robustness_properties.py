@@ -56,7 +56,8 @@ def test_camera_accepts_only_what_it_can_render(az, el, th, d, focal, px, py, h,
 # ---- Renderer entry points ----
 
 _T, _F = icosphere(1)
-BASE = dict(verts=_T * 0.3, faces=_F, template=_T, texture=torch.randn(7, 4, 4, 3, generator=torch.Generator().manual_seed(0)),
+BASE = dict(verts=_T * 0.3, faces=_F, template=_T,
+            texture=torch.randn(7, 4, 4, 3, generator=torch.Generator().manual_seed(0)),
             feature_map=torch.randn(3, H, W, generator=torch.Generator().manual_seed(1)), background=torch.ones(3))
 
 

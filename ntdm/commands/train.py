@@ -46,7 +46,8 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--fast", action="store_true",
                    help=f"CPU demo setting, a few minutes for ~3 categories x 20-40 images: {FAST}")
-    p.add_argument("--categories", type=comma_list, default=None, help="comma-separated categories (default: all in --data)")
+    p.add_argument("--categories", type=comma_list, default=None,
+                   help="comma-separated categories (default: all in --data)")
     p.add_argument("--backbone", choices=BACKBONES, default=d.backbone)
     p.add_argument("--weights", default=None,
                    help="torchvision ResNet checkpoint for resnet18/resnet50 (effnet_lite0 loads its shipped weights)")

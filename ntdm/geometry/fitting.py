@@ -75,8 +75,10 @@ class ShapeFitConfig(Settings):
     lr: float = setting(5e-3, POSITIVE_NUMBER)  # Adam learning rate; cosine-decayed to lr_final_frac * lr
     lr_final_frac: float = setting(0.05, POSITIVE_NUMBER)
     n_points: int = setting(4096, POSITIVE_INT)  # CAD surface samples per model (the CAD -> template direction)
-    w_normal: float = setting(0.1, NON_NEGATIVE_NUMBER)  # normal consistency weight (0.01 left fold-overs at a car's wheels)
-    w_laplacian: float = setting(0.5, NON_NEGATIVE_NUMBER)  # Laplacian smoothing weight (relative to diag_k, like the distances)
+    # Normal consistency weight (0.01 left fold-overs at a car's wheels)
+    w_normal: float = setting(0.1, NON_NEGATIVE_NUMBER)
+    # Laplacian smoothing weight (relative to diag_k, like the distances)
+    w_laplacian: float = setting(0.5, NON_NEGATIVE_NUMBER)
     level: int = setting(4, NON_NEGATIVE_INT)  # icosphere level of the template (4: 2562 vertices, 5120 faces)
     n_freqs: int = setting(4, NON_NEGATIVE_INT)  # positional encoding frequencies of Psi
     hidden: int = setting(128, POSITIVE_INT)  # width of Psi
@@ -203,7 +205,8 @@ class NearestFaceCache:
 
 
 def fitting_loss(model: DeformableMesh, targets: list[CadTarget], topology: MeshTopology,
-                 config: ShapeFitConfig, nearest: NearestFaceCache | None = None) -> tuple[torch.Tensor, dict[str, float]]:
+                 config: ShapeFitConfig,
+                 nearest: NearestFaceCache | None = None) -> tuple[torch.Tensor, dict[str, float]]:
     """The objective of the module doc, averaged over the CAD models -> (loss [], parts)."""
     nearest = nearest or NearestFaceCache()
     verts_all = model(torch.eye(len(targets)))  # [K, V, 3]

@@ -46,7 +46,8 @@ class InferenceConfig(Settings):
     n_theta: int = setting(3, POSITIVE_INT)  # in-plane rotations evenly over [theta_range]
     theta_range: tuple[float, float] = setting((-math.pi / 6, math.pi / 6), RANGE)
     distance: float = setting(5.0, POSITIVE_NUMBER)  # NeMo's crops normalise objects to distance 5
-    latent_init: str = setting("onehot", ONE_OF(LATENT_INITS))  # one z per CAD subtype; "average" (k=1) or "random" (k subtypes)
+    # one z per CAD subtype; "average" (k=1) or "random" (k subtypes)
+    latent_init: str = setting("onehot", ONE_OF(LATENT_INITS))
     # latent_init="random": each image's k latents are one of this many seeded draws (its own
     # generator picks which), so the search maps of every draw are rendered once; 0 = a fresh
     # draw per image, which must search directly (every hypothesis rendered for every image).
@@ -73,13 +74,15 @@ class InferenceConfig(Settings):
     # (docs/decisions/201-reproducible-mitsuba.md has the measured cost). No effect on the CUDA
     # variant's atomics.
     render_threads: int | None = setting(1, OPTIONAL_POSITIVE_INT)
-    search_margin: int = setting(4, NON_NEGATIVE_INT)  # feature pixels of principal-point shift the maps serve before a re-render
-    search_dtype: str = setting("float16", ONE_OF(SEARCH_DTYPES))  # storage of the maps ("float32" doubles their memory)
+    # feature pixels of principal-point shift the maps serve before a re-render
+    search_margin: int = setting(4, NON_NEGATIVE_INT)
+    search_dtype: str = setting("float16", ONE_OF(SEARCH_DTYPES))  # storage of the maps ("float32": twice the memory)
     # hypotheses scored at once, which bounds the working memory
     # (docs/decisions/030-search-maps-product-sum.md)
     search_chunk: int = setting(64, POSITIVE_INT)
     # ---- optimisation ----
-    starts: int = setting(1, POSITIVE_INT)  # optimise from this many best, mutually >= 45 degrees apart, initial poses; keep the best
+    # optimise from this many best, mutually >= 45 degrees apart, initial poses; keep the best
+    starts: int = setting(1, POSITIVE_INT)
     # Beside each start, also its azimuth flip: the grid pose nearest (a + pi, e, theta) with that
     # pose's best latent (ntdm.inference.search.flip_points), fitted in the same batch. The coarse
     # search sometimes picks the front/back mirror of a car whose refined true pose scores

@@ -94,7 +94,8 @@ def rerank_search(renderer: Renderer, model, texture_aug: Tensor, target: Target
     return flat.reshape(losses.shape), poses, latents
 
 
-def starting_points(losses: Tensor, poses: Tensor, n: int, min_separation: float = math.pi / 4) -> list[tuple[int, int]]:
+def starting_points(losses: Tensor, poses: Tensor, n: int,
+                    min_separation: float = math.pi / 4) -> list[tuple[int, int]]:
     """The ``n`` best (pose, latent) indices of the initial search whose rotations lie at least
     ``min_separation`` radians from every better one picked (so several starts are not one basin
     sampled twice); losses [P, k], poses (a, e, t) [P, 3]. Fewer when the grid has fewer."""

@@ -36,6 +36,7 @@ from ntdm.io.mesh import (
 )
 from ntdm.io.tensors import to_list, to_numpy
 
-__all__ = ["CAD_ROLES", "MESH_SUFFIXES", "SUBTYPES_FILE", "CorruptFileError", "atomic_directory", "atomic_write", "find_cad_categories",
-           "list_mesh_files", "load_mesh", "load_state", "load_torch_file", "read_cad_subtypes", "read_mask_png",
-           "replace_atomically", "save_mesh", "to_list", "to_numpy", "write_json", "write_png", "write_text"]
+__all__ = ["CAD_ROLES", "MESH_SUFFIXES", "SUBTYPES_FILE", "CorruptFileError", "atomic_directory", "atomic_write",
+           "find_cad_categories", "list_mesh_files", "load_mesh", "load_state", "load_torch_file", "read_cad_subtypes",
+           "read_mask_png", "replace_atomically", "save_mesh", "to_list", "to_numpy", "write_json", "write_png",
+           "write_text"]

@@ -189,7 +189,8 @@ class RasterRenderer(BackendRenderer):
 
     # ---- Internals ----
 
-    def _scene(self, verts: Tensor, faces: Tensor, template: Tensor, camera: Camera, scale: int | None = None) -> _Scene:
+    def _scene(self, verts: Tensor, faces: Tensor, template: Tensor, camera: Camera,
+               scale: int | None = None) -> _Scene:
         s = self.settings.supersample if scale is None else scale
         B = batch_size(verts, camera) or 1
         v = verts.float()

@@ -58,7 +58,8 @@ class TrainConfig(Settings):
     # such features outscores the texture on the object itself (cf. NeMo's mask_remove_near).
     background_margin: int = setting(16, NON_NEGATIVE_INT)
     max_extent: float = setting(MAX_EXTENT, POSITIVE_NUMBER)
-    fragment_stride: int = setting(STRIDE, ONE_OF((1, 2, 4, 8)))  # uv fragment resolution; < 8 upsamples the features bilinearly first
+    # The uv fragment resolution; < 8 upsamples the features bilinearly first
+    fragment_stride: int = setting(STRIDE, ONE_OF((1, 2, 4, 8)))
     # Occlusion augmentation (ntdm.training.occlusion): the probability that a training image is
     # covered by occluders at a step, and the band of its silhouette's covered fraction. 0: the
     # paper's unoccluded training.
