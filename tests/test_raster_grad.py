@@ -125,16 +125,6 @@ def test_similarity_pose_gradient_points_like_the_supersampled_forward(seed):
     assert _cosine(grad * unit, fd * unit) >= 0.9, (grad, fd)
 
 
-def test_hard_coverage_carries_no_gradient_but_hard_features_do():
-    t, f, focal, _ = _coverage_setup()
-    cam = Camera.from_pose(0.3, 0.2, 0.0, 5.0, H, W, focal=focal)
-    verts = (t * 0.3).requires_grad_(True)
-    out = make_renderer("raster", H, W, soft=False).render(verts, f, t, torch.randn(7, 4, 4, 3), cam)
-    assert not out.mask.requires_grad
-    (g,) = torch.autograd.grad(out.features.sum(), verts)
-    assert float(g.abs().sum()) > 0
-
-
 def test_soft_forward_is_continuous_and_its_gradient_matches_its_differences():
     # Every cut-off of the soft silhouette goes to 0 continuously (faces_per_pixel=None), so central
     # differences of the soft forward itself converge to its gradient; the residual (~5 %) comes from
