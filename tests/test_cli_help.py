@@ -1,6 +1,7 @@
 """Quick help: ``ntdm --help`` imports no command module (nor torch), its summaries are the
 parsers' own, and ``ntdm COMMAND --help`` prints the parser's help, cached per source tree."""
 import argparse
+import os
 import subprocess
 import sys
 
@@ -64,3 +65,35 @@ def test_a_missing_extra_is_a_clear_error(monkeypatch, capsys):
     assert cli.main(["make-data", "out_never_written"]) == 2
     err = capsys.readouterr().err
     assert "ntdm make-data: error:" in err and "pip install 'ntdm[data]'" in err and "pybullet" in err
+
+
+# A process in which the data extra's packages cannot be imported (as in a core-only install).
+WITHOUT_EXTRAS = """
+import importlib.abc, importlib.util, sys
+BLOCKED = {"pybullet", "manifold3d", "skimage", "sklearn", "matplotlib"}
+class Blocked(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path, target=None):
+        if name.split(".")[0] in BLOCKED:
+            raise ModuleNotFoundError(f"No module named {name!r}")
+sys.meta_path.insert(0, Blocked())
+find = importlib.util.find_spec
+importlib.util.find_spec = lambda name, *a: None if name.split(".")[0] in BLOCKED else find(name, *a)
+from ntdm.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.parametrize("command", ["make-data", "fit-shapes", "train", "infer", "evaluate", "demo"])
+def test_every_command_parses_without_the_extras_and_make_data_names_the_one_it_needs(tmp_path, command):
+    """Building a command's parser imports only the core: without the data extra's packages
+    ``--help`` works for every command, and ``make-data`` stops with the named extra (exit 2)."""
+    env = {**os.environ, "NTDM_CACHE_DIR": str(tmp_path / "cache")}  # empty: the parser is built
+    run = subprocess.run([sys.executable, "-c", WITHOUT_EXTRAS, command, "--help"], capture_output=True, text=True,
+                         cwd=tmp_path, env=env)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.startswith(f"usage: ntdm {command}")
+    if command == "make-data":
+        run = subprocess.run([sys.executable, "-c", WITHOUT_EXTRAS, "make-data", "out"], capture_output=True,
+                             text=True, cwd=tmp_path, env=env)
+        assert run.returncode == 2 and "pip install 'ntdm[data]'" in run.stderr, run.stderr
+        assert not (tmp_path / "out").exists()

@@ -24,7 +24,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import trimesh
-from manifold3d import Manifold, ManifoldError, Mesh, OpType
 
 from ntdm.data.cad import aeroplanes, boats, bottles, cars, furniture, screens, transit, two_wheelers
 from ntdm.data.cad.primitives import Part
@@ -165,6 +164,9 @@ def normalise(parts: list[Part]) -> list[Part]:
 def fuse(parts: list[Part], name: str = "the CAD model") -> trimesh.Trimesh:
     """The boolean union (manifold3d) of closed parts: one watertight solid. Refuses a part that
     is not a closed, outward-facing solid, since the union would silently drop or invert it."""
+    # imported here: manifold3d is the data extra's, and the CLI imports this module for its help
+    from manifold3d import Manifold, ManifoldError, Mesh, OpType
+
     solids = []
     for k, (mesh, role) in enumerate(parts):
         try:
