@@ -8,6 +8,8 @@ reductions are the identity.
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import torch
 from torch import Tensor
@@ -41,16 +43,26 @@ class Distributed:
             self.dist.barrier()
 
 
-def init_process_group(device: torch.device) -> torch.device:
-    """Under ``torchrun`` (``WORLD_SIZE`` > 1) with no process group yet: start one (nccl on
-    CUDA, each process on the GPU of its ``LOCAL_RANK``; gloo on CPU). Returns the device this
-    process trains on (``device`` unless that is CUDA under torchrun)."""
+@contextmanager
+def process_group(device: torch.device) -> Iterator[torch.device]:
+    """Under ``torchrun`` (``WORLD_SIZE`` > 1) with no process group yet: start one for the block
+    (nccl on CUDA, each process on the GPU of its ``LOCAL_RANK``; gloo on CPU) and destroy it
+    after, also after an error, so that no process exits with the group's threads still running
+    (gloo's then abort the interpreter's exit: "terminate called without an active exception").
+    A group the caller started is left to the caller. Yields the device this process trains on
+    (``device`` unless that is CUDA under torchrun)."""
+    started = False
     if int(os.environ.get("WORLD_SIZE", "1")) > 1 and not torch.distributed.is_initialized():
         if device.type == "cuda":
             device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
             torch.cuda.set_device(device)
         torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
-    return device
+        started = True
+    try:
+        yield device
+    finally:
+        if started and torch.distributed.is_initialized():
+            torch.distributed.destroy_process_group()
 
 
 def share(idx: list[int], ddp: Distributed) -> list[int]:

@@ -20,7 +20,7 @@ from ntdm.io import write_json
 from ntdm.training.artifacts import save_trained
 from ntdm.training.checkpoint import finished_metrics, load_checkpoint, train_stage
 from ntdm.training.config import TrainConfig
-from ntdm.training.distributed import Distributed, init_process_group
+from ntdm.training.distributed import Distributed, process_group
 from ntdm.training.metrics import METRICS_FILE, evaluate_correspondence, run_metrics
 from ntdm.training.trainer import Trainer, initial_textures, run_epochs
 from ntdm.training.views import prepare_views
@@ -49,9 +49,17 @@ def train(data: str | os.PathLike, shapes: str | os.PathLike, out: str | os.Path
 
     ``train_set``/``val_set``/``shape_models`` may be passed instead of being read from ``data`` /
     ``shapes`` (sequences of items in the ntdm.data format and a {category: DeformableMesh}).
-    Under ``torchrun`` the process group is initialised here (gloo on CPU, nccl on CUDA).
+    Under ``torchrun`` the process group is started here (gloo on CPU, nccl on CUDA) and
+    destroyed on return.
     """
-    dev = init_process_group(resolve_device(device))
+    with process_group(resolve_device(device)) as dev:
+        return _train(data, shapes, out, config, categories, progress, dev, train_set, val_set, shape_models,
+                      overwrite)
+
+
+def _train(data, shapes, out, config: TrainConfig, categories, progress: bool, dev, train_set,
+           val_set, shape_models, overwrite: bool) -> dict:
+    """:func:`train` on the device ``dev`` (a torch.device), inside its process group."""
     if train_set is None or val_set is None:
         from ntdm.data import Pascal3DDataset
 
