@@ -83,6 +83,9 @@ def write_api_pages() -> None:
         for sub in subs:
             lines += [sub, "-" * len(sub), "", f".. automodule:: {sub}", ""]
         _write_if_changed(GENERATED / "api" / f"{name}.rst", "\n".join(lines))
+    for stale in (GENERATED / "api").glob("*.rst"):  # pages of units that no longer exist
+        if stale.stem not in {name for name, _ in units}:
+            stale.unlink()
     _write_if_changed(GENERATED / "api.rst", "\n".join(index) + "\n")
 
 
