@@ -28,7 +28,7 @@ predicts what the direct path does on real images: the settings the demo ran wit
 (``ntdm.demo.finished_demo_settings``, its Dr.Jit threads included) over the demo's ``val`` images of
 every level, once with the cached search and once with ``search="direct"`` (the reference),
 then per image the same class and a rotation between the two poses below 2 degrees
-(scripts/compare_runs.py). The two result folders go under ``--agreement-dir`` (default
+(``ntdm compare-runs``). The two result folders go under ``--agreement-dir`` (default
 ``RUN/bench_agreement``) and resume like any ``ntdm infer`` output; ``--agreement-limit N``
 takes the first N images per level.
 
@@ -243,15 +243,12 @@ def main(argv=None) -> int:
 
 def cached_vs_direct(demo: str, out: str | None, limit: int | None, seed: int) -> dict:
     """Infer the demo's val images with its settings, cached and direct; compare_runs' answer."""
-    import os
     from pathlib import Path
 
     from ntdm.demo import finished_demo_settings
+    from ntdm.evaluation.compare import compare_runs as compare
     from ntdm.inference.batch import infer_dataset
     from ntdm.inference.models import load_models
-
-    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-    from compare_runs import compare
 
     root = Path(demo)
     settings, _ = finished_demo_settings(root)

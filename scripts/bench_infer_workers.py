@@ -50,10 +50,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
 
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from compare_runs import compare
-
     from ntdm.demo import finished_demo_settings
+    from ntdm.evaluation.compare import compare_runs as compare
     from ntdm.inference.batch import infer_dataset
     from ntdm.inference.models import load_models
     from ntdm.io import write_json

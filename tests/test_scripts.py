@@ -64,3 +64,40 @@ def test_the_import_check_finds_what_it_forbids():
     source = "import compare_runs\nfrom compare_runs import compare\nfrom ntdm.demo import _x\nfrom ntdm import io\n"
     assert private_or_script_imports(source, {"compare_runs"}) == [
         "import compare_runs", "from compare_runs import ...", "from ntdm.demo import _x"]
+
+
+def unresolved_imports(source: str) -> list[str]:
+    """The imports of ``source`` (anywhere in it, functions included) that do not resolve here: a
+    module that cannot be found (a script beside it counts: a script's folder is on its path), or
+    an ntdm name its module does not define."""
+    import importlib
+    import importlib.util
+
+    def found(name: str) -> bool:
+        return (SCRIPTS / f"{name}.py").is_file() or importlib.util.find_spec(name) is not None
+
+    bad = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            if node.module.split(".")[0] == "ntdm":
+                module = importlib.import_module(node.module)
+                bad += [f"from {node.module} import {a.name}" for a in node.names
+                        if not hasattr(module, a.name) and importlib.util.find_spec(f"{node.module}.{a.name}") is None]
+            elif not found(node.module.split(".")[0]):
+                bad.append(f"from {node.module} import ...")
+        elif isinstance(node, ast.Import):
+            bad += [f"import {a.name}" for a in node.names if not found(a.name.split(".")[0])]
+    return bad
+
+
+@pytest.mark.parametrize("name", PYTHON_SCRIPTS)
+def test_every_import_of_a_script_resolves(name):
+    # An import inside a function fails only when that path runs: a moved module must not wait
+    # for a user to find it.
+    assert unresolved_imports((SCRIPTS / name).read_text()) == []
+
+
+def test_the_resolution_check_finds_what_is_gone():
+    source = ("def f():\n    from compare_runs import compare\n    from ntdm.evaluation import no_such_name\n"
+              "    from ntdm.evaluation import compare_runs\n")
+    assert unresolved_imports(source) == ["from compare_runs import ...", "from ntdm.evaluation import no_such_name"]
