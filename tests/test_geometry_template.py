@@ -98,3 +98,25 @@ def test_topology_rejects_an_open_mesh():
     faces = torch.tensor(box.faces[:-1], dtype=torch.int64)
     with pytest.raises(ValueError, match="not closed"):
         MeshTopology.from_faces(faces, 8)
+
+
+@pytest.mark.parametrize("level", range(6))
+def test_the_template_is_trimeshs_icosphere_bit_for_bit(level):
+    # Trained models' per-vertex outputs follow the template's vertex order, which earlier
+    # releases took from trimesh: the own subdivision must give the same vertices, in that order.
+    import numpy as np
+
+    verts, faces = icosphere(level, dtype=torch.float64)
+    ref = trimesh.creation.icosphere(subdivisions=level, radius=1.0)
+    assert np.array_equal(verts.numpy(), np.asarray(ref.vertices))
+    assert np.array_equal(faces.numpy(), np.asarray(ref.faces))
+
+
+def test_building_the_template_imports_no_trimesh():
+    # trimesh (and the scipy it imports) took ~1 s of a fresh process's first render.
+    import subprocess
+    import sys
+
+    code = "import sys; from ntdm.template import icosphere; icosphere(3); print('trimesh' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"
