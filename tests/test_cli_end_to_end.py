@@ -189,6 +189,40 @@ def test_infer_in_worker_processes_gives_the_single_process_results(pipeline, tm
     assert json.loads(out.splitlines()[0])["images_skipped_existing"] == 2
 
 
+@pytest.mark.parametrize("backend", ["raster", "mitsuba"])
+def test_missing_search_maps_are_rendered_side_by_side_and_change_no_result(pipeline, tmp_path, monkeypatch, backend):
+    """With two workers and no maps yet, the parent renders one category's maps while a worker
+    process renders the other's; the maps and the results are bit for bit those of one process."""
+    import numpy as np
+
+    from ntdm.export.results import read_result
+    from ntdm.inference import workers
+
+    started = []
+    real_start = workers._start
+
+    def spy(path, spec):
+        started.append(spec.get("maps"))
+        return real_start(path, spec)
+
+    monkeypatch.setattr(workers, "_start", spy)
+    args = ["infer", "--data", pipeline / "data", "--model", pipeline / "run", "--shapes", pipeline / "shapes",
+            *INFER, "--backend", backend, "--render-threads", "1", "--no-mesh"]
+    run_ok(*args, "--out", tmp_path / "one", "--search-maps", tmp_path / "maps_one", "--workers", "1")
+    run_ok(*args, "--out", tmp_path / "two", "--search-maps", tmp_path / "maps_two", "--workers", "2")
+    assert started == [[CATS[1]], None]  # one map worker (the second category), then one image worker
+    maps = {d: sorted((tmp_path / d).rglob("G.npy")) for d in ("maps_one", "maps_two")}
+    assert len(maps["maps_one"]) == len(CATS) == len(maps["maps_two"])
+    for a, b in zip(*maps.values()):
+        assert a.relative_to(tmp_path / "maps_one") == b.relative_to(tmp_path / "maps_two")
+        assert np.array_equal(np.load(a), np.load(b))
+    one, two = ({p.name: read_result(p) for p in (tmp_path / d / "L0").glob("*.json")} for d in ("one", "two"))
+    assert sorted(one) == sorted(two) and len(one) == 2
+    for name in one:
+        for key in ("category", "R", "T", "loss", "losses", "init_losses", "latent", "steps_used"):
+            assert one[name][key] == two[name][key], (name, key)
+
+
 def test_an_export_error_fails_only_its_image_and_the_run_exits_3(pipeline, tmp_path, monkeypatch):
     """A TypeError while writing one image's results (what .numpy() on a CUDA mask raised) marks
     that image failed, with the error and its type; the other image finishes; exit status 3."""

@@ -21,7 +21,7 @@ import torch
 from ntdm.export.results import result_done, result_path, result_stage, write_failure, write_result
 from ntdm.inference.config import InferenceConfig
 from ntdm.inference.models import Renderers, renderers_for
-from ntdm.inference.pipeline import infer_image
+from ntdm.inference.pipeline import infer_image, prepare_search_maps
 from ntdm.inference.workers import run_parallel
 from ntdm.io import to_numpy, write_json
 
@@ -175,6 +175,20 @@ class ImageJob:
         subset, k = item
         return {"status": status, "name": self.dataset(subset).name(k), "subset": subset, "time_s": None,
                 "error": None, "error_type": None, **fields}
+
+    def prepare_maps(self, item: tuple[str, int], trained, shapes: dict, renderers: Renderers,
+                     categories: list[str] | None = None, render: bool = True) -> list[str]:
+        """The categories (of ``categories``, default the run's) whose search maps image ``item``
+        would render, rendered now with ``render`` (ntdm.inference.pipeline.prepare_search_maps);
+        [] when its image or annotation cannot be read (its inference then fails as usual)."""
+        subset, k = item
+        try:
+            data = self.dataset(subset)[k]
+        except (OSError, ValueError):
+            return []
+        return prepare_search_maps(data["image"], data["camera"], trained, shapes, renderers, self.cfg,
+                                   categories=categories or self.categories, search_dir=self.search_dir,
+                                   render=render)
 
     def run(self, item: tuple[str, int], trained, shapes: dict, renderers: Renderers) -> dict:
         """Infer image ``item`` = (subset, index) unless its result is done; write its result (or

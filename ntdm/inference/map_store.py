@@ -162,16 +162,29 @@ class SearchMapStore:
         found = (load_search_maps(d, key) for d in sorted(folder.iterdir()) if not d.name.startswith("."))
         return [m for m in found if m is not None]
 
+    def _find(self, category: str, key: str, camera: Camera) -> tuple[SearchMaps | None, Path | None]:
+        """The maps of ``key`` that serve ``camera``, from memory or disk (None: neither has
+        them), and their folder (None without a directory)."""
+        maps = self._nearest([m for m in self._memory if m.key == key], camera)
+        folder = self.directory / f"{category}-{key}" if self.directory is not None else None
+        if maps is None and folder is not None:
+            maps = self._nearest(self._on_disk(folder, key), camera)
+        return maps, folder
+
+    def has(self, category: str, model, texture: Tensor, camera: Camera, poses: Tensor, latents: Tensor,
+            distance: float) -> bool:
+        """Whether :meth:`get` would find these maps (in memory or on disk) instead of rendering them."""
+        key = maps_key(self.backend, self.settings, model, texture, camera, poses, latents, distance, self.margin,
+                       self.dtype)
+        return self._find(category, key, camera)[0] is not None
+
     def get(self, category: str, model, texture: Tensor, camera: Camera, poses: Tensor, latents: Tensor,
             distance: float) -> SearchMaps:
         """Maps of ``model`` with the plain ``texture`` [b, q, q, C] for the feature-map ``camera``
         (its size, focal and principal point), poses [P, 3], latents [k, K] at ``distance``."""
         key = maps_key(self.backend, self.settings, model, texture, camera, poses, latents, distance, self.margin,
                        self.dtype)
-        maps = self._nearest([m for m in self._memory if m.key == key], camera)
-        folder = self.directory / f"{category}-{key}" if self.directory is not None else None
-        if maps is None and folder is not None:
-            maps = self._nearest(self._on_disk(folder, key), camera)
+        maps, folder = self._find(category, key, camera)
         if maps is None:
             r = self._renderer(camera.height + 2 * self.margin, camera.width + 2 * self.margin)
             r.reseed(maps_seed(key))  # the maps' samples follow from their key, not from what ran before

@@ -153,12 +153,44 @@ def _search(renderers: Renderers, renderer: Renderer, model, texture: Tensor, ta
     """One category's initial search, from pre-rendered maps or direct; and which it was."""
     if cfg.search == "direct" or cfg.latents_per_image:
         return initial_search(renderer, model, augment_texture(texture), target, cam_f, cfg, generator), "direct"
-    poses = torch.stack(pose_grid(cfg), -1)
-    latents = search_latents(model, cfg, generator)
+    poses, latents = torch.stack(pose_grid(cfg), -1), search_latents(model, cfg, generator)
     maps = renderers.search_store(cfg, search_dir).get(category, model, texture, cam_f, poses, latents,
                                                        cfg.distance)
     found = search_from_maps(maps, target, cam_f, cfg)
     return rerank_search(renderer, model, augment_texture(texture), target, cam_f, cfg, found), "cached"
+
+
+def prepare_search_maps(image: Tensor, camera: Camera, trained, shapes: dict, renderers: Renderers,
+                        cfg: InferenceConfig, categories: list[str] | None = None, search_dir=None,
+                        render: bool = True) -> list[str]:
+    """The categories whose search maps for images of this one's geometry were neither in
+    memory nor on disk, in order; with ``render``, rendered now (and saved under ``search_dir``),
+    as :func:`infer_image` would on first use. So that several processes can render the maps of
+    different categories side by side before their images need them (ntdm.inference.workers).
+    The maps' samples follow from their content key alone, so which process renders them changes
+    no result. Only deterministic start latents (not ``latent_init="random"``, whose draw is the
+    image's) with the cached search: otherwise nothing is prepared and ``[]`` returned.
+
+    Args: as :func:`infer_image`'s (``image`` [3, H, W] in [0, 1] with its intrinsic ``camera``).
+    """
+    if cfg.search != "cached" or cfg.latents_per_image or (cfg.latent_init == "random" and not cfg.fix_shape):
+        return []
+    device = trained.background.device
+    image, camera = image.to(device), camera.to(device)
+    stride = inference_stride(trained, cfg)
+    fmap = extract_features(trained.backbone, image, int(trained.stride), int(trained.stride) // stride)
+    cam_f = feature_camera(camera, fmap, stride)
+    store = renderers.search_store(cfg, search_dir)
+    poses = torch.stack(pose_grid(cfg), -1)
+    missing = []
+    for c in categories or [c for c in trained.categories if c in shapes and c in trained.textures]:
+        model, texture = shapes[c], trained.textures[c].float()
+        latents = search_latents(model, cfg)
+        if not store.has(c, model, texture, cam_f, poses, latents, cfg.distance):
+            missing.append(c)
+            if render:
+                store.get(c, model, texture, cam_f, poses, latents, cfg.distance)
+    return missing
 
 
 def image_masks(renderer: Renderer, fit: CategoryFit, model, camera: Camera,

@@ -5,7 +5,9 @@ One image's inference is a sequence of small renders: on a CPU much of it is Pyt
 Dr.Jit kernels and torch bookkeeping, which one process runs on one core at a time. Independent
 images in separate processes use the other cores. The parent infers the first image that is not
 done itself, so that the search maps it renders (``search_dir``) are on disk before the workers
-start and none renders them again; then ``N`` worker processes (``python -c BOOT JOB``, which
+start and none renders them again (the maps of two or more categories that are missing are
+rendered first, side by side: every N-th category by the parent, the others by worker processes
+of their own); then ``N`` worker processes (``python -c BOOT JOB``, which
 runs :func:`worker_main`: a fresh interpreter that imports nothing of the caller's script,
 so a script without a ``__main__`` guard, or read from stdin, works as in one process) load the
 models from their folders, check that they are the parent's (by content digest), and take the
@@ -55,6 +57,28 @@ sys.exit(worker_main(sys.argv[1]))
 """
 
 
+# The most worker processes the default starts: each holds the models and the search maps it
+# reads (the demo's maps: 0.33 GB on disk, held in memory by every process), so many cores must
+# not mean as many copies.
+MAX_DEFAULT_WORKERS = 4
+
+
+def usable_cores() -> int:
+    """The CPU cores this process may run on (its affinity where the platform tells it)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def default_workers(device: str | torch.device = "cpu") -> int:
+    """The worker processes ``ntdm infer`` starts without ``--workers``: one per usable core, at
+    most :data:`MAX_DEFAULT_WORKERS`, on the CPU (one process keeps about one core busy:
+    docs/decisions/022-inference-workers.md); one on a GPU, whose single device the processes
+    would share."""
+    return 1 if torch.device(device).type != "cpu" else max(1, min(usable_cores(), MAX_DEFAULT_WORKERS))
+
+
 def workers_torch_threads(workers: int) -> int:
     """torch threads of each process of a parallel run: this process's count shared by the
     workers, at least one."""
@@ -74,15 +98,16 @@ def run_parallel(job, items: list[tuple[str, int]], trained, shapes: dict, rende
     records = {item: job.record(item, "skipped") for item in items if job.done(item)}
     pending = [item for item in items if item not in records]
     bar = tqdm(total=len(items), initial=len(records), desc=f"infer ({workers} workers)", disable=not progress)
+    spec = {"job": job, "model_dirs": tuple(str(d) for d in model_dirs), "threads": threads,
+            "digests": (digest(trained), digest(shapes)), "device": trained.background.device.type}
     with set_threads(torch=threads):
         if pending:  # the first pending image here: its search maps go to disk before the workers start
+            _prepare_maps_in_parallel(job, pending[0], trained, shapes, renderers, workers, spec)
             records[pending[0]] = job.run(pending[0], trained, shapes, renderers)
             bar.update(1)
     rest = pending[1:]
     chunks = [rest[i::workers] for i in range(workers) if rest[i::workers]]
     if chunks:
-        spec = {"job": job, "model_dirs": tuple(str(d) for d in model_dirs), "threads": threads,
-                "digests": (digest(trained), digest(shapes)), "device": trained.background.device.type}
         with tempfile.TemporaryDirectory(prefix="ntdm-workers-") as tmp:
             procs = [_start(Path(tmp) / f"worker{i}.pkl", {**spec, "items": chunk}) for i, chunk in enumerate(chunks)]
             try:
@@ -94,6 +119,37 @@ def run_parallel(job, items: list[tuple[str, int]], trained, shapes: dict, rende
                     proc.wait()
     bar.close()
     return [records[item] for item in items]
+
+
+def _prepare_maps_in_parallel(job, item: tuple[str, int], trained, shapes: dict, renderers, workers: int,
+                              spec: dict) -> None:
+    """Render the search maps image ``item`` lacks, one category per process side by side: this
+    process renders every ``workers``-th missing category, worker processes the others, before any
+    image is inferred (one process would render them one after the other while the cores idle).
+    The maps are the same whoever renders them (their samples follow from their key)."""
+    if job.search_dir is None:
+        return  # maps held in memory only: another process's would not reach this one
+    missing = job.prepare_maps(item, trained, shapes, renderers, render=False)
+    if len(missing) < 2:
+        return  # none, or one: the first image renders it as it goes
+    groups = [missing[i::workers] for i in range(min(workers, len(missing)))]
+    with tempfile.TemporaryDirectory(prefix="ntdm-maps-") as tmp:
+        procs = [_start(Path(tmp) / f"maps{i}.pkl", {**spec, "items": [item], "maps": group})
+                 for i, group in enumerate(groups[1:], start=1)]
+        try:
+            job.prepare_maps(item, trained, shapes, renderers, categories=groups[0])
+            for i, proc in enumerate(procs, start=1):
+                out, _ = proc.communicate()  # its record line; anything else it printed goes to stderr
+                sys.stderr.write("".join(line + "\n" for line in out.splitlines() if not line.startswith(RECORD)))
+                if proc.returncode != 0:
+                    raise RuntimeError(f"search-map worker {i} ({', '.join(groups[i])}) exited with status "
+                                       f"{proc.returncode} (its error is printed above); the maps written so far "
+                                       "are kept, a rerun renders the rest")
+        finally:
+            for proc in procs:
+                if proc.poll() is None:
+                    proc.terminate()
+                proc.wait()
 
 
 def _start(spec_path: Path, spec: dict) -> subprocess.Popen:
@@ -144,7 +200,8 @@ def _collect(procs: list[subprocess.Popen], records: dict, n: int, bar) -> None:
 
 def worker_main(spec_path: str) -> int:
     """A worker process: load the models, check they are the parent's, infer the spec's items,
-    print one record line per image."""
+    print one record line per image (a spec with ``maps``: render those categories' search maps
+    for its one item's geometry instead, print one record line naming them)."""
     with open(spec_path, "rb") as f:
         spec = pickle.load(f)
     set_threads(torch=spec["threads"])
@@ -158,6 +215,10 @@ def worker_main(spec_path: str) -> int:
                            "was started with (content digests differ)")
     renderers = renderers_for(trained, job.cfg, job.backend)
     with renderers.render_threads(job.cfg.render_threads):
+        if "maps" in spec:  # a search-map worker: render these categories' maps for the item's geometry
+            rendered = job.prepare_maps(tuple(spec["items"][0]), trained, shapes, renderers, categories=spec["maps"])
+            print(RECORD + json.dumps({"maps": rendered}), flush=True)
+            return 0
         for item in spec["items"]:
             rec = job.run(tuple(item), trained, shapes, renderers)
             print(RECORD + json.dumps({"item": list(item), "record": rec}), flush=True)
