@@ -9,19 +9,36 @@ order-fixed implementations, at a small cost in time (``docs/decisions/024-deter
 from __future__ import annotations
 
 import contextlib
+import sys
 from collections.abc import Iterator
 
 import torch
 
 
+def _set_mode(enabled: bool, warn_only: bool = False) -> None:
+    """``torch.use_deterministic_algorithms(enabled, warn_only=...)`` without importing
+    torch._inductor: torch's function imports it (1.8 s of a fresh process, the first inference's
+    or training's) only to copy the flag into inductor's config, which matters to compiled graphs;
+    the flag is copied there when inductor is already imported, and torch's own function runs
+    where its private setter is missing."""
+    setter = getattr(torch._C, "_set_deterministic_algorithms", None)
+    if setter is None:
+        torch.use_deterministic_algorithms(enabled, warn_only=warn_only)
+        return
+    if "torch._inductor.config" in sys.modules:
+        sys.modules["torch._inductor.config"].deterministic = enabled
+    setter(enabled, warn_only=warn_only)
+
+
 @contextlib.contextmanager
 def deterministic(enabled: bool = True) -> Iterator[None]:
-    """Run the block with ``torch.use_deterministic_algorithms(enabled)``; the previous mode is
-    restored afterwards, so a library call does not change the caller's global setting."""
+    """Run the block with torch's deterministic algorithms on (``enabled``) or off, as
+    ``torch.use_deterministic_algorithms`` sets them; the previous mode is restored afterwards, so
+    a library call does not change the caller's global setting."""
     before = torch.are_deterministic_algorithms_enabled()
     before_warn = torch.is_deterministic_algorithms_warn_only_enabled()
-    torch.use_deterministic_algorithms(enabled)
+    _set_mode(enabled)
     try:
         yield
     finally:
-        torch.use_deterministic_algorithms(before, warn_only=before_warn)
+        _set_mode(before, warn_only=before_warn)

@@ -41,3 +41,29 @@ def test_deterministic_restores_the_callers_mode():
     with deterministic():
         assert torch.are_deterministic_algorithms_enabled()
     assert not torch.are_deterministic_algorithms_enabled()
+
+
+def test_deterministic_restores_warn_only_and_an_enabled_mode():
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    try:
+        with deterministic(False):
+            assert not torch.are_deterministic_algorithms_enabled()
+        assert torch.are_deterministic_algorithms_enabled() and torch.is_deterministic_algorithms_warn_only_enabled()
+        with deterministic():
+            assert not torch.is_deterministic_algorithms_warn_only_enabled()  # errors, not warnings, inside
+        assert torch.is_deterministic_algorithms_warn_only_enabled()
+    finally:
+        torch.use_deterministic_algorithms(False)
+
+
+def test_deterministic_sets_the_mode_without_importing_inductor():
+    # torch's own setter imports torch._inductor (1.8 s of a fresh process); ours must not, and
+    # must still set the C-level flag the kernels read (are_deterministic_algorithms_enabled).
+    import subprocess
+    import sys
+
+    code = ("import sys, torch\nfrom ntdm.determinism import deterministic\nwith deterministic():\n"
+            "    print(torch.are_deterministic_algorithms_enabled())\n"
+            "print(torch.are_deterministic_algorithms_enabled(), 'torch._inductor' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["True", "False", "False"]
