@@ -130,6 +130,9 @@ class DemoSettings(Settings):
     # The training's seed (backbone heads, textures, batches, samples); None: the demo's --seed,
     # which also seeds the data. Another value retrains on the same data: the spread of training.
     train_seed: int | None = setting(None, OPTIONAL_INT)
+    # The inference fields' defaults are ntdm.inference.cpu_config's, the default of `ntdm infer`
+    # too (one fast default: docs/decisions/034-one-fast-default.md), so a demo run and a user's
+    # `ntdm infer` on its model infer alike.
     infer_steps: int = setting(30, NON_NEGATIVE_INT)  # docs/decisions/025-adam-steps-and-convergence-stop.md
     init_batch: int = setting(48, POSITIVE_INT)
     # The search from pre-rendered maps costs next to nothing per image, the Adam steps dominate:

@@ -24,6 +24,7 @@ from ntdm.inference.config import (
     InferenceConfig,
     cpu_config,
 )
+from ntdm.inference.workers import MAX_DEFAULT_WORKERS, default_workers
 from ntdm.renderer import backends
 from ntdm.threads import set_threads
 from ntdm.variant import use_device
@@ -52,7 +53,7 @@ def add_inference_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backend", choices=backends(), default="mitsuba",
                    help="renderer backend (default mitsuba; raster is the comparison)")
     p.add_argument("--paper", action="store_true", help="the paper's settings (300 steps) instead of the CPU default")
-    p.add_argument("--steps", type=int, default=None, help="Adam steps (CPU default 60, paper 300)")
+    p.add_argument("--steps", type=int, default=None, help="Adam steps (CPU default 30, paper 300)")
     p.add_argument("--lr", type=float, default=None)
     p.add_argument("--init-batch", type=int, default=None, help="hypotheses per batched render of the search")
     p.add_argument("--latent-init", choices=LATENT_INITS, default=None)
@@ -83,12 +84,15 @@ def add_inference_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--flip-margin", type=float, default=None, metavar="L",
                    help="with --flip-start: a flip's fit wins only when its final loss is lower by more than L "
                         "(reconstruction loss; CPU default 0.003, --paper 0: the lower loss wins)")
-    p.add_argument("--prune-top", type=int, default=None, help="fit only the N categories with the best initial loss")
+    p.add_argument("--prune-top", type=int, default=None, metavar="N",
+                   help="fit only the N categories with the best initial loss (CPU default 1; 0: every category, "
+                        "as --paper)")
     p.add_argument("--coverage-cost", action=argparse.BooleanOptionalAction, default=None,
                    help="compare categories by their losses plus the chance gain of the pixels they cover "
                         "(ntdm.inference.coverage; the fits are unchanged; CPU default on, --paper off)")
     p.add_argument("--grid", type=_grid, default=None, metavar="AxExT",
-                   help="initial pose grid: azimuths x elevations x in-plane rotations (default 12x4x3)")
+                   help="initial pose grid: azimuths x elevations x in-plane rotations (CPU default 24x4x3, --paper "
+                        "12x4x3)")
     p.add_argument("--search", choices=SEARCH_MODES, default=None,
                    help="initial search from pre-rendered maps (cached, default) or by rendering every hypothesis "
                         "for every image (direct, the reference)")
@@ -120,6 +124,8 @@ def config_from_args(args: argparse.Namespace) -> InferenceConfig:
                                              "random_pool", "render_threads") if getattr(args, k) is not None}
     if args.render_threads == 0:
         changes["render_threads"] = None  # all cores
+    if args.prune_top == 0:
+        changes["prune_top"] = None  # every category
     if changes.get("loss_mode", "max") != "max" and "covered_bg_cost" not in changes:
         changes["covered_bg_cost"] = 0.0  # the default's cost exists only under Eq. 6's FG/BG rule
     if args.grid is not None:
@@ -157,9 +163,10 @@ def register(subparsers) -> None:
                    help="folder of the pre-rendered search maps (default MODEL/search_maps; reused across runs)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None)
-    p.add_argument("--workers", type=_positive, default=1,
-                   help="processes inferring images side by side (default 1); each runs on threads/N torch "
-                        "threads, and an image's result is the one a single process gives on as many")
+    p.add_argument("--workers", type=_positive, default=None,
+                   help="processes inferring images side by side (default: one per core, at most "
+                        f"{MAX_DEFAULT_WORKERS}, on the CPU; 1 on a GPU); each runs on threads/N torch threads, and "
+                        "an image's result is the one a single process gives on as many")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--overwrite", action="store_true", help="delete this stage's outputs in OUT and recompute them (needed when OUT holds results of other settings, inputs or code)")
     add_device_argument(p)
@@ -175,13 +182,14 @@ def main(args: argparse.Namespace) -> int:
         set_threads(torch=args.threads)
     torch.manual_seed(args.seed)
     device = use_device(args.device, args.backend)
+    workers = default_workers(device) if args.workers is None else args.workers
     trained, shapes = load_models(args.model, args.shapes, device)
     summary = infer_dataset(args.data, args.out, trained, shapes, config_from_args(args), backend=args.backend,
                             subsets=tuple(args.subsets), split=args.split, categories=args.categories,
                             shard=parse_shard(args.shard), limit=args.limit, seed=args.seed,
                             export_mesh=not args.no_mesh, progress=not args.quiet,
                             search_dir=args.search_maps or Path(args.model) / "search_maps",
-                            overwrite=args.overwrite, workers=args.workers, model_dirs=(args.model, args.shapes))
+                            overwrite=args.overwrite, workers=workers, model_dirs=(args.model, args.shapes))
     print(json.dumps({k: summary[k] for k in ("images_done", "images_skipped_existing", "images_failed",
                                               "mean_time_s", "wall_s")}))
     if summary["failed"]:

@@ -2,8 +2,8 @@
 
 ``InferenceConfig()`` is the paper/NeMo recipe (144 initial poses, Adam lr 0.05, 300 steps,
 NeMo's betas (0.4, 0.6) and x0.2 learning-rate decay at every third of the steps);
-:func:`cpu_config` is the smaller CPU default of ``ntdm infer`` and the demo (fewer steps, the
-same grid, the size prior on).
+:func:`cpu_config` is the faster CPU default of ``ntdm infer`` and the demo (fewer steps, a finer
+grid read from pre-rendered maps, only the best category fitted, the size prior on).
 """
 from __future__ import annotations
 
@@ -178,11 +178,17 @@ class InferenceConfig(Settings):
 
 
 def cpu_config(**overrides) -> InferenceConfig:
-    """The CPU default: the paper's 144-pose grid and recipe with these changes, each chosen by a
-    measurement on the demo's model (the numbers are in the decision records):
+    """The CPU default of ``ntdm infer``, the demo and the Python API alike: the paper's recipe
+    with these changes, each chosen by a measurement on the demo's model (the numbers are in the
+    decision records):
 
-    - 60 Adam steps instead of 300, with the convergence stop
+    - 30 Adam steps instead of 300, with the convergence stop
       (``docs/decisions/025-adam-steps-and-convergence-stop.md``);
+    - a finer grid of 24 azimuths (15 instead of 30 degrees apart; 288 poses) and only the
+      category with the best initial loss fitted
+      (``docs/decisions/008-demo-search-grid-and-prune-top.md``); the search is read from
+      pre-rendered maps, so the finer grid costs next to nothing and the single fit halves the
+      time (``docs/decisions/034-one-fast-default.md``);
     - the size prior at 0.2: tighter amodal masks, the pose unchanged
       (``docs/decisions/004-size-prior.md``);
     - the coverage cost in the comparison of categories: fewer occluded objects given the bulkier
@@ -197,5 +203,6 @@ def cpu_config(**overrides) -> InferenceConfig:
 
     ``overrides`` replace any field of the result.
     """
-    return replace(InferenceConfig(steps=60, init_batch=36, size_prior=0.2, coverage_cost=True, flip_start=True,
-                                   flip_margin=0.003, covered_bg_cost=0.3, classify="shared-pose"), **overrides)
+    return replace(InferenceConfig(steps=30, n_azimuth=24, prune_top=1, init_batch=48, size_prior=0.2,
+                                   coverage_cost=True, flip_start=True, flip_margin=0.003, covered_bg_cost=0.3,
+                                   classify="shared-pose"), **overrides)
