@@ -32,17 +32,35 @@ then per image the same class and a rotation between the two poses below 2 degre
 ``RUN/bench_agreement``) and resume like any ``ntdm infer`` output; ``--agreement-limit N``
 takes the first N images per level.
 
+At the paper's setting the new path runs twice: with the convergence stop (``new_*``: the steps
+it used) and with every one of the 300 steps (``full_*``, ``--full-images`` images; no
+extrapolation), so the time per image can be set beside the paper's 12 s on one GPU.
+
+``--defaults RUN`` (a finished ``ntdm demo`` folder) measures, on the demo's ``val`` images of
+every level, what a user's ``ntdm infer`` costs and gets: the command itself in a fresh process,
+once with no inference flags (today's default, the demo's settings) and once with the flags of
+the CPU default before it (``PREVIOUS_DEFAULT``: the 12-azimuth grid, 60 steps, every category
+fitted, one process). Each run's wall time is the whole command's (start-up, model loading, the
+first image and its search maps included: each run renders its maps into a folder of its own,
+empty at the start unless ``--defaults-maps model``), divided by the images; then Acc pi/6 and
+classification per level for both, and image by image which verdicts differ (McNemar). The
+folders go under ``--defaults-dir`` (default ``RUN/bench_defaults``; delete it to measure again).
+
     python scripts/bench_infer.py --json out.json [--backends mitsuba,raster] [--settings demo,paper]
-                                  [--demo runs/demo [--agreement-limit N]]
+                                  [--full-images N] [--demo runs/demo [--agreement-limit N]]
+                                  [--defaults runs/demo [--defaults-limit N] [--defaults-maps fresh|model]]
 """
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import statistics
+import subprocess
 import sys
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import torch
 import torch.nn.functional as F
@@ -53,6 +71,9 @@ SETTINGS = {
     "paper": dict(h=80, w=100, C=128, q=256, level=4, k=6, steps=300),
 }
 POSES = [(1.0, 0.3, 0.1), (4.0, 0.1, -0.2), (2.2, 0.5, 0.0), (5.5, 0.2, 0.15), (0.3, 0.0, -0.1)]
+# `ntdm infer`'s CPU default before the demo's settings became it (0.4.0): the paper's 12-azimuth
+# grid, 60 Adam steps, every category fitted, in one process.
+PREVIOUS_DEFAULT = ["--grid", "12x4x3", "--steps", "60", "--init-batch", "36", "--prune-top", "0", "--workers", "1"]
 
 
 class _FixedFeatures(torch.nn.Module):
@@ -128,7 +149,8 @@ def configs(setting: str):
     return new, replace(new, search="direct", converge_window=0)
 
 
-def bench(setting: str, backend: str, images: int, n_cat: int, direct_steps: int, seed: int) -> dict:
+def bench(setting: str, backend: str, images: int, n_cat: int, direct_steps: int, seed: int,
+          full_images: int = 1) -> dict:
     from ntdm.inference.fit import FitProblem, Hypothesis, optimize_many
     from ntdm.inference.models import Renderers
     from ntdm.inference.objective import Target, augment_texture
@@ -171,9 +193,18 @@ def bench(setting: str, backend: str, images: int, n_cat: int, direct_steps: int
         # Same start? The initial searches must pick the same best hypothesis per category.
         new[-1]["same_start"] = all(abs(res.searches[c].init_loss - res_d.searches[c].init_loss) < 5e-3
                                     for c in shapes)
-    for name, runs in (("direct", direct), ("new", new)):
+    full = []
+    if new_cfg.converge_window and setting == "paper":  # every step run, nothing extrapolated
+        full_cfg = replace(new_cfg, converge_window=0)
+        for i in range(full_images):
+            trained, shapes, image, cam = _problem(s, backend, n_cat, POSES[i % len(POSES)], seed)
+            res = infer_image(image, cam, trained, shapes, renderers, full_cfg)
+            full.append({"total_s": res.time_s, "search_s": statistics.mean(c.time_s for c in res.searches.values()),
+                         "steps_used": statistics.mean(f.steps for f in res.fits.values())})
+        rows["full_images"] = full_images
+    for name, runs in (("direct", direct), ("new", new), ("full", full)):
         for k in ("total_s", "search_s", "steps_used"):
-            rows[f"{name}_{k}"] = statistics.median(x[k] for x in runs)
+            rows[f"{name}_{k}"] = statistics.median(x[k] for x in runs) if runs else None
     rows["speedup"] = rows["direct_total_s"] / rows["new_total_s"]
     rows["same_best_initial_loss"] = sum(x["same_start"] for x in new)
     rows["images"] = images
@@ -190,7 +221,8 @@ def _steal(share: dict | None) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--backends", default="mitsuba,raster")
-    p.add_argument("--settings", default="demo,paper", help=f"comma-separated of {list(SETTINGS)}")
+    p.add_argument("--settings", default="demo,paper",
+                   help=f"comma-separated of {list(SETTINGS)}; none: no synthetic rows (with --demo or --defaults)")
     p.add_argument("--images", type=int, default=3, help="synthetic images per setting and backend")
     p.add_argument("--categories", type=int, default=2, help="candidate categories per image")
     p.add_argument("--direct-steps", type=int, default=10,
@@ -202,27 +234,40 @@ def main(argv=None) -> int:
                                                 "agreement on its val images")
     p.add_argument("--agreement-dir", default=None, help="where the two inference runs go (default DEMO/bench_agreement)")
     p.add_argument("--agreement-limit", type=int, default=None, help="first N val images per level")
+    p.add_argument("--full-images", type=int, default=1,
+                   help="synthetic images the paper's setting runs with all its steps (0: none)")
+    p.add_argument("--defaults", default=None, help="a finished ntdm demo folder: time `ntdm infer` at its default "
+                                                    "and at the previous default on its val images, with accuracy")
+    p.add_argument("--defaults-dir", default=None, help="where the two runs go (default DEFAULTS/bench_defaults)")
+    p.add_argument("--defaults-limit", type=int, default=None, help="first N val images per level")
+    p.add_argument("--defaults-maps", default="fresh", choices=["fresh", "model"],
+                   help="fresh: each run renders its search maps into an empty folder (a first run on a model); "
+                        "model: the model's own folder, as the demo left it")
     args = p.parse_args(argv)
+    if args.settings == "none":
+        args.settings = ""
     from ntdm.benchmark import cpu_share, cpu_times
 
     if args.threads:
         torch.set_num_threads(args.threads)
     rows = []
-    for name in args.settings.split(","):
+    for name in [n for n in args.settings.split(",") if n]:
         for backend in args.backends.split(","):
             before = cpu_times()
-            row = bench(name, backend, args.images, args.categories, args.direct_steps, args.seed)
+            row = bench(name, backend, args.images, args.categories, args.direct_steps, args.seed, args.full_images)
             row["cpu_share"] = cpu_share(before, cpu_times())  # how busy the machine was meanwhile
             rows.append(row)
             print(json.dumps(row), file=sys.stderr)
     print("| setting | backend | feature map | C | q | level | k | maps s (once) | step s | direct: search s / "
-          "total s per image | new: search s / steps used / total s per image | speed-up | steal |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "total s per image | new: search s / steps used / total s per image | all steps: steps / total s "
+          "per image | speed-up | steal |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
+        full = "" if r["full_total_s"] is None else f"{r['full_steps_used']:.0f} / {r['full_total_s']:.1f}"
         print(f"| {r['setting']} | {r['backend']} | {r['h']}x{r['w']} | {r['C']} | {r['q']} | {r['level']} | "
               f"{r['k']} | {r['maps_s']:.1f} | {r['step_s']:.3f} | {r['direct_search_s']:.2f} / "
               f"{r['direct_total_s']:.1f} | {r['new_search_s']:.3f} / {r['new_steps_used']:.0f} / "
-              f"{r['new_total_s']:.2f} | {r['speedup']:.1f}x | {_steal(r['cpu_share'])} |")
+              f"{r['new_total_s']:.2f} | {full} | {r['speedup']:.1f}x | {_steal(r['cpu_share'])} |")
     result = {"rows": rows, "threads": torch.get_num_threads(), "seed": args.seed,
               "categories_per_image": args.categories}
     if args.demo:
@@ -234,11 +279,89 @@ def main(argv=None) -> int:
         for sub, m in agreement["subsets"].items():
             print(f"| {sub} | {m['n']} | {round(m['agree'] * m['n'])} ({100 * m['agree']:.1f} %) | "
                   f"{m['median_gap_deg']:.2f} | {m['median_time_a_s']:.2f} | {m['median_time_b_s']:.2f} |")
+    if args.defaults:
+        result["defaults"] = infer_defaults(args.defaults, args.defaults_dir, args.defaults_limit, args.defaults_maps,
+                                            args.seed)
+        print(defaults_table(result["defaults"]))
     if args.json:
         from ntdm.io import write_json
 
         write_json(args.json, result)
     return 0
+
+
+def infer_defaults(demo: str, out: str | None, limit: int | None, maps: str, seed: int) -> dict:
+    """``ntdm infer`` on the demo's val images of every level, at its default and at
+    :data:`PREVIOUS_DEFAULT`, each in a fresh process, the whole command timed; scored and paired.
+    Returns {"runs": {name: {"flags", "wall_s", "images", "s_per_image", "mean_image_s",
+    "levels": {level: {"n", "acc_pi6", "cls_acc"}}}}, "paired": {level: {metric: paired
+    difference, default minus previous}}, "maps": maps}."""
+    from dataclasses import replace as replace_score
+
+    from ntdm.demo import finished_demo_settings
+    from ntdm.evaluation.metrics import paired_by_split, summarize_by_split
+    from ntdm.evaluation.run import score_run
+
+    root = Path(demo)
+    settings, _ = finished_demo_settings(root)
+    out_root = Path(out) if out else root / "bench_defaults"
+    levels = ",".join(settings.levels)
+    runs, scores = {}, {}
+    for name, flags in (("previous", PREVIOUS_DEFAULT), ("default", [])):
+        folder = out_root / name
+        cmd = [sys.executable, "-c", "import sys; from ntdm.cli import main; sys.exit(main())", "infer", "--data", str(root / "data"), "--model", str(root / "train"),
+               "--shapes", str(root / "shapes"), "--out", str(folder), "--split", "val", "--subsets", levels,
+               "--seed", str(seed), "--no-mesh", "--quiet", *flags]
+        cmd += ["--limit", str(limit)] if limit else []
+        if maps == "fresh":
+            shutil.rmtree(out_root / f"maps_{name}", ignore_errors=True)
+            cmd += ["--search-maps", str(out_root / f"maps_{name}")]
+        t = time.perf_counter()
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        wall = time.perf_counter() - t
+        if proc.returncode not in (0, 3):  # 3: some image failed, which the scores count as wrong
+            raise RuntimeError(f"ntdm infer ({name}) exited {proc.returncode}: {proc.stderr[-2000:]}")
+        summary = json.loads(proc.stdout.strip().splitlines()[-1])
+        image_scores, _ = score_run(folder, root / "data", "val")
+        scores[name] = image_scores
+        per_level = summarize_by_split(image_scores, seed=seed)
+        runs[name] = {"flags": flags, "wall_s": wall, "images": summary["images_done"],
+                      "skipped_existing": summary["images_skipped_existing"], "failed": summary["images_failed"],
+                      "s_per_image": wall / max(1, summary["images_done"]), "mean_image_s": summary["mean_time_s"],
+                      "levels": {lv: {k: m[k] for k in ("n", "acc_pi6", "cls_acc", "n_failed")}
+                                 for lv, m in per_level.items()}}
+        pooled = [replace_score(x, split="all") for x in image_scores]
+        runs[name]["levels"]["all"] = {k: v for k, v in summarize_by_split(pooled, seed=seed)["all"].items()
+                                       if k in ("n", "acc_pi6", "cls_acc", "n_failed")}
+    paired = paired_by_split(scores["previous"], scores["default"], seed=seed)
+    paired["all"] = paired_by_split([replace_score(x, split="all") for x in scores["previous"]],
+                                    [replace_score(x, split="all") for x in scores["default"]], seed=seed)["all"]
+    return {"runs": runs, "paired": paired, "maps": maps, "levels": list(settings.levels)}
+
+
+def defaults_table(res: dict) -> str:
+    """The Markdown tables of :func:`infer_defaults`: per run its time and accuracies, then per
+    level the verdicts only one of the two got right."""
+    levels = res["levels"] + ["all"]
+    lines = ["| `ntdm infer` | images | wall s | s / image (wall / images) | " + " | ".join(
+        f"Acc pi/6 {lv}" for lv in levels) + " | " + " | ".join(f"Cls {lv}" for lv in levels) + " |",
+        "|---|---|---|---|" + "---|" * (2 * len(levels))]
+    for name, r in res["runs"].items():
+        label = "default (no flags)" if name == "default" else "previous default: " + " ".join(r["flags"])
+        acc = " | ".join(f"{100 * r['levels'][lv]['acc_pi6']:.1f}" for lv in levels)
+        cls = " | ".join(f"{100 * r['levels'][lv]['cls_acc']:.1f}" for lv in levels)
+        lines.append(f"| {label} | {r['images']} | {r['wall_s']:.0f} | {r['s_per_image']:.2f} | {acc} | {cls} |")
+    lines += ["", "| level | Acc pi/6: only default right / only previous right (McNemar p) | "
+              "Cls: only default / only previous (p) |", "|---|---|---|"]
+    for lv in levels:
+        d = res["paired"].get(lv, {})
+
+        def cell(metric):
+            m = d.get(metric)
+            # paired_by_split(reference=previous, other=default): "worse" = only the default right
+            return "" if m is None else f"{m['worse']} / {m['better']} (p = {m['p_mcnemar']:.2f})"
+        lines.append(f"| {lv} | {cell('acc_pi6')} | {cell('cls_acc')} |")
+    return "\n".join(lines)
 
 
 def cached_vs_direct(demo: str, out: str | None, limit: int | None, seed: int) -> dict:
