@@ -7,21 +7,21 @@ generators (ntdm.data.photos: value noise, stripes, checker; photo crops). Patte
 faces most, so that they need no uv and show no seam. Their own lattice noise is an integer hash
 (``_hash``), not a random grid.
 
-=================  ==========================================================================
-plugin type        what it draws (colours ``a``, ``b``, ``c`` linear RGB)
-=================  ==========================================================================
-``shift_solid``    the plain colour ``a``
-``shift_tiles``    tiles ``a`` (tinted per tile by ``jitter``) in grout ``b``; ``bond`` 0.5 is a
-                   running bond, ``aspect`` the tile's width over its height
-``shift_hexagons`` hexagonal cells ``a`` (tinted per cell) with borders ``b``
-``shift_dots``     polka dots ``b`` of radius ``radius`` (in cells) on ``a``, jittered per cell
-``shift_wood``     growth rings around the frame's z axis, light ``a`` and dark ``b``, with grain
-``shift_marble``   turbulent veins ``b`` in ``a``
-``shift_camo``     three-colour camouflage blotches (``a``, ``b``, ``c``) of hash noise
-``shift_windows``  a facade: wall ``a`` with window panes ``b``, some lit ``c``
-``shift_sky``      a sky for the ``constant`` emitter: zenith ``a``, horizon ``b``, ground ``c``
-                   below the horizon, a sun glow ``glow`` around ``sun``
-=================  ==========================================================================
+===================  ==========================================================================
+plugin type          what it draws (colours ``a``, ``b``, ``c`` linear RGB)
+===================  ==========================================================================
+``shift_solid``      the plain colour ``a``
+``shift_tiles``      tiles ``a`` (tinted per tile by ``jitter``) in grout ``b``; ``bond`` 0.5 is a
+                     running bond, ``aspect`` the tile's width over its height
+``shift_hexagons``   hexagonal cells ``a`` (tinted per cell) with borders ``b``
+``shift_dots``       polka dots ``b`` of radius ``radius`` (in cells) on ``a``, jittered per cell
+``shift_wood``       growth rings around the frame's z axis, light ``a`` and dark ``b``, with grain
+``shift_marble``     turbulent veins ``b`` in ``a``
+``shift_camo``       three-colour camouflage blotches (``a``, ``b``, ``c``) of hash noise
+``shift_windows``    a facade: wall ``a`` with window panes ``b``, some lit ``c``
+``shift_sky``        a sky for the ``constant`` emitter: zenith ``a``, horizon ``b``, ground ``c``
+                     below the horizon, a sun glow ``glow`` around ``sun``
+===================  ==========================================================================
 
 Common parameters: ``scale`` (cells per unit length), ``rx``, ``ry``, ``rz`` (rows of the
 rotation into the pattern's frame), ``offset`` (added after it), ``seed`` (int). Every value is

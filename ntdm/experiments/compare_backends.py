@@ -17,11 +17,13 @@ from ntdm.experiments.scenes, the differences from ntdm.experiments.finite_diff,
 plots from ntdm.experiments.report.
 
 Gradient references are central differences with a step of half a unit:
+
 - each backend's own reference: the raster backend's *hard* forward at 8 x 8 samples per pixel
   (the box-filtered image its soft silhouette approximates), and the Mitsuba forward at high spp
   with common random numbers;
 - the Mitsuba FD reference, the unbiased one (an estimate of the derivative of the true pixel
   average), against which both backends are also scored.
+
 The Mitsuba gradient is the mean of a few independent default-settings estimates (noise falls as
 1/sqrt(n)); the raster gradient is deterministic.
 

@@ -10,7 +10,7 @@ Losses: ``features`` = sum(w * features) + sum(w_m * mask) with fixed random, sp
 w around 1 (texture values around 1); ``similarity`` =
 the NTDM reconstruction loss 1 - mean(max(f.F', f.beta)) against a fixed random feature map.
 
-``run`` checks a list of parameters; ``ntdm gradcheck`` is its command line:
+``run`` checks a list of parameters; ``ntdm gradcheck`` is its command line::
 
     ntdm gradcheck --backend mitsuba --json out.json
     JSON: {"backend": ..., "params": {NAME: {"grad", "fd", "fd_se", "rel_err", "grad_se"}},

@@ -26,8 +26,8 @@ therefore reuses the forward's scene state (BVH, normals) only while the scene s
 forward's vertices (``MeshScene.state``), and otherwise sets them again.
 
 Two bridges run these passes (``bridge=``, :data:`BRIDGES`), with the same numbers:
-``"autograd"`` (the default), two hand-written ``torch.autograd.Function``s; ``"drwrap"``,
-``dr.wrap(source="torch", target="drjit")`` around two ``dr.CustomOp``s whose derivative is the
+``"autograd"`` (the default), two hand-written ``torch.autograd.Function`` subclasses; ``"drwrap"``,
+``dr.wrap(source="torch", target="drjit")`` around two ``dr.CustomOp`` subclasses whose derivative is the
 same one-pass backward, so that Dr.Jit's own interop hands tensors (device, stream) between the
 two frameworks. docs/decisions/101-drwrap-bridge.md has the timings and the choice.
 """

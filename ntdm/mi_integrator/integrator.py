@@ -65,16 +65,18 @@ RAY_FLAGS = mi.RayFlags.Minimal | mi.RayFlags.UV
 class Shading:
     """Per-call shading inputs (Dr.Jit arrays, flat, C order).
 
-    texels      [b*q*q*C'] the texture ``Theta[b, row=v, col=u, C]`` (detached), ``mi.Float`` or
-                ``mi.Float16``, its channels zero-padded to C' = ``stored_channels(C)`` (bridge.pad_channels)
-    n_bins, size, channels  b, q, C (the texture's own channel count)
-    rotations   [b*9] row-major camera-frame bin rotations ``M_b = R R_b R^T`` (may be attached)
-    temperature [1] T of the view-bin softmax, a kernel parameter (attached when it is learned)
-    background  [C] feature off the object
-    surface     [V*k]: k = 3 template positions (polar uv per sample) or k = 2 per-vertex uv
-    surface_dim k
-    faces       [3F] vertex indices
-    normals     [3V] smooth vertex normals (attached to the positions when those are)
+    Fields::
+
+        texels      [b*q*q*C'] the texture ``Theta[b, row=v, col=u, C]`` (detached), ``mi.Float`` or
+                    ``mi.Float16``, its channels zero-padded to C' = ``stored_channels(C)`` (bridge.pad_channels)
+        n_bins, size, channels  b, q, C (the texture's own channel count)
+        rotations   [b*9] row-major camera-frame bin rotations ``M_b = R R_b R^T`` (may be attached)
+        temperature [1] T of the view-bin softmax, a kernel parameter (attached when it is learned)
+        background  [C] feature off the object
+        surface     [V*k]: k = 3 template positions (polar uv per sample) or k = 2 per-vertex uv
+        surface_dim k
+        faces       [3F] vertex indices
+        normals     [3V] smooth vertex normals (attached to the positions when those are)
     """
 
     texels: mi.Float

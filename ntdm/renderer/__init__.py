@@ -17,7 +17,8 @@ pose, shape latent, scale):
 - ``gbuffer(verts, faces, template, camera) -> GBuffer``: uv, normal, depth, face and hit mask
   at the pixel centres (no gradients), for training and the masks.
 
-Inputs (object frame; docs/conventions.md has the camera, frame and texture conventions):
+Inputs (object frame; docs/conventions.md has the camera, frame and texture conventions)::
+
     verts    [V, 3] or [B, V, 3] float32 vertex positions
     faces    [F, 3] int64 (int32 is accepted and converted), counter-clockwise seen from outside;
              a closed mesh (the raster setting ``closed=False`` lifts that) without repeated
@@ -28,6 +29,7 @@ Inputs (object frame; docs/conventions.md has the camera, frame and texture conv
     texture  [b, q, q, C] neural texture, b view bins (ntdm.shading)
     camera   ntdm.camera.Camera, batch shape [] or [B]; its centre outside the vertices' bounding box
     feature_map [C, H, W] unit image features; background [C] the background vector beta
+
 Outputs gain a leading batch dimension B when verts or camera are batched.
 
 Optional capabilities (:class:`BackendRenderer` gives each a no-op default, so a caller uses them
