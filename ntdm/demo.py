@@ -158,11 +158,12 @@ class DemoSettings(Settings):
     baselines: tuple[str, ...] = setting(("pose+class",), ALL_OF(tuple(BASELINE_NAMES)))
     # The baselines' training levers, tuned on val as NTDM's were: epochs (None: train_epochs), Adam's
     # learning rate, and NTDM's two augmentations (probabilities per image and step; the occlusion
-    # band is NTDM's).
+    # band is NTDM's). The photometric randomisation was the best of them for the network on val
+    # (docs/decisions/035-baseline-tuned-on-val.md), though not for NTDM (031).
     baseline_epochs: int | None = setting(None, OPTIONAL_NON_NEGATIVE_INT)
     baseline_lr: float = setting(1e-3, POSITIVE_NUMBER)
     baseline_occlusion: float = setting(0.0, PROBABILITY)
-    baseline_photometric: float = setting(0.0, PROBABILITY)
+    baseline_photometric: float = setting(0.5, PROBABILITY)
     # Comparison row groups of COMPARE_ROWS to run beside NTDM (Table 3); () = none
     compare: tuple[str, ...] = setting((), ALL_OF(COMPARE_ROWS))
 
