@@ -17,10 +17,11 @@ import torch
 
 def _set_mode(enabled: bool, warn_only: bool = False) -> None:
     """``torch.use_deterministic_algorithms(enabled, warn_only=...)`` without importing
-    torch._inductor: torch's function imports it (1.8 s of a fresh process, the first inference's
-    or training's) only to copy the flag into inductor's config, which matters to compiled graphs;
-    the flag is copied there when inductor is already imported, and torch's own function runs
-    where its private setter is missing."""
+    torch._inductor: torch's function imports it (a second of every fresh process's first
+    inference or training: docs/decisions/036-fresh-process-start-up.md) only to copy the flag
+    into inductor's config, which matters to compiled graphs; the flag is copied there when
+    inductor is already imported, and torch's own function runs where its private setter is
+    missing."""
     setter = getattr(torch._C, "_set_deterministic_algorithms", None)
     if setter is None:
         torch.use_deterministic_algorithms(enabled, warn_only=warn_only)

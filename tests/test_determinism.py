@@ -57,7 +57,7 @@ def test_deterministic_restores_warn_only_and_an_enabled_mode():
 
 
 def test_deterministic_sets_the_mode_without_importing_inductor():
-    # torch's own setter imports torch._inductor (1.8 s of a fresh process); ours must not, and
+    # torch's own setter imports torch._inductor (decision 036: 1.2 s of a fresh process); ours must not, and
     # must still set the C-level flag the kernels read (are_deterministic_algorithms_enabled).
     import subprocess
     import sys

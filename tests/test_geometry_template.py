@@ -113,7 +113,7 @@ def test_the_template_is_trimeshs_icosphere_bit_for_bit(level):
 
 
 def test_building_the_template_imports_no_trimesh():
-    # trimesh (and the scipy it imports) took ~1 s of a fresh process's first render.
+    # trimesh (and the scipy it imports) cost a fresh process half a second: decision 036.
     import subprocess
     import sys
 
