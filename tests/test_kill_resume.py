@@ -48,7 +48,8 @@ TRAIN = ["--fast", "--epochs", "12", "--batch-size", "2", "--texture-size", "16"
 # the sample sequence from its own seed and the search maps from their key, and one thread sums
 # the atomic additions in a fixed order, so a resumed run is bit-identical
 # (docs/decisions/201-reproducible-mitsuba.md).
-INFER = ["--steps", "10", "--init-batch", "36", "--threads", "1", "--quiet"]
+# One process unless a test asks for workers: the write-boundary kills count one process's writes.
+INFER = ["--steps", "10", "--init-batch", "36", "--threads", "1", "--workers", "1", "--quiet"]
 
 
 def _env() -> dict:
