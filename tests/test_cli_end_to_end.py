@@ -223,6 +223,26 @@ def test_missing_search_maps_are_rendered_side_by_side_and_change_no_result(pipe
             assert one[name][key] == two[name][key], (name, key)
 
 
+def test_maps_that_cannot_be_prepared_are_left_to_the_images_own_inference(pipeline, tmp_path):
+    """Preparing the maps is an optimisation: a category without a model prepares nothing (the
+    image's inference raises the named error, which records the image as failed) instead of
+    stopping the run."""
+    from ntdm.inference.batch import ImageJob
+    from ntdm.inference.config import cpu_config
+    from ntdm.inference.models import load_models, renderers_for
+    from ntdm.inference.pipeline import prepare_search_maps
+
+    trained, shapes = load_models(pipeline / "run", pipeline / "shapes")
+    job = ImageJob(pipeline / "data", tmp_path / "out", cpu_config(), "raster", "val", None, 0, False, tmp_path / "m")
+    renderers = renderers_for(trained, job.cfg, "raster")
+    assert job.prepare_maps(("L0", 0), trained, shapes, renderers, categories=["boat"]) == []
+    data = job.dataset("L0")[0]
+    with pytest.raises(ValueError, match=r"categories \['boat'\]: need both a shape model"):
+        prepare_search_maps(data["image"], data["camera"], trained, shapes, renderers, job.cfg, ["boat"])
+    assert not (tmp_path / "m").exists()
+    assert sorted(job.prepare_maps(("L0", 0), trained, shapes, renderers, render=False)) == sorted(CATS)
+
+
 def test_an_export_error_fails_only_its_image_and_the_run_exits_3(pipeline, tmp_path, monkeypatch):
     """A TypeError while writing one image's results (what .numpy() on a CUDA mask raised) marks
     that image failed, with the error and its type; the other image finishes; exit status 3."""

@@ -180,15 +180,16 @@ class ImageJob:
                      categories: list[str] | None = None, render: bool = True) -> list[str]:
         """The categories (of ``categories``, default the run's) whose search maps image ``item``
         would render, rendered now with ``render`` (ntdm.inference.pipeline.prepare_search_maps);
-        [] when its image or annotation cannot be read (its inference then fails as usual)."""
+        [] when its image cannot be read or its maps cannot be prepared (a bad category, a bad
+        image size): its own inference then meets the same error and records it as its failure."""
         subset, k = item
         try:
             data = self.dataset(subset)[k]
+            return prepare_search_maps(data["image"], data["camera"], trained, shapes, renderers, self.cfg,
+                                       categories=categories or self.categories, search_dir=self.search_dir,
+                                       render=render)
         except (OSError, ValueError):
             return []
-        return prepare_search_maps(data["image"], data["camera"], trained, shapes, renderers, self.cfg,
-                                   categories=categories or self.categories, search_dir=self.search_dir,
-                                   render=render)
 
     def run(self, item: tuple[str, int], trained, shapes: dict, renderers: Renderers) -> dict:
         """Infer image ``item`` = (subset, index) unless its result is done; write its result (or

@@ -153,11 +153,37 @@ def _search(renderers: Renderers, renderer: Renderer, model, texture: Tensor, ta
     """One category's initial search, from pre-rendered maps or direct; and which it was."""
     if cfg.search == "direct" or cfg.latents_per_image:
         return initial_search(renderer, model, augment_texture(texture), target, cam_f, cfg, generator), "direct"
-    poses, latents = torch.stack(pose_grid(cfg), -1), search_latents(model, cfg, generator)
-    maps = renderers.search_store(cfg, search_dir).get(category, model, texture, cam_f, poses, latents,
-                                                       cfg.distance)
+    maps = renderers.search_store(cfg, search_dir).get(category, model, texture, cam_f,
+                                                       *_maps_request(model, cfg, generator), cfg.distance)
     found = search_from_maps(maps, target, cam_f, cfg)
     return rerank_search(renderer, model, augment_texture(texture), target, cam_f, cfg, found), "cached"
+
+
+def _maps_request(model, cfg: InferenceConfig, generator=None) -> tuple[Tensor, Tensor]:
+    """The (poses [P, 3], start latents [k, K]) a category's search maps are rendered for."""
+    return torch.stack(pose_grid(cfg), -1), search_latents(model, cfg, generator)
+
+
+def _candidates(trained, shapes: dict, categories: list[str] | None) -> list[str]:
+    """The categories an image is inferred over: ``categories``, or every one that has both a
+    shape model and a trained texture; ValueError naming any without both."""
+    cats = categories or [c for c in trained.categories if c in shapes and c in trained.textures]
+    missing = [c for c in cats if c not in shapes or c not in trained.textures]
+    if missing or not cats:
+        raise ValueError(f"categories {missing or cats}: need both a shape model and a trained texture; "
+                         f"shapes have {sorted(shapes)}, textures {sorted(trained.textures)}")
+    return cats
+
+
+def _feature_map(image: Tensor, camera: Camera, trained, cfg: InferenceConfig) -> tuple[Tensor, Camera, int]:
+    """(the unit feature map render-and-compare works on, its camera, its stride) of ``image``
+    with its intrinsic ``camera``, both moved to the trained model's device (ntdm.device: one
+    device per process)."""
+    device = trained.background.device
+    image, camera = image.to(device), camera.to(device)
+    stride = inference_stride(trained, cfg)
+    fmap = extract_features(trained.backbone, image, int(trained.stride), int(trained.stride) // stride)
+    return fmap, feature_camera(camera, fmap, stride), stride
 
 
 def prepare_search_maps(image: Tensor, camera: Camera, trained, shapes: dict, renderers: Renderers,
@@ -175,21 +201,16 @@ def prepare_search_maps(image: Tensor, camera: Camera, trained, shapes: dict, re
     """
     if cfg.search != "cached" or cfg.latents_per_image or (cfg.latent_init == "random" and not cfg.fix_shape):
         return []
-    device = trained.background.device
-    image, camera = image.to(device), camera.to(device)
-    stride = inference_stride(trained, cfg)
-    fmap = extract_features(trained.backbone, image, int(trained.stride), int(trained.stride) // stride)
-    cam_f = feature_camera(camera, fmap, stride)
+    _, cam_f, _ = _feature_map(image, camera, trained, cfg)
     store = renderers.search_store(cfg, search_dir)
-    poses = torch.stack(pose_grid(cfg), -1)
     missing = []
-    for c in categories or [c for c in trained.categories if c in shapes and c in trained.textures]:
+    for c in _candidates(trained, shapes, categories):
         model, texture = shapes[c], trained.textures[c].float()
-        latents = search_latents(model, cfg)
-        if not store.has(c, model, texture, cam_f, poses, latents, cfg.distance):
+        request = (c, model, texture, cam_f, *_maps_request(model, cfg), cfg.distance)
+        if not store.has(*request):
             missing.append(c)
             if render:
-                store.get(c, model, texture, cam_f, poses, latents, cfg.distance)
+                store.get(*request)
     return missing
 
 
@@ -225,19 +246,10 @@ def infer_image(image: Tensor, camera: Camera, trained, shapes: dict, renderers:
         raise ValueError(f"camera: expected the image's size {tuple(image.shape[1:])} (height, width), "
                          f"got {(camera.height, camera.width)}")
     t0 = time.perf_counter()
-    # Everything runs on the trained model's device (ntdm.device: one device per process).
-    device = trained.background.device
-    image, camera = image.to(device), camera.to(device)
-    stride = inference_stride(trained, cfg)
-    fmap = extract_features(trained.backbone, image, int(trained.stride), int(trained.stride) // stride)
+    fmap, cam_f, stride = _feature_map(image, camera, trained, cfg)
     t_feat = time.perf_counter() - t0
-    cats = categories or [c for c in trained.categories if c in shapes and c in trained.textures]
-    missing = [c for c in cats if c not in shapes or c not in trained.textures]
-    if missing or not cats:
-        raise ValueError(f"categories {missing or cats}: need both a shape model and a trained texture; "
-                         f"shapes have {sorted(shapes)}, textures {sorted(trained.textures)}")
+    cats = _candidates(trained, shapes, categories)
     target = Target(fmap, trained.background, cfg.clutter)
-    cam_f = feature_camera(camera, fmap, stride)
     renderer = renderers.get(cam_f.height, cam_f.width)
 
     searches, init_times, how = {}, {}, {}
