@@ -309,9 +309,10 @@ def infer_defaults(demo: str, out: str | None, limit: int | None, maps: str, see
     runs, scores = {}, {}
     for name, flags in (("previous", PREVIOUS_DEFAULT), ("default", [])):
         folder = out_root / name
-        cmd = [sys.executable, "-c", "import sys; from ntdm.cli import main; sys.exit(main())", "infer", "--data", str(root / "data"), "--model", str(root / "train"),
-               "--shapes", str(root / "shapes"), "--out", str(folder), "--split", "val", "--subsets", levels,
-               "--seed", str(seed), "--no-mesh", "--quiet", *flags]
+        cmd = [sys.executable, "-c", "import sys; from ntdm.cli import main; sys.exit(main())", "infer",
+               "--data", str(root / "data"), "--model", str(root / "train"), "--shapes", str(root / "shapes"),
+               "--out", str(folder), "--split", "val", "--subsets", levels, "--seed", str(seed), "--no-mesh",
+               "--quiet", *flags]
         cmd += ["--limit", str(limit)] if limit else []
         if maps == "fresh":
             shutil.rmtree(out_root / f"maps_{name}", ignore_errors=True)
@@ -323,19 +324,14 @@ def infer_defaults(demo: str, out: str | None, limit: int | None, maps: str, see
             raise RuntimeError(f"ntdm infer ({name}) exited {proc.returncode}: {proc.stderr[-2000:]}")
         summary = json.loads(proc.stdout.strip().splitlines()[-1])
         image_scores, _ = score_run(folder, root / "data", "val")
-        scores[name] = image_scores
-        per_level = summarize_by_split(image_scores, seed=seed)
+        # each image once more under the split "all": the levels pooled, summarised and paired alike
+        scores[name] = image_scores + [replace_score(x, split="all") for x in image_scores]
         runs[name] = {"flags": flags, "wall_s": wall, "images": summary["images_done"],
                       "skipped_existing": summary["images_skipped_existing"], "failed": summary["images_failed"],
                       "s_per_image": wall / max(1, summary["images_done"]), "mean_image_s": summary["mean_time_s"],
                       "levels": {lv: {k: m[k] for k in ("n", "acc_pi6", "cls_acc", "n_failed")}
-                                 for lv, m in per_level.items()}}
-        pooled = [replace_score(x, split="all") for x in image_scores]
-        runs[name]["levels"]["all"] = {k: v for k, v in summarize_by_split(pooled, seed=seed)["all"].items()
-                                       if k in ("n", "acc_pi6", "cls_acc", "n_failed")}
+                                 for lv, m in summarize_by_split(scores[name], seed=seed).items()}}
     paired = paired_by_split(scores["previous"], scores["default"], seed=seed)
-    paired["all"] = paired_by_split([replace_score(x, split="all") for x in scores["previous"]],
-                                    [replace_score(x, split="all") for x in scores["default"]], seed=seed)["all"]
     return {"runs": runs, "paired": paired, "maps": maps, "levels": list(settings.levels)}
 
 
