@@ -14,12 +14,12 @@ command's help when one exists for this exact source tree and terminal width (se
 from __future__ import annotations
 
 import argparse
-import hashlib
 import importlib
-import os
 import shutil
 import sys
 from pathlib import Path
+
+from ntdm.cache import cache_dir, read_cached, source_stat_key, write_cached
 
 # command -> (module that registers it, the summary `ntdm --help` lists)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -57,36 +57,23 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
 
 def help_cache_path(command: str) -> Path:
-    """Where the help text of ``command`` is cached: ``$NTDM_CACHE_DIR`` (default
-    ``~/.cache/ntdm``) ``/cli-help/COMMAND-KEY.txt``, KEY a hash of the path, size and modification
-    time of every ``.py`` file of the package (what Python's own bytecode cache checks), the Python
-    version and the terminal width, so that an edit of the code, another install or another width
-    misses the cache."""
-    h = hashlib.sha256(f"{sys.version}|{shutil.get_terminal_size().columns}".encode())
-    for path in sorted(Path(__file__).parent.rglob("*.py")):
-        st = path.stat()
-        h.update(f"{path}|{st.st_size}|{st.st_mtime_ns}\n".encode())
-    root = Path(os.environ.get("NTDM_CACHE_DIR") or Path.home() / ".cache" / "ntdm")
-    return root / "cli-help" / f"{command}-{h.hexdigest()[:16]}.txt"
+    """Where the help text of ``command`` is cached: ``ntdm.cache.cache_dir()/cli-help/COMMAND-KEY.txt``,
+    KEY the package's :func:`ntdm.cache.source_stat_key` with the terminal width, so that an edit
+    of the code, another install or another width misses the cache."""
+    key = source_stat_key(Path(__file__).parent, salt=f"width {shutil.get_terminal_size().columns}")
+    return cache_dir() / "cli-help" / f"{command}-{key[:16]}.txt"
 
 
 def _command_help(command: str) -> str:
     """``ntdm COMMAND --help``'s text, from the cache or from the command's parser (then cached)."""
     path = help_cache_path(command)
-    try:
-        return path.read_text()
-    except OSError:
-        pass
+    text = read_cached(path)
+    if text is not None:
+        return text
     parser, sub = _root_parser()
     importlib.import_module(COMMANDS[command][0]).register(sub)
     text = sub.choices[command].format_help()
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(text)
-        tmp.replace(path)
-    except OSError:
-        pass  # a read-only home: help stays correct, only slower
+    write_cached(path, text)  # a read-only home: help stays correct, only slower
     return text
 
 

@@ -39,7 +39,7 @@ any one result), the mesh export switch and where caches live.
 The code version is part of every stage's check: outputs of other code are never reused silently.
 It hashes the syntax tree of every ``.py`` file of the package with docstrings removed (so edits
 of comments, docstrings and formatting do not count; anything that can change a number does),
-once per process. The whole package is hashed rather than each stage's imports: an import graph
+once per process and, for unchanged files, once per install (the user cache, :mod:`ntdm.cache`). The whole package is hashed rather than each stage's imports: an import graph
 misses modules loaded by name (the renderer backends are), and a missed module would be reused
 silently. Moving an output folder to another Python or another torch / Mitsuba build counts as a
 change of code too.
@@ -58,6 +58,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ntdm.cache import cache_dir, read_cached, source_stat_key, write_cached
 from ntdm.io.files import _jsonable, write_json
 from ntdm.io.tensors import to_list, to_numpy
 
@@ -95,18 +96,32 @@ def _strip_docstrings(tree: ast.AST) -> ast.AST:
     return tree
 
 
-def source_digest(package: str | os.PathLike) -> str:
+def source_digest(package: str | os.PathLike, cache: bool = True) -> str:
     """sha256 over the ``.py`` files under ``package`` (relative path, then the syntax tree without
-    docstrings: comments, docstrings and layout do not count)."""
+    docstrings: comments, docstrings and layout do not count).
+
+    Parsing the package takes about a second, so the digest is kept in the user cache
+    (:mod:`ntdm.cache`) under the files' :func:`ntdm.cache.source_stat_key`, the test Python's
+    bytecode cache makes: a process started on unchanged files reads it (milliseconds), any edit
+    computes it afresh. ``cache=False`` always computes it.
+    """
     root = Path(package)
+    path = cache_dir() / "source-digest" / f"{source_stat_key(root.resolve(), salt='ast')[:32]}.txt" if cache else None
+    if path is not None:
+        text = (read_cached(path) or "").strip()
+        if len(text) == 64 and all(ch in "0123456789abcdef" for ch in text):
+            return text
     h = hashlib.sha256()
-    for path in sorted(root.rglob("*.py")):
-        if "__pycache__" in path.parts:
+    for file in sorted(root.rglob("*.py")):
+        if "__pycache__" in file.parts:
             continue
-        h.update(path.relative_to(root).as_posix().encode() + b"\0")
-        tree = _strip_docstrings(ast.parse(path.read_bytes(), filename=str(path)))
+        h.update(file.relative_to(root).as_posix().encode() + b"\0")
+        tree = _strip_docstrings(ast.parse(file.read_bytes(), filename=str(file)))
         h.update(ast.dump(tree).encode() + b"\0")
-    return h.hexdigest()
+    out = h.hexdigest()
+    if path is not None:
+        write_cached(path, out + "\n")
+    return out
 
 
 @functools.lru_cache(maxsize=None)

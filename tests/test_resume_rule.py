@@ -190,3 +190,23 @@ def test_a_stale_demo_stage_names_the_demo_flag(tmp_path):
         with _stage("infer"):
             raise StaleOutputError(tmp_path, "infer", ["setting config.steps: 2 -> 3"])
     assert err.value.changes == ["setting config.steps: 2 -> 3"] and err.value.flag == "--overwrite infer"
+
+
+def test_the_code_hash_is_cached_by_the_files_state_and_follows_an_edit(tmp_path, monkeypatch):
+    import os
+
+    monkeypatch.setenv("NTDM_CACHE_DIR", str(tmp_path / "cache"))
+    pkg = _package(tmp_path / "a", "def f(x):\n    return x + 1\n")
+    first = source_digest(pkg)
+    assert first == source_digest(pkg, cache=False)
+    cached = list((tmp_path / "cache" / "source-digest").glob("*.txt"))
+    assert len(cached) == 1 and cached[0].read_text().strip() == first
+    cached[0].write_text("f" * 64 + "\n")  # a second process on the same files reads the cache
+    assert source_digest(pkg) == "f" * 64
+    cached[0].write_text("not a digest\n")  # a damaged entry is computed again
+    assert source_digest(pkg) == first
+    (pkg / "mod.py").write_text("def f(x):\n    return x + 2\n")  # an edit: size or mtime moves
+    st = (pkg / "mod.py").stat()
+    os.utime(pkg / "mod.py", ns=(st.st_atime_ns, st.st_mtime_ns + 1))
+    edited = source_digest(pkg)
+    assert edited != first and edited == source_digest(pkg, cache=False)
