@@ -174,7 +174,7 @@ def test_infer_in_worker_processes_gives_the_single_process_results(pipeline, tm
     args = ["infer", "--data", pipeline / "data", "--model", pipeline / "run", "--shapes", pipeline / "shapes",
             *INFER, "--backend", backend, "--render-threads", "1", "--no-mesh"]
     run_ok(*args, "--out", tmp_path / "one")
-    # 2 images: the parent infers the first (and renders the search maps), a worker process the other
+    # 2 images: the parent and a worker process, each taking the next image when free
     out = run_ok(*args, "--out", tmp_path / "two", "--workers", "2")
     assert json.loads(out.splitlines()[0])["images_done"] == 2
     summary = json.loads((tmp_path / "two" / "summary.json").read_text())
@@ -191,26 +191,32 @@ def test_infer_in_worker_processes_gives_the_single_process_results(pipeline, tm
 
 @pytest.mark.parametrize("backend", ["raster", "mitsuba"])
 def test_missing_search_maps_are_rendered_side_by_side_and_change_no_result(pipeline, tmp_path, monkeypatch, backend):
-    """With two workers and no maps yet, the parent renders one category's maps while a worker
-    process renders the other's; the maps and the results are bit for bit those of one process."""
+    """With two workers and no maps yet, the parent renders one category's maps while the worker
+    process renders the other's, before either infers an image; the maps and the results are bit
+    for bit those of one process."""
     import numpy as np
 
     from ntdm.export.results import read_result
     from ntdm.inference import workers
 
-    started = []
-    real_start = workers._start
+    started, commands = [], []
+    real_start, real_send = workers._start, workers._Pool.send
 
-    def spy(path, spec):
-        started.append(spec.get("maps"))
+    def spy_start(path, spec):
+        started.append(path.name)
         return real_start(path, spec)
 
-    monkeypatch.setattr(workers, "_start", spy)
+    def spy_send(pool, i, command):
+        commands.append((i, command.get("maps")))
+        return real_send(pool, i, command)
+
+    monkeypatch.setattr(workers, "_start", spy_start)
+    monkeypatch.setattr(workers._Pool, "send", spy_send)
     args = ["infer", "--data", pipeline / "data", "--model", pipeline / "run", "--shapes", pipeline / "shapes",
             *INFER, "--backend", backend, "--render-threads", "1", "--no-mesh"]
     run_ok(*args, "--out", tmp_path / "one", "--search-maps", tmp_path / "maps_one", "--workers", "1")
     run_ok(*args, "--out", tmp_path / "two", "--search-maps", tmp_path / "maps_two", "--workers", "2")
-    assert started == [[CATS[1]], None]  # one map worker (the second category), then one image worker
+    assert started == ["worker0.pkl"] and commands == [(0, [CATS[1]])]  # the worker renders the second category
     maps = {d: sorted((tmp_path / d).rglob("G.npy")) for d in ("maps_one", "maps_two")}
     assert len(maps["maps_one"]) == len(CATS) == len(maps["maps_two"])
     for a, b in zip(*maps.values()):
@@ -297,7 +303,8 @@ def test_two_default_mitsuba_runs_give_the_same_poses_and_classes(pipeline, tmp_
             assert a[key] == b[key], (image, key)
 
 
-def test_a_worker_that_cannot_load_the_models_stops_the_run_naming_it(pipeline, tmp_path):
+def test_a_worker_that_cannot_load_the_models_stops_the_run_naming_it(pipeline, tmp_path, monkeypatch):
+    from ntdm.inference import workers
     from ntdm.inference.batch import infer_dataset
     from ntdm.inference.config import InferenceConfig
     from ntdm.inference.models import load_models
@@ -306,6 +313,18 @@ def test_a_worker_that_cannot_load_the_models_stops_the_run_naming_it(pipeline, 
     cfg = InferenceConfig(steps=2, init_batch=144)
     with pytest.raises(ValueError, match="model_dirs"):
         infer_dataset(pipeline / "data", tmp_path / "x", trained, shapes, cfg, backend="raster", workers=2)
+    # the parent would infer both small images before the worker has loaded; its second image waits
+    # for the worker's end, as a longer run's images would go on while it loads
+    real_take, takes = workers._Pool.take, []
+
+    def take(pool):
+        if takes:
+            with pool.cond:
+                assert pool.cond.wait_for(lambda: pool.error, timeout=120)
+        takes.append(1)
+        return real_take(pool)
+
+    monkeypatch.setattr(workers._Pool, "take", take)
     with pytest.raises(RuntimeError, match=r"inference worker 0 exited with status 1 .* rerun resumes"):
         infer_dataset(pipeline / "data", tmp_path / "out", trained, shapes, cfg, backend="raster", workers=2,
                       model_dirs=(tmp_path / "no-such-run", pipeline / "shapes"), progress=False, export_mesh=False)

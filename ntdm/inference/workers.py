@@ -3,20 +3,21 @@
 
 One image's inference is a sequence of small renders: on a CPU much of it is Python tracing
 Dr.Jit kernels and torch bookkeeping, which one process runs on one core at a time. Independent
-images in separate processes use the other cores. The parent infers the first image that is not
-done itself, so that the search maps it renders (``search_dir``) are on disk before the workers
-start and none renders them again (the maps of two or more categories that are missing are
-rendered first, side by side: every N-th category by the parent, the others by worker processes
-of their own); then ``N`` worker processes (``python -c BOOT JOB``, which
-runs :func:`worker_main`: a fresh interpreter that imports nothing of the caller's script,
-so a script without a ``__main__`` guard, or read from stdin, works as in one process) load the
-models from their folders, check that they are the parent's (by content digest), and take the
-remaining images round-robin. Each worker prints one record line per image, which the parent
-reads for the progress bar and the summary; anything else a worker prints goes to the parent's
-stderr. An image a worker fails on is recorded as in a single process (its ``status: "failed"``
-JSON); a worker that dies stops the run naming it and its exit status, and the images finished
-so far are kept (a rerun resumes). On Linux a worker ends with its parent (``PR_SET_PDEATHSIG``,
-set before its imports), so a killed run leaves no worker behind.
+images in separate processes use the other cores. ``N`` workers are this process and ``N - 1``
+worker processes (``python -c BOOT JOB``, which runs :func:`worker_main`: a fresh interpreter
+that imports nothing of the caller's script, so a script without a ``__main__`` guard, or read
+from stdin, works as in one process), started first, so that they load the models from their
+folders (and check by content digest that they are this process's) while this process renders
+the search maps or infers its first image. The search maps the first image lacks
+(``search_dir``) are rendered before any image is inferred, so that none renders them again;
+two or more missing categories side by side, every N-th by this process, the others by the
+workers. Then every process takes the next pending image whenever it is free (a worker gets it
+on its stdin and answers with one record line, which this process reads for the progress bar
+and the summary; anything else a worker prints goes to this process's stderr). An image a
+worker fails on is recorded as in a single process (its ``status: "failed"`` JSON); a worker
+that dies stops the run naming it and its exit status, and the images finished so far are kept
+(a rerun resumes). On Linux a worker ends with its parent (``PR_SET_PDEATHSIG``, set before its
+imports), so a killed run leaves no worker behind.
 
 Same result as one process: every image is seeded by its own (seed, subset, index) and the
 renderers are reseeded per image; every image of a parallel run, the parent's included, runs on
@@ -28,7 +29,6 @@ from __future__ import annotations
 import json
 import os
 import pickle
-import queue as queue_module
 import subprocess
 import sys
 import tempfile
@@ -87,9 +87,9 @@ def workers_torch_threads(workers: int) -> int:
 
 def run_parallel(job, items: list[tuple[str, int]], trained, shapes: dict, renderers, workers: int,
                  model_dirs: tuple[str | os.PathLike, str | os.PathLike], progress: bool = True) -> list[dict]:
-    """Every item's record (``ImageJob.run``), inferred by this process (the first pending one)
-    and ``workers`` worker processes (the rest, round-robin). ``model_dirs``: the training run
-    folder and the shapes root ``trained`` and ``shapes`` came from."""
+    """Every item's record (``ImageJob.run``), inferred by this process and ``workers - 1`` worker
+    processes side by side, each taking the next pending image when it is free. ``model_dirs``:
+    the training run folder and the shapes root ``trained`` and ``shapes`` came from."""
     from tqdm import tqdm
 
     from ntdm.fingerprint import digest
@@ -98,58 +98,175 @@ def run_parallel(job, items: list[tuple[str, int]], trained, shapes: dict, rende
     records = {item: job.record(item, "skipped") for item in items if job.done(item)}
     pending = [item for item in items if item not in records]
     bar = tqdm(total=len(items), initial=len(records), desc=f"infer ({workers} workers)", disable=not progress)
+    if not pending:
+        bar.close()
+        return [records[item] for item in items]
     spec = {"job": job, "model_dirs": tuple(str(d) for d in model_dirs), "threads": threads,
             "digests": (digest(trained), digest(shapes)), "device": trained.background.device.type}
     with set_threads(torch=threads):
-        if pending:  # the first pending image here: its search maps go to disk before the workers start
-            _prepare_maps_in_parallel(job, pending[0], trained, shapes, renderers, workers, spec)
-            records[pending[0]] = job.run(pending[0], trained, shapes, renderers)
-            bar.update(1)
-    rest = pending[1:]
-    chunks = [rest[i::workers] for i in range(workers) if rest[i::workers]]
-    if chunks:
+        # the maps the first image lacks (cheap to find out), so that as many processes start as have work
+        missing = job.prepare_maps(pending[0], trained, shapes, renderers, render=False) if job.search_dir else []
+        n_children = min(workers - 1, max(len(pending) - 1, len(missing) - 1))
         with tempfile.TemporaryDirectory(prefix="ntdm-workers-") as tmp:
-            procs = [_start(Path(tmp) / f"worker{i}.pkl", {**spec, "items": chunk}) for i, chunk in enumerate(chunks)]
+            pool = _Pool([_start(Path(tmp) / f"worker{i}.pkl", spec) for i in range(n_children)], pending, records, bar)
             try:
-                _collect(procs, records, len(rest), bar)
+                _prepare_maps_in_parallel(job, pending[0], missing, trained, shapes, renderers, pool)
+                pool.dispatch()
+                while (item := pool.take()) is not None:
+                    pool.done(item, job.run(item, trained, shapes, renderers))
+                pool.finish()
             finally:
-                for proc in procs:
-                    if proc.poll() is None:
-                        proc.terminate()
-                    proc.wait()
+                pool.close()
     bar.close()
     return [records[item] for item in items]
 
 
-def _prepare_maps_in_parallel(job, item: tuple[str, int], trained, shapes: dict, renderers, workers: int,
-                              spec: dict) -> None:
-    """Render the search maps image ``item`` lacks, one category per process side by side: this
-    process renders every ``workers``-th missing category, worker processes the others, before any
-    image is inferred (one process would render them one after the other while the cores idle).
-    The maps are the same whoever renders them (their samples follow from their key)."""
-    if job.search_dir is None:
-        return  # maps held in memory only: another process's would not reach this one
-    missing = job.prepare_maps(item, trained, shapes, renderers, render=False)
-    if len(missing) < 2:
-        return  # none, or one: the first image renders it as it goes
-    groups = [missing[i::workers] for i in range(min(workers, len(missing)))]
-    with tempfile.TemporaryDirectory(prefix="ntdm-maps-") as tmp:
-        procs = [_start(Path(tmp) / f"maps{i}.pkl", {**spec, "items": [item], "maps": group})
-                 for i, group in enumerate(groups[1:], start=1)]
+def _prepare_maps_in_parallel(job, item: tuple[str, int], missing: list[str], trained, shapes: dict, renderers,
+                              pool: "_Pool") -> None:
+    """Render the search maps image ``item`` lacks (``missing``) before any image is inferred, one
+    category per process side by side: this process renders every n-th missing category, the
+    worker processes the others (one process would render them one after the other while the
+    cores idle, and every image would wait for them). The maps are the same whoever renders them
+    (their samples follow from their key)."""
+    if not missing:
+        return  # none, or maps held in memory only (another process's would not reach this one)
+    n = 1 + len(pool.procs)
+    groups = [missing[i::n] for i in range(min(n, len(missing)))]
+    for i, group in enumerate(groups[1:]):
+        pool.send(i, {"item": list(item), "maps": group})
+    job.prepare_maps(item, trained, shapes, renderers, categories=groups[0])
+    pool.wait_for_maps()
+
+
+class _Pool:
+    """The worker processes of a parallel run and the images left to infer.
+
+    A worker says it is ready once its models are loaded, then gets one command at a time on its
+    stdin (an image to infer, or search maps to render) and answers each with one record line on
+    its stdout; one reader thread per worker files the answer and hands that worker the next
+    pending image, while this process's own thread takes images from the same queue (:meth:`take`).
+    A worker that exits with an image or maps outstanding, or with a non-zero status, is an error
+    (:meth:`take`, :meth:`finish` and :meth:`wait_for_maps` raise it); its finished images are kept.
+    """
+
+    def __init__(self, procs: list[subprocess.Popen], pending: list[tuple[str, int]], records: dict, bar):
+        self.procs, self.records, self.bar = procs, records, bar
+        self.pending = list(pending)
+        self.outstanding: dict[int, object] = {}  # worker -> its item, or "maps"
+        self.ready: set[int] = set()  # workers that are loaded and have nothing to do
+        self.released: set[int] = set()  # workers told to stop (their exit status does not matter)
+        self.dispatching = False
+        self.error: str | None = None
+        self.cond = threading.Condition()
+        self.readers = [threading.Thread(target=self._read, args=(i,), daemon=True) for i in range(len(procs))]
+        for r in self.readers:
+            r.start()
+
+    def send(self, i: int, command: dict) -> None:
+        """Give worker ``i`` a command (it waits in the pipe while the worker loads)."""
+        with self.cond:
+            self.outstanding[i] = tuple(command["item"]) if "maps" not in command else "maps"
+            self._write(i, command)
+
+    def _write(self, i: int, command: dict) -> None:
         try:
-            job.prepare_maps(item, trained, shapes, renderers, categories=groups[0])
-            for i, proc in enumerate(procs, start=1):
-                out, _ = proc.communicate()  # its record line; anything else it printed goes to stderr
-                sys.stderr.write("".join(line + "\n" for line in out.splitlines() if not line.startswith(RECORD)))
-                if proc.returncode != 0:
-                    raise RuntimeError(f"search-map worker {i} ({', '.join(groups[i])}) exited with status "
-                                       f"{proc.returncode} (its error is printed above); the maps written so far "
-                                       "are kept, a rerun renders the rest")
-        finally:
-            for proc in procs:
-                if proc.poll() is None:
-                    proc.terminate()
-                proc.wait()
+            self.procs[i].stdin.write(json.dumps(command) + "\n")
+            self.procs[i].stdin.flush()
+        except (OSError, ValueError):  # it has died (or its pipe is closed); its reader reports it
+            pass
+
+    def wait_for_maps(self) -> None:
+        with self.cond:
+            self.cond.wait_for(lambda: self.error or "maps" not in self.outstanding.values())
+            self._raise()
+
+    def dispatch(self) -> None:
+        """From now on, every free worker takes the next pending image."""
+        with self.cond:
+            self.dispatching = True
+            for i in sorted(self.ready):
+                self._give(i)
+
+    def take(self) -> tuple[str, int] | None:
+        """The next pending image for this process, or None when none is left."""
+        with self.cond:
+            self._raise()
+            return self.pending.pop(0) if self.pending else None
+
+    def done(self, item: tuple[str, int], record: dict) -> None:
+        with self.cond:
+            self.records[item] = record
+            self.bar.update(1)
+
+    def finish(self) -> None:
+        """Wait for the workers' outstanding images; stop the workers that have none."""
+        with self.cond:
+            for i in range(len(self.procs)):
+                if i not in self.outstanding:
+                    self._release(i)
+            self.cond.wait_for(lambda: self.error or not self.outstanding)
+            self._raise()
+
+    def close(self) -> None:
+        for i, proc in enumerate(self.procs):
+            with self.cond:
+                self.released.add(i)
+            if proc.poll() is None:
+                proc.terminate()
+            proc.wait()
+        for r in self.readers:
+            r.join(timeout=10)
+
+    def _give(self, i: int) -> None:
+        # under self.cond: worker i is free
+        if self.dispatching and self.pending and not self.error:
+            item = self.pending.pop(0)
+            self.outstanding[i] = item
+            self._write(i, {"item": list(item)})
+        elif self.dispatching:
+            self._release(i)
+        else:
+            self.ready.add(i)
+
+    def _release(self, i: int) -> None:
+        # under self.cond: nothing more for worker i; a loaded worker exits at the end of its stdin
+        self.ready.discard(i)
+        if i not in self.released:
+            self.released.add(i)
+            try:
+                self.procs[i].stdin.close()
+            except (OSError, ValueError):
+                pass
+
+    def _raise(self) -> None:
+        if self.error:
+            raise RuntimeError(self.error)
+
+    def _read(self, i: int) -> None:
+        proc = self.procs[i]
+        for line in proc.stdout:
+            if not line.startswith(RECORD):  # the worker's own output (library messages, warnings)
+                sys.stderr.write(line)
+                continue
+            msg = json.loads(line[len(RECORD):])
+            with self.cond:
+                if "record" in msg:
+                    self.records[tuple(msg["item"])] = msg["record"]
+                    self.bar.update(1)
+                if "ready" not in msg:  # the answer to its outstanding command
+                    self.outstanding.pop(i, None)
+                if i not in self.outstanding:  # (a ready worker may already hold the maps to render)
+                    self._give(i)
+                self.cond.notify_all()
+        status = proc.wait()
+        with self.cond:
+            lost = self.outstanding.pop(i, None)
+            if (lost is not None or (status != 0 and i not in self.released)) and not self.error:
+                done = sum(1 for r in self.records.values() if r["status"] != "skipped")
+                what = "rendering search maps" if lost == "maps" else f"after {done} images of the run"
+                self.error = (f"inference worker {i} exited with status {status} {what} (its error is printed "
+                              "above); the finished images and maps are kept, a rerun resumes")
+            self.cond.notify_all()
 
 
 def _start(spec_path: Path, spec: dict) -> subprocess.Popen:
@@ -160,48 +277,14 @@ def _start(spec_path: Path, spec: dict) -> subprocess.Popen:
         pickle.dump(spec, f)
     root = str(Path(ntdm.__file__).resolve().parents[1])  # where this ntdm is imported from
     return subprocess.Popen([sys.executable, "-c", BOOT, str(spec_path), str(os.getpid()), root],
-                            stdout=subprocess.PIPE, text=True, bufsize=1)
-
-
-def _collect(procs: list[subprocess.Popen], records: dict, n: int, bar) -> None:
-    """Receive ``n`` records from the workers' stdout; a worker that exits before sending all of
-    its own stops the run (RuntimeError naming it and its exit status)."""
-    lines: queue_module.Queue = queue_module.Queue()
-
-    def read(i: int, proc: subprocess.Popen) -> None:
-        for line in proc.stdout:
-            if line.startswith(RECORD):
-                lines.put((i, json.loads(line[len(RECORD):])))
-            else:  # the worker's own output (library messages, warnings)
-                sys.stderr.write(line)
-        lines.put((i, None))  # end of its output: it has exited or is exiting
-
-    readers = [threading.Thread(target=read, args=(i, p), daemon=True) for i, p in enumerate(procs)]
-    for r in readers:
-        r.start()
-    got, open_ = 0, len(procs)
-    while got < n and open_:
-        i, msg = lines.get()
-        if msg is None:
-            open_ -= 1
-            status = procs[i].wait()
-            if status != 0:
-                raise RuntimeError(f"inference worker {i} exited with status {status} after {got} of {n} images of "
-                                   "the workers (its error is printed above); the finished images are kept, a "
-                                   "rerun resumes")
-            continue
-        records[tuple(msg["item"])] = msg["record"]
-        got += 1
-        bar.update(1)
-    if got < n:
-        raise RuntimeError(f"inference workers sent {got} of {n} records and exited; the finished images are kept, "
-                           "a rerun resumes")
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
 
 
 def worker_main(spec_path: str) -> int:
-    """A worker process: load the models, check they are the parent's, infer the spec's items,
-    print one record line per image (a spec with ``maps``: render those categories' search maps
-    for its one item's geometry instead, print one record line naming them)."""
+    """A worker process: load the models, check they are the parent's, say it is ready, then
+    answer each command line on stdin with one record line on stdout (``{"item": [subset, k]}``:
+    infer that image; with ``"maps": [categories]``: render those categories' search maps for
+    the image's geometry) until stdin ends."""
     with open(spec_path, "rb") as f:
         spec = pickle.load(f)
     set_threads(torch=spec["threads"])
@@ -214,12 +297,15 @@ def worker_main(spec_path: str) -> int:
         raise RuntimeError(f"inference worker: the models in {run_dir} and {shapes_dir} are not the ones the run "
                            "was started with (content digests differ)")
     renderers = renderers_for(trained, job.cfg, job.backend)
+    print(RECORD + json.dumps({"ready": True}), flush=True)
     with renderers.render_threads(job.cfg.render_threads):
-        if "maps" in spec:  # a search-map worker: render these categories' maps for the item's geometry
-            rendered = job.prepare_maps(tuple(spec["items"][0]), trained, shapes, renderers, categories=spec["maps"])
-            print(RECORD + json.dumps({"maps": rendered}), flush=True)
-            return 0
-        for item in spec["items"]:
-            rec = job.run(tuple(item), trained, shapes, renderers)
-            print(RECORD + json.dumps({"item": list(item), "record": rec}), flush=True)
+        for line in sys.stdin:
+            command = json.loads(line)
+            item = tuple(command["item"])
+            if "maps" in command:
+                rendered = job.prepare_maps(item, trained, shapes, renderers, categories=command["maps"])
+                print(RECORD + json.dumps({"maps": rendered}), flush=True)
+            else:
+                rec = job.run(item, trained, shapes, renderers)
+                print(RECORD + json.dumps({"item": list(item), "record": rec}), flush=True)
     return 0
