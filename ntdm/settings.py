@@ -49,6 +49,8 @@ NON_NEGATIVE_INT = Check(lambda v: _is_int(v) and v >= 0, "an int >= 0")
 OPTIONAL_POSITIVE_INT = Check(lambda v: v is None or (_is_int(v) and v >= 1), "a positive int or None")
 POSITIVE_NUMBER = Check(_is_positive, "a positive finite number")
 NON_NEGATIVE_NUMBER = Check(lambda v: _is_finite_number(v) and v >= 0, "a finite number >= 0")
+OPTIONAL_NON_NEGATIVE_NUMBER = Check(lambda v: v is None or (_is_finite_number(v) and v >= 0),
+                                     "a finite number >= 0 or None")
 PROBABILITY = Check(lambda v: _is_finite_number(v) and 0 <= v <= 1, "a probability in [0, 1]")
 POSITIVE_SCALAR = Check(_is_positive_scalar,
                         "a positive finite number, or a one-element floating-point tensor holding one")

@@ -41,13 +41,13 @@ def world():
     return {"car": car, "bus": bus}, {"car": tex, "bus": tex.clone()}, scene
 
 
-def _infer(world, classify):
+def _infer(world, classify, **changes):
     from ntdm.training.artifacts import TrainedModel
 
     shapes, tex, scene = world
     trained = TrainedModel(FixedFeatures(scene.feature_map), tex, scene.bank, ["car", "bus"], 5.0, 8)
     cfg = InferenceConfig(n_azimuth=6, n_elevation=1, elevation_range=(0.0, 0.0), n_theta=1, steps=3,
-                          converge_window=0, classify=classify)
+                          converge_window=0, classify=classify, **changes)
     cam_img = Camera.from_pose(0.0, 0.0, 0.0, 5.0, 8 * H, 8 * W, focal=8 * FOCAL)
     return infer_image(torch.rand(3, 8 * H, 8 * W, generator=torch.Generator().manual_seed(0)), cam_img, trained,
                        shapes, Renderers("raster"), cfg)
@@ -86,6 +86,36 @@ def test_the_rules_disagree_and_the_configured_one_names_the_class(world, tmp_pa
     assert (rec["category"], rec["category_separate"], rec["category_shared_pose"]) == ("bus", "car", "bus")
     assert rec["classify"] == "shared-pose" and set(rec["shared_pose_losses"]) == {"car", "bus"}
     assert json.loads(json.dumps(rec["losses"])) == pytest.approx({c: f.loss for c, f in shared.fits.items()})
+
+
+def test_the_class_cost_rescores_the_comparison_and_leaves_the_fits(world, monkeypatch):
+    """``class_bg_cost``: the categories are compared (pruning, shared pose) under another
+    covered-background cost than the fits minimise; the fits, and the search maps they start
+    from, are the same as without it."""
+    import ntdm.inference.map_store as map_store
+
+    renders = []
+    real = map_store.render_search_maps
+    monkeypatch.setattr(map_store, "render_search_maps", lambda *a, **k: renders.append(1) or real(*a, **k))
+    base = _infer(world, "shared-pose")
+    n_base = len(renders)
+    charged = _infer(world, "shared-pose", class_bg_cost=0.5)
+    assert len(renders) == 2 * n_base  # each run renders its maps once: the comparison reuses them
+    for c in ("car", "bus"):  # the same fits, up to float32 reduction order (torch threads): 1e-6 of a 0.4 loss
+        assert charged.fits[c].loss == pytest.approx(base.fits[c].loss, abs=1e-5)
+        assert float(charged.fits[c].result.azimuth) == pytest.approx(float(base.fits[c].result.azimuth), abs=1e-4)
+    assert torch.allclose(charged.R, base.R, atol=1e-4)
+    # the shared-pose losses are those of the charged objective under the best fit's camera
+    shapes, tex, scene = world
+    h = charged.fit.result
+    camera = h.camera(H, W, FOCAL)
+    target = Target(scene.feature_map, scene.bank, "mean")
+    r = make_renderer("raster", H, W)
+    expected = shared_pose_losses(r, shapes, tex, target, camera, InferenceConfig(covered_bg_cost=0.5))
+    assert charged.shared_pose_losses == pytest.approx(expected, abs=1e-6)
+    uncharged = shared_pose_losses(r, shapes, tex, target, camera, InferenceConfig())
+    assert base.shared_pose_losses == pytest.approx(uncharged, abs=1e-6)
+    assert charged.shared_pose_losses["car"] > base.shared_pose_losses["car"] + 1e-3  # car's average shape misses
 
 
 def test_pose_accuracy_over_correctly_classified_images():

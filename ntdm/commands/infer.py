@@ -106,6 +106,10 @@ def add_inference_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--covered-bg-cost", type=float, default=None, metavar="M",
                    help="what a pixel of the projected object costs when the background explains it better "
                         "(the 'max' rule's BG pixels score c - M; CPU default 0.3, --paper 0: Eq. 6)")
+    p.add_argument("--class-bg-cost", type=float, default=None, metavar="M",
+                   help="the covered-background cost under which categories are compared (the pruning after the "
+                        "search, the coverage cost, the shared-pose rule); the fits keep --covered-bg-cost's "
+                        "(default: the same as --covered-bg-cost)")
     p.add_argument("--converge-window", type=int, default=None,
                    help="convergence stop: window of steps (0 = always run --steps)")
     p.add_argument("--converge-tol", type=float, default=None,
@@ -121,7 +125,7 @@ def config_from_args(args: argparse.Namespace) -> InferenceConfig:
                                              "classify", "prune_top", "feature_stride", "starts", "flip_margin",
                                              "search", "search_dtype", "search_rerank",
                                              "converge_window", "converge_tol", "size_prior", "covered_bg_cost",
-                                             "random_pool", "render_threads") if getattr(args, k) is not None}
+                                             "class_bg_cost", "random_pool", "render_threads") if getattr(args, k) is not None}
     if args.render_threads == 0:
         changes["render_threads"] = None  # all cores
     if args.prune_top == 0:

@@ -16,6 +16,7 @@ from ntdm.settings import (
     NON_NEGATIVE_INT,
     NON_NEGATIVE_NUMBER,
     ONE_OF,
+    OPTIONAL_NON_NEGATIVE_NUMBER,
     OPTIONAL_POSITIVE_INT,
     POSITIVE_INT,
     POSITIVE_NUMBER,
@@ -134,6 +135,12 @@ class InferenceConfig(Settings):
     # ntdm.inference.objective): 0 is the paper's Eq. 6, under which covering clutter is free.
     covered_bg_cost: float = setting(0.0, NON_NEGATIVE_NUMBER)
     # ---- classification ----
+    # The covered-background cost under which categories are compared (the pruning after the
+    # search, the coverage cost and the shared-pose rule; ntdm.inference.pipeline.infer_image),
+    # while the fits minimise covered_bg_cost's objective: a class decision may charge the
+    # coverage that the image does not support more than a pose fit, which also pays for the
+    # true object's occluded parts. None: covered_bg_cost.
+    class_bg_cost: float | None = setting(None, OPTIONAL_NON_NEGATIVE_NUMBER)
     prune_top: int | None = setting(None, OPTIONAL_POSITIVE_INT)  # fit only the categories with the best initial losses
     # "separate": the class whose own fit (pose and shape) ends with the lowest reconstruction
     # loss; "shared-pose": the paper's rule, every class's mesh (average latent, scale 1) scored
@@ -161,9 +168,17 @@ class InferenceConfig(Settings):
         return self.latent_init == "random" and not self.fix_shape and self.random_pool == 0
 
     def validate(self) -> None:
-        if self.covered_bg_cost and self.loss_mode != "max":
-            raise ValueError(f"InferenceConfig.covered_bg_cost: only the 'max' loss mode charges covered "
-                             f"background, got loss_mode {self.loss_mode!r}")
+        for name in ("covered_bg_cost", "class_bg_cost"):
+            if getattr(self, name) and self.loss_mode != "max":
+                raise ValueError(f"InferenceConfig.{name}: only the 'max' loss mode charges covered "
+                                 f"background, got loss_mode {self.loss_mode!r}")
+
+    def class_config(self) -> "InferenceConfig":
+        """The settings categories are compared under: this config with ``class_bg_cost`` as its
+        covered-background cost (this config itself when that is None or the same)."""
+        if self.class_bg_cost is None or self.class_bg_cost == self.covered_bg_cost:
+            return self
+        return replace(self, covered_bg_cost=self.class_bg_cost)
 
     def to_dict(self) -> dict:
         return asdict(self)

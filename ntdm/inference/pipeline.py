@@ -31,7 +31,7 @@ from ntdm.inference.fit import CategoryFit, fit_categories
 from ntdm.inference.init_grid import pose_grid, search_latents
 from ntdm.inference.models import Renderers
 from ntdm.inference.objective import Target, augment_texture
-from ntdm.inference.search import Search, initial_search, rerank_search, search_from_maps
+from ntdm.inference.search import Search, initial_search, rerank_search, score_hypotheses, search_from_maps
 from ntdm.renderer import GBuffer, Renderer
 
 MIN_FEATURE_SIZE = 4  # feature-map pixels per side below which render-and-compare is meaningless
@@ -159,6 +159,21 @@ def _search(renderers: Renderers, renderer: Renderer, model, texture: Tensor, ta
     return rerank_search(renderer, model, augment_texture(texture), target, cam_f, cfg, found), "cached"
 
 
+def _rescored_search(renderers: Renderers, renderer: Renderer, model, texture: Tensor, target: Target, cam_f: Camera,
+                     cfg: InferenceConfig, search_dir, category: str, search: Search, how: str) -> Search:
+    """A category's search (losses [P, k], poses [P, 3], latents [k, K]) with its hypotheses
+    scored under ``cfg`` instead: from the same maps (``how == "cached"``), else rendered."""
+    losses, poses, latents = search
+    if how == "cached":
+        maps = renderers.search_store(cfg, search_dir).get(category, model, texture, cam_f, poses, latents,
+                                                           cfg.distance)
+        found = search_from_maps(maps, target, cam_f, cfg)
+        return rerank_search(renderer, model, augment_texture(texture), target, cam_f, cfg, found)
+    every = torch.arange(losses.numel())
+    scored = score_hypotheses(renderer, model, augment_texture(texture), target, cam_f, cfg, poses, latents, every)
+    return scored.reshape(losses.shape), poses, latents
+
+
 def _maps_request(model, cfg: InferenceConfig, generator=None) -> tuple[Tensor, Tensor]:
     """The (poses [P, 3], start latents [k, K]) a category's search maps are rendered for."""
     return torch.stack(pose_grid(cfg), -1), search_latents(model, cfg, generator)
@@ -259,14 +274,20 @@ def infer_image(image: Tensor, camera: Camera, trained, shapes: dict, renderers:
                                       cfg, generator, search_dir, c)
         init_times[c] = time.perf_counter() - t
     init_losses = {c: float(s[0].min()) for c, s in searches.items()}
+    # The categories are compared under the class decisions' settings (InferenceConfig.class_bg_cost):
+    # the same hypotheses scored again where those differ from what the fits minimise.
+    ccfg = cfg.class_config()
+    compared = searches if ccfg is cfg else {
+        c: _rescored_search(renderers, renderer, shapes[c], trained.textures[c].float(), target, cam_f, ccfg,
+                            search_dir, c, searches[c], how[c]) for c in cats}
     # What the categories are compared by: the losses, plus each one's coverage cost if asked for
     # (the cost prices Eq. 6's max rule, so only that loss mode is charged, and recorded).
     charged = cfg.coverage_cost and cfg.loss_mode == "max"
     costs = {c: 0.0 for c in cats}
     if charged:
         costs = {c: best_hypothesis_cost(renderer, shapes[c], trained.textures[c].float(), fmap, target.clutter,
-                                         cam_f, searches[c], cfg.distance, cfg.covered_bg_cost)[0] for c in cats}
-    ranked = sorted(cats, key=lambda c: init_losses[c] + costs[c])
+                                         cam_f, compared[c], ccfg.distance, ccfg.covered_bg_cost)[0] for c in cats}
+    ranked = sorted(cats, key=lambda c: float(compared[c][0].min()) + costs[c])
     kept = ranked[: cfg.prune_top] if cfg.prune_top else ranked
     renderers.restart_samples()  # the fits' samples do not depend on how the search ran
     fits = fit_categories(renderer, shapes, {c: trained.textures[c].float() for c in kept}, target, cam_f, cfg,
@@ -281,7 +302,7 @@ def infer_image(image: Tensor, camera: Camera, trained, shapes: dict, renderers:
                                                  cam_img, stride)
     # After every fit and mask: these renders never move the samples the fits drew (Mitsuba).
     shared = shared_pose_losses(renderer, {c: shapes[c] for c in cats}, {c: trained.textures[c].float() for c in cats},
-                                target, h.camera(cam_f.height, cam_f.width, cam_f.focal), cfg)
+                                target, h.camera(cam_f.height, cam_f.width, cam_f.focal), ccfg)
     best_shared = min(shared, key=shared.get)
     R = pose_rotation(h.azimuth, h.elevation, h.theta)
     return ImageResult(
