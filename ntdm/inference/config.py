@@ -139,7 +139,8 @@ class InferenceConfig(Settings):
     # search, the coverage cost and the shared-pose rule; ntdm.inference.pipeline.infer_image),
     # while the fits minimise covered_bg_cost's objective: a class decision may charge the
     # coverage that the image does not support more than a pose fit, which also pays for the
-    # true object's occluded parts. None: covered_bg_cost.
+    # true object's occluded parts. None: covered_bg_cost (0.6 bought no class under shift without
+    # costing pose: docs/decisions/037-class-decisions-under-shift.md).
     class_bg_cost: float | None = setting(None, OPTIONAL_NON_NEGATIVE_NUMBER)
     prune_top: int | None = setting(None, OPTIONAL_POSITIVE_INT)  # fit only the categories with the best initial losses
     # "separate": the class whose own fit (pose and shape) ends with the lowest reconstruction
