@@ -22,7 +22,7 @@ import pytest
 import ntdm
 
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("_llvm", "determinism", "device", "extras", "io", "settings", "benchmark"),
+    ("_llvm", "cache", "determinism", "device", "extras", "io", "settings", "benchmark"),
     ("fingerprint", "variant", "camera", "threads"),
     ("template", "shading", "image_to_surface", "geometry"),
     ("renderer",),

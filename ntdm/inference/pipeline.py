@@ -169,7 +169,7 @@ def _rescored_search(renderers: Renderers, renderer: Renderer, model, texture: T
                                                            cfg.distance)
         found = search_from_maps(maps, target, cam_f, cfg)
         return rerank_search(renderer, model, augment_texture(texture), target, cam_f, cfg, found)
-    every = torch.arange(losses.numel())
+    every = torch.arange(losses.numel(), device=losses.device)
     scored = score_hypotheses(renderer, model, augment_texture(texture), target, cam_f, cfg, poses, latents, every)
     return scored.reshape(losses.shape), poses, latents
 
