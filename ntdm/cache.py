@@ -19,6 +19,12 @@ def cache_dir() -> Path:
     return Path(os.environ.get("NTDM_CACHE_DIR") or Path.home() / ".cache" / "ntdm")
 
 
+def source_files(package: str | os.PathLike) -> list[Path]:
+    """The ``.py`` files under ``package`` (outside ``__pycache__``), sorted: what the source digest
+    (ntdm.fingerprint) hashes and :func:`source_stat_key` stats."""
+    return [p for p in sorted(Path(package).rglob("*.py")) if "__pycache__" not in p.parts]
+
+
 def source_stat_key(package: str | os.PathLike, salt: str = "") -> str:
     """sha256 (hex) over the path, size and modification time (ns) of every ``.py`` file under
     ``package``, the Python version and ``salt``.
@@ -28,9 +34,7 @@ def source_stat_key(package: str | os.PathLike, salt: str = "") -> str:
     (milliseconds for the whole package) instead of reading the sources.
     """
     h = hashlib.sha256(f"{sys.version}|{salt}".encode())
-    for path in sorted(Path(package).rglob("*.py")):
-        if "__pycache__" in path.parts:
-            continue
+    for path in source_files(package):
         st = path.stat()
         h.update(f"{path}|{st.st_size}|{st.st_mtime_ns}\n".encode())
     return h.hexdigest()

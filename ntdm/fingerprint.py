@@ -39,8 +39,9 @@ any one result), the mesh export switch and where caches live.
 The code version is part of every stage's check: outputs of other code are never reused silently.
 It hashes the syntax tree of every ``.py`` file of the package with docstrings removed (so edits
 of comments, docstrings and formatting do not count; anything that can change a number does),
-once per process and, for unchanged files, once per install (the user cache, :mod:`ntdm.cache`). The whole package is hashed rather than each stage's imports: an import graph
-misses modules loaded by name (the renderer backends are), and a missed module would be reused
+once per process and, for unchanged files, once per install (the user cache, :mod:`ntdm.cache`).
+The whole package is hashed rather than each stage's imports: an import graph misses modules
+loaded by name (the renderer backends are), and a missed module would be reused
 silently. Moving an output folder to another Python or another torch / Mitsuba build counts as a
 change of code too.
 """
@@ -58,7 +59,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ntdm.cache import cache_dir, read_cached, source_stat_key, write_cached
+from ntdm.cache import cache_dir, read_cached, source_files, source_stat_key, write_cached
 from ntdm.io.files import _jsonable, write_json
 from ntdm.io.tensors import to_list, to_numpy
 
@@ -106,15 +107,14 @@ def source_digest(package: str | os.PathLike, cache: bool = True) -> str:
     computes it afresh. ``cache=False`` always computes it.
     """
     root = Path(package)
-    path = cache_dir() / "source-digest" / f"{source_stat_key(root.resolve(), salt='ast')[:32]}.txt" if cache else None
-    if path is not None:
+    path = None
+    if cache:
+        path = cache_dir() / "source-digest" / f"{source_stat_key(root.resolve(), salt='ast')[:32]}.txt"
         text = (read_cached(path) or "").strip()
         if len(text) == 64 and all(ch in "0123456789abcdef" for ch in text):
             return text
     h = hashlib.sha256()
-    for file in sorted(root.rglob("*.py")):
-        if "__pycache__" in file.parts:
-            continue
+    for file in source_files(root):
         h.update(file.relative_to(root).as_posix().encode() + b"\0")
         tree = _strip_docstrings(ast.parse(file.read_bytes(), filename=str(file)))
         h.update(ast.dump(tree).encode() + b"\0")

@@ -216,7 +216,9 @@ def test_missing_search_maps_are_rendered_side_by_side_and_change_no_result(pipe
             *INFER, "--backend", backend, "--render-threads", "1", "--no-mesh"]
     run_ok(*args, "--out", tmp_path / "one", "--search-maps", tmp_path / "maps_one", "--workers", "1")
     run_ok(*args, "--out", tmp_path / "two", "--search-maps", tmp_path / "maps_two", "--workers", "2")
-    assert started == ["worker0.pkl"] and commands == [(0, [CATS[1]])]  # the worker renders the second category
+    assert started == ["worker0.pkl"]
+    # the worker renders the second category's maps first, and is given images only after that
+    assert commands[0] == (0, [CATS[1]]) and all(maps is None for _, maps in commands[1:])
     maps = {d: sorted((tmp_path / d).rglob("G.npy")) for d in ("maps_one", "maps_two")}
     assert len(maps["maps_one"]) == len(CATS) == len(maps["maps_two"])
     for a, b in zip(*maps.values()):

@@ -125,7 +125,8 @@ def config_from_args(args: argparse.Namespace) -> InferenceConfig:
                                              "classify", "prune_top", "feature_stride", "starts", "flip_margin",
                                              "search", "search_dtype", "search_rerank",
                                              "converge_window", "converge_tol", "size_prior", "covered_bg_cost",
-                                             "class_bg_cost", "random_pool", "render_threads") if getattr(args, k) is not None}
+                                             "class_bg_cost", "random_pool", "render_threads")
+               if getattr(args, k) is not None}
     if args.render_threads == 0:
         changes["render_threads"] = None  # all cores
     if args.prune_top == 0:

@@ -153,10 +153,19 @@ def _search(renderers: Renderers, renderer: Renderer, model, texture: Tensor, ta
     """One category's initial search, from pre-rendered maps or direct; and which it was."""
     if cfg.search == "direct" or cfg.latents_per_image:
         return initial_search(renderer, model, augment_texture(texture), target, cam_f, cfg, generator), "direct"
-    maps = renderers.search_store(cfg, search_dir).get(category, model, texture, cam_f,
-                                                       *_maps_request(model, cfg, generator), cfg.distance)
+    poses, latents = _maps_request(model, cfg, generator)
+    return _search_from_store(renderers, renderer, model, texture, target, cam_f, cfg, search_dir, category, poses,
+                              latents), "cached"
+
+
+def _search_from_store(renderers: Renderers, renderer: Renderer, model, texture: Tensor, target: Target,
+                       cam_f: Camera, cfg: InferenceConfig, search_dir, category: str, poses: Tensor,
+                       latents: Tensor) -> Search:
+    """The cached search over (poses [P, 3], latents [k, K]): the store's maps (found or rendered)
+    scored under ``cfg``, then its best hypotheses re-ranked by rendering them."""
+    maps = renderers.search_store(cfg, search_dir).get(category, model, texture, cam_f, poses, latents, cfg.distance)
     found = search_from_maps(maps, target, cam_f, cfg)
-    return rerank_search(renderer, model, augment_texture(texture), target, cam_f, cfg, found), "cached"
+    return rerank_search(renderer, model, augment_texture(texture), target, cam_f, cfg, found)
 
 
 def _rescored_search(renderers: Renderers, renderer: Renderer, model, texture: Tensor, target: Target, cam_f: Camera,
@@ -165,10 +174,8 @@ def _rescored_search(renderers: Renderers, renderer: Renderer, model, texture: T
     scored under ``cfg`` instead: from the same maps (``how == "cached"``), else rendered."""
     losses, poses, latents = search
     if how == "cached":
-        maps = renderers.search_store(cfg, search_dir).get(category, model, texture, cam_f, poses, latents,
-                                                           cfg.distance)
-        found = search_from_maps(maps, target, cam_f, cfg)
-        return rerank_search(renderer, model, augment_texture(texture), target, cam_f, cfg, found)
+        return _search_from_store(renderers, renderer, model, texture, target, cam_f, cfg, search_dir, category,
+                                  poses, latents)
     every = torch.arange(losses.numel(), device=losses.device)
     scored = score_hypotheses(renderer, model, augment_texture(texture), target, cam_f, cfg, poses, latents, every)
     return scored.reshape(losses.shape), poses, latents

@@ -163,17 +163,15 @@ class _Pool:
             r.start()
 
     def send(self, i: int, command: dict) -> None:
-        """Give worker ``i`` a command (it waits in the pipe while the worker loads)."""
-        with self.cond:
-            self.outstanding[i] = tuple(command["item"]) if "maps" not in command else "maps"
-            self._write(i, command)
-
-    def _write(self, i: int, command: dict) -> None:
-        try:
-            self.procs[i].stdin.write(json.dumps(command) + "\n")
-            self.procs[i].stdin.flush()
-        except (OSError, ValueError):  # it has died (or its pipe is closed); its reader reports it
-            pass
+        """Give worker ``i`` a command, an image or maps to render (it waits in the pipe while the
+        worker loads); the worker holds it until its answer."""
+        with self.cond:  # (re-entrant: the readers send under it too)
+            self.outstanding[i] = "maps" if "maps" in command else tuple(command["item"])
+            try:
+                self.procs[i].stdin.write(json.dumps(command) + "\n")
+                self.procs[i].stdin.flush()
+            except (OSError, ValueError):  # it has died (or its pipe is closed); its reader reports it
+                pass
 
     def wait_for_maps(self) -> None:
         with self.cond:
@@ -220,9 +218,7 @@ class _Pool:
     def _give(self, i: int) -> None:
         # under self.cond: worker i is free
         if self.dispatching and self.pending and not self.error:
-            item = self.pending.pop(0)
-            self.outstanding[i] = item
-            self._write(i, {"item": list(item)})
+            self.send(i, {"item": list(self.pending.pop(0))})
         elif self.dispatching:
             self._release(i)
         else:
